@@ -1,0 +1,1 @@
+"""Command groups of the ``mvfm`` CLI, one module each (discovered by ``mvfm.cli``)."""

@@ -1,0 +1,85 @@
+"""Headless OpenGL through EGL: library check and per-process context creation.
+
+A GL context does not survive ``fork``: :func:`context` creates one lazily in the calling process and makes
+a new one when it notices it runs in a different process than the one that created the cached context.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import sys
+
+INSTALL_LINE = "sudo apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri"
+
+
+class GLUnavailableError(RuntimeError):
+    """The system EGL/OpenGL libraries are missing or no EGL context can be made."""
+
+
+def missing_libraries() -> list[str]:
+    """Names of the system GL libraries that the dynamic loader cannot find."""
+    missing = []
+    if ctypes.util.find_library("EGL") is None:
+        missing.append("libEGL (libegl1)")
+    if ctypes.util.find_library("GL") is None and ctypes.util.find_library("OpenGL") is None:
+        missing.append("libGL (libgl1)")
+    dri_dirs = ["/usr/lib/x86_64-linux-gnu/dri", "/usr/lib/aarch64-linux-gnu/dri", "/usr/lib/dri", "/usr/lib64/dri"]
+    nvidia = ctypes.util.find_library("EGL_nvidia") is not None
+    if not nvidia and not any(os.path.exists(os.path.join(d, "swrast_dri.so")) for d in dri_dirs):
+        if ctypes.util.find_library("EGL_mesa") is None:
+            missing.append("Mesa EGL (libegl-mesa0)")
+        missing.append("Mesa DRI drivers (libgl1-mesa-dri)")
+    return missing
+
+
+def require_gl() -> None:
+    """Raise GLUnavailableError with the install line when the GL libraries are missing."""
+    missing = missing_libraries()
+    if missing:
+        raise GLUnavailableError(
+            f"ProcRoom renders with OpenGL through EGL, but {', '.join(missing)} could not be found. "
+            f"Install them with: {INSTALL_LINE}"
+        )
+
+
+_CONTEXT = None
+_CONTEXT_PID: int | None = None
+
+
+def context():
+    """This process's moderngl EGL context (created on first use, recreated after a fork)."""
+    global _CONTEXT, _CONTEXT_PID
+    if _CONTEXT is not None and _CONTEXT_PID == os.getpid():
+        return _CONTEXT
+    require_gl()
+    import moderngl
+
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc:
+        raise GLUnavailableError(
+            f"could not create an EGL OpenGL 3.3 context ({exc}). On a headless machine install {INSTALL_LINE}; "
+            "on NVIDIA make sure the driver's EGL library (libEGL_nvidia) is visible"
+        ) from exc
+    _CONTEXT, _CONTEXT_PID = ctx, os.getpid()
+    return ctx
+
+
+def renderer_name() -> str:
+    return context().info["GL_RENDERER"]
+
+
+def main() -> int:
+    try:
+        require_gl()
+        name = renderer_name()
+    except GLUnavailableError as exc:
+        print(f"mvfm: {exc}", file=sys.stderr)
+        return 1
+    print(f"OpenGL via EGL: {name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
