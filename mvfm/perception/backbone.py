@@ -1,0 +1,77 @@
+"""The feature extraction modality M_ext (paper III-C.1).
+
+A timm backbone with output stride 16 (dilated last stage, the "holing algorithm"), followed by a randomly
+initialised 3x3 dilated convolution that reduces the channels to 1024; the classifier is gone. Output f_im:
+``(B, 1024, H/16, W/16)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+FEATURE_CHANNELS = 1024
+FEATURE_STRIDE = 16
+
+
+class Backbone(nn.Module):
+    """timm ``features_only`` model at output stride 16 + a 3x3 dilated reduction conv to ``out_channels``."""
+
+    def __init__(
+        self,
+        name: str = "resnet50",
+        out_channels: int = FEATURE_CHANNELS,
+        weights_path: str | None = None,
+        channels_last: bool = True,
+    ) -> None:
+        super().__init__()
+        import timm
+
+        self.name = name
+        self.out_channels = out_channels
+        try:
+            self.trunk = timm.create_model(
+                name, pretrained=False, features_only=True, output_stride=FEATURE_STRIDE, out_indices=(-1,)
+            )
+        except Exception as exc:
+            raise ValueError(
+                f"backbone {name!r} is not a timm model that supports features_only and output_stride=16 ({exc}); "
+                "try resnet18, resnet50 or another timm ResNet"
+            ) from exc
+        if weights_path is not None:
+            self.load_trunk_weights(weights_path)
+        in_ch = self.trunk.feature_info.channels()[-1]
+        # The paper's randomly initialised 3x3 conv with holes (dilation 2) appended to conv5, 2048 -> 1024.
+        self.reduce = nn.Sequential(
+            nn.Conv2d(in_ch, out_channels, 3, padding=2, dilation=2, bias=False),
+            nn.BatchNorm2d(out_channels),
+            nn.ReLU(inplace=True),
+        )
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+        if channels_last:
+            self.to(memory_format=torch.channels_last)
+
+    def load_trunk_weights(self, path: str) -> None:
+        """Load ImageNet-style weights for the trunk from a local file (a timm/torchvision state dict)."""
+        file = Path(path)
+        if not file.is_file():
+            raise FileNotFoundError(f"backbone weights file {path} does not exist (nothing is downloaded)")
+        state = torch.load(file, map_location="cpu", weights_only=True)
+        if isinstance(state, dict) and "state_dict" in state:
+            state = state["state_dict"]
+        missing, _unexpected = self.trunk.load_state_dict(state, strict=False)
+        if len(missing) == len(list(self.trunk.state_dict())):
+            raise ValueError(f"no tensor in {path} matches backbone {self.name!r}: is it the right architecture?")
+
+    def normalize(self, rgb_uint8: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 3) uint8 frames -> normalised (B, 3, H, W) float, channels-last."""
+        x = rgb_uint8.permute(0, 3, 1, 2).float().div_(255.0)
+        x = (x - self.mean) / self.std
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Normalised (B, 3, H, W) images -> f_im (B, out_channels, H/16, W/16)."""
+        return self.reduce(self.trunk(images)[-1])
