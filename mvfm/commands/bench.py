@@ -1,0 +1,45 @@
+"""``mvfm bench NAME``: benchmarks (speed targets live here, not in timed tests)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import pkgutil
+import warnings
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    import mvfm.bench
+
+    p = sub.add_parser("bench", help="run a benchmark and write its JSON")
+    s = p.add_subparsers(dest="bench_name", metavar="NAME", required=True)
+    for info in sorted(pkgutil.iter_modules(mvfm.bench.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        try:
+            module = importlib.import_module(f"mvfm.bench.{info.name}")
+        except Exception as exc:  # a broken benchmark must not break the CLI
+            warnings.warn(f"benchmark {info.name!r} failed to import: {exc}", stacklevel=1)
+            continue
+        doc = (module.__doc__ or "").strip().splitlines()
+        bp = s.add_parser(info.name, help=doc[0] if doc else info.name)
+        bp.add_argument("--out", default=os.path.join("outputs", "bench"), help="folder for <name>.json")
+        module.add_arguments(bp)
+        bp.set_defaults(handler=_runner(info.name, module))
+
+
+def _runner(name, module):
+    def handler(args: argparse.Namespace) -> int:
+        result = module.run(args)
+        os.makedirs(args.out, exist_ok=True)
+        path = os.path.join(args.out, f"{name}.json")
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(result, f, indent=2, default=float)
+        os.replace(tmp, path)
+        print(f"wrote {path}")
+        return 0
+
+    return handler
