@@ -1,0 +1,164 @@
+"""``mvfm rl eval``: SR/SPL of a checkpoint or a reference agent on the fixed test/val episodes.
+
+``add_eval_parser(rl_subparsers)`` is called by the ``mvfm rl`` command group (mvfm/commands/rl.py).
+Examples::
+
+    mvfm rl eval --agent oracle --episodes 8            # the evaluator's self-test: SR = SPL = 100%
+    mvfm rl eval --checkpoint runs/x/checkpoints/step=50000.ckpt --out outputs/eval.json
+    mvfm rl eval --sweep runs/x                         # every checkpoint -> sweep.csv / sweep.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Any
+
+DEFAULT_ENV = "procroom"
+
+
+def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``eval`` subcommand to the ``mvfm rl`` group and return its parser."""
+    from mvfm.evaluation.agents import REFERENCE_AGENTS
+    from mvfm.evaluation.episodes import DEFAULT_BASE_SEED, SPLITS
+    from mvfm.evaluation.report import DEFAULT_TRACKING_URI
+    from mvfm.evaluation.runner import DEFAULT_MAX_STEPS
+
+    p = rl_subparsers.add_parser(
+        "eval",
+        help="success rate and SPL on the fixed evaluation episodes",
+        description=__doc__.split("\n\n")[0],
+    )
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", help="a checkpoint written by `mvfm rl fit`")
+    which.add_argument("--agent", choices=REFERENCE_AGENTS, help="a reference agent instead of a checkpoint")
+    which.add_argument("--sweep", metavar="RUN_DIR", help="evaluate every checkpoint under RUN_DIR (paper Fig. 3)")
+    p.add_argument("--env", default=DEFAULT_ENV, help=f"registered env name (default {DEFAULT_ENV}; `mvfm envs list`)")
+    p.add_argument("--split", default="test", choices=SPLITS, help="fixed episode set (default test)")
+    p.add_argument(
+        "--episodes", type=int, default=None, metavar="N",
+        help="deterministic subset: the first N episodes balanced over room types (default: all)",
+    )
+    p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help="failure after this many steps (5000)")
+    p.add_argument("--frame-size", type=int, default=None, help="frame size in px (default: the agent's own)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
+    p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
+    p.add_argument("--device", default="cpu", help="device the checkpoint's policy runs on")
+    p.add_argument("--out", default=None, help="report JSON (default outputs/eval/<agent>.json; sweeps: a folder)")
+    p.add_argument(
+        "--tracking-uri", default=DEFAULT_TRACKING_URI, help=f"MLflow tracking URI ({DEFAULT_TRACKING_URI}); 'none' skips"
+    )
+    p.add_argument("--experiment", default="mvfm-eval", help="MLflow experiment name")
+    p.add_argument("--quiet", action="store_true", help="no per-episode progress")
+    p.set_defaults(handler=run_eval_command)
+    return p
+
+
+def _agent_loader(device: str):
+    try:
+        from mvfm.rl.agent import load_agent
+    except ImportError as exc:
+        raise RuntimeError(
+            f"checkpoint evaluation needs mvfm.rl.agent.load_agent, which failed to import ({exc}); "
+            f"use --agent random|oracle meanwhile"
+        ) from exc
+    return lambda path: load_agent(path, device=device)
+
+
+def _progress(quiet: bool):
+    if quiet:
+        return None
+
+    def show(done: int, total: int, result: Any) -> None:
+        if done == total or done % max(1, total // 20) == 0:
+            print(f"  episode {done}/{total}", file=sys.stderr, flush=True)
+
+    return show
+
+
+def run_eval_command(args: argparse.Namespace) -> int:
+    """Handler of ``mvfm rl eval``."""
+    from mvfm.evaluation.agents import make_reference_agent
+    from mvfm.evaluation.episodes import evaluation_episodes
+    from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
+    from mvfm.evaluation.runner import make_eval_env, run_evaluation
+
+    if args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed)
+    tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
+    if args.sweep:
+        return _run_sweep(args, episodes, tracking)
+
+    agent = None
+    if args.checkpoint:
+        if not os.path.exists(args.checkpoint):
+            raise FileNotFoundError(f"checkpoint {args.checkpoint!r} does not exist")
+        agent = _agent_loader(args.device)(args.checkpoint)
+    frame = args.frame_size or getattr(agent, "frame_size_px", None)
+    if agent is None and frame is None:
+        from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX
+
+        frame = REFERENCE_FRAME_SIZE_PX
+    modalities = getattr(agent, "modalities", None) if agent is not None else None
+    env = make_eval_env(args.env, split=args.split, max_steps=args.max_steps, frame_size_px=frame,
+                        modalities=modalities)
+    try:
+        if agent is None:
+            agent = make_reference_agent(args.agent, env, seed=args.seed)
+        evaluation = run_evaluation(env, agent, episodes, args.max_steps, progress=_progress(args.quiet))
+    finally:
+        env.close()
+    metadata = {
+        "agent": agent.name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
+        "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
+        "seed": args.seed, "base_seed": args.base_seed,
+    }
+    out = args.out or os.path.join("outputs", "eval", f"{agent.name}.json")
+    write_json(out, report_dict(evaluation, metadata))
+    print(format_table(evaluation, agent.name))
+    print(f"wrote {out}")
+    if tracking is not None:
+        run_id = log_to_mlflow(evaluation, metadata, tracking, args.experiment, run_name=f"eval-{agent.name}",
+                               artifact_path=out)
+        print(f"logged MLflow run {run_id} to {tracking}")
+    return 0
+
+
+def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -> int:
+    from mvfm.evaluation.report import log_to_mlflow, report_dict, write_json
+    from mvfm.evaluation.runner import make_eval_env
+    from mvfm.evaluation.sweep import find_checkpoints, run_sweep
+
+    load = _agent_loader(args.device)
+    out_dir = args.out or os.path.join(args.sweep, "eval")
+    # One env serves every checkpoint of the run; the first checkpoint's agent says what frames it needs.
+    probe_path = find_checkpoints(args.sweep)[0][1]
+    probe = load(probe_path)
+    frame = args.frame_size or getattr(probe, "frame_size_px", None)
+    env = make_eval_env(args.env, split=args.split, max_steps=args.max_steps, frame_size_px=frame,
+                        modalities=getattr(probe, "modalities", None))
+
+    def loader(path: str):
+        return probe if path == probe_path else load(path)
+
+    def on_point(point) -> None:
+        meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,
+                "num_episodes": len(episodes), "max_steps": args.max_steps}
+        name = os.path.splitext(os.path.basename(point.checkpoint))[0]
+        path = write_json(os.path.join(out_dir, f"{name}.json"), report_dict(point.evaluation, meta))
+        e = point.evaluation.overall
+        print(f"step {point.step:>10}: SR {100 * e.success_rate:6.2f}%  SPL {100 * e.spl:6.2f}%  ({path})")
+        if tracking is not None:
+            log_to_mlflow(point.evaluation, meta, tracking, args.experiment,
+                          run_name=f"sweep-{os.path.basename(os.path.normpath(args.sweep))}-{point.step}",
+                          artifact_path=path, step=point.step)
+
+    try:
+        run_sweep(args.sweep, env=env, episodes=episodes, load_agent=loader, out_dir=out_dir,
+                  max_steps=args.max_steps, on_point=on_point)
+    finally:
+        env.close()
+    print(f"wrote {os.path.join(out_dir, 'sweep.csv')} and {os.path.join(out_dir, 'sweep.png')}")
+    return 0

@@ -1,0 +1,214 @@
+"""Success Rate (paper Eq. 3) and SPL (Eq. 4) with 95% confidence intervals, overall and per group.
+
+Everything is computed from what the environment reported (its info dicts), never from the agent:
+``S_i`` is the env's ``success``, ``l_i`` its ``optimal_path_length_m`` at the start of the episode and
+``p_i`` its ``path_length_m`` at the end, all in metres.
+
+Confidence intervals (95%): the Wilson score interval for the success rate (a binomial proportion; unlike
+the normal approximation it stays inside [0, 1] and is not degenerate at SR = 0 or 1), and the Student-t
+interval ``mean +- t(0.975, N-1) * s / sqrt(N)`` for SPL and episode length (means of bounded, non-binary
+per-episode values), SPL clipped to [0, 1]. Both are deterministic, contain the estimate and shrink as
+``1 / sqrt(N)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+MIN_OPTIMAL_STEPS = 5
+"""The paper's (and SAVN's) harder subset: episodes whose optimal path is at least 5 steps."""
+Z_95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What one evaluation episode came to, as reported by the environment."""
+
+    episode_index: int
+    scene_id: str
+    room_type: str
+    target_name: str
+    success: bool
+    optimal_path_length_m: float
+    """l_i: the shortest walkable distance from the start to a success state."""
+    path_length_m: float
+    """p_i: the distance the agent actually walked."""
+    optimal_steps: int
+    steps: int
+    """Actions the agent took (Done included)."""
+    reward: float = 0.0
+    inference_time_ms: float = 0.0
+    """Total wall time spent in ``agent.act`` over the episode, milliseconds."""
+
+    @property
+    def spl(self) -> float:
+        """``S_i * l_i / max(p_i, l_i)``; an episode that starts at a success state (l = p = 0) scores S_i."""
+        return spl_term(self.success, self.optimal_path_length_m, self.path_length_m)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "spl": self.spl}
+
+
+def spl_term(success: bool, optimal_path_length_m: float, path_length_m: float) -> float:
+    """One episode's term of Eq. 4, ``S_i * l_i / max(p_i, l_i)``.
+
+    ``max`` keeps the term at 1 when a report has p < l (impossible for a correct env, but it must not
+    score above 1). Negative or non-finite lengths raise.
+    """
+    for name, value in (("optimal_path_length_m", optimal_path_length_m), ("path_length_m", path_length_m)):
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite distance >= 0 in metres, got {value!r}")
+    if not success:
+        return 0.0
+    longest = max(path_length_m, optimal_path_length_m)
+    return 1.0 if longest == 0.0 else optimal_path_length_m / longest
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (``(0, 1)`` when ``n == 0``)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mean_interval(values: Sequence[float], lower: float = -math.inf, upper: float = math.inf) -> tuple[float, float]:
+    """Student-t 95% interval of a mean, clipped to ``[lower, upper]`` (the whole range when ``n < 2``)."""
+    n = len(values)
+    if n == 0:
+        return (lower if math.isfinite(lower) else math.nan), (upper if math.isfinite(upper) else math.nan)
+    mean = sum(values) / n
+    if n < 2:
+        return (lower if math.isfinite(lower) else mean), (upper if math.isfinite(upper) else mean)
+    from scipy.stats import t
+
+    var = sum((v - mean) ** 2 for v in values) / (n - 1)
+    half = float(t.ppf(0.975, n - 1)) * math.sqrt(var / n)
+    return max(lower, mean - half), min(upper, mean + half)
+
+
+@dataclass
+class Summary:
+    """SR, SPL and episode length of a set of episodes, with 95% intervals (fractions in [0, 1])."""
+
+    num_episodes: int
+    success_rate: float
+    success_rate_ci95: tuple[float, float]
+    spl: float
+    spl_ci95: tuple[float, float]
+    mean_episode_length_steps: float
+    mean_episode_length_ci95: tuple[float, float]
+    mean_optimal_steps: float
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+
+def summarize(results: Sequence[EpisodeResult]) -> Summary:
+    """Eq. 3 and Eq. 4 over ``results`` (NaN means for an empty set)."""
+    n = len(results)
+    if n == 0:
+        nan = math.nan
+        return Summary(0, nan, (0.0, 1.0), nan, (0.0, 1.0), nan, (nan, nan), nan)
+    successes = sum(bool(r.success) for r in results)
+    spls = [r.spl for r in results]
+    lengths = [float(r.steps) for r in results]
+    return Summary(
+        num_episodes=n,
+        success_rate=successes / n,
+        success_rate_ci95=wilson_interval(successes, n),
+        spl=sum(spls) / n,
+        spl_ci95=mean_interval(spls, 0.0, 1.0),
+        mean_episode_length_steps=sum(lengths) / n,
+        mean_episode_length_ci95=mean_interval(lengths, 0.0),
+        mean_optimal_steps=sum(r.optimal_steps for r in results) / n,
+    )
+
+
+def group_by(results: Iterable[EpisodeResult], key: Callable[[EpisodeResult], str]) -> dict[str, list[EpisodeResult]]:
+    """Results grouped by ``key``, groups in order of first appearance."""
+    groups: dict[str, list[EpisodeResult]] = {}
+    for r in results:
+        groups.setdefault(key(r), []).append(r)
+    return groups
+
+
+@dataclass
+class Evaluation:
+    """The full report of one agent on one episode set."""
+
+    overall: Summary
+    min_optimal_steps: int
+    at_least_min_steps: Summary
+    """SR/SPL restricted to episodes with ``optimal_steps >= min_optimal_steps`` (paper: L >= 5)."""
+    per_room_type: dict[str, Summary]
+    per_room_type_at_least_min_steps: dict[str, Summary]
+    inference_time_ms_per_step: float
+    """Mean wall time of one ``agent.act`` call, milliseconds (the paper's Table I column, there in s)."""
+    total_steps: int
+    episodes: list[EpisodeResult] = field(default_factory=list)
+
+    def to_dict(self, with_episodes: bool = True) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "overall": self.overall.to_dict(),
+            "min_optimal_steps": self.min_optimal_steps,
+            "at_least_min_steps": self.at_least_min_steps.to_dict(),
+            "per_room_type": {k: v.to_dict() for k, v in self.per_room_type.items()},
+            "per_room_type_at_least_min_steps": {
+                k: v.to_dict() for k, v in self.per_room_type_at_least_min_steps.items()
+            },
+            "inference_time_ms_per_step": self.inference_time_ms_per_step,
+            "total_steps": self.total_steps,
+        }
+        if with_episodes:
+            d["episodes"] = [e.to_dict() for e in self.episodes]
+        return d
+
+    def flat_metrics(self) -> dict[str, float]:
+        """Scalar metrics with flat names (for MLflow and the sweep CSV)."""
+        out: dict[str, float] = {}
+
+        def add(prefix: str, s: Summary) -> None:
+            out[f"{prefix}success_rate"] = s.success_rate
+            out[f"{prefix}success_rate_ci95_low"], out[f"{prefix}success_rate_ci95_high"] = s.success_rate_ci95
+            out[f"{prefix}spl"] = s.spl
+            out[f"{prefix}spl_ci95_low"], out[f"{prefix}spl_ci95_high"] = s.spl_ci95
+            out[f"{prefix}num_episodes"] = float(s.num_episodes)
+
+        add("", self.overall)
+        out["mean_episode_length_steps"] = self.overall.mean_episode_length_steps
+        add(f"ge{self.min_optimal_steps}_", self.at_least_min_steps)
+        for room, s in self.per_room_type.items():
+            add(f"{room}_", s)
+        out["inference_time_ms_per_step"] = self.inference_time_ms_per_step
+        return out
+
+
+def evaluate_results(results: Sequence[EpisodeResult], min_optimal_steps: int = MIN_OPTIMAL_STEPS) -> Evaluation:
+    """Every number of the evaluation report from per-episode results."""
+    hard = [r for r in results if r.optimal_steps >= min_optimal_steps]
+    rooms = group_by(results, lambda r: r.room_type)
+    total_steps = sum(r.steps for r in results)
+    total_ms = sum(r.inference_time_ms for r in results)
+    return Evaluation(
+        overall=summarize(results),
+        min_optimal_steps=min_optimal_steps,
+        at_least_min_steps=summarize(hard),
+        per_room_type={k: summarize(v) for k, v in rooms.items()},
+        per_room_type_at_least_min_steps={
+            k: summarize([r for r in v if r.optimal_steps >= min_optimal_steps]) for k, v in rooms.items()
+        },
+        inference_time_ms_per_step=(total_ms / total_steps) if total_steps else math.nan,
+        total_steps=total_steps,
+        episodes=list(results),
+    )

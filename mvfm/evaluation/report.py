@@ -1,0 +1,146 @@
+"""Evaluation reports: JSON (written atomically), MLflow, and a printed table beside the paper's Table I."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mvfm.evaluation.metrics import Evaluation, Summary
+
+DEFAULT_TRACKING_URI = "sqlite:///runs/mlflow.db"
+DEFAULT_EXPERIMENT = "mvfm-eval"
+
+PAPER_TABLE_I: tuple[tuple[str, float, float, float], ...] = (
+    ("A3C", 11.68, 30.04, 0.31),
+    ("TDRL", 12.47, 31.01, 0.32),
+    ("RPLS", 14.76, 39.21, 0.43),
+    ("SP", 15.47, 35.39, 0.37),
+    ("SAVN", 16.15, 40.86, 0.81),
+    ("MVFM (paper)", 18.25, 43.21, 0.49),
+)
+"""Paper Table I: method, SPL %, success rate %, inference time per step in seconds (AI2-THOR, 1080Ti)."""
+
+
+def write_json(path: str | os.PathLike, data: Any) -> str:
+    """Write ``data`` as JSON to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_jsonable(data), f, indent=2, allow_nan=True)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item") and callable(x.item):  # numpy / torch scalars
+        return x.item()
+    return x
+
+
+def report_dict(evaluation: Evaluation, metadata: Mapping[str, Any], with_episodes: bool = True) -> dict[str, Any]:
+    """The JSON report: what was evaluated (``metadata``) and every number of the evaluation."""
+    return {"metadata": dict(metadata), **evaluation.to_dict(with_episodes=with_episodes)}
+
+
+def log_to_mlflow(
+    evaluation: Evaluation,
+    metadata: Mapping[str, Any],
+    tracking_uri: str = DEFAULT_TRACKING_URI,
+    experiment: str = DEFAULT_EXPERIMENT,
+    run_name: str | None = None,
+    artifact_path: str | None = None,
+    step: int | None = None,
+) -> str:
+    """Log the metrics (flat names) and parameters of an evaluation as one MLflow run; returns its id."""
+    import mlflow
+
+    _ensure_sqlite_folder(tracking_uri)
+    client_uri = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(tracking_uri)
+    try:
+        if mlflow.get_experiment_by_name(experiment) is None:
+            mlflow.create_experiment(experiment, artifact_location=_artifact_location(tracking_uri, experiment))
+        mlflow.set_experiment(experiment)
+        with mlflow.start_run(run_name=run_name) as run:
+            mlflow.log_params({k: str(v)[:500] for k, v in metadata.items()})
+            metrics = {k: v for k, v in evaluation.flat_metrics().items() if math.isfinite(v)}
+            mlflow.log_metrics(metrics, step=step)
+            if artifact_path is not None:
+                mlflow.log_artifact(artifact_path)
+            return run.info.run_id
+    finally:
+        mlflow.set_tracking_uri(client_uri)
+
+
+def _ensure_sqlite_folder(tracking_uri: str) -> None:
+    if tracking_uri.startswith("sqlite:///"):
+        db = tracking_uri[len("sqlite:///") :]
+        folder = os.path.dirname(db)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+
+
+def _artifact_location(tracking_uri: str, experiment: str) -> str | None:
+    """Artifacts beside a sqlite database (MLflow's default, ./mlruns, would depend on the working folder)."""
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    folder = os.path.dirname(os.path.abspath(tracking_uri[len("sqlite:///") :]))
+    return Path(folder, "mlartifacts", experiment).as_uri()
+
+
+def _pct(x: float) -> str:
+    return "   n/a" if not math.isfinite(x) else f"{100 * x:6.2f}"
+
+
+def _ci(ci: tuple[float, float]) -> str:
+    lo, hi = ci
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return ""
+    return f"[{100 * lo:5.1f}, {100 * hi:5.1f}]"
+
+
+def format_table(evaluation: Evaluation, agent_name: str) -> str:
+    """The report as text: SR/SPL (with 95% CIs) overall, L >= 5, per room type, then paper Table I."""
+    k = evaluation.min_optimal_steps
+    rows: list[tuple[str, Summary]] = [("all", evaluation.overall), (f"L>={k}", evaluation.at_least_min_steps)]
+    rows += [(room, s) for room, s in evaluation.per_room_type.items()]
+    lines = [
+        f"{agent_name}: {evaluation.overall.num_episodes} episodes, mean length "
+        f"{evaluation.overall.mean_episode_length_steps:.1f} steps, inference "
+        f"{evaluation.inference_time_ms_per_step:.3f} ms/step",
+        f"{'episodes':<14}{'N':>6}  {'SPL %':>6} {'95% CI':<15} {'SR %':>6} {'95% CI':<15} {'len':>7}",
+    ]
+    for label, s in rows:
+        lines.append(
+            f"{label:<14}{s.num_episodes:>6}  {_pct(s.spl)} {_ci(s.spl_ci95):<15} {_pct(s.success_rate)} "
+            f"{_ci(s.success_rate_ci95):<15} {s.mean_episode_length_steps:>7.1f}"
+        )
+    lines += [
+        "",
+        "Paper Table I (AI2-THOR test set, for reference)  vs this run",
+        f"{'method':<16}{'SPL %':>7}{'SR %':>8}{'inference ms':>14}",
+    ]
+    for method, spl, sr, seconds in PAPER_TABLE_I:
+        lines.append(f"{method:<16}{spl:>7.2f}{sr:>8.2f}{1000 * seconds:>14.1f}")
+    lines.append(
+        f"{'this: ' + agent_name:<16}{_pct(evaluation.overall.spl):>7}{_pct(evaluation.overall.success_rate):>8}"
+        f"{evaluation.inference_time_ms_per_step:>14.3f}"
+    )
+    return "\n".join(lines)

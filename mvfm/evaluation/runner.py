@@ -1,0 +1,107 @@
+"""Run an agent over a fixed episode set on any registered env and collect what the env reports."""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from mvfm.evaluation.agents import Agent
+from mvfm.evaluation.episodes import EvalEpisode, room_type_of
+from mvfm.evaluation.metrics import MIN_OPTIMAL_STEPS, EpisodeResult, Evaluation, evaluate_results
+
+DEFAULT_MAX_STEPS = 5000
+"""Paper IV-C: an episode without a valid Done within 5000 steps is a failure."""
+REQUIRED_INFO = ("success", "optimal_path_length_m", "path_length_m", "optimal_steps", "scene_id")
+
+
+def _check_info(info: dict[str, Any], when: str) -> None:
+    missing = [k for k in REQUIRED_INFO if k not in info]
+    if missing:
+        raise KeyError(
+            f"env info after {when} lacks {', '.join(missing)}; evaluated envs must follow "
+            f"mvfm/envs/contract.py (info keys {', '.join(REQUIRED_INFO)})"
+        )
+
+
+def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = DEFAULT_MAX_STEPS) -> EpisodeResult:
+    """Play one episode; success and lengths come from the env's info, never from the agent."""
+    obs, info = env.reset(seed=episode.seed, options=episode.options)
+    _check_info(info, "reset")
+    start = dict(info)
+    agent.reset(obs, info)
+    steps = 0
+    reward_sum = 0.0
+    act_seconds = 0.0
+    terminated = truncated = False
+    while steps < max_steps and not (terminated or truncated):
+        t0 = time.perf_counter()
+        action = agent.act(obs, info)
+        act_seconds += time.perf_counter() - t0
+        obs, reward, terminated, truncated, info = env.step(int(action))
+        steps += 1
+        reward_sum += float(reward)
+    _check_info(info, "step")
+    scene_id = str(start["scene_id"])
+    return EpisodeResult(
+        episode_index=episode.index,
+        scene_id=scene_id,
+        room_type=episode.room_type or room_type_of(scene_id),
+        target_name=str(start.get("target_name", "")),
+        # Success needs a Done the env accepted: an episode cut at max_steps is a failure (paper IV-C).
+        success=bool(info["success"]) and bool(terminated),
+        optimal_path_length_m=float(start["optimal_path_length_m"]),
+        path_length_m=float(info["path_length_m"]),
+        optimal_steps=int(start["optimal_steps"]),
+        steps=steps,
+        reward=reward_sum,
+        inference_time_ms=1000.0 * act_seconds,
+    )
+
+
+def run_evaluation(
+    env: Any,
+    agent: Agent,
+    episodes: Sequence[EvalEpisode],
+    max_steps: int = DEFAULT_MAX_STEPS,
+    min_optimal_steps: int = MIN_OPTIMAL_STEPS,
+    progress: Callable[[int, int, EpisodeResult], None] | None = None,
+) -> Evaluation:
+    """Run ``agent`` on every episode in order and compute the report."""
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    results = []
+    for i, ep in enumerate(episodes):
+        results.append(run_episode(env, agent, ep, max_steps))
+        if progress is not None:
+            progress(i + 1, len(episodes), results[-1])
+    return evaluate_results(results, min_optimal_steps)
+
+
+ENV_OPTIONS = ("split", "frame_size_px", "max_steps", "modalities")
+"""Keywords the evaluator passes to an env factory, when the factory takes them."""
+
+
+def make_eval_env(
+    env_name: str,
+    *,
+    split: str,
+    max_steps: int,
+    frame_size_px: int | None,
+    modalities: Sequence[str] | None,
+) -> Any:
+    """Build ``env_name`` for evaluation, passing only the options its factory declares."""
+    from mvfm.envs import env_class, make
+
+    wanted = {"split": split, "max_steps": max_steps, "frame_size_px": frame_size_px, "modalities": modalities}
+    factory = env_class(env_name)
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        params = {}
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    kwargs = {k: v for k, v in wanted.items() if v is not None and (takes_any or k in params)}
+    if "modalities" in kwargs:
+        kwargs["modalities"] = tuple(kwargs["modalities"])
+    return make(env_name, **kwargs)

@@ -1,0 +1,193 @@
+"""``mvfm rl eval --sweep RUN_DIR``: evaluate every stored checkpoint of a run (paper Fig. 3).
+
+The paper stores a model every 10,000 training epochs and tests each one on the test set; the resulting
+SR and SPL against training steps is Fig. 3. This writes that curve as ``sweep.csv`` (one row per
+checkpoint, sorted by step) and ``sweep.png`` (SR and SPL with their 95% intervals shaded).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mvfm.evaluation.agents import Agent
+from mvfm.evaluation.episodes import EvalEpisode
+from mvfm.evaluation.metrics import Evaluation
+from mvfm.evaluation.runner import DEFAULT_MAX_STEPS, run_evaluation
+
+CHECKPOINT_SUFFIXES = (".ckpt", ".pt", ".pth")
+_STEP_IN_NAME = re.compile(r"(?:^|[^a-z])(?:global_step|env_steps|steps|step|updates|update)[=_-]?(\d+)", re.I)
+_STEP_KEYS = ("global_step", "env_steps", "step")
+
+CSV_COLUMNS = (
+    "step", "checkpoint", "num_episodes", "success_rate", "success_rate_ci95_low", "success_rate_ci95_high",
+    "spl", "spl_ci95_low", "spl_ci95_high", "ge5_success_rate", "ge5_spl", "mean_episode_length_steps",
+    "inference_time_ms_per_step",
+)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One evaluated checkpoint."""
+
+    step: int
+    checkpoint: str
+    evaluation: Evaluation
+
+    def row(self) -> dict[str, Any]:
+        m = self.evaluation.flat_metrics()
+        k = self.evaluation.min_optimal_steps
+        return {
+            "step": self.step,
+            "checkpoint": self.checkpoint,
+            "num_episodes": self.evaluation.overall.num_episodes,
+            "success_rate": m["success_rate"],
+            "success_rate_ci95_low": m["success_rate_ci95_low"],
+            "success_rate_ci95_high": m["success_rate_ci95_high"],
+            "spl": m["spl"],
+            "spl_ci95_low": m["spl_ci95_low"],
+            "spl_ci95_high": m["spl_ci95_high"],
+            "ge5_success_rate": m[f"ge{k}_success_rate"],
+            "ge5_spl": m[f"ge{k}_spl"],
+            "mean_episode_length_steps": m["mean_episode_length_steps"],
+            "inference_time_ms_per_step": m["inference_time_ms_per_step"],
+        }
+
+
+def checkpoint_step(path: str | os.PathLike) -> int:
+    """Training step of a checkpoint: from its file name (``step=12000.ckpt``), else its ``global_step``."""
+    name = Path(path).name
+    match = _STEP_IN_NAME.search(name)
+    if match:
+        return int(match.group(1))
+    import torch
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+    except Exception as exc:
+        raise ValueError(
+            f"cannot read the training step of checkpoint {str(path)!r}: its name has no 'step=N' and "
+            f"loading it failed ({exc})"
+        ) from exc
+    if isinstance(state, dict):
+        for key in _STEP_KEYS:
+            if isinstance(state.get(key), int):
+                return int(state[key])
+    raise ValueError(
+        f"checkpoint {str(path)!r} has no training step: name it like 'step=12000.ckpt' or store "
+        f"one of {', '.join(_STEP_KEYS)} in it"
+    )
+
+
+def find_checkpoints(
+    run_dir: str | os.PathLike, step_of: Callable[[str], int] = checkpoint_step
+) -> list[tuple[int, str]]:
+    """``(step, path)`` of every checkpoint under ``run_dir``, sorted by step, one per step.
+
+    ``last.ckpt``-style copies duplicate a stepped checkpoint; links are resolved and, of two files at
+    the same step, the one with the step in its name is kept.
+    """
+    root = Path(run_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"run folder {str(root)!r} does not exist; pass the folder `mvfm rl fit` wrote")
+    by_step: dict[int, str] = {}
+    seen: set[str] = set()
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in CHECKPOINT_SUFFIXES):
+        real = str(path.resolve())
+        if real in seen:
+            continue
+        seen.add(real)
+        step = step_of(str(path))
+        if step not in by_step or (_STEP_IN_NAME.search(path.name) and not _STEP_IN_NAME.search(
+            Path(by_step[step]).name
+        )):
+            by_step[step] = str(path)
+    if not by_step:
+        raise FileNotFoundError(
+            f"no checkpoints ({', '.join('*' + s for s in CHECKPOINT_SUFFIXES)}) under {str(root)!r}; "
+            f"`mvfm rl fit` stores them in <run>/checkpoints"
+        )
+    return sorted(by_step.items())
+
+
+def run_sweep(
+    run_dir: str | os.PathLike,
+    *,
+    env: Any,
+    episodes: Sequence[EvalEpisode],
+    load_agent: Callable[[str], Agent],
+    out_dir: str | os.PathLike,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    step_of: Callable[[str], int] = checkpoint_step,
+    on_point: Callable[[SweepPoint], None] | None = None,
+) -> list[SweepPoint]:
+    """Evaluate every checkpoint of ``run_dir`` on the same episodes; write ``sweep.csv`` and ``sweep.png``."""
+    points = []
+    for step, path in find_checkpoints(run_dir, step_of):
+        agent = load_agent(path)
+        point = SweepPoint(step, path, run_evaluation(env, agent, episodes, max_steps))
+        points.append(point)
+        if on_point is not None:
+            on_point(point)
+    os.makedirs(out_dir, exist_ok=True)
+    write_csv(os.path.join(out_dir, "sweep.csv"), points)
+    plot_sweep(os.path.join(out_dir, "sweep.png"), points)
+    return points
+
+
+def write_csv(path: str, points: Sequence[SweepPoint]) -> str:
+    """One row per checkpoint (columns ``CSV_COLUMNS``), written atomically."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".csv", dir=folder)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+            writer.writeheader()
+            for p in points:
+                writer.writerow(p.row())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def plot_sweep(path: str, points: Sequence[SweepPoint], title: str | None = None) -> str:
+    """SPL and SR (percent) against training steps, 95% intervals shaded, as in paper Fig. 3."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [p.step for p in points]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, label in ((axes[0], "spl", "SPL (%)"), (axes[1], "success_rate", "Success rate (%)")):
+        rows = [p.row() for p in points]
+        mean = [100 * r[key] for r in rows]
+        lo = [100 * r[f"{key}_ci95_low"] for r in rows]
+        hi = [100 * r[f"{key}_ci95_high"] for r in rows]
+        ax.plot(steps, mean, marker="o", color="tab:red")
+        ax.fill_between(steps, lo, hi, color="tab:red", alpha=0.2, linewidth=0)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or "Test results through training (paper Fig. 3)")
+    fig.tight_layout()
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=folder)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=100)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

@@ -1,0 +1,139 @@
+"""The runner on a grid env with known shortest paths: oracle scores 1, random less, nothing trusts the agent."""
+
+from __future__ import annotations
+
+import pytest
+
+from mvfm.envs.contract import ACTIONS
+from mvfm.evaluation.agents import Agent, OracleAgent, RandomAgent, make_reference_agent
+from mvfm.evaluation.episodes import EvalEpisode, balanced_subset, evaluation_episodes, room_type_of
+from mvfm.evaluation.runner import make_eval_env, run_episode, run_evaluation
+from tests.evaluation.fake_env import GridNavEnv, load_grid_episodes
+
+DONE = ACTIONS.index("Done")
+
+
+def fixed(split="test"):
+    return [EvalEpisode(i, 100 + i, {"episode": e}) for i, e in enumerate(load_grid_episodes(split))]
+
+
+class ConstantAgent:
+    """Always the same action; claims success in every way it can (the evaluator must ignore it)."""
+
+    def __init__(self, action: int) -> None:
+        self.name = f"constant-{action}"
+        self.action = action
+        self.success = True
+
+    def reset(self, obs, info) -> None:
+        info["success"] = True  # tampering with the reset info must not count
+
+    def act(self, obs, info) -> int:
+        info["success"] = True
+        return self.action
+
+
+def test_reference_agents_follow_the_protocol():
+    env = GridNavEnv()
+    assert isinstance(RandomAgent(), Agent) and isinstance(OracleAgent(env), Agent)
+    assert isinstance(ConstantAgent(0), Agent)
+
+
+def test_oracle_scores_one_on_every_episode():
+    env = GridNavEnv()
+    ev = run_evaluation(env, OracleAgent(env), fixed())
+    assert ev.overall.num_episodes == 12
+    assert ev.overall.success_rate == 1.0 and ev.overall.spl == pytest.approx(1.0)
+    assert ev.at_least_min_steps.success_rate == 1.0 and ev.at_least_min_steps.num_episodes > 0
+    for r in ev.episodes:
+        assert r.steps == r.optimal_steps + 1  # the shortest path plus Done
+        assert r.path_length_m == pytest.approx(r.optimal_path_length_m)
+    assert set(ev.per_room_type) == {"kitchen", "bedroom"}
+
+
+def test_random_is_seeded_and_worse_than_oracle():
+    env = GridNavEnv()
+    a = run_evaluation(env, RandomAgent(seed=3), fixed())
+    b = run_evaluation(env, RandomAgent(seed=3), fixed())
+    assert [r.steps for r in a.episodes] == [r.steps for r in b.episodes]
+    assert a.overall.success_rate < 0.5 and a.overall.spl < 0.5
+
+
+def test_claims_of_the_agent_do_not_count():
+    env = GridNavEnv()
+    ev = run_evaluation(env, ConstantAgent(DONE), fixed())  # Done at the start: never on a goal cell
+    assert ev.overall.success_rate == 0.0 and ev.overall.spl == 0.0
+    assert ev.overall.mean_episode_length_steps == 1.0
+
+
+def test_max_steps_cuts_the_episode_as_a_failure():
+    env = GridNavEnv(max_steps=10_000)
+    spinner = ConstantAgent(ACTIONS.index("RotateLeft"))
+    r = run_episode(env, spinner, fixed()[0], max_steps=37)
+    assert r.steps == 37 and not r.success and r.spl == 0.0 and r.path_length_m == 0.0
+
+
+def test_env_truncation_ends_the_episode():
+    env = GridNavEnv(max_steps=5)
+    r = run_episode(env, ConstantAgent(ACTIONS.index("RotateLeft")), fixed()[0], max_steps=5000)
+    assert r.steps == 5 and not r.success
+
+
+def test_env_without_contract_info_is_rejected():
+    class Broken(GridNavEnv):
+        def _info(self):
+            info = super()._info()
+            del info["optimal_path_length_m"]
+            return info
+
+    with pytest.raises(KeyError, match="optimal_path_length_m"):
+        run_episode(Broken(), RandomAgent(), fixed()[0])
+
+
+def test_oracle_needs_an_env_with_oracle_action():
+    class NoOracle:
+        pass
+
+    with pytest.raises(TypeError, match="oracle_action"):
+        OracleAgent(NoOracle())
+    with pytest.raises(ValueError, match="random, oracle"):
+        make_reference_agent("greedy", GridNavEnv())
+
+
+def test_room_type_from_scene_id():
+    assert room_type_of("kitchen_07") == "kitchen"
+    assert room_type_of("living_room_30") == "living_room"
+    assert room_type_of("FloorPlan_12") == "FloorPlan"
+    assert room_type_of("scene") == "scene"
+
+
+def test_balanced_subset_is_deterministic_and_round_robin():
+    items = [("a", 0), ("a", 1), ("a", 2), ("b", 0), ("b", 1), ("c", 0)]
+    got = balanced_subset(items, lambda x: x[0], 4)
+    assert got == [("a", 0), ("a", 1), ("b", 0), ("c", 0)]
+    assert balanced_subset(items, lambda x: x[0], None) == items
+    assert balanced_subset(items, lambda x: x[0], 100) == items
+
+
+def test_fixed_and_seeded_episode_sources(fake_env_name):
+    eps = evaluation_episodes(fake_env_name, "test", 4)
+    assert [e.options["episode"].scene_id for e in eps] == ["kitchen_27", "kitchen_27", "bedroom_28", "bedroom_28"]
+    assert [e.room_type for e in eps] == ["kitchen", "kitchen", "bedroom", "bedroom"]
+    assert len(evaluation_episodes(fake_env_name, "val")) == 12
+    seeded = evaluation_episodes("test-gridnav-seeded", "test", 5, base_seed=40)
+    assert [e.seed for e in seeded] == [40, 41, 42, 43, 44] and all(e.options is None for e in seeded)
+    with pytest.raises(ValueError, match="test, val"):
+        evaluation_episodes(fake_env_name, "train")
+    with pytest.raises(ValueError, match="--episodes"):
+        evaluation_episodes(fake_env_name, "test", 0)
+
+
+def test_seeded_episodes_are_reproducible_and_oracle_still_perfect(fake_env_name):
+    env = make_eval_env("test-gridnav-seeded", split="test", max_steps=200, frame_size_px=16, modalities=None)
+    eps = evaluation_episodes("test-gridnav-seeded", "test", 10)
+    a = run_evaluation(env, OracleAgent(env), eps)
+    b = run_evaluation(env, OracleAgent(env), eps)
+    assert [r.scene_id for r in a.episodes] == [r.scene_id for r in b.episodes]
+    assert [r.optimal_steps for r in a.episodes] == [r.optimal_steps for r in b.episodes]
+    assert a.overall.success_rate == 1.0 and a.overall.spl == pytest.approx(1.0)
+    assert env.max_steps == 200 and env.frame_size_px == 16
