@@ -8,6 +8,7 @@ Optional attributes the evaluator honours: ``frame_size_px`` (render frames at t
 
 from __future__ import annotations
 
+import zlib
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -34,9 +35,13 @@ class Agent(Protocol):
 class RandomAgent:
     """Uniform over the action set, seeded (Done included, so it ends episodes early by chance).
 
+    The generator is re-seeded at every episode start from ``seed`` and the episode's identity (scene,
+    target, start pose in the reset info), so an episode gets the same actions whatever subset, order or
+    number of evaluation workers it is run in.
+
     Args:
         num_actions: size of the action set (7 for the paper's actions).
-        seed: seed of the agent's own generator; the same seed and episode list give the same actions.
+        seed: seed of the agent's own generator.
     """
 
     name = "random"
@@ -47,10 +52,13 @@ class RandomAgent:
         if num_actions < 1:
             raise ValueError(f"num_actions must be >= 1, got {num_actions}")
         self.num_actions = num_actions
+        self.seed = seed
         self._rng = np.random.default_rng(seed)
 
     def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
-        pass
+        pose = info.get("pose") or {}
+        identity = repr((info.get("scene_id"), info.get("target_name"), sorted(pose.items())))
+        self._rng = np.random.default_rng([self.seed, zlib.crc32(identity.encode("utf-8"))])
 
     def act(self, obs: dict[str, Any], info: dict[str, Any]) -> int:
         return int(self._rng.integers(self.num_actions))

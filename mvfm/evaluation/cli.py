@@ -11,6 +11,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from typing import Any
@@ -44,6 +45,7 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--frame-size", type=int, default=None, help="frame size in px (default: the agent's own)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
     p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
+    p.add_argument("--workers", type=int, default=1, help="evaluation processes, each with its own env (default 1)")
     p.add_argument("--device", default="cpu", help="device the checkpoint's policy runs on")
     p.add_argument("--out", default=None, help="report JSON (default outputs/eval/<agent>.json; sweeps: a folder)")
     p.add_argument(
@@ -56,6 +58,7 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
 
 
 def _agent_loader(device: str):
+    """``path -> Agent`` through the RL package's ``load_agent``."""
     try:
         from mvfm.rl.agent import load_agent
     except ImportError as exc:
@@ -63,7 +66,12 @@ def _agent_loader(device: str):
             f"checkpoint evaluation needs mvfm.rl.agent.load_agent, which failed to import ({exc}); "
             f"use --agent random|oracle meanwhile"
         ) from exc
-    return lambda path: load_agent(path, device=device)
+    return functools.partial(load_agent, device=device)
+
+
+def _checkpoint_agent(path: str, device: str, env: Any):
+    """Worker-side agent factory for a checkpoint (module level, so it pickles)."""
+    return _agent_loader(device)(path)
 
 
 def _progress(quiet: bool):
@@ -77,50 +85,68 @@ def _progress(quiet: bool):
     return show
 
 
+def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modalities, make_agent, agent=None):
+    """Run one agent on the episodes: in this process, or in ``--workers`` processes.
+
+    ``make_agent(env)`` builds the agent (in each worker when parallel); ``agent``, when given, is used
+    as is in this process.
+    """
+    from mvfm.evaluation.runner import make_eval_env, run_evaluation, run_evaluation_parallel
+
+    make_env = functools.partial(make_eval_env, args.env, split=args.split, max_steps=args.max_steps,
+                                 frame_size_px=frame, modalities=modalities)
+    progress = _progress(args.quiet)
+    if args.workers > 1:
+        return run_evaluation_parallel(make_env, make_agent, episodes, args.max_steps, args.workers,
+                                       progress=progress)
+    env = make_env()
+    try:
+        return run_evaluation(env, agent if agent is not None else make_agent(env), episodes, args.max_steps,
+                              progress=progress)
+    finally:
+        env.close()
+
+
 def run_eval_command(args: argparse.Namespace) -> int:
     """Handler of ``mvfm rl eval``."""
-    from mvfm.evaluation.agents import make_reference_agent
+    from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX, make_reference_agent
     from mvfm.evaluation.episodes import evaluation_episodes
     from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
-    from mvfm.evaluation.runner import make_eval_env, run_evaluation
 
     if args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed)
     tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
     if args.sweep:
         return _run_sweep(args, episodes, tracking)
 
-    agent = None
     if args.checkpoint:
         if not os.path.exists(args.checkpoint):
             raise FileNotFoundError(f"checkpoint {args.checkpoint!r} does not exist")
         agent = _agent_loader(args.device)(args.checkpoint)
-    frame = args.frame_size or getattr(agent, "frame_size_px", None)
-    if agent is None and frame is None:
-        from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX
-
-        frame = REFERENCE_FRAME_SIZE_PX
-    modalities = getattr(agent, "modalities", None) if agent is not None else None
-    env = make_eval_env(args.env, split=args.split, max_steps=args.max_steps, frame_size_px=frame,
-                        modalities=modalities)
-    try:
-        if agent is None:
-            agent = make_reference_agent(args.agent, env, seed=args.seed)
-        evaluation = run_evaluation(env, agent, episodes, args.max_steps, progress=_progress(args.quiet))
-    finally:
-        env.close()
+        name = agent.name
+        frame = args.frame_size or getattr(agent, "frame_size_px", None)
+        modalities = getattr(agent, "modalities", None)
+        make_agent = functools.partial(_checkpoint_agent, args.checkpoint, args.device)
+    else:
+        agent, name = None, args.agent
+        frame = args.frame_size or REFERENCE_FRAME_SIZE_PX
+        modalities = None
+        make_agent = functools.partial(make_reference_agent, args.agent, seed=args.seed)
+    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent)
     metadata = {
-        "agent": agent.name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
+        "agent": name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
-        "seed": args.seed, "base_seed": args.base_seed,
+        "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
     }
-    out = args.out or os.path.join("outputs", "eval", f"{agent.name}.json")
+    out = args.out or os.path.join("outputs", "eval", f"{name}.json")
     write_json(out, report_dict(evaluation, metadata))
-    print(format_table(evaluation, agent.name))
+    print(format_table(evaluation, name))
     print(f"wrote {out}")
     if tracking is not None:
-        run_id = log_to_mlflow(evaluation, metadata, tracking, args.experiment, run_name=f"eval-{agent.name}",
+        run_id = log_to_mlflow(evaluation, metadata, tracking, args.experiment, run_name=f"eval-{name}",
                                artifact_path=out)
         print(f"logged MLflow run {run_id} to {tracking}")
     return 0
@@ -128,20 +154,18 @@ def run_eval_command(args: argparse.Namespace) -> int:
 
 def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -> int:
     from mvfm.evaluation.report import log_to_mlflow, report_dict, write_json
-    from mvfm.evaluation.runner import make_eval_env
     from mvfm.evaluation.sweep import find_checkpoints, run_sweep
 
     load = _agent_loader(args.device)
     out_dir = args.out or os.path.join(args.sweep, "eval")
-    # One env serves every checkpoint of the run; the first checkpoint's agent says what frames it needs.
-    probe_path = find_checkpoints(args.sweep)[0][1]
-    probe = load(probe_path)
+    # Checkpoints of one run share their frame size and modalities: ask the first one.
+    probe = load(find_checkpoints(args.sweep)[0][1])
     frame = args.frame_size or getattr(probe, "frame_size_px", None)
-    env = make_eval_env(args.env, split=args.split, max_steps=args.max_steps, frame_size_px=frame,
-                        modalities=getattr(probe, "modalities", None))
+    modalities = getattr(probe, "modalities", None)
 
-    def loader(path: str):
-        return probe if path == probe_path else load(path)
+    def evaluate_checkpoint(path: str):
+        make_agent = functools.partial(_checkpoint_agent, path, args.device)
+        return _evaluate(args, episodes, frame, modalities, make_agent, None if args.workers > 1 else load(path))
 
     def on_point(point) -> None:
         meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,
@@ -155,10 +179,6 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
                           run_name=f"sweep-{os.path.basename(os.path.normpath(args.sweep))}-{point.step}",
                           artifact_path=path, step=point.step)
 
-    try:
-        run_sweep(args.sweep, env=env, episodes=episodes, load_agent=loader, out_dir=out_dir,
-                  max_steps=args.max_steps, on_point=on_point)
-    finally:
-        env.close()
+    run_sweep(args.sweep, evaluate_checkpoint, out_dir, on_point=on_point)
     print(f"wrote {os.path.join(out_dir, 'sweep.csv')} and {os.path.join(out_dir, 'sweep.png')}")
     return 0

@@ -79,6 +79,62 @@ def run_evaluation(
     return evaluate_results(results, min_optimal_steps)
 
 
+def _run_chunk(
+    make_env: Callable[[], Any],
+    make_agent: Callable[[Any], Agent],
+    episodes: Sequence[EvalEpisode],
+    max_steps: int,
+) -> list[EpisodeResult]:
+    import torch
+
+    torch.set_num_threads(1)  # workers share the cores; one intra-op thread each avoids oversubscription
+    env = make_env()
+    try:
+        agent = make_agent(env)
+        return [run_episode(env, agent, ep, max_steps) for ep in episodes]
+    finally:
+        env.close()
+
+
+def run_evaluation_parallel(
+    make_env: Callable[[], Any],
+    make_agent: Callable[[Any], Agent],
+    episodes: Sequence[EvalEpisode],
+    max_steps: int = DEFAULT_MAX_STEPS,
+    workers: int = 2,
+    min_optimal_steps: int = MIN_OPTIMAL_STEPS,
+    progress: Callable[[int, int, EpisodeResult], None] | None = None,
+    start_method: str = "fork",
+) -> Evaluation:
+    """:func:`run_evaluation` over ``workers`` processes, each with its own env and agent.
+
+    ``make_env()`` and ``make_agent(env)`` run inside the workers, so they must be picklable (module-level
+    functions or ``functools.partial`` of them). Episodes are dealt round-robin; results come back in
+    episode order. An agent that keeps state across episodes (other than what ``reset`` clears) can give
+    different numbers than one process would.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    workers = min(workers, max(1, len(episodes)))
+    chunks = [list(episodes[w::workers]) for w in range(workers)]
+    results: list[EpisodeResult] = []
+    ctx = multiprocessing.get_context(start_method)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(_run_chunk, make_env, make_agent, chunk, max_steps) for chunk in chunks if chunk]
+        for future in as_completed(futures):
+            results.extend(future.result())
+            if progress is not None:
+                progress(len(results), len(episodes), results[-1])
+    position = {ep.index: i for i, ep in enumerate(episodes)}
+    results.sort(key=lambda r: position[r.episode_index])
+    return evaluate_results(results, min_optimal_steps)
+
+
 ENV_OPTIONS = ("split", "frame_size_px", "max_steps", "modalities")
 """Keywords the evaluator passes to an env factory, when the factory takes them."""
 

@@ -118,20 +118,19 @@ def find_checkpoints(
 
 def run_sweep(
     run_dir: str | os.PathLike,
-    *,
-    env: Any,
-    episodes: Sequence[EvalEpisode],
-    load_agent: Callable[[str], Agent],
+    evaluate_checkpoint: Callable[[str], Evaluation],
     out_dir: str | os.PathLike,
-    max_steps: int = DEFAULT_MAX_STEPS,
     step_of: Callable[[str], int] = checkpoint_step,
     on_point: Callable[[SweepPoint], None] | None = None,
 ) -> list[SweepPoint]:
-    """Evaluate every checkpoint of ``run_dir`` on the same episodes; write ``sweep.csv`` and ``sweep.png``."""
+    """Evaluate every checkpoint of ``run_dir`` (oldest first); write ``sweep.csv`` and ``sweep.png``.
+
+    ``evaluate_checkpoint(path)`` loads the checkpoint's agent and runs it on the evaluation episodes
+    (:func:`checkpoint_evaluator` builds one from an env, episodes and an agent loader).
+    """
     points = []
     for step, path in find_checkpoints(run_dir, step_of):
-        agent = load_agent(path)
-        point = SweepPoint(step, path, run_evaluation(env, agent, episodes, max_steps))
+        point = SweepPoint(step, path, evaluate_checkpoint(path))
         points.append(point)
         if on_point is not None:
             on_point(point)
@@ -139,6 +138,20 @@ def run_sweep(
     write_csv(os.path.join(out_dir, "sweep.csv"), points)
     plot_sweep(os.path.join(out_dir, "sweep.png"), points)
     return points
+
+
+def checkpoint_evaluator(
+    env: Any,
+    episodes: Sequence[EvalEpisode],
+    load_agent: Callable[[str], Agent],
+    max_steps: int = DEFAULT_MAX_STEPS,
+) -> Callable[[str], Evaluation]:
+    """``path -> Evaluation``: load the agent with ``load_agent`` and run it on ``episodes`` in ``env``."""
+
+    def evaluate(path: str) -> Evaluation:
+        return run_evaluation(env, load_agent(path), episodes, max_steps)
+
+    return evaluate
 
 
 def write_csv(path: str, points: Sequence[SweepPoint]) -> str:

@@ -57,6 +57,12 @@ def test_random_eval_scores_below_oracle(tmp_path, fake_env_name):
     report = json.loads(out.read_text())
     assert report["overall"]["num_episodes"] == 12
     assert report["overall"]["success_rate"] < 0.5
+    out2 = tmp_path / "random2.json"
+    assert run_cli(["rl", "eval", "--agent", "random", "--env", fake_env_name, "--out", str(out2),
+                    "--tracking-uri", "none", "--quiet", "--seed", "1", "--workers", "2"]) == 0
+    report2 = json.loads(out2.read_text())
+    assert [e["steps"] for e in report2["episodes"]] == [e["steps"] for e in report["episodes"]]
+    assert report2["overall"]["spl"] == report["overall"]["spl"]
 
 
 def test_sweep_from_the_cli(tmp_path, fake_env_name, monkeypatch):

@@ -137,3 +137,29 @@ def test_seeded_episodes_are_reproducible_and_oracle_still_perfect(fake_env_name
     assert [r.optimal_steps for r in a.episodes] == [r.optimal_steps for r in b.episodes]
     assert a.overall.success_rate == 1.0 and a.overall.spl == pytest.approx(1.0)
     assert env.max_steps == 200 and env.frame_size_px == 16
+
+
+def test_parallel_workers_give_the_same_episodes_as_one_process():
+    import functools
+
+    from mvfm.evaluation.runner import run_evaluation_parallel
+
+    eps = fixed()
+    for agent_name in ("random", "oracle"):
+        make_agent = functools.partial(make_reference_agent, agent_name, seed=5)
+        env = GridNavEnv()
+        one = run_evaluation(env, make_agent(env), eps, max_steps=50)
+        two = run_evaluation_parallel(functools.partial(GridNavEnv), make_agent, eps, max_steps=50, workers=2)
+        strip = [(r.episode_index, r.success, r.steps, r.path_length_m, r.spl) for r in one.episodes]
+        assert strip == [(r.episode_index, r.success, r.steps, r.path_length_m, r.spl) for r in two.episodes]
+        assert two.overall.success_rate == one.overall.success_rate
+
+
+def test_random_agent_actions_depend_on_the_episode_not_the_order():
+    env = GridNavEnv()
+    eps = fixed()
+    forward = run_evaluation(env, RandomAgent(seed=2), eps)
+    backward = run_evaluation(env, RandomAgent(seed=2), eps[::-1])
+    assert [r.steps for r in forward.episodes] == [r.steps for r in backward.episodes][::-1]
+    other = run_evaluation(env, RandomAgent(seed=3), eps)
+    assert [r.steps for r in other.episodes] != [r.steps for r in forward.episodes]

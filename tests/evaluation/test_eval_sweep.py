@@ -9,7 +9,13 @@ import pytest
 
 from mvfm.evaluation.agents import OracleAgent
 from mvfm.evaluation.episodes import EvalEpisode
-from mvfm.evaluation.sweep import CSV_COLUMNS, checkpoint_step, find_checkpoints, run_sweep
+from mvfm.evaluation.sweep import (
+    CSV_COLUMNS,
+    checkpoint_evaluator,
+    checkpoint_step,
+    find_checkpoints,
+    run_sweep,
+)
 from tests.evaluation.fake_env import GridNavEnv, load_grid_episodes
 
 
@@ -85,7 +91,7 @@ def test_sweep_writes_one_row_per_checkpoint_and_a_png(tmp_path):
         return NoisyOracle(env, epsilon[checkpoint_step(path)])
 
     out = tmp_path / "sweep"
-    points = run_sweep(run, env=env, episodes=episodes, load_agent=load_agent, out_dir=out)
+    points = run_sweep(run, checkpoint_evaluator(env, episodes, load_agent), out)
     assert [p.step for p in points] == [1000, 2000, 3000] and len(loaded) == 3
     with open(out / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
