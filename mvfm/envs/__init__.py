@@ -10,3 +10,6 @@ register_env(
 )
 
 __all__ = ["ENVS", "describe", "env_class", "make", "register_env"]
+
+from mvfm.envs.adapters import register_adapters  # noqa: E402, I001
+register_adapters()

@@ -64,7 +64,24 @@ def make(name: str, **kwargs: Any) -> gymnasium.Env:
     elif spec.metadata.get("takes_argument"):
         raise PluginError(f"env {base!r} needs an argument, e.g. '{base}:<id>'")
     factory = ENVS.load(base)
+    _check_keywords(base, factory, kwargs)
     return factory(**kwargs)
+
+
+def _check_keywords(name: str, factory: Any, kwargs: dict[str, Any]) -> None:
+    """Reject unknown options by name, listing the valid ones (a bare TypeError lists none)."""
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    valid = [n for n, p in params.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and n != "self"]
+    unknown = [k for k in kwargs if k not in valid]
+    if unknown:
+        raise ValueError(f"unknown option {unknown[0]!r} for env {name!r}; valid options: {', '.join(valid)}")
 
 
 def describe(spec: PluginSpec) -> str:

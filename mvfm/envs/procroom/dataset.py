@@ -1,0 +1,64 @@
+"""Frames with ground truth for pretraining perception heads, rendered from random reachable poses."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+
+from mvfm.envs import contract
+from mvfm.envs.procroom.catalog import parse_room_id
+from mvfm.envs.procroom.floorplan import seed_of
+from mvfm.envs.procroom.graph import StateGraph
+from mvfm.envs.procroom.renderer import Renderer
+from mvfm.envs.procroom.scene import Scene
+
+
+def render_views(
+    room_ids: Sequence[str],
+    num_views: int,
+    frame_size_px: int,
+    seed: int,
+    modalities: Sequence[str] = ("rgb", "depth", "semantic", "instance", "boxes"),
+    stereo_baseline_m: float | None = None,
+    views_per_arrangement: int = 20,
+    max_boxes: int = 32,
+    fov_deg: float = 90.0,
+    camera_height_m: float = 1.5,
+) -> Iterator[dict[str, np.ndarray]]:
+    """Yield ``num_views`` frames (dicts of arrays) from random poses of random arrangements, deterministically.
+
+    Each dict has ``rgb`` and the requested ground truth (``depth`` metres, ``semantic`` class ids,
+    ``instance`` ids, ``boxes``/``box_classes`` padded with -1), plus ``rgb_right`` (the view from a camera
+    ``stereo_baseline_m`` to the right) when a baseline is given, and ``room_id``/``pose`` metadata.
+    Rooms are cycled in order, so every room contributes.
+    """
+    for r in room_ids:
+        parse_room_id(r)
+    contract.validate_frame_size(frame_size_px)
+    mods = contract.validate_modalities(modalities)
+    outputs = tuple(["rgb"] + [m for m in ("depth", "semantic", "instance") if m in mods or (m == "instance" and "boxes" in mods)])
+    renderer = Renderer(fov_deg=fov_deg, camera_height_m=camera_height_m)
+    rng = np.random.default_rng(seed_of("render_views", seed))
+    size = (frame_size_px, frame_size_px)
+    produced = 0
+    k = 0
+    while produced < num_views:
+        room = room_ids[k % len(room_ids)]
+        scene = Scene(room, int(rng.integers(2**31 - 1)))
+        graph = StateGraph(scene)
+        for _ in range(min(views_per_arrangement, num_views - produced)):
+            s = int(rng.integers(graph.num_states))
+            x, z, rot, hor = graph.pose(s)
+            frame = renderer.render(scene, x, z, rot, hor, size, outputs)
+            item = {key: frame[key] for key in outputs if key in mods}
+            if "boxes" in mods:
+                b, c, _ = contract.boxes_from_instances(frame["instance"], scene.instance_classes, max_boxes)
+                item["boxes"], item["box_classes"] = b, c
+            if stereo_baseline_m is not None:
+                item["rgb_right"] = renderer.render(scene, x, z, rot, hor, size, ("rgb",), eye_offset_m=stereo_baseline_m)["rgb"]
+            item["room_id"] = np.array(room)
+            item["pose"] = np.array([x, z, rot, hor], np.float32)
+            yield item
+            produced += 1
+        k += 1

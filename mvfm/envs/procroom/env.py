@@ -1,0 +1,403 @@
+"""ProcRoomEnv: the embedded indoor navigation simulator as a gymnasium environment."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from mvfm.envs import contract
+from mvfm.envs.contract import ACTIONS, DONE
+from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
+from mvfm.envs.procroom.episodes import Episode
+from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, state_index, unpack_state
+from mvfm.envs.procroom.renderer import Renderer
+from mvfm.envs.procroom.scene import Scene
+from mvfm.envs.procroom.success import success_states
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class ProcRoomConfig:
+    """Options of :class:`ProcRoomEnv` (the same names as its keyword arguments)."""
+
+    rooms: list[str] | None = None
+    """Room ids to sample episodes from (e.g. ``[kitchen_07]``); None: every room of ``split``."""
+    split: str = "train"
+    """Floor-plan split when ``rooms`` is None: train (22 per type), val (4), test (4) or all."""
+    room_types: list[str] | None = None
+    """Restrict ``split`` to these room types (kitchen, living_room, bedroom, bathroom)."""
+    frame_size_px: int = 300
+    """Height and width of the observed frames in pixels."""
+    modalities: list[str] = field(default_factory=lambda: ["rgb"])
+    """Observation keys to produce: rgb plus any of depth, semantic, instance, boxes."""
+    max_steps: int = 5000
+    """Episode length limit in actions (the paper evaluates with 5000)."""
+    targets: list[str] | None = None
+    """Restrict the sampled target classes to these names."""
+    step_penalty: float = -0.005
+    """Reward of every action (paper IV-B)."""
+    success_reward: float = 4.0
+    """Extra reward of a successful Done (paper IV-B)."""
+    success_distance_m: float = 1.0
+    """A target instance must be this close (floor distance to its footprint) for Done to succeed."""
+    min_visible_pixels: int = 10
+    """Unoccluded pixels of one target instance needed, at ``visibility_resolution_px``."""
+    visibility_resolution_px: int = 128
+    """Resolution of the instance render that decides visibility (independent of the frame size)."""
+    fov_deg: float = 90.0
+    """Vertical (= horizontal) field of view in degrees."""
+    camera_height_m: float = 1.5
+    """Camera height above the floor."""
+    agent_radius_m: float = 0.2
+    """Radius of the agent's footprint for collisions."""
+    max_boxes: int = 32
+    """Rows of the padded ``boxes`` observation."""
+    fixed_arrangement: bool = False
+    """Always use arrangement 0 of each room (as SAVN's offline data has one arrangement per scene)."""
+    arrangements_per_room: int = 0
+    """Draw arrangements from a pool of this many per room (0: a fresh arrangement every episode)."""
+    offline_cache_dir: str | None = None
+    """Offline-graph mode: render every state's frames once into this folder and step by lookup."""
+    render_mode: str | None = None
+    """gymnasium render mode: None or rgb_array."""
+
+
+CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(ProcRoomConfig))
+
+
+class ProcRoomEnv(gym.Env):
+    """Embedded procedural indoor rooms (kitchen/living/bed/bath), moderngl on EGL, exact shortest paths."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        rooms: list[str] | None = None,
+        split: str = "train",
+        room_types: list[str] | None = None,
+        frame_size_px: int = 300,
+        modalities: list[str] | tuple[str, ...] = ("rgb",),
+        max_steps: int = 5000,
+        targets: list[str] | None = None,
+        step_penalty: float = -0.005,
+        success_reward: float = 4.0,
+        success_distance_m: float = 1.0,
+        min_visible_pixels: int = 10,
+        visibility_resolution_px: int = 128,
+        fov_deg: float = 90.0,
+        camera_height_m: float = 1.5,
+        agent_radius_m: float = 0.2,
+        max_boxes: int = 32,
+        fixed_arrangement: bool = False,
+        arrangements_per_room: int = 0,
+        offline_cache_dir: str | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.frame_size_px = contract.validate_frame_size(frame_size_px)
+        self.modalities = contract.validate_modalities(modalities)
+        if rooms is None:
+            rooms = room_ids(split, tuple(room_types) if room_types else ("kitchen", "living_room", "bedroom", "bathroom"))
+        if not rooms:
+            raise ValueError("rooms is empty: give room ids such as kitchen_07 or a split")
+        for r in rooms:
+            parse_room_id(r)
+        self.rooms = list(rooms)
+        if targets is not None:
+            for t in targets:
+                if t not in CLASS_ID or not any(t in ts for ts in TARGETS.values()):
+                    raise ValueError(f"unknown target class {t!r}; targets are: {', '.join(sorted({x for v in TARGETS.values() for x in v}))}")
+            if not any(t in TARGETS[parse_room_id(r)[0]] for r in self.rooms for t in targets):
+                raise ValueError(f"none of the targets {targets} occurs in the rooms {self.rooms}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {max_steps}")
+        if offline_cache_dir is not None and not fixed_arrangement and arrangements_per_room <= 0:
+            raise ValueError(
+                "offline-graph mode (offline_cache_dir) needs a finite set of arrangements: set fixed_arrangement=True "
+                "or arrangements_per_room > 0"
+            )
+        self.targets = list(targets) if targets is not None else None
+        self.max_steps = int(max_steps)
+        self.step_penalty = float(step_penalty)
+        self.success_reward = float(success_reward)
+        self.success_distance_m = float(success_distance_m)
+        self.min_visible_pixels = int(min_visible_pixels)
+        self.visibility_resolution_px = int(visibility_resolution_px)
+        self.agent_radius_m = float(agent_radius_m)
+        self.max_boxes = int(max_boxes)
+        self.fixed_arrangement = bool(fixed_arrangement)
+        self.arrangements_per_room = int(arrangements_per_room)
+        self.offline_cache_dir = offline_cache_dir
+        self.render_mode = render_mode
+        self.renderer = Renderer(fov_deg=fov_deg, camera_height_m=camera_height_m)
+        self.class_names: tuple[str, ...] = CLASS_NAMES
+        self.action_names: tuple[str, ...] = ACTIONS
+        self.action_space = spaces.Discrete(len(ACTIONS))
+        self.observation_space = contract.observation_space(
+            self.frame_size_px, self.frame_size_px, self.modalities, len(CLASS_NAMES), self.max_boxes
+        )
+        # what the renderer must produce for the requested observation keys
+        outs = ["rgb"] + [m for m in ("depth", "semantic", "instance") if m in self.modalities]
+        if "boxes" in self.modalities and "instance" not in outs:
+            outs.append("instance")
+        self._outputs = tuple(outs)
+        self._scenes: OrderedDict[str, tuple[Scene, StateGraph]] = OrderedDict()
+        self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
+        self._offline: dict[str, dict[str, np.ndarray]] = {}
+        self.scene: Scene | None = None
+        self.graph: StateGraph | None = None
+        self.paths: ShortestPaths | None = None
+        self._state = -1
+        self._done = True
+
+    # -- scenes and shortest paths (cached) --------------------------------------------------------
+    def scene_graph(self, room_id: str, arrangement_seed: int) -> tuple[Scene, StateGraph]:
+        key = f"{room_id}:{arrangement_seed}"
+        if key in self._scenes:
+            self._scenes.move_to_end(key)
+            return self._scenes[key]
+        scene = Scene(room_id, arrangement_seed, self.agent_radius_m)
+        item = (scene, StateGraph(scene))
+        self._scenes[key] = item
+        while len(self._scenes) > 16:
+            self._scenes.popitem(last=False)
+        return item
+
+    def shortest_paths(self, scene: Scene, graph: StateGraph, target: str) -> ShortestPaths:
+        key = (scene.key, target)
+        if key in self._paths:
+            self._paths.move_to_end(key)
+            return self._paths[key]
+        goal = success_states(scene, graph, self.renderer, target, self.success_distance_m, self.min_visible_pixels,
+                              self.visibility_resolution_px)
+        paths = graph.paths_to(goal)
+        self._paths[key] = paths
+        while len(self._paths) > 64:
+            self._paths.popitem(last=False)
+        return paths
+
+    def _arrangement(self, rng: np.random.Generator) -> int:
+        if self.fixed_arrangement:
+            return 0
+        if self.arrangements_per_room > 0:
+            return int(rng.integers(self.arrangements_per_room))
+        return int(rng.integers(2**31 - 1))
+
+    def sample_episode(self, room_id: str, arrangement_seed: int, rng: np.random.Generator) -> Episode:
+        """Sample a target present in the arrangement (with a success state) and a random start."""
+        scene, graph = self.scene_graph(room_id, arrangement_seed)
+        room_type = parse_room_id(room_id)[0]
+        candidates = [t for t in TARGETS[room_type] if (self.targets is None or t in self.targets)]
+        candidates = [t for t in candidates if scene.instances_of(t)]
+        order = rng.permutation(len(candidates))
+        for k in order:
+            target = candidates[k]
+            paths = self.shortest_paths(scene, graph, target)
+            starts = np.flatnonzero(np.isfinite(paths.cost) & ~paths.goal & (unpack_state(np.arange(graph.num_states))[2] == 1))
+            if len(starts) == 0:
+                continue
+            s = int(starts[rng.integers(len(starts))])
+            x, z, rot, hor = graph.pose(s)
+            actions, metres = paths.walk(s)
+            return Episode(room_id, int(arrangement_seed), target, x, z, rot, hor, len(actions), metres)
+        raise RuntimeError(f"no reachable target in {scene.key} for targets {candidates}")
+
+    # -- gymnasium API -------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        episode = (options or {}).get("episode")
+        if episode is None:
+            rng = self.np_random
+            for _ in range(20):
+                room = self.rooms[int(rng.integers(len(self.rooms)))]
+                try:
+                    episode = self.sample_episode(room, self._arrangement(rng), rng)
+                    break
+                except RuntimeError:
+                    continue
+            else:
+                raise RuntimeError(f"could not sample an episode in {self.rooms} with targets {self.targets}")
+        elif isinstance(episode, dict):
+            episode = Episode(**episode)
+        self.episode = episode
+        self.scene, self.graph = self.scene_graph(episode.scene_id, episode.arrangement_seed)
+        self.paths = self.shortest_paths(self.scene, self.graph, episode.target)
+        self._state = self.graph.state_of(self.scene, episode.x_m, episode.z_m, episode.rotation_deg, episode.horizon_deg)
+        if not self.paths.reachable(self._state):
+            raise ValueError(f"episode start {episode} cannot reach a {episode.target!r}")
+        self._target_id = CLASS_ID[episode.target]
+        self._steps = 0
+        self._path_length_m = 0.0
+        self._done = False
+        self._success = False
+        self._optimal_steps = int(self.paths.steps(self._state))
+        self._optimal_m = float(self.paths.walk(self._state)[1])
+        if self.offline_cache_dir is not None:
+            self._ensure_offline_cache(self.scene, self.graph)
+        return self._observe(), self._info(None, True)
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        if isinstance(action, np.ndarray) and action.shape == ():
+            action = action.item()
+        if not isinstance(action, (int, np.integer)) or isinstance(action, bool) or not 0 <= action < len(ACTIONS):
+            raise ValueError(f"invalid action {action!r}: use an integer 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})")
+        action = int(action)
+        self._steps += 1
+        reward = self.step_penalty
+        moved = True
+        terminated = False
+        if action == DONE:
+            terminated = True
+            self._success = bool(self.paths.goal[self._state])
+            if self._success:
+                reward += self.success_reward
+        else:
+            nxt = int(self.graph.next_state[self._state, action])
+            if nxt < 0:
+                moved = False
+            else:
+                self._path_length_m += float(self.graph.move_length_m[self._state, action])
+                self._state = nxt
+        truncated = not terminated and self._steps >= self.max_steps
+        self._done = terminated or truncated
+        return self._observe(), reward, terminated, truncated, self._info(ACTIONS[action], moved)
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._observe()["rgb"]
+        return None
+
+    def close(self):
+        self._offline.clear()
+
+    # -- helpers -------------------------------------------------------------------------------------
+    def oracle_action(self) -> int:
+        """The shortest-path action from the current state (Done at a success state)."""
+        return int(self.paths.oracle[self._state])
+
+    def instance_classes(self) -> np.ndarray:
+        """Class id of each instance id of the current scene (index 0: nothing)."""
+        return self.scene.instance_classes
+
+    @property
+    def state(self) -> int:
+        return self._state
+
+    def pose(self) -> tuple[float, float, int, int]:
+        return self.graph.pose(self._state)
+
+    def render_state(self, scene: Scene, graph: StateGraph, s: int, outputs: tuple[str, ...] | None = None) -> dict:
+        x, z, rot, hor = graph.pose(s)
+        size = (self.frame_size_px, self.frame_size_px)
+        return self.renderer.render(scene, x, z, rot, hor, size, outputs or self._outputs)
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        if self.offline_cache_dir is not None:
+            cache = self._offline[self.scene.key]
+            obs = {k: np.array(v[self._state]) for k, v in cache.items()}
+        else:
+            frame = self.render_state(self.scene, self.graph, self._state)
+            obs = {k: frame[k] for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities}
+            if "boxes" in self.modalities:
+                b, c, i = contract.boxes_from_instances(frame["instance"], self.scene.instance_classes, self.max_boxes)
+                obs.update(boxes=b, box_classes=c, box_instances=i)
+        obs["target"] = np.array(self._target_id, np.int64)
+        return obs
+
+    def _info(self, action_name: str | None, moved: bool) -> dict[str, Any]:
+        x, z, rot, hor = self.graph.pose(self._state)
+        return {
+            "success": self._success,
+            "pose": {"x_m": x, "z_m": z, "rotation_deg": rot, "horizon_deg": hor},
+            "last_action": action_name,
+            "last_action_success": moved,
+            "geodesic_distance_m": float(self.paths.geodesic_m(self._state)),
+            "optimal_path_length_m": self._optimal_m,
+            "optimal_steps": self._optimal_steps,
+            "min_steps": int(self.paths.min_steps[self._state]),
+            "path_length_m": self._path_length_m,
+            "steps": self._steps,
+            "target_name": self.episode.target,
+            "scene_id": self.episode.scene_id,
+            "arrangement_seed": self.episode.arrangement_seed,
+            "state_key": f"{self.scene.key}:{self._state}",
+        }
+
+    # -- offline-graph mode --------------------------------------------------------------------------
+    def _cache_key(self, scene: Scene) -> str:
+        params = {
+            "version": CACHE_VERSION, "scene": scene.key, "frame": self.frame_size_px, "outputs": self._outputs,
+            "fov": self.renderer.fov_deg, "camera_height": self.renderer.camera_height_m,
+            "agent_radius": self.agent_radius_m, "boxes": "boxes" in self.modalities, "max_boxes": self.max_boxes,
+        }
+        digest = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
+        return f"{scene.room_id}_{scene.arrangement_seed}_{self.frame_size_px}px_{digest}"
+
+    def _ensure_offline_cache(self, scene: Scene, graph: StateGraph) -> None:
+        if scene.key in self._offline:
+            return
+        folder = os.path.join(self.offline_cache_dir, self._cache_key(scene))
+        if not os.path.isfile(os.path.join(folder, "complete.json")):
+            render_offline_cache(self, scene, graph, folder)
+        keys = [k for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities]
+        if "boxes" in self.modalities:
+            keys += ["boxes", "box_classes", "box_instances"]
+        self._offline[scene.key] = {k: np.load(os.path.join(folder, f"{k}.npy"), mmap_mode="r") for k in keys}
+
+
+def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, folder: str) -> None:
+    """Render every state of a scene into ``folder`` (memory-mapped .npy files), atomically."""
+    parent = os.path.dirname(folder) or "."
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".tmp-", dir=parent)
+    try:
+        n = graph.num_states
+        H = W = env.frame_size_px
+        shapes = {"rgb": ((H, W, 3), np.uint8), "depth": ((H, W), np.float32), "semantic": ((H, W), np.uint8),
+                  "instance": ((H, W), np.uint16)}
+        keys = [k for k in ("rgb", "depth", "semantic", "instance") if k in env.modalities]
+        arrays = {k: np.lib.format.open_memmap(os.path.join(tmp, f"{k}.npy"), "w+", shapes[k][1], (n, *shapes[k][0])) for k in keys}
+        boxes = "boxes" in env.modalities
+        if boxes:
+            nb = env.max_boxes
+            arrays["boxes"] = np.lib.format.open_memmap(os.path.join(tmp, "boxes.npy"), "w+", np.float32, (n, nb, 4))
+            arrays["box_classes"] = np.lib.format.open_memmap(os.path.join(tmp, "box_classes.npy"), "w+", np.int16, (n, nb))
+            arrays["box_instances"] = np.lib.format.open_memmap(os.path.join(tmp, "box_instances.npy"), "w+", np.int32, (n, nb))
+        for s in range(n):
+            frame = env.render_state(scene, graph, s)
+            for k in keys:
+                arrays[k][s] = frame[k]
+            if boxes:
+                b, c, i = contract.boxes_from_instances(frame["instance"], scene.instance_classes, env.max_boxes)
+                arrays["boxes"][s], arrays["box_classes"][s], arrays["box_instances"][s] = b, c, i
+        for a in arrays.values():
+            a.flush()
+        del arrays
+        with open(os.path.join(tmp, "complete.json"), "w") as f:
+            json.dump({"scene": scene.key, "states": n, "horizons_deg": HORIZONS_DEG}, f)
+        try:
+            os.replace(tmp, folder)
+        except OSError:  # another process finished the same cache first
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+__all__ = ["ProcRoomEnv", "ProcRoomConfig", "CONFIG_FIELDS", "state_index"]

@@ -1,0 +1,103 @@
+"""Fixed evaluation episodes: generated deterministically (seeded), written once, read by evaluation.
+
+Every model is evaluated on the same episodes (paper IV-B: 1200 test episodes, 300 per room type). The
+episode files ship with the package (``mvfm/envs/procroom/data/episodes_<split>.json``) and are regenerated
+with ``mvfm sim episodes --split test``; a test checks that regeneration reproduces the shipped file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mvfm.envs.procroom.catalog import ROOM_TYPES, room_ids
+
+DATA_DIR = Path(__file__).parent / "data"
+DEFAULT_COUNTS = {"test": 1200, "val": 400}
+ARRANGEMENTS_PER_ROOM = 15
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One navigation episode: room, arrangement, target and start pose, with its optimal lengths."""
+
+    scene_id: str
+    arrangement_seed: int
+    target: str
+    x_m: float
+    z_m: float
+    rotation_deg: int
+    horizon_deg: int
+    optimal_steps: int
+    optimal_path_length_m: float
+
+    @property
+    def room_type(self) -> str:
+        return self.scene_id.rpartition("_")[0]
+
+
+def episodes_path(split: str) -> Path:
+    return DATA_DIR / f"episodes_{split}.json"
+
+
+def load_episodes(split: str = "test", path: str | os.PathLike | None = None) -> list[Episode]:
+    """The fixed episode set of ``split`` (or of an episode file at ``path``)."""
+    file = Path(path) if path is not None else episodes_path(split)
+    if not file.is_file():
+        raise FileNotFoundError(
+            f"episode file {file} does not exist; generate it with `mvfm sim episodes --split {split} --out {file}`"
+        )
+    with open(file) as f:
+        data = json.load(f)
+    if data.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{file} has format_version {data.get('format_version')}, expected {FORMAT_VERSION}")
+    return [Episode(**e) for e in data["episodes"]]
+
+
+def generate_episodes(
+    split: str,
+    num_episodes: int,
+    seed: int = 0,
+    frame_size_px: int = 64,
+    arrangements_per_room: int = ARRANGEMENTS_PER_ROOM,
+    room_types: tuple[str, ...] = ROOM_TYPES,
+    progress: bool = False,
+) -> list[Episode]:
+    """Sample ``num_episodes`` episodes, equally many per room type and per room, deterministically."""
+    from mvfm.envs.procroom.env import ProcRoomEnv
+
+    rooms_by_type = {t: room_ids(split, (t,)) for t in room_types}
+    per_type = num_episodes // len(room_types)
+    if per_type * len(room_types) != num_episodes:
+        raise ValueError(f"num_episodes ({num_episodes}) must be a multiple of the {len(room_types)} room types")
+    env = ProcRoomEnv(split=split, frame_size_px=frame_size_px, arrangements_per_room=arrangements_per_room)
+    rng = np.random.default_rng(seed)
+    out: list[Episode] = []
+    for t in room_types:
+        rooms = rooms_by_type[t]
+        for k in range(per_type):
+            room = rooms[k % len(rooms)]
+            arrangement = int(rng.integers(arrangements_per_room))
+            ep = env.sample_episode(room, arrangement, rng)
+            out.append(ep)
+            if progress and len(out) % 50 == 0:
+                print(f"  {len(out)}/{num_episodes} episodes", flush=True)
+    env.close()
+    return out
+
+
+def write_episodes(episodes: list[Episode], path: str | os.PathLike, split: str, seed: int) -> Path:
+    """Write an episode file atomically."""
+    file = Path(path)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    tmp = file.with_suffix(file.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump({"format_version": FORMAT_VERSION, "split": split, "seed": seed,
+                   "episodes": [asdict(e) for e in episodes]}, f, indent=0)
+    os.replace(tmp, file)
+    return file
