@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -25,11 +26,28 @@ def _check_info(info: dict[str, Any], when: str) -> None:
         )
 
 
+def _check_against_episode_file(episode: EvalEpisode, info: dict[str, Any]) -> None:
+    """Warn when a fixed episode's stored optimum disagrees with the env (a stale episode file)."""
+    stored = (episode.options or {}).get("episode")
+    mismatches = []
+    for key in ("optimal_steps", "optimal_path_length_m"):
+        expected = getattr(stored, key, None)
+        if expected is not None and abs(float(expected) - float(info[key])) > 1e-6:
+            mismatches.append(f"{key}={expected} in the file, {info[key]} from the env")
+    if mismatches:
+        warnings.warn(
+            f"episode {episode.index} ({info.get('scene_id')}): {'; '.join(mismatches)}. The episode file is "
+            f"stale for this simulator version: regenerate it so that results stay comparable",
+            stacklevel=3,
+        )
+
+
 def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = DEFAULT_MAX_STEPS) -> EpisodeResult:
     """Play one episode; success and lengths come from the env's info, never from the agent."""
     obs, info = env.reset(seed=episode.seed, options=episode.options)
     _check_info(info, "reset")
     start = dict(info)
+    _check_against_episode_file(episode, start)
     agent.reset(obs, info)
     steps = 0
     reward_sum = 0.0

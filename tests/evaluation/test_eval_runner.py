@@ -163,3 +163,16 @@ def test_random_agent_actions_depend_on_the_episode_not_the_order():
     assert [r.steps for r in forward.episodes] == [r.steps for r in backward.episodes][::-1]
     other = run_evaluation(env, RandomAgent(seed=3), eps)
     assert [r.steps for r in other.episodes] != [r.steps for r in forward.episodes]
+
+
+def test_stale_episode_file_is_reported():
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class StoredEpisode(type(load_grid_episodes("test")[0])):
+        optimal_steps: int = 999
+        optimal_path_length_m: float = 0.0
+
+    stored = StoredEpisode(**dataclasses.asdict(load_grid_episodes("test")[0]))
+    with pytest.warns(UserWarning, match="optimal_steps=999 in the file, 5 from the env"):
+        run_episode(GridNavEnv(), RandomAgent(), EvalEpisode(0, 0, {"episode": stored}))

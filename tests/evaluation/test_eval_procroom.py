@@ -1,0 +1,76 @@
+"""The evaluator on ProcRoom: the oracle scores SR = SPL = 100% on the fixed test episodes (64 px frames)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def _procroom_ready() -> str | None:
+    try:
+        from mvfm.envs.procroom.episodes import load_episodes
+
+        load_episodes("test")
+    except (ImportError, FileNotFoundError, ValueError) as exc:
+        return f"ProcRoom or its test episodes are not available: {exc}"
+    return None
+
+
+needs_episode_files = pytest.mark.skipif(_procroom_ready() is not None, reason=str(_procroom_ready()))
+
+
+def test_oracle_scores_one_on_freshly_sampled_procroom_episodes():
+    pytest.importorskip("mvfm.envs.procroom.env")
+    from mvfm.envs.procroom.episodes import generate_episodes
+    from mvfm.evaluation.agents import OracleAgent
+    from mvfm.evaluation.episodes import EvalEpisode, room_type_of
+    from mvfm.evaluation.runner import make_eval_env, run_evaluation
+
+    sampled = generate_episodes("val", 4, seed=3)
+    episodes = [EvalEpisode(i, i, {"episode": e}, room_type_of(e.scene_id)) for i, e in enumerate(sampled)]
+    env = make_eval_env("procroom", split="val", max_steps=5000, frame_size_px=64, modalities=None)
+    try:
+        ev = run_evaluation(env, OracleAgent(env), episodes)
+    finally:
+        env.close()
+    assert ev.overall.success_rate == 1.0 and ev.overall.spl == pytest.approx(1.0)
+    assert [r.optimal_steps for r in ev.episodes] == [e.optimal_steps for e in sampled]
+    assert sorted(ev.per_room_type) == ["bathroom", "bedroom", "kitchen", "living_room"]
+
+
+@needs_episode_files
+def test_oracle_is_perfect_and_random_is_not_on_procroom(tmp_path):
+    from tests.evaluation.test_eval_cli import run_cli
+
+    out = tmp_path / "oracle.json"
+    assert run_cli(["rl", "eval", "--agent", "oracle", "--episodes", "8", "--out", str(out), "--tracking-uri",
+                    "none", "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["metadata"]["env"] == "procroom" and report["metadata"]["frame_size_px"] == 64
+    assert report["overall"]["num_episodes"] == 8
+    assert report["overall"]["success_rate"] == 1.0
+    assert report["overall"]["spl"] == pytest.approx(1.0)
+    assert sorted(report["per_room_type"]) == ["bathroom", "bedroom", "kitchen", "living_room"]
+    assert all(s["num_episodes"] == 2 for s in report["per_room_type"].values())
+    for e in report["episodes"]:
+        assert e["steps"] == e["optimal_steps"] + 1
+        assert e["path_length_m"] == pytest.approx(e["optimal_path_length_m"])
+
+    out = tmp_path / "random.json"
+    assert run_cli(["rl", "eval", "--agent", "random", "--episodes", "8", "--max-steps", "200", "--out", str(out),
+                    "--tracking-uri", "none", "--quiet"]) == 0
+    random_report = json.loads(out.read_text())
+    assert random_report["overall"]["spl"] < 0.5
+
+
+@needs_episode_files
+def test_fixed_test_set_is_the_papers_size():
+    from mvfm.evaluation.episodes import evaluation_episodes
+
+    episodes = evaluation_episodes("procroom", "test")
+    assert len(episodes) == 1200
+    counts = {}
+    for e in episodes:
+        counts[e.room_type] = counts.get(e.room_type, 0) + 1
+    assert counts == {"kitchen": 300, "living_room": 300, "bedroom": 300, "bathroom": 300}
