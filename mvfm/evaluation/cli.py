@@ -41,6 +41,7 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
         "--episodes", type=int, default=None, metavar="N",
         help="deterministic subset: the first N episodes balanced over room types (default: all)",
     )
+    p.add_argument("--episodes-file", default=None, help="episode file to use instead of the shipped split")
     p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help="failure after this many steps (5000)")
     p.add_argument("--frame-size", type=int, default=None, help="frame size in px (default: the agent's own)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
@@ -117,7 +118,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed)
+    episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed, args.episodes_file)
     tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
     if args.sweep:
         return _run_sweep(args, episodes, tracking)
@@ -140,6 +141,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         "agent": name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
+        "episodes_file": args.episodes_file or "",
     }
     out = args.out or os.path.join("outputs", "eval", f"{name}.json")
     write_json(out, report_dict(evaluation, metadata))

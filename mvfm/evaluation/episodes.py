@@ -69,15 +69,21 @@ def balanced_subset(items: Sequence[Any], key: Callable[[Any], str], limit: int 
     return sorted(out, key=lambda x: order[id(x)])
 
 
-def fixed_episodes(env_name: str, split: str) -> list[Any] | None:
-    """The env's fixed episodes of ``split``, or None when the env has no fixed set."""
+def fixed_episodes(env_name: str, split: str, episodes_file: str | None = None) -> list[Any] | None:
+    """The env's fixed episodes of ``split`` (or of ``episodes_file``), or None when it has no fixed set."""
     if split not in SPLITS:
         raise ValueError(f"unknown evaluation split {split!r}; choose from {', '.join(SPLITS)}")
     base = env_name.partition(":")[0]
     entry = EPISODE_SETS.get(base)
     if entry is None:
+        if episodes_file is not None:
+            raise ValueError(
+                f"env {env_name!r} has no episode-file loader (known: {', '.join(sorted(EPISODE_SETS))}); "
+                f"drop --episodes-file to evaluate on seeded resets"
+            )
         return None
-    episodes = list(load_attr(entry)(split))
+    loader = load_attr(entry)
+    episodes = list(loader(split) if episodes_file is None else loader(split, path=episodes_file))
     if not episodes:
         raise ValueError(f"env {env_name!r} returned no {split} episodes from {entry}")
     return episodes
@@ -88,6 +94,7 @@ def evaluation_episodes(
     split: str = "test",
     num_episodes: int | None = None,
     base_seed: int = DEFAULT_BASE_SEED,
+    episodes_file: str | None = None,
 ) -> list[EvalEpisode]:
     """The episodes ``mvfm rl eval`` runs on ``env_name``.
 
@@ -98,10 +105,12 @@ def evaluation_episodes(
             without fixed episodes, how many seeded resets (default 100).
         base_seed: first reset seed (envs without fixed episodes; fixed episodes are seeded the same way
             so that any randomness of the env itself is reproducible).
+        episodes_file: an episode file to read instead of the env's shipped set (its loader gets
+            ``path=episodes_file``).
     """
     if num_episodes is not None and num_episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {num_episodes}")
-    fixed = fixed_episodes(env_name, split)
+    fixed = fixed_episodes(env_name, split, episodes_file)
     if fixed is None:
         n = DEFAULT_SEEDED_EPISODES if num_episodes is None else num_episodes
         return [EvalEpisode(i, base_seed + i, None) for i in range(n)]

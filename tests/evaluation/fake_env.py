@@ -60,8 +60,13 @@ def _free(room: str, x: int, z: int) -> bool:
     return 0 <= z < len(rows) and 0 <= x < len(rows[0]) and rows[z][x] != "#"
 
 
-def load_grid_episodes(split: str) -> list[GridEpisode]:
-    """Deterministic fixed episodes: 6 per room, alternating targets."""
+def load_grid_episodes(split: str, path: str | None = None) -> list[GridEpisode]:
+    """Deterministic fixed episodes: 6 per room, alternating targets (``path``: a JSON list of episodes)."""
+    if path is not None:
+        import json
+
+        with open(path) as f:
+            return [GridEpisode(**e) for e in json.load(f)]
     rng = np.random.default_rng(0 if split == "test" else 1)
     out = []
     for room in ROOMS:

@@ -114,3 +114,20 @@ def test_through_the_mvfm_cli(tmp_path, fake_env_name):
     assert main(["rl", "eval", "--agent", "oracle", "--episodes", "8", "--env", fake_env_name, "--out", str(out),
                  "--tracking-uri", "none", "--quiet"]) == 0
     assert json.loads(out.read_text())["overall"]["spl"] == pytest.approx(1.0)
+
+
+def test_episodes_file_replaces_the_shipped_set(tmp_path, fake_env_name):
+    from tests.evaluation.fake_env import load_grid_episodes
+
+    chosen = [vars(e) for e in load_grid_episodes("val")[:3]]
+    path = tmp_path / "episodes.json"
+    path.write_text(json.dumps(chosen))
+    out = tmp_path / "o.json"
+    assert run_cli(["rl", "eval", "--agent", "oracle", "--env", fake_env_name, "--episodes-file", str(path),
+                    "--out", str(out), "--tracking-uri", "none", "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["overall"]["num_episodes"] == 3
+    assert [e["scene_id"] for e in report["episodes"]] == [e["scene_id"] for e in chosen]
+    with pytest.raises(ValueError, match="no episode-file loader"):
+        run_cli(["rl", "eval", "--agent", "oracle", "--env", "test-gridnav-seeded", "--episodes-file", str(path),
+                 "--tracking-uri", "none"])
