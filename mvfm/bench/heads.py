@@ -1,0 +1,198 @@
+"""Perception forward latency: backbone, each head and the whole policy-time stack, on this CPU.
+
+For every backbone x frame size x batch size it times (median over ``--repeats`` after ``--warmup`` runs,
+``torch.inference_mode``, channels-last, ``--threads`` intra-op threads):
+
+- ``backbone``: M_ext, frames -> f_im;
+- ``<head>/embed``: the head's policy path on f_im (what the navigation policy runs every step);
+- ``<head>/forward``: the head's full forward with its task predictions (what pretraining/eval runs);
+- ``stack``: backbone + every ``--heads`` embed path, i.e. the perception cost of one policy step.
+
+The paper's Table I inference times (seconds per step, GTX 1080 Ti, whole model incl. the LSTM policy) are
+printed beside for reference, with the target of this platform: the full resnet50 stack with all three heads
+under 150 ms per frame at 224x224, batch 1, on 2 CPU threads. ``--quick`` is a seconds-long smoke run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from typing import Any
+
+PAPER_TABLE_I_S_PER_STEP: dict[str, float] = {
+    "A3C": 0.31,
+    "TDRL": 0.32,
+    "RPLS": 0.43,
+    "SP": 0.37,
+    "SAVN": 0.81,
+    "MVFM (paper)": 0.49,
+}
+"""Table I of the paper: inference time per step in seconds on a GTX 1080 Ti."""
+TARGET = {"backbone": "resnet50", "size_px": 224, "batch": 1, "threads": 2, "stack_ms_per_frame": 150.0}
+PAPER_HEADS = ("seg", "dep", "det")
+
+
+def _csv(kind):
+    def parse(text: str) -> list:
+        try:
+            return [kind(v) for v in text.split(",") if v.strip()]
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(
+                f"expected a comma-separated list of {kind.__name__}: {text!r}"
+            ) from exc
+
+    return parse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``mvfm bench heads``."""
+    parser.add_argument(
+        "--backbones", type=_csv(str), default=["resnet18", "resnet50"], help="timm backbones"
+    )
+    parser.add_argument("--sizes", type=_csv(int), default=[128, 224], help="square frame sizes in pixels")
+    parser.add_argument("--batches", type=_csv(int), default=[1, 16], help="batch sizes")
+    parser.add_argument("--heads", type=_csv(str), default=list(PAPER_HEADS), help="heads of the stack")
+    parser.add_argument("--repeats", type=int, default=7, help="timed runs per measurement (median reported)")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed runs before each measurement")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument("--no-forward", action="store_true", help="skip the heads' full forward (embed only)")
+    parser.add_argument(
+        "--quick", action="store_true", help="smoke run: resnet18, 64 px, batch 1, 2 repeats, 1 warmup"
+    )
+
+
+def _time_ms(fn, repeats: int, warmup: int) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return times
+
+
+def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tuple[str, list[float]]]:
+    """(component, times in ms) for the backbone, each head's embed (and forward) and the whole stack."""
+    import torch
+
+    with torch.inference_mode():
+        features = backbone(images)
+
+        def stack() -> None:
+            f = backbone(images)
+            for h in heads.values():
+                h.embed(f)
+
+        measured = [("backbone", _time_ms(lambda: backbone(images), args.repeats, args.warmup))]
+        for name, head in heads.items():
+            measured.append(
+                (f"{name}/embed", _time_ms(lambda h=head: h.embed(features), args.repeats, args.warmup))
+            )
+            if not args.no_forward:
+                measured.append(
+                    (f"{name}/forward", _time_ms(lambda h=head: h(features), args.repeats, args.warmup))
+                )
+        measured.append(("stack", _time_ms(stack, args.repeats, args.warmup)))
+    return measured
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the benchmark, print a table and return the results (``mvfm bench`` writes them to JSON)."""
+    import torch
+
+    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.heads import create_head
+
+    if args.quick:
+        args.backbones, args.sizes, args.batches, args.repeats, args.warmup = ["resnet18"], [64], [1], 2, 1
+    if args.repeats < 1 or args.warmup < 0 or args.threads < 1:
+        raise ValueError("--repeats and --threads must be >= 1 and --warmup >= 0")
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    rows: list[dict[str, Any]] = []
+    try:
+        torch.manual_seed(0)
+        for backbone_name in args.backbones:
+            backbone = Backbone(backbone_name).eval()
+            heads = {n: create_head(n, in_channels=backbone.out_channels).eval() for n in args.heads}
+            for head in heads.values():
+                head.to(memory_format=torch.channels_last)
+            for size in args.sizes:
+                for batch in args.batches:
+                    images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
+                    for component, times in _measure(backbone, heads, images, args):
+                        median = statistics.median(times)
+                        rows.append(
+                            {
+                                "backbone": backbone_name,
+                                "size_px": size,
+                                "batch": batch,
+                                "component": component,
+                                "median_ms": median,
+                                "per_frame_ms": median / batch,
+                                "min_ms": min(times),
+                                "repeats": len(times),
+                            }
+                        )
+    finally:
+        torch.set_num_threads(previous_threads)
+
+    target = _target_check(rows, args)
+    result = {
+        "threads": args.threads,
+        "torch": torch.__version__,
+        "heads": list(args.heads),
+        "repeats": args.repeats,
+        "warmup": args.warmup,
+        "rows": rows,
+        "paper_table_I_s_per_step": PAPER_TABLE_I_S_PER_STEP,
+        "target": target,
+        "note": "CPU timings; the machine may be shared, so numbers are noisy (medians reported)",
+    }
+    _print(result)
+    return result
+
+
+def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    target = dict(TARGET, heads=list(PAPER_HEADS))
+    measured = [
+        r
+        for r in rows
+        if r["component"] == "stack"
+        and r["backbone"] == TARGET["backbone"]
+        and r["size_px"] == TARGET["size_px"]
+        and r["batch"] == TARGET["batch"]
+    ]
+    applicable = bool(measured) and args.threads == TARGET["threads"] and set(PAPER_HEADS) <= set(args.heads)
+    target["measured_ms_per_frame"] = measured[0]["per_frame_ms"] if applicable else None
+    target["met"] = None if not applicable else measured[0]["per_frame_ms"] < TARGET["stack_ms_per_frame"]
+    return target
+
+
+def _print(result: dict[str, Any]) -> None:
+    header = f"{'backbone':<10} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9}"
+    print(
+        f"perception latency, {result['threads']} threads, median of {result['repeats']} "
+        f"(torch {result['torch']})"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in result["rows"]:
+        print(
+            f"{r['backbone']:<10} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
+            f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f}"
+        )
+    print("\npaper Table I, inference time per step (GTX 1080 Ti, whole model):")
+    print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in result["paper_table_I_s_per_step"].items()))
+    t = result["target"]
+    goal = (
+        f"target: {t['backbone']} stack ({'+'.join(t['heads'])}) < {t['stack_ms_per_frame']:.0f} ms/frame at "
+        f"{t['size_px']}px, batch {t['batch']}, {t['threads']} threads"
+    )
+    if t["met"] is None:
+        print(goal + ": not measured in this configuration")
+    else:
+        print(goal + f": measured {t['measured_ms_per_frame']:.1f} ms -> {'MET' if t['met'] else 'NOT MET'}")
+    print(result["note"])

@@ -1,0 +1,58 @@
+"""``mvfm heads list``: the installed perception heads, where they come from and what they need."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("heads", help="list the installed perception heads (entry-point group mvfm.heads)")
+    s = p.add_subparsers(dest="heads_command", metavar="SUBCOMMAND", required=True)
+    lst = s.add_parser(
+        "list",
+        help="name, distribution, version, ground truth and embedding channels of every head",
+        description="List the perception heads. Heads blocked with --block or MVFM_BLOCK=name,other are "
+        "shown as blocked; a head whose plugin fails to import is shown with its error and the others "
+        "still load.",
+    )
+    lst.add_argument(
+        "--block",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="block a head by name (repeatable or comma-separated; added to MVFM_BLOCK)",
+    )
+    lst.set_defaults(handler=_list)
+
+
+def _list(args: argparse.Namespace) -> int:
+    import warnings
+
+    from mvfm.perception import heads
+
+    names = [n.strip() for arg in args.block for n in arg.split(",") if n.strip()]
+    heads.HEADS.block(*names)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # failures are shown in the table instead
+        rows = heads.describe_heads()
+    header = ("name", "distribution", "version", "ground truth", "embedding ch", "status")
+    table = [
+        (
+            r.name,
+            r.distribution,
+            r.version or "-",
+            ",".join(r.ground_truth) or "-",
+            "-" if r.embedding_channels is None else str(r.embedding_channels),
+            r.status,
+        )
+        for r in rows
+    ]
+    widths = [max(len(row[i]) for row in [header, *table]) for i in range(len(header) - 1)]
+    for row in [header, *table]:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths)) + "  " + row[-1])
+    if not table:
+        print(
+            "no heads installed: `make install` (or `pip install -e plugins/mvfm-head-seg` ...) "
+            "installs the built-ins"
+        )
+    return 0

@@ -1,0 +1,126 @@
+"""DeepLab-style segmentation head on f_im (paper III-C.2).
+
+ASPP (torchvision's DeepLabv3 module, atrous rates 6/12/18 at output stride 16) on f_im, then the randomly
+initialised 1x1 convolution producing C+1 score maps (C object categories + background). For the policy the
+per-pixel softmax is replaced by a pointwise convolution on the score maps that produces the segment
+embedding; the score-map conv and the embedding conv are the two layers trained at policy time.
+
+Label space. ``label_space="procroom"`` (default): ``batch["semantic"]`` holds ProcRoom class ids (indices
+into ``mvfm.envs.procroom.catalog.CLASS_NAMES``) and are mapped to head labels with a lookup table: background
+and the structure classes (floor, wall, ceiling) -> 0, ``OBJECT_CLASSES[i]`` -> ``i + 1``;
+``num_classes`` must then be ``len(OBJECT_CLASSES)``. ``label_space="contiguous"``: the mask already holds
+head labels ``0..num_classes`` (0 = background), e.g. for an external dataset. Pixels with any other value
+are ignored.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.models.segmentation.deeplabv3 import ASPP
+
+from mvfm.perception.head import Head
+from mvfm.perception.heads import IGNORE_LABEL, label_lookup
+
+
+class SegHead(Head):
+    """ASPP + (C+1) score maps; the pointwise ``embedding`` conv replaces DeepLab's softmax."""
+
+    name: ClassVar[str] = "seg"
+    ground_truth: ClassVar[tuple[str, ...]] = ("semantic",)
+
+    def __init__(
+        self,
+        in_channels: int = 1024,
+        embedding_channels: int = 64,
+        num_classes: int | None = None,
+        aspp_channels: int = 256,
+        atrous_rates: tuple[int, int, int] = (6, 12, 18),
+        label_space: Literal["procroom", "contiguous"] = "procroom",
+    ) -> None:
+        """Build the head.
+
+        Args:
+            in_channels: channels of f_im (1024 for the paper's backbone).
+            embedding_channels: channels of the segment embedding fused by the policy.
+            num_classes: object categories C (the head predicts C+1 maps); None: ProcRoom's object classes.
+            aspp_channels: width of the ASPP branches.
+            atrous_rates: ASPP dilation rates (DeepLabv3's 6/12/18 at output stride 16).
+            label_space: how ``batch["semantic"]`` ids map to head labels (see the module docstring).
+        """
+        super().__init__()
+        self.lookup: Tensor
+        lookup = label_lookup(label_space, num_classes)
+        num_classes = int(lookup.max()) if num_classes is None else int(num_classes)
+        self._hparams: dict[str, Any] = {
+            "in_channels": in_channels,
+            "embedding_channels": embedding_channels,
+            "num_classes": num_classes,
+            "aspp_channels": aspp_channels,
+            "atrous_rates": tuple(atrous_rates),
+            "label_space": label_space,
+        }
+        self.num_classes = num_classes
+        self.embedding_channels = embedding_channels
+        self.register_buffer("lookup", lookup, persistent=False)
+        self.aspp = ASPP(in_channels, list(atrous_rates), out_channels=aspp_channels)
+        self.classifier = nn.Conv2d(aspp_channels, num_classes + 1, kernel_size=1)
+        self.embedding = nn.Conv2d(num_classes + 1, embedding_channels, kernel_size=1)
+
+    def forward(self, features: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        """f_im -> (embedding (B, E, h, w), {"logits": (B, C+1, h, w)} at f_im resolution)."""
+        logits = self.classifier(self.aspp(features))
+        return self.embedding(logits), {"logits": logits}
+
+    def policy_parameters(self) -> list[nn.Parameter]:
+        """The paper's two learnable layers at policy time: the score-map conv and the embedding conv."""
+        return [*self.classifier.parameters(), *self.embedding.parameters()]
+
+    def labels(self, semantic: Tensor) -> Tensor:
+        """Map ``batch["semantic"]`` ids to head labels 0..C (others -> IGNORE_LABEL)."""
+        ids = semantic.long()
+        inside = (ids >= 0) & (ids < len(self.lookup))
+        return torch.where(inside, self.lookup[ids.clamp(0, len(self.lookup) - 1)], IGNORE_LABEL)
+
+    def _full_resolution(self, logits: Tensor, size: tuple[int, int]) -> Tensor:
+        if tuple(logits.shape[-2:]) == tuple(size):
+            return logits
+        return F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
+
+    def loss(self, predictions: dict[str, Tensor], batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Per-pixel cross-entropy on logits upsampled to the mask's resolution."""
+        target = self.labels(_require(batch, "semantic"))
+        logits = self._full_resolution(predictions["logits"], target.shape[-2:])
+        loss = F.cross_entropy(logits, target, ignore_index=IGNORE_LABEL)
+        return {"loss": loss, "cross_entropy": loss.detach()}
+
+    def make_metrics(self):
+        """mIoU over the C+1 classes (torchmetrics' multiclass Jaccard index, macro average)."""
+        from torchmetrics import MetricCollection
+        from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardIndex
+
+        return MetricCollection(
+            {
+                "miou": MulticlassJaccardIndex(
+                    self.num_classes + 1, average="macro", ignore_index=IGNORE_LABEL
+                ),
+                "pixel_accuracy": MulticlassAccuracy(
+                    self.num_classes + 1, average="micro", ignore_index=IGNORE_LABEL
+                ),
+            }
+        )
+
+    def update_metrics(self, metrics, predictions: dict[str, Tensor], batch: dict[str, Any]) -> None:
+        """Update the metrics with the arg-max of the full-resolution logits."""
+        target = self.labels(_require(batch, "semantic"))
+        logits = self._full_resolution(predictions["logits"].detach(), target.shape[-2:])
+        metrics.update(logits.argmax(1), target)
+
+
+def _require(batch: dict[str, Any], key: str) -> Any:
+    if key not in batch:
+        raise KeyError(f"the seg head trains on batch[{key!r}] but the batch has only {sorted(batch)}")
+    return batch[key]

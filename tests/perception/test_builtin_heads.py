@@ -1,0 +1,220 @@
+"""Behaviour of the three paper heads and the example head: label spaces, geometry, metrics in numbers."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from heads_testing import SMALL_HEAD_KWARGS, make_batch, make_features
+
+from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, OBJECT_CLASSES
+from mvfm.perception.heads import IGNORE_LABEL, create_head
+
+
+def small(name: str, **kwargs):
+    torch.manual_seed(0)
+    return create_head(name, in_channels=16, **{**SMALL_HEAD_KWARGS[name], **kwargs})
+
+
+# -- seg -----------------------------------------------------------------------------------------------------
+def test_seg_maps_procroom_ids_to_objects_plus_background():
+    head = small("seg")
+    assert head.num_classes == len(OBJECT_CLASSES) and head.classifier.out_channels == len(OBJECT_CLASSES) + 1
+    ids = torch.tensor(
+        [
+            CLASS_ID["background"],
+            CLASS_ID["floor"],
+            CLASS_ID["wall"],
+            CLASS_ID["ceiling"],
+            CLASS_ID[OBJECT_CLASSES[0]],
+            CLASS_ID[OBJECT_CLASSES[-1]],
+            len(CLASS_NAMES),
+            -3,
+        ]
+    )
+    assert head.labels(ids).tolist() == [0, 0, 0, 0, 1, len(OBJECT_CLASSES), IGNORE_LABEL, IGNORE_LABEL]
+
+
+def test_seg_policy_time_has_two_learnable_layers():
+    head = small("seg")
+    assert [tuple(p.shape) for p in head.policy_parameters()] == [
+        (len(OBJECT_CLASSES) + 1, 16, 1, 1),
+        (len(OBJECT_CLASSES) + 1,),
+        (8, len(OBJECT_CLASSES) + 1, 1, 1),
+        (8,),
+    ]
+
+
+def test_seg_num_classes_must_match_the_label_space():
+    with pytest.raises(ValueError, match="label_space='contiguous'"):
+        create_head("seg", num_classes=5)
+    head = create_head("seg", in_channels=16, aspp_channels=8, num_classes=5, label_space="contiguous")
+    assert head.classifier.out_channels == 6 and head.labels(torch.tensor([0, 5, 6])).tolist() == [0, 5, -100]
+
+
+def test_seg_miou_is_one_for_perfect_logits_and_ignores_unknown_pixels():
+    head = small("seg")
+    batch = make_batch()
+    labels = head.labels(batch["semantic"])
+    perfect = torch.nn.functional.one_hot(labels, head.num_classes + 1).permute(0, 3, 1, 2).float() * 20
+    batch["semantic"][:, 0, :] = 250  # not a class: ignored by loss and metrics
+    metrics = head.make_metrics()
+    head.update_metrics(metrics, {"logits": perfect}, batch)
+    assert float(metrics.compute()["miou"]) == pytest.approx(1.0)
+    assert float(head.loss({"logits": perfect}, batch)["loss"]) < 1e-3
+    # Predicting background everywhere: IoU 1/2 for background (wall half), 0 for table and fridge.
+    metrics.reset()
+    head.update_metrics(
+        metrics, {"logits": torch.zeros_like(perfect).index_fill_(1, torch.tensor([0]), 1.0)}, make_batch()
+    )
+    assert float(metrics.compute()["miou"]) == pytest.approx((0.5 + 0 + 0) / 3, abs=1e-4)
+
+
+# -- dep -----------------------------------------------------------------------------------------------------
+def test_dep_outputs_four_disparity_scales_and_depth_in_range():
+    head = small("dep").eval()
+    with torch.no_grad():
+        _, pred = head(make_features(size_px=64))
+    assert [tuple(d.shape) for d in pred["disparities"]] == [
+        (2, 1, 8, 8),
+        (2, 1, 16, 16),
+        (2, 1, 32, 32),
+        (2, 1, 64, 64),
+    ]
+    assert pred["depth"].shape == (2, 64, 64)
+    assert float(pred["depth"].min()) >= 0.1 - 1e-6 and float(pred["depth"].max()) <= 10.0 + 1e-4
+    assert head.sigmoid_to_depth(torch.tensor([0.0, 1.0])).tolist() == pytest.approx([10.0, 0.1])
+
+
+def test_dep_stereo_mode_declares_its_ground_truth_and_predicts_left_right():
+    head = small("dep", mode="stereo")
+    assert head.ground_truth == ("rgb_right",) and type(head).ground_truth == ("depth",)
+    _, pred = head.eval()(make_features())
+    assert all(d.shape[1] == 2 for d in pred["disparities"])
+    batch = make_batch()
+    del batch["focal_px"]
+    with pytest.raises(KeyError, match="focal_px"):
+        head.update_metrics(head.make_metrics(), pred, batch)
+    with pytest.raises(ValueError, match="supervised"):
+        create_head("dep", mode="mono")
+
+
+def test_dep_disparity_to_depth_uses_the_rig():
+    head = small("dep", mode="stereo")
+    # 200 px wide, focal 100 px, baseline 0.1 m: a 10 px (0.05 of the width) disparity is 1 m away.
+    depth = head.disparity_to_depth(torch.full((2, 4, 200), 0.05), 100.0, torch.tensor([0.1, 0.2]))
+    assert depth[0].mean().item() == pytest.approx(1.0) and depth[1].mean().item() == pytest.approx(2.0)
+
+
+def test_dep_stereo_photometric_loss_is_lowest_at_the_true_disparity():
+    from mvfm_head_dep.model import warp_horizontal
+
+    head = small("dep", mode="stereo")
+    g = torch.Generator().manual_seed(3)
+    left = torch.nn.functional.avg_pool2d(torch.rand(1, 3, 40, 80, generator=g), 3, 1, 1)
+    shift_px = 4
+    right = torch.roll(
+        left, shifts=-shift_px, dims=-1
+    )  # a point at x in the left view is at x - 4 on the right
+    errors = {}
+    for d_px in (0, 2, 4, 6):
+        d = torch.full((1, 1, 40, 80), d_px / 80)
+        errors[d_px] = float(head.photometric(warp_horizontal(right, -d)[..., 8:-8], left[..., 8:-8]))
+    assert min(errors, key=errors.get) == shift_px and errors[shift_px] < 1e-4, errors
+
+
+def test_dep_metrics_in_numbers():
+    head = small("dep")
+    batch = make_batch()
+    gt = batch["depth"]
+    gt[:, 0, 0] = 0.0  # invalid pixel: ignored
+    pred = gt * 1.1
+    pred[:, 0, 0] = 100.0
+    metrics = head.make_metrics()
+    head.update_metrics(metrics, {"depth": pred}, batch)
+    values = {k: float(v) for k, v in metrics.compute().items()}
+    valid = gt[gt > 0]
+    assert values["abs_rel"] == pytest.approx(0.1, rel=1e-4)
+    assert values["rmse"] == pytest.approx(float((0.1 * valid).square().mean().sqrt()), rel=1e-4)
+    assert values["delta_1_25"] == pytest.approx(1.0)
+    metrics.reset()
+    head.update_metrics(metrics, {"depth": gt * 1.5}, make_batch())
+    assert float(metrics.compute()["delta_1_25"]) == 0.0
+
+
+# -- det -----------------------------------------------------------------------------------------------------
+def test_det_has_nine_anchors_and_300_proposals_per_image_in_eval():
+    head = small("det", pre_nms_proposals=6000).eval()
+    with torch.no_grad():
+        _, pred = head(torch.randn(2, 16, 14, 14))
+    assert head.rpn.anchor_generator.num_anchors_per_location() == [9]
+    assert [len(a) for a in pred["anchors"]] == [14 * 14 * 9] * 2
+    assert [len(p) for p in pred["proposals"]] == [300, 300]
+    k, c = 7, len(OBJECT_CLASSES) + 1
+    assert pred["ps_cls"].shape == (2, c * k * k, 14, 14) and pred["ps_box"].shape == (2, 4 * k * k, 14, 14)
+    for det in pred["detections"]:
+        assert det["boxes"].shape[1] == 4 and len(det["boxes"]) <= 100
+        assert bool(((det["labels"] >= 1) & (det["labels"] <= len(OBJECT_CLASSES))).all())
+        assert bool((det["boxes"][:, 2:] <= 224).all()) and bool((det["boxes"] >= 0).all())
+
+
+def test_det_embed_skips_the_rpn_and_position_sensitive_pooling(monkeypatch):
+    import mvfm_head_det.model as det_model
+
+    head = small("det").eval()
+    features = make_features()
+    expected = head(features)[0]
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the policy path must not run the RPN or PS-RoI pooling")
+
+    monkeypatch.setattr(head.rpn.head, "forward", forbidden)
+    monkeypatch.setattr(head.cls_maps, "forward", forbidden)
+    monkeypatch.setattr(det_model, "ps_roi_align", forbidden)
+    torch.testing.assert_close(head.embed(features), expected)
+
+
+def test_det_targets_drop_padding_and_structure_boxes():
+    head = small("det")
+    batch = {
+        "boxes": [torch.tensor([[0, 0, 10, 10], [5, 5, 20, 30], [-1, -1, -1, -1], [0, 0, 64, 20]])],
+        "box_labels": [torch.tensor([CLASS_ID["fridge"], CLASS_ID["table"], -1, CLASS_ID["wall"]])],
+    }
+    (target,) = head.targets(batch, torch.device("cpu"))
+    fridge, table = OBJECT_CLASSES.index("fridge") + 1, OBJECT_CLASSES.index("table") + 1
+    assert target["labels"].tolist() == [fridge, table]
+    assert target["boxes"].tolist() == [[0, 0, 10, 10], [5, 5, 20, 30]]
+
+
+def test_det_map_is_one_for_detections_equal_to_the_ground_truth():
+    head = small("det")
+    batch = make_batch()
+    targets = head.targets(batch, torch.device("cpu"))
+    detections = [
+        {"boxes": t["boxes"], "scores": torch.ones(len(t["boxes"])), "labels": t["labels"]} for t in targets
+    ]
+    metrics = head.make_metrics()
+    head.update_metrics(metrics, {"detections": detections, "ps_cls": torch.zeros(1)}, batch)
+    values = {k: float(v) for k, v in metrics.compute().items()}
+    assert values["map"] == pytest.approx(1.0) and values["map_50"] == pytest.approx(1.0)
+    metrics.reset()
+    shifted = [{**d, "boxes": d["boxes"] + torch.tensor([16.0, 0, 16.0, 0])} for d in detections]  # IoU 1/3
+    head.update_metrics(metrics, {"detections": shifted, "ps_cls": torch.zeros(1)}, batch)
+    assert float(metrics.compute()["map_50"]) == pytest.approx(0.0)
+
+
+# -- edges (the example third-party head) --------------------------------------------------------------------
+def test_edges_ground_truth_marks_only_depth_discontinuities():
+    from mvfm_head_edges.model import depth_edges
+
+    depth = torch.linspace(2.0, 2.2, 16).repeat(1, 8, 1)  # a smooth ramp: no edge
+    depth[:, :, 10:] = 4.0  # a step from ~2.1 m to 4 m between columns 9 and 10
+    depth[:, 0, 0] = 0.0  # invalid
+    edges = depth_edges(depth, 0.15)
+    cols = torch.where(edges[0].any(0))[0].tolist()
+    assert cols == [9, 10] and int(edges.sum()) == 16
+
+
+def test_edges_logits_are_at_frame_resolution():
+    head = small("edges").eval()
+    _, pred = head(make_features(size_px=96))
+    assert pred["edge_logits"].shape == (2, 96, 96)

@@ -1,0 +1,127 @@
+"""The contract every installed head (built-ins and third-party) must keep, parametrized over the registry."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from heads_testing import case_id, head_cases, make_batch, make_features
+
+from mvfm.perception.head import GROUND_TRUTH_KEYS, Head
+from mvfm.perception.heads import available_heads, create_head, load_head_checkpoint, save_head_checkpoint
+
+CASES = head_cases()
+
+
+def _build(case) -> Head:
+    name, kwargs = case
+    torch.manual_seed(0)
+    return create_head(name, **kwargs)
+
+
+def test_the_built_in_heads_and_the_example_are_installed():
+    assert {"seg", "dep", "det", "edges"} <= set(available_heads())
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_declares_the_protocol(case):
+    head = _build(case)
+    assert isinstance(head, Head) and head.name == case[0]
+    assert head.ground_truth and set(head.ground_truth) <= set(GROUND_TRUTH_KEYS)
+    assert isinstance(head.embedding, torch.nn.Conv2d) and head.embedding.kernel_size == (1, 1)
+    assert head.embedding.out_channels == head.embedding_channels
+    policy = {id(p) for p in head.policy_parameters()}
+    assert {id(p) for p in head.embedding.parameters()} <= policy
+    assert policy <= {id(p) for p in head.parameters()}
+
+
+@pytest.mark.parametrize("size_px", [64, 96])
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_embedding_is_at_feature_resolution_and_embed_matches_forward(case, size_px):
+    head = _build(case).eval()
+    features = make_features(batch_size=2, size_px=size_px)
+    cells = size_px // 16
+    with torch.no_grad():
+        embedding, predictions = head(features)
+        embedded = head.embed(features)
+    assert embedding.shape == (2, head.embedding_channels, cells, cells)
+    assert torch.isfinite(embedding).all()
+    torch.testing.assert_close(embedded, embedding)
+    metrics = head.make_metrics()
+    head.update_metrics(metrics, predictions, make_batch(batch_size=2, size_px=size_px))
+    values = {k: float(v) for k, v in metrics.compute().items()}
+    assert values and all(math.isfinite(v) for v in values.values()), values
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_gradients_reach_the_embedding_and_the_task_layers(case):
+    head = _build(case).train()
+    features = make_features()
+    embedding, predictions = head(features)
+    embedding.square().mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in head.embedding.parameters())
+    head.zero_grad(set_to_none=True)
+    embedding, predictions = head(features)
+    head.loss(predictions, make_batch())["loss"].backward()
+    task = [p for n, p in head.named_parameters() if not n.startswith("embedding.")]
+    reached = [p for p in task if p.grad is not None and p.grad.abs().sum() > 0]
+    assert len(reached) >= len(task) // 2, f"only {len(reached)} of {len(task)} task tensors got a gradient"
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_save_load_round_trip_gives_identical_outputs(case, tmp_path):
+    head = _build(case)
+    # Move the weights away from their initialisation so a silent re-init would be caught.
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(torch.randn_like(p) * 0.01)
+    head.eval()
+    path = save_head_checkpoint(tmp_path / "head.ckpt", head, {"backbone": "resnet18", "fingerprint": "abc"})
+    assert [p.name for p in tmp_path.iterdir()] == ["head.ckpt"]  # no temp file left behind
+    loaded, extra = load_head_checkpoint(path)
+    assert extra == {"backbone": "resnet18", "fingerprint": "abc"}
+    assert type(loaded) is type(head) and loaded.hparams() == head.hparams() and not loaded.training
+    features = make_features(size_px=96)
+    with torch.no_grad():
+        a_emb, a_pred = head(features)
+        b_emb, b_pred = loaded(features)
+    assert torch.equal(a_emb, b_emb)
+    _assert_same(a_pred, b_pred)
+
+
+def _assert_same(a, b):
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b)
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_same(a[k], b[k])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            _assert_same(x, y)
+    else:
+        assert a == b
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_loss_decreases_on_a_fixed_batch(case):
+    head = _build(case).train()
+    features, batch = make_features(), make_batch()
+
+    def loss_value() -> torch.Tensor:
+        torch.manual_seed(1)  # the same anchor/RoI sampling before and after training
+        return head.loss(head(features)[1], batch)["loss"]
+
+    with torch.no_grad():
+        before = float(loss_value())
+    optimizer = torch.optim.Adam(head.parameters(), lr=1e-2)
+    for _ in range(10):
+        loss = loss_value()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        after = float(loss_value())
+    assert math.isfinite(before) and after < 0.95 * before, (before, after)
