@@ -22,8 +22,11 @@ from mvfm.evaluation.metrics import Evaluation
 from mvfm.evaluation.runner import DEFAULT_MAX_STEPS, run_evaluation
 
 CHECKPOINT_SUFFIXES = (".ckpt", ".pt", ".pth")
-_STEP_IN_NAME = re.compile(r"(?:^|[^a-z])(?:global_step|env_steps|steps|step|updates|update)[=_-]?(\d+)", re.I)
-_STEP_KEYS = ("global_step", "env_steps", "step")
+STEP_NAMES = ("env_steps", "global_step", "steps", "step", "updates", "update")
+"""Names a checkpoint file may carry its training step under, most preferred first (env steps are the
+x-axis of the curve when a name has both, as ``mvfm rl fit``'s ``env_steps=N-update=M.ckpt``)."""
+_STEP_PATTERNS = [re.compile(rf"(?:^|[^a-z_]){name}[=_-]?(\d+)", re.I) for name in STEP_NAMES]
+_STEP_KEYS = ("env_steps", "global_step", "step")
 
 CSV_COLUMNS = (
     "step", "checkpoint", "num_episodes", "success_rate", "success_rate_ci95_low", "success_rate_ci95_high",
@@ -60,12 +63,20 @@ class SweepPoint:
         }
 
 
+def step_in_name(name: str) -> int | None:
+    """The training step a checkpoint file name carries (``STEP_NAMES``), or None."""
+    for pattern in _STEP_PATTERNS:
+        match = pattern.search(name)
+        if match:
+            return int(match.group(1))
+    return None
+
+
 def checkpoint_step(path: str | os.PathLike) -> int:
-    """Training step of a checkpoint: from its file name (``step=12000.ckpt``), else its ``global_step``."""
-    name = Path(path).name
-    match = _STEP_IN_NAME.search(name)
-    if match:
-        return int(match.group(1))
+    """Training step of a checkpoint: from its file name (``step=12000.ckpt``), else from its contents."""
+    step = step_in_name(Path(path).name)
+    if step is not None:
+        return step
     import torch
 
     try:
@@ -90,24 +101,22 @@ def find_checkpoints(
 ) -> list[tuple[int, str]]:
     """``(step, path)`` of every checkpoint under ``run_dir``, sorted by step, one per step.
 
-    ``last.ckpt``-style copies duplicate a stepped checkpoint; links are resolved and, of two files at
-    the same step, the one with the step in its name is kept.
+    When some file names carry their step, files without one (``last.ckpt``: a copy of a stepped one,
+    possibly counting a different step) are left out; links are resolved so a file counts once.
     """
     root = Path(run_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"run folder {str(root)!r} does not exist; pass the folder `mvfm rl fit` wrote")
-    by_step: dict[int, str] = {}
-    seen: set[str] = set()
+    files, seen = [], set()
     for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in CHECKPOINT_SUFFIXES):
-        real = str(path.resolve())
-        if real in seen:
-            continue
-        seen.add(real)
-        step = step_of(str(path))
-        if step not in by_step or (_STEP_IN_NAME.search(path.name) and not _STEP_IN_NAME.search(
-            Path(by_step[step]).name
-        )):
-            by_step[step] = str(path)
+        real = path.resolve()
+        if real not in seen:
+            seen.add(real)
+            files.append(path)
+    stepped = [p for p in files if step_in_name(p.name) is not None]
+    by_step: dict[int, str] = {}
+    for path in stepped or files:
+        by_step.setdefault(step_of(str(path)), str(path))
     if not by_step:
         raise FileNotFoundError(
             f"no checkpoints ({', '.join('*' + s for s in CHECKPOINT_SUFFIXES)}) under {str(root)!r}; "

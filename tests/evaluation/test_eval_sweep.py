@@ -51,6 +51,8 @@ def test_checkpoint_steps_from_names_and_from_contents(tmp_path):
     assert checkpoint_step("runs/x/epoch=3-step=12000.ckpt") == 12000
     assert checkpoint_step("step_500.pt") == 500
     assert checkpoint_step("env_steps=7.ckpt") == 7
+    assert checkpoint_step("env_steps=64000-update=400.ckpt") == 64000  # mvfm rl fit's names: env steps
+    assert checkpoint_step("update=400-env_steps=64000.ckpt") == 64000
     path = tmp_path / "last.ckpt"
     torch.save({"global_step": 4242, "state_dict": {}}, path)
     assert checkpoint_step(path) == 4242
@@ -63,10 +65,14 @@ def test_find_checkpoints_sorts_and_drops_last_copy(tmp_path):
     import torch
 
     run = make_run(tmp_path)
-    torch.save({"global_step": 3000}, run / "checkpoints" / "last.ckpt")  # a copy of the newest
+    torch.save({"global_step": 30}, run / "checkpoints" / "last.ckpt")  # a copy of the newest, in updates
     found = find_checkpoints(run)
     assert [s for s, _ in found] == [1000, 2000, 3000]
     assert found[-1][1].endswith("step=3000.ckpt")
+    only_last = tmp_path / "only_last"
+    only_last.mkdir()
+    torch.save({"global_step": 30}, only_last / "last.ckpt")
+    assert find_checkpoints(only_last) == [(30, str(only_last / "last.ckpt"))]
     with pytest.raises(FileNotFoundError, match="no checkpoints"):
         find_checkpoints(_empty(tmp_path))
     with pytest.raises(FileNotFoundError, match="does not exist"):
