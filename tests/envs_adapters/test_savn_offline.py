@@ -90,7 +90,8 @@ def test_paper_success_and_spl_match_hand_computed_values(data_dir):
     # Nearest success states: B (0.25, 0.50) via diagonal + straight = 0.25*sqrt2 + 0.25 m; fewest steps: A in 4.
     assert info["optimal_path_length_m"] == pytest.approx(DIAG + 0.25)
     assert info["geodesic_distance_m"] == pytest.approx(DIAG + 0.25)
-    assert info["optimal_steps"] == 4
+    assert info["optimal_steps"] == 5  # along the metre-shortest path to B
+    assert info["min_steps"] == 4  # fewest actions: A (RotateRight, MoveAhead x2, RotateLeft)
     # D (1.35 m away) shows the mug but is too far for the paper's 1 m.
     reward, terminated, info = run(env, ["RotateRight", "Done"])
     assert terminated and not info["success"] and info["spl"] == 0.0 and reward == pytest.approx(-0.005)

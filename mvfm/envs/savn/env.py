@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -69,7 +68,8 @@ class SavnOfflineEnv(gymnasium.Env):
         success_mode: ``paper`` (Done while a target instance is visible and within ``success_distance_m``;
             path lengths in metres, all seven actions) or ``savn`` (Done while a target instance is visible; SPL
             in steps along the graph's shortest path, without MoveBack, as SAVN's ``compute_spl``).
-        success_distance_m: the paper's success radius (horizontal distance from the agent to the object).
+        success_distance_m: the paper's success radius: floor-plane distance from the agent to the object's
+            footprint (``bounds`` in ``mvfm_metadata.json``) or, without one, to its centre.
         max_steps: episode step limit (truncation).
         step_penalty: reward of every step that is not a successful Done.
         success_reward: reward of a successful Done.
@@ -259,14 +259,14 @@ class SavnOfflineEnv(gymnasium.Env):
             if self.success_mode == "savn":
                 states.update(int(i) for i in visible)
                 continue
-            if obj.position is None:
+            if obj.position is None and obj.bounds is None:
                 raise SavnFormatError(
                     f"{scene.path}: object {obj.object_id!r} has no position (neither in mvfm_metadata.json nor in "
                     f"its id), which success_mode='paper' needs; use success_mode='savn'"
                 )
             for i in visible:
                 pose = scene.graph.poses[int(i)]
-                if math.hypot(pose.x_m - obj.position["x"], pose.z_m - obj.position["z"]) <= self.success_distance_m + 1e-9:
+                if obj.floor_distance_m(pose.x_m, pose.z_m) <= self.success_distance_m + 1e-9:
                     states.add(int(i))
         return np.array(sorted(states), np.int64)
 
@@ -410,6 +410,10 @@ class SavnOfflineEnv(gymnasium.Env):
         self._last_obs = obs
         return obs
 
+    def _optimal_steps(self, goal: _Goal) -> int:
+        # paper: actions along the metre-shortest path (as ProcRoom); savn: fewest actions along graph edges.
+        return int(goal.path_steps[self._start] if self.success_mode == "paper" else goal.steps[self._start])
+
     def _spl(self, success: bool) -> float:
         if not success:
             return 0.0
@@ -432,7 +436,8 @@ class SavnOfflineEnv(gymnasium.Env):
             "last_action_success": last_action_success,
             "geodesic_distance_m": float(goal.metres[self._state]),
             "optimal_path_length_m": float(goal.metres[self._start]),
-            "optimal_steps": int(goal.steps[self._start]),
+            "optimal_steps": int(self._optimal_steps(goal)),
+            "min_steps": int(goal.steps[self._state]),
             "path_length_m": self._path_length_m,
             "steps": self._steps,
             "target_name": self.class_names[self._target],

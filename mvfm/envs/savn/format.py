@@ -23,12 +23,15 @@ Extra files this platform writes (``mvfm data export``), all optional for the re
   but ``instance.hdf5`` is there, semantics are derived from the instances).
 - ``mvfm_metadata.json``: ``{"format": "mvfm-savn/1", "scene_id", "room_type", "grid_size_m",
   "horizons_deg", "class_names": [...], "objects": [{"objectId", "objectType", "class_name", "position":
-  {"x", "y", "z"}, "instance_id"}], "targets": [object types], "agent_height_m"}``.
+  {"x", "y", "z"}, "bounds": {"lo": [x, y, z], "hi": [x, y, z]}, "instance_id"}], "targets": [class names],
+  "agent_height_m", "fov_deg", ...}``. With ``bounds``, the paper's distance is measured from the agent to the
+  object's floor footprint (as ProcRoom does), without them to the object's centre (AI2-THOR's positions).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import tempfile
@@ -123,6 +126,19 @@ class SceneObject:
     position: dict[str, float] | None
     class_name: str | None = None
     instance_id: int = 0
+    bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    """World box ``(lo, hi)`` (x, y, z) when known: distances are then measured to its floor footprint."""
+
+    def floor_distance_m(self, x_m: float, z_m: float) -> float:
+        """Floor-plane distance from a point to the object's footprint (its box), else to its centre."""
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            dx = max(lo[0] - x_m, 0.0, x_m - hi[0])
+            dz = max(lo[2] - z_m, 0.0, z_m - hi[2])
+            return math.hypot(dx, dz)
+        if self.position is None:
+            raise ValueError(f"object {self.object_id!r} has no position")
+        return math.hypot(x_m - self.position["x"], z_m - self.position["z"])
 
 
 def _load_json(path: Path, what: str) -> Any:
@@ -252,8 +268,10 @@ class SavnScene:
     def _load_objects(self) -> list[SceneObject]:
         if self.metadata and "objects" in self.metadata:
             return [
-                SceneObject(o["objectId"], o.get("objectType", object_type_of(o["objectId"])), o.get("position"),
-                            o.get("class_name"), int(o.get("instance_id", n + 1)))
+                SceneObject(o["objectId"], o.get("objectType", object_type_of(o["objectId"])),
+                            o.get("position") or position_from_object_id(o["objectId"]), o.get("class_name"),
+                            int(o.get("instance_id", n + 1)),
+                            (tuple(o["bounds"]["lo"]), tuple(o["bounds"]["hi"])) if "bounds" in o else None)
                 for n, o in enumerate(self.metadata["objects"])
             ]
         return [SceneObject(oid, object_type_of(oid), position_from_object_id(oid)) for oid in sorted(self.visible_states)]
@@ -364,7 +382,7 @@ class SceneWriter:
         """Store the arrays of one state (``rgb`` and the requested modalities)."""
         for modality, h5 in self._h5.items():
             if key not in h5:
-                h5.create_dataset(key, data=arrays[modality], compression="gzip", compression_opts=1)
+                h5.create_dataset(key, data=arrays[modality])
 
     def close(
         self,
