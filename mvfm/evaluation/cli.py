@@ -17,6 +17,10 @@ import sys
 from typing import Any
 
 DEFAULT_ENV = "procroom"
+_EXAMPLES = """examples:
+  mvfm rl eval --agent oracle --episodes 8     # the evaluator's self-test: SR = SPL = 100%
+  mvfm rl eval --checkpoint runs/x/checkpoints/env_steps=64000-update=400.ckpt --out outputs/eval.json
+  mvfm rl eval --sweep runs/x                  # every checkpoint -> runs/x/eval/sweep.csv, sweep.png"""
 
 
 def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -29,7 +33,10 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     p = rl_subparsers.add_parser(
         "eval",
         help="success rate and SPL on the fixed evaluation episodes",
-        description=__doc__.split("\n\n")[0],
+        description="Success rate (Eq. 3) and SPL (Eq. 4) of a checkpoint or a reference agent on the fixed "
+        "test/val episodes, with 95% CIs, per room type and on episodes of >= 5 optimal steps.",
+        epilog=_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", help="a checkpoint written by `mvfm rl fit`")
