@@ -90,10 +90,11 @@ def test_dep_stereo_mode_declares_its_ground_truth_and_predicts_left_right():
     assert head.ground_truth == ("rgb_right",) and type(head).ground_truth == ("depth",)
     _, pred = head.eval()(make_features())
     assert all(d.shape[1] == 2 for d in pred["disparities"])
+    # Without the rig in the batch the head's own (baseline 0.1 m, 90 degree FOV) converts disparity.
     batch = make_batch()
-    del batch["focal_px"]
-    with pytest.raises(KeyError, match="focal_px"):
-        head.update_metrics(head.make_metrics(), pred, batch)
+    del batch["focal_px"], batch["stereo_baseline_m"]
+    disparity = pred["disparities"][-1][:, 0] * head.max_disparity
+    torch.testing.assert_close(head.predict_depth(pred, batch), 0.1 / (2 * disparity))
     with pytest.raises(ValueError, match="supervised"):
         create_head("dep", mode="mono")
 

@@ -21,7 +21,9 @@ Two training modes (``mode``):
   right image warped with the left disparity must reconstruct the left image and vice versa (appearance:
   ``0.85 * (1 - SSIM) / 2 + 0.15 * L1``), disparities are edge-aware smooth (weight 0.1, divided by 2^scale)
   and left-right consistent (weight 1.0). Metric depth needs the rig: ``depth = focal_px * stereo_baseline_m
-  / (disparity * width_px)``, with ``batch["focal_px"]`` and ``batch["stereo_baseline_m"]`` (floats or (B,)).
+  / (disparity * width_px)``, from ``batch["focal_px"]`` and ``batch["stereo_baseline_m"]`` (floats or (B,))
+  when the batch has them, else from the head's ``stereo_baseline_m`` and ``fov_deg`` (focal_px =
+  ``width_px / 2 / tan(fov_deg / 2)``; ProcRoom renders with a 90 degree field of view).
   The metrics still compare with ``batch["depth"]`` (see ``metric_ground_truth``).
 
 Metrics: AbsRel (torchmetrics' mean absolute percentage error, which is ``|d - d*| / d*`` averaged over the
@@ -32,6 +34,7 @@ because torchmetrics has no threshold-accuracy metric for regression). Predictio
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar, Literal
 
 import torch
@@ -79,6 +82,8 @@ class DepthHead(Head):
         ssim_weight: float = 0.85,
         smoothness_weight: float = 0.1,
         lr_consistency_weight: float = 1.0,
+        stereo_baseline_m: float = 0.1,
+        fov_deg: float = 90.0,
     ) -> None:
         """Build the head.
 
@@ -93,6 +98,8 @@ class DepthHead(Head):
             ssim_weight: alpha of the stereo appearance loss (monodepth: 0.85).
             smoothness_weight: weight of the disparity smoothness loss (monodepth: 0.1).
             lr_consistency_weight: weight of the left-right consistency loss (monodepth: 1.0).
+            stereo_baseline_m: the stereo rig's baseline, used when a batch does not carry its own.
+            fov_deg: the camera's horizontal field of view, for the focal length when a batch has none.
         """
         super().__init__()
         if mode not in ("supervised", "stereo"):
@@ -116,6 +123,8 @@ class DepthHead(Head):
             "ssim_weight": ssim_weight,
             "smoothness_weight": smoothness_weight,
             "lr_consistency_weight": lr_consistency_weight,
+            "stereo_baseline_m": stereo_baseline_m,
+            "fov_deg": fov_deg,
         }
         self.mode = mode
         self.ground_truth = ("depth",) if mode == "supervised" else ("rgb_right",)
@@ -125,6 +134,7 @@ class DepthHead(Head):
         self.ssim_weight = ssim_weight
         self.smoothness_weight = smoothness_weight
         self.lr_consistency_weight = lr_consistency_weight
+        self.stereo_baseline_m, self.fov_deg = stereo_baseline_m, fov_deg
         out = 1 if mode == "supervised" else 2  # stereo: left and right disparity, for the LR consistency
         c5, c4, c3, c2, c1 = decoder_channels
         self.iconv5 = _conv(in_channels, c5)
@@ -189,19 +199,16 @@ class DepthHead(Head):
         return f * base / (disparity_fraction * width_px).clamp_min(1e-6)
 
     def predict_depth(self, predictions: dict[str, Any], batch: dict[str, Any]) -> Tensor:
-        """Metric depth (B, H, W) at full resolution (a stereo head needs the rig in ``batch``)."""
+        """Metric depth (B, H, W) at full resolution (stereo: with the batch's rig, else the head's)."""
         if self.mode == "supervised":
             return predictions["depth"]
-        for key in ("focal_px", "stereo_baseline_m"):
-            if key not in batch:
-                raise KeyError(
-                    f"a stereo depth head needs batch[{key!r}] to turn disparity into metres; render the "
-                    "data with a stereo baseline (render_views(..., stereo_baseline_m=...)) so the batch "
-                    "carries the rig"
-                )
         left = predictions["disparities"][-1][:, 0] * self.max_disparity
-        width_px = batch["rgb"].shape[-1] if "rgb" in batch else None
-        return self.disparity_to_depth(left, batch["focal_px"], batch["stereo_baseline_m"], width_px)
+        width_px = _frame_width(batch, default=left.shape[-1])
+        focal_px = batch.get("focal_px")
+        if focal_px is None:
+            focal_px = width_px / 2 / math.tan(math.radians(self.fov_deg) / 2)
+        baseline_m = batch.get("stereo_baseline_m", self.stereo_baseline_m)
+        return self.disparity_to_depth(left, focal_px, baseline_m, width_px)
 
     # -- losses ---------------------------------------------------------------------------------------------
     def loss(self, predictions: dict[str, Any], batch: dict[str, Any]) -> dict[str, Tensor]:
@@ -355,6 +362,14 @@ def edge_aware_smoothness(disparity: Tensor, image: Tensor) -> Tensor:
 
 def _up2(x: Tensor) -> Tensor:
     return F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+
+
+def _frame_width(batch: dict[str, Any], default: int) -> int:
+    """Width in pixels of the batch's frames: rgb is (B, 3, H, W) normalised or (B, H, W, 3) uint8."""
+    rgb = batch.get("rgb")
+    if not isinstance(rgb, Tensor) or rgb.dim() != 4:
+        return default
+    return int(rgb.shape[-1] if rgb.shape[1] == 3 else rgb.shape[2])
 
 
 def _per_image(value: Any, batch_size: int, like: Tensor) -> Tensor:
