@@ -19,11 +19,13 @@ SIZE = 32
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    from mvfm.cli import main
     from mvfm.envs.procroom.env import ProcRoomEnv
-    from mvfm.envs.savn.export import export_room
 
     out = tmp_path_factory.mktemp("savn_export")
-    folder = export_room(ROOM, out, frame_size_px=SIZE, modalities=MODALITIES)
+    assert main(["data", "export", "--format", "savn", ROOM, "--out", str(out), "--frame-size-px", str(SIZE),
+                 "--modalities", ",".join(MODALITIES)]) == 0
+    folder = out / "FloorPlan423"
     procroom = ProcRoomEnv(rooms=[ROOM], frame_size_px=SIZE, modalities=("rgb", *MODALITIES), fixed_arrangement=True)
     scene, graph = procroom.scene_graph(ROOM, 0)
     return out, folder, procroom, scene, graph
@@ -34,6 +36,16 @@ def reader(exported):
     from mvfm.envs.savn.env import SavnOfflineEnv
 
     return SavnOfflineEnv(str(exported[0]), modalities=MODALITIES)
+
+
+def test_cli_refuses_to_overwrite_and_names_bad_rooms(exported, capsys):
+    from mvfm.cli import main
+
+    out = exported[0]
+    assert main(["data", "export", ROOM, "--out", str(out)]) == 1
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+    assert main(["data", "export", "kitchen_99", "--out", str(out)]) == 1
+    assert "unknown room 'kitchen_99'" in capsys.readouterr().err
 
 
 def test_folder_is_named_and_laid_out_as_savn_expects(exported):

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mvfm.envs.savn.format import SceneWriter, savn_scene_name
+from mvfm.envs.savn.format import SceneExistsError, SceneWriter, savn_scene_name
 from mvfm.envs.savn.graph import format_state_key
 from mvfm.envs.thor.classes import PROCROOM_TO_THOR
 
@@ -61,7 +61,7 @@ def export_room(
     final = out / savn_scene_name(room_type, index)
     if final.exists():
         if not overwrite:
-            raise FileExistsError(f"{final} exists; pass --overwrite to replace it")
+            raise SceneExistsError(f"{final} exists; pass --overwrite to replace it")
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / f".{final.name}.tmp"
     if tmp.exists():

@@ -75,6 +75,10 @@ class SavnFormatError(ValueError):
     """A scene folder is missing or does not follow SAVN's format; the message names the file and the problem."""
 
 
+class SceneExistsError(FileExistsError, ValueError):
+    """An export would overwrite a scene folder (a ValueError too, so the CLI reports it as a usage error)."""
+
+
 def floor_plan_number(scene_name: str) -> int:
     """``"FloorPlan204_physics"`` -> 204; other names raise ValueError."""
     m = _FLOOR_PLAN_RE.match(scene_name)
