@@ -8,6 +8,9 @@ For every backbone x frame size x batch size it times (median over ``--repeats``
 - ``<head>/forward``: the head's full forward with its task predictions (what pretraining/eval runs);
 - ``stack``: backbone + every ``--heads`` embed path, i.e. the perception cost of one policy step.
 
+Each row also gives the GFLOP of one call (torch's FLOP counter: convolutions and matmuls; RoI pooling and
+NMS are not counted), a noise-free measure of the work next to the noisy wall-clock time.
+
 The paper's Table I inference times (seconds per step, GTX 1080 Ti, whole model incl. the LSTM policy) are
 printed beside for reference, with the target of this platform: the full resnet50 stack with all three heads
 under 150 ms per frame at 224x224, batch 1, on 2 CPU threads. ``--quick`` is a seconds-long smoke run.
@@ -73,8 +76,17 @@ def _time_ms(fn, repeats: int, warmup: int) -> list[float]:
     return times
 
 
-def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tuple[str, list[float]]]:
-    """(component, times in ms) for the backbone, each head's embed (and forward) and the whole stack."""
+def _gflops(fn) -> float:
+    """Floating-point operations of one call in GFLOP (torch's FLOP counter: convolutions and matmuls only)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops() / 1e9
+
+
+def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tuple[str, list[float], float]]:
+    """(component, times in ms, GFLOP) for the backbone, each head's embed (and forward) and the stack."""
     import torch
 
     with torch.inference_mode():
@@ -85,17 +97,13 @@ def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tu
             for h in heads.values():
                 h.embed(f)
 
-        measured = [("backbone", _time_ms(lambda: backbone(images), args.repeats, args.warmup))]
+        components = [("backbone", lambda: backbone(images))]
         for name, head in heads.items():
-            measured.append(
-                (f"{name}/embed", _time_ms(lambda h=head: h.embed(features), args.repeats, args.warmup))
-            )
+            components.append((f"{name}/embed", lambda h=head: h.embed(features)))
             if not args.no_forward:
-                measured.append(
-                    (f"{name}/forward", _time_ms(lambda h=head: h(features), args.repeats, args.warmup))
-                )
-        measured.append(("stack", _time_ms(stack, args.repeats, args.warmup)))
-    return measured
+                components.append((f"{name}/forward", lambda h=head: h(features)))
+        components.append(("stack", stack))
+        return [(name, _time_ms(fn, args.repeats, args.warmup), _gflops(fn)) for name, fn in components]
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -122,7 +130,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for size in args.sizes:
                 for batch in args.batches:
                     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
-                    for component, times in _measure(backbone, heads, images, args):
+                    for component, times, gflops in _measure(backbone, heads, images, args):
                         median = statistics.median(times)
                         rows.append(
                             {
@@ -134,6 +142,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                 "per_frame_ms": median / batch,
                                 "min_ms": min(times),
                                 "repeats": len(times),
+                                "gflops": gflops,
                             }
                         )
     finally:
@@ -172,7 +181,10 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[
 
 
 def _print(result: dict[str, Any]) -> None:
-    header = f"{'backbone':<10} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9}"
+    header = (
+        f"{'backbone':<10} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
+        f"{'GFLOP':>8}"
+    )
     print(
         f"perception latency, {result['threads']} threads, median of {result['repeats']} "
         f"(torch {result['torch']})"
@@ -182,7 +194,7 @@ def _print(result: dict[str, Any]) -> None:
     for r in result["rows"]:
         print(
             f"{r['backbone']:<10} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
-            f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f}"
+            f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f}"
         )
     print("\npaper Table I, inference time per step (GTX 1080 Ti, whole model):")
     print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in result["paper_table_I_s_per_step"].items()))

@@ -112,6 +112,8 @@ def save_head_checkpoint(path: str | os.PathLike, head: Head, extra: dict[str, A
     """Write ``head`` (name, distribution, version, hparams, weights) and ``extra`` atomically to ``path``."""
     if not isinstance(head, Head) or not head.name:
         raise TypeError(f"save_head_checkpoint needs an mvfm Head with a name, got {type(head).__name__}")
+    _check_plain("extra", extra or {})
+    _check_plain("hparams", head.hparams())
     distribution, version = _distribution_of(head)
     payload = {
         "format": CHECKPOINT_FORMAT,
@@ -136,6 +138,26 @@ def save_head_checkpoint(path: str | os.PathLike, head: Head, extra: dict[str, A
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def _check_plain(where: str, value: Any) -> None:
+    """Checkpoints are read with ``torch.load(weights_only=True)``: only plain values and tensors load back."""
+    if isinstance(value, (str, int, float, bool, type(None), torch.Tensor)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            _check_plain(f"{where}[{i}]", item)
+        return
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, (str, int)):
+                raise TypeError(f"{where} has a key {key!r} of type {type(key).__name__}; use str keys")
+            _check_plain(f"{where}[{key!r}]", item)
+        return
+    raise TypeError(
+        f"{where} holds a {type(value).__name__}; head checkpoints store only str/int/float/bool/None, lists, "
+        "dicts and tensors (convert numpy values with .item() or .tolist(), OmegaConf nodes with to_container)"
+    )
 
 
 def load_head_checkpoint(path: str | os.PathLike, map_location: str = "cpu") -> tuple[Head, dict[str, Any]]:

@@ -8,6 +8,7 @@ import sys
 import textwrap
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -133,6 +134,9 @@ def test_checkpoint_errors_say_what_is_wrong(registry, tmp_path):
     with pytest.raises(ValueError, match="no 'format': 'mvfm.head' entry"):
         heads.load_head_checkpoint(tmp_path / "lightning.ckpt")
     edges = heads.create_head("edges", in_channels=8, hidden_channels=4)
+    with pytest.raises(TypeError, match=r"extra\['step'\] holds a ndarray.*\.item\(\)"):
+        heads.save_head_checkpoint(tmp_path / "bad.pt", edges, {"step": np.array(3)})
+    assert not (tmp_path / "bad.pt").exists()
     path = heads.save_head_checkpoint(tmp_path / "sub" / "edges.pt", edges, {"backbone": "resnet18"})
     payload = torch.load(path, weights_only=True)
     assert payload["head"] == "edges" and payload["distribution"] == "mvfm-head-edges"
