@@ -28,6 +28,10 @@ from mvfm.envs.procroom.success import success_states
 CACHE_VERSION = 1
 
 
+class NoReachableTargetError(RuntimeError):
+    """An arrangement has no target class with a reachable success state."""
+
+
 @dataclass
 class ProcRoomConfig:
     """Options of :class:`ProcRoomEnv` (the same names as its keyword arguments)."""
@@ -214,7 +218,7 @@ class ProcRoomEnv(gym.Env):
             x, z, rot, hor = graph.pose(s)
             actions, metres = paths.walk(s)
             return Episode(room_id, int(arrangement_seed), target, x, z, rot, hor, len(actions), metres)
-        raise RuntimeError(f"no reachable target in {scene.key} for targets {candidates}")
+        raise NoReachableTargetError(f"no reachable target in {scene.key} for targets {candidates}")
 
     # -- gymnasium API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -227,7 +231,7 @@ class ProcRoomEnv(gym.Env):
                 try:
                     episode = self.sample_episode(room, self._arrangement(rng), rng)
                     break
-                except RuntimeError:
+                except NoReachableTargetError:
                     continue
             else:
                 raise RuntimeError(f"could not sample an episode in {self.rooms} with targets {self.targets}")

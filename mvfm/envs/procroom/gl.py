@@ -1,7 +1,8 @@
 """Headless OpenGL through EGL: library check and per-process context creation.
 
-A GL context does not survive ``fork``: :func:`context` creates one lazily in the calling process and makes
-a new one when it notices it runs in a different process than the one that created the cached context.
+A GL context does not survive ``fork``: :func:`context` creates one lazily in the process that first renders.
+Workers started with ``spawn``/``forkserver`` (or forked before the parent rendered) each make their own; a
+child forked after its parent rendered gets a clear error instead of a Mesa deadlock.
 """
 
 from __future__ import annotations
@@ -52,6 +53,13 @@ def context():
     global _CONTEXT, _CONTEXT_PID
     if _CONTEXT is not None and _CONTEXT_PID == os.getpid():
         return _CONTEXT
+    if _CONTEXT is not None:
+        # Mesa's EGL state and llvmpipe's threads do not survive fork(): a new context would deadlock.
+        raise GLUnavailableError(
+            "this process was forked from one that had already created an OpenGL context, and Mesa cannot be "
+            "used after fork. Start worker processes with the 'spawn' or 'forkserver' method, e.g. "
+            "gymnasium.vector.AsyncVectorEnv(fns, context='forkserver'), or create envs before rendering in the parent"
+        )
     require_gl()
     import moderngl
 

@@ -1,0 +1,141 @@
+"""Pictures of ProcRoom: a sheet of every modality with a legend, top-down maps, and oracle walks as video."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from mvfm.envs.procroom.catalog import CLASS_NAMES
+
+
+def class_palette(n: int = len(CLASS_NAMES)) -> np.ndarray:
+    """A fixed, distinguishable RGB colour per class id (uint8, (n, 3))."""
+    rng = np.random.default_rng(7)
+    pal = rng.integers(40, 255, (n, 3)).astype(np.uint8)
+    pal[0] = 0
+    return pal
+
+
+def colorize_depth(depth: np.ndarray, max_m: float | None = None) -> np.ndarray:
+    import matplotlib
+
+    vmax = max_m or float(np.percentile(depth, 99)) or 1.0
+    return (matplotlib.colormaps["magma_r"](np.clip(depth / vmax, 0, 1))[..., :3] * 255).astype(np.uint8)
+
+
+def colorize_instances(instance: np.ndarray) -> np.ndarray:
+    rng = np.random.default_rng(3)
+    pal = rng.integers(30, 255, (int(instance.max()) + 1, 3)).astype(np.uint8)
+    pal[0] = 0
+    return pal[instance]
+
+
+def draw_topdown(ax, scene, pose=None, path: Sequence[tuple[float, float]] | None = None, target: str | None = None):
+    """Draw the room outline, reachable grid, objects (labelled), target, path and agent on a matplotlib axis."""
+    from matplotlib.patches import FancyArrow, Rectangle
+
+    plan = scene.plan
+    for (ax0, az0), (bx, bz), _ in plan.wall_segments():
+        ax.plot([ax0, bx], [az0, bz], color="k", lw=2)
+    pos = scene.positions_m
+    ax.scatter(pos[:, 0], pos[:, 1], s=3, color="#7fbf7f", label="reachable", zorder=1)
+    for inst in scene.instances:
+        if inst.category in ("floor", "wall", "ceiling"):
+            continue
+        is_target = target is not None and inst.category == target
+        color = "#d62728" if is_target else ("#8c6d31" if inst.static else "#1f77b4")
+        ax.add_patch(Rectangle((inst.lo[0], inst.lo[2]), inst.hi[0] - inst.lo[0], inst.hi[2] - inst.lo[2],
+                               fc=color, ec="k", alpha=0.55 if inst.static else 0.9, lw=0.5, zorder=2))
+        ax.text((inst.lo[0] + inst.hi[0]) / 2, (inst.lo[2] + inst.hi[2]) / 2, inst.category, fontsize=5,
+                ha="center", va="center", zorder=4)
+    if path:
+        p = np.asarray(path)
+        ax.plot(p[:, 0], p[:, 1], color="#ff7f0e", lw=1.5, zorder=3, label="path")
+    if pose is not None:
+        x, z, rot = pose[0], pose[1], np.deg2rad(pose[2])
+        ax.add_patch(FancyArrow(x, z, 0.3 * np.sin(rot), 0.3 * np.cos(rot), width=0.06, color="#9467bd", zorder=5))
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.2, plan.width_m + 0.2)
+    ax.set_ylim(-0.2, plan.depth_m + 0.2)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+
+
+def render_sheet(env, out_path: str) -> str:
+    """Write a PNG with RGB, depth, semantic (with legend), instances and the top-down map of the current state."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    frame = env.render_state(env.scene, env.graph, env.state, ("rgb", "depth", "semantic", "instance"))
+    pal = class_palette()
+    fig, axes = plt.subplots(1, 5, figsize=(22, 4.8))
+    axes[0].imshow(frame["rgb"])
+    axes[0].set_title(f"RGB  {env.scene.key}")
+    im = axes[1].imshow(frame["depth"], cmap="magma_r")
+    fig.colorbar(im, ax=axes[1], fraction=0.046, label="depth (m)")
+    axes[1].set_title("depth")
+    axes[2].imshow(pal[frame["semantic"]])
+    present = np.unique(frame["semantic"])
+    axes[2].legend(handles=[Patch(color=pal[c] / 255, label=CLASS_NAMES[c]) for c in present], fontsize=6,
+                   loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    axes[2].set_title("semantic")
+    axes[3].imshow(colorize_instances(frame["instance"]))
+    axes[3].set_title(f"instances ({len(np.unique(frame['instance']))})")
+    for a in axes[:4]:
+        a.axis("off")
+    draw_topdown(axes[4], env.scene, env.graph.pose(env.state), target=env.episode.target)
+    axes[4].set_title(f"top-down, target: {env.episode.target}")
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(out_path) or ".", exist_ok=True)
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def write_video(frames: Sequence[np.ndarray], path: str, fps: int = 5) -> str:
+    """Write RGB frames as an mp4 (OpenCV, mp4v)."""
+    import cv2
+
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV could not open a video writer for {path}")
+    for f in frames:
+        writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    writer.release()
+    return path
+
+
+def walk_oracle(env, out_dir: str, fps: int = 5) -> dict:
+    """Follow the oracle from the current state; save each frame, an mp4 and the top-down map with the path."""
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    frames, path = [env.render_state(env.scene, env.graph, env.state, ("rgb",))["rgb"]], [env.graph.pose(env.state)[:2]]
+    info = {}
+    while True:
+        obs, _, term, trunc, info = env.step(env.oracle_action())
+        frames.append(obs["rgb"])
+        path.append((info["pose"]["x_m"], info["pose"]["z_m"]))
+        if term or trunc:
+            break
+    for i, f in enumerate(frames):
+        cv2.imwrite(os.path.join(out_dir, f"frame_{i:04d}.png"), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    video = write_video(frames, os.path.join(out_dir, "walk.mp4"), fps)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_topdown(ax, env.scene, env.graph.pose(env.state), path=path, target=env.episode.target)
+    ax.set_title(f"{env.scene.key}: oracle to {env.episode.target} ({len(frames) - 1} actions)")
+    topdown = os.path.join(out_dir, "topdown.png")
+    fig.savefig(topdown, dpi=120)
+    plt.close(fig)
+    return {"frames": len(frames), "video": video, "topdown": topdown, "success": info.get("success"),
+            "path_length_m": info.get("path_length_m"), "optimal_path_length_m": info.get("optimal_path_length_m")}

@@ -1,0 +1,433 @@
+"""ProcRoom behaviour: contract, determinism, geometry, shortest paths, success rule, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import heapq
+import inspect
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import mvfm.envs
+from mvfm.envs.contract import ACTIONS, DONE
+from mvfm.envs.procroom.catalog import CLASS_ID, TARGETS, room_ids
+from mvfm.envs.procroom.env import ProcRoomConfig, ProcRoomEnv
+from mvfm.envs.procroom.episodes import Episode
+from mvfm.envs.procroom.floorplan import GRID_M, floor_plan
+from mvfm.envs.procroom.graph import HORIZONS_DEG, STEP_EPS, StateGraph, state_index, unpack_state
+from mvfm.envs.procroom.scene import Scene
+from mvfm.envs.procroom.success import visible_pixels
+
+MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, LOOK_DOWN, LOOK_UP, MOVE_BACK = range(6)
+
+
+@pytest.fixture(scope="module")
+def env(tiny_procroom_kwargs):
+    e = ProcRoomEnv(**tiny_procroom_kwargs)
+    yield e
+    e.close()
+
+
+def test_check_env(tiny_procroom_kwargs):
+    check_env(ProcRoomEnv(**tiny_procroom_kwargs), skip_render_check=True)
+
+
+def test_check_env_offline(tmp_path):
+    check_env(ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=32, fixed_arrangement=True,
+                          modalities=["rgb", "depth"], offline_cache_dir=str(tmp_path)), skip_render_check=True)
+
+
+def test_registered_as_gymnasium_id():
+    env = gym.make("mvfm/ProcRoom-v0", rooms=["bathroom_01"], frame_size_px=32)
+    obs, info = env.reset(seed=0)
+    assert obs["rgb"].shape == (32, 32, 3) and "depth" not in obs
+    assert info["scene_id"] == "bathroom_01"
+
+
+def test_config_dataclass_matches_constructor():
+    sig = inspect.signature(ProcRoomEnv.__init__).parameters
+    fields = {f.name: f for f in dataclasses.fields(ProcRoomConfig)}
+    assert list(fields) == [n for n in sig if n != "self"]
+    for name, f in fields.items():
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        assert list(default) == list(sig[name].default) if isinstance(default, list) else default == sig[name].default
+
+
+def test_splits_are_22_4_4_and_disjoint():
+    train, val, test = room_ids("train"), room_ids("val"), room_ids("test")
+    assert (len(train), len(val), len(test)) == (88, 16, 16)
+    assert not (set(train) & set(val)) and not (set(train) & set(test)) and not (set(val) & set(test))
+    assert len(set(train + val + test)) == 120
+
+
+def test_floor_plans_vary_and_stay_in_bounds():
+    sizes = {(floor_plan(r).width_m, floor_plan(r).depth_m, floor_plan(r).cut is not None) for r in room_ids("all")[::3]}
+    assert len(sizes) > 15
+    assert any(cut for *_, cut in sizes) and any(not cut for *_, cut in sizes)
+    for r in room_ids("all")[::7]:
+        plan = floor_plan(r)
+        assert 2.9 <= plan.width_m <= 8.0 and 2.9 <= plan.depth_m <= 6.0
+        for obj in plan.static:
+            x0, z0, x1, z1 = obj.footprint()
+            assert plan.inside(np.array([x0 + 1e-3, x1 - 1e-3]), np.array([z0 + 1e-3, z1 - 1e-3])).all(), (r, obj.category)
+
+
+def test_every_room_type_holds_its_targets():
+    for room_type, targets in TARGETS.items():
+        scene = Scene(room_ids("train", (room_type,))[0], 0)
+        assert set(targets) <= set(scene.categories()), (room_type, set(targets) - set(scene.categories()))
+
+
+def test_determinism_and_rearrangement():
+    a, b, c = Scene("kitchen_03", 5), Scene("kitchen_03", 5), Scene("kitchen_03", 6)
+    assert np.array_equal(a.dynamic_vertices, b.dynamic_vertices)
+    assert not np.array_equal(a.dynamic_vertices, c.dynamic_vertices)
+    assert np.array_equal(a.static_vertices, c.static_vertices)  # the floor plan itself does not move
+    e1 = ProcRoomEnv(rooms=["kitchen_03", "bedroom_04"], frame_size_px=48)
+    e2 = ProcRoomEnv(rooms=["kitchen_03", "bedroom_04"], frame_size_px=48)
+    frames = []
+    for e in (e1, e2):
+        obs, info = e.reset(seed=11)
+        seq = [obs["rgb"]]
+        for a in [MOVE_AHEAD, ROTATE_LEFT, LOOK_DOWN, MOVE_AHEAD]:
+            seq.append(e.step(a)[0]["rgb"])
+        frames.append((info["scene_id"], info["arrangement_seed"], info["target_name"], seq))
+    assert frames[0][:3] == frames[1][:3]
+    assert all(np.array_equal(x, y) for x, y in zip(frames[0][3], frames[1][3]))
+    starts = {tuple(e1.reset(seed=s)[1]["pose"].values()) + (e1.episode.arrangement_seed,) for s in range(6)}
+    assert len(starts) == 6
+
+
+def _axis_wall_distance(plan, x, z, rotation_deg):
+    """Distance along an axis-aligned heading to the first wall segment crossed."""
+    dx, dz = {0: (0, 1), 90: (1, 0), 180: (0, -1), 270: (-1, 0)}[rotation_deg]
+    best = np.inf
+    for (ax, az), (bx, bz), _ in plan.wall_segments():
+        if ax == bx and dx != 0:  # wall of constant x
+            t = (ax - x) / dx
+            if t > 0 and min(az, bz) <= z <= max(az, bz):
+                best = min(best, t)
+        if az == bz and dz != 0:
+            t = (az - z) / dz
+            if t > 0 and min(ax, bx) <= x <= max(ax, bx):
+                best = min(best, t)
+    return best
+
+
+def test_depth_facing_a_wall_equals_the_distance():
+    env = ProcRoomEnv(rooms=["living_room_05"], frame_size_px=64, modalities=["rgb", "depth", "semantic"])
+    env.reset(seed=0)
+    scene, graph = env.scene, env.graph
+    checked = 0
+    for p in range(0, len(scene.positions_m), 3):
+        x, z = scene.positions_m[p]
+        for h in (0, 2, 4, 6):
+            s = state_index(p, h, HORIZONS_DEG.index(0))
+            frame = env.render_state(scene, graph, s, ("depth", "semantic"))
+            centre = frame["semantic"][31:33, 31:33]
+            patch = frame["depth"][31:33, 31:33]
+            if not (centre == CLASS_ID["wall"]).all() or np.ptp(patch) > 1e-3:  # one wall plane only, no corner
+                continue
+            expected = _axis_wall_distance(scene.plan, x, z, h * 45)
+            assert abs(float(frame["depth"][31:33, 31:33].mean()) - expected) <= 0.01, (p, h, expected)
+            checked += 1
+    assert checked >= 10
+
+
+def _project(point, x, z, rotation_deg, horizon_deg, size, camera_height_m=1.5):
+    """Pinhole projection written independently of the renderer (AI2-THOR's conventions)."""
+    r, h = np.deg2rad(rotation_deg), np.deg2rad(horizon_deg)
+    f = np.array([np.sin(r) * np.cos(h), -np.sin(h), np.cos(r) * np.cos(h)])
+    right = np.array([np.cos(r), 0.0, -np.sin(r)])
+    up = np.cross(f, right)
+    d = np.asarray(point) - np.array([x, camera_height_m, z])
+    depth = d @ f
+    focal = size / 2 / np.tan(np.deg2rad(45))
+    col = size / 2 + focal * (d @ right) / depth
+    row = size / 2 - focal * (d @ up) / depth
+    return int(np.floor(row)), int(np.floor(col)), float(depth)
+
+
+def test_object_pixels_carry_their_class_and_project_where_expected():
+    env = ProcRoomEnv(rooms=["kitchen_02"], frame_size_px=96, modalities=["rgb", "depth", "semantic", "instance"])
+    env.reset(seed=0)
+    scene, graph = env.scene, env.graph
+    fridge = scene.instances_of("fridge")[0]
+    centre = (fridge.lo + fridge.hi) / 2
+    hits = 0
+    for s in range(0, graph.num_states, 7):
+        x, z, rot, hor = graph.pose(s)
+        row, col, depth = _project(centre, x, z, rot, hor, 96)
+        if not (2 <= row < 94 and 2 <= col < 94 and depth > 0.3):
+            continue
+        frame = env.render_state(scene, graph, s, ("depth", "semantic", "instance"))
+        inst = frame["instance"]
+        assert (frame["semantic"][inst == fridge.instance_id] == CLASS_ID["fridge"]).all()
+        if frame["instance"][row, col] == fridge.instance_id:
+            hits += 1
+        else:  # something nearer hides the fridge's centre
+            assert frame["depth"][row, col] < depth, (s, frame["depth"][row, col], depth)
+    assert hits >= 5
+
+
+def test_move_into_wall_is_blocked(env):
+    env.reset(seed=1)
+    graph = env.graph
+    blocked = np.flatnonzero(graph.next_state[:, MOVE_AHEAD] < 0)
+    s = int(blocked[0])
+    x, z, rot, hor = graph.pose(s)
+    env.reset(options={"episode": Episode(env.episode.scene_id, env.episode.arrangement_seed, env.episode.target,
+                                          x, z, rot, 0, 0, 0.0)})
+    if hor != 0:
+        for _ in range(HORIZONS_DEG.index(hor) - 1):
+            env.step(LOOK_DOWN)
+        if hor < 0:
+            env.step(LOOK_UP)
+    before = dict(env._info(None, True)["pose"])
+    _, reward, _, _, info = env.step(MOVE_AHEAD)
+    assert info["last_action_success"] is False and info["pose"] == before and info["path_length_m"] == 0.0
+    assert reward == pytest.approx(-0.005)
+
+
+def test_moves_respect_the_obstacle_map():
+    scene = Scene("bedroom_06", 3)
+    graph = StateGraph(scene)
+    fps = [o.footprint() for o in [*scene.plan.static, *scene.movables] if o.blocks]
+    for p, (x, z) in enumerate(scene.positions_m):
+        assert scene.plan.inside(x, z)
+        for x0, z0, x1, z1 in fps:  # the agent disc stays clear of floor-standing objects
+            dx, dz = max(x0 - x, 0, x - x1), max(z0 - z, 0, z - z1)
+            assert np.hypot(dx, dz) >= scene.agent_radius_m - 0.03, (p, x, z)
+    moves = graph.next_state[:, MOVE_AHEAD]
+    s = np.flatnonzero(moves >= 0)
+    p0, h, _ = unpack_state(s)
+    p1, h1, _ = unpack_state(moves[s])
+    step = scene.grid_ij[p1] - scene.grid_ij[p0]
+    from mvfm.envs.procroom.scene import HEADING_STEPS
+
+    assert np.array_equal(step, np.asarray(HEADING_STEPS)[h]) and np.array_equal(h, h1)
+
+
+def _brute_force(graph: StateGraph, goal: np.ndarray):
+    """Lexicographic (metres, actions) Dijkstra and plain BFS written with heapq over the transition table."""
+    n = graph.num_states
+    best = [None] * n
+    heap = [((0.0, 0), int(g)) for g in np.flatnonzero(goal)]
+    # search backwards: predecessors of each state
+    preds = [[] for _ in range(n)]
+    for s in range(n):
+        for a in range(6):
+            t = graph.next_state[s, a]
+            if t >= 0:
+                preds[t].append((s, graph.move_length_m[s, a]))
+    while heap:
+        (m, k), s = heapq.heappop(heap)
+        if best[s] is not None:
+            continue
+        best[s] = (m, k)
+        for p, length in preds[s]:
+            if best[p] is None:
+                heapq.heappush(heap, ((round(m + length, 9), k + 1), p))
+    return best
+
+
+def test_shortest_paths_match_brute_force_and_the_oracle_walks_them():
+    env = ProcRoomEnv(rooms=["bathroom_03"], frame_size_px=32)
+    env.reset(seed=2)
+    paths, graph = env.paths, env.graph
+    best = _brute_force(graph, paths.goal)
+    finite = np.flatnonzero(np.isfinite(paths.cost))
+    assert len(finite) > 100
+    for s in finite:
+        m, k = best[s]
+        assert paths.geodesic_m(s) == pytest.approx(m, abs=1e-6)
+        assert int(paths.steps(s)) == k
+    rng = np.random.default_rng(0)
+    for s in rng.choice(finite[~paths.goal[finite]], 25, replace=False):
+        x, z, rot, hor = graph.pose(int(s))
+        obs, info = env.reset(options={"episode": Episode(env.episode.scene_id, env.episode.arrangement_seed,
+                                                          env.episode.target, x, z, rot, hor, 0, 0.0)})
+        n = 0
+        while True:
+            obs, r, term, trunc, info = env.step(env.oracle_action())
+            n += 1
+            if term or trunc:
+                break
+        assert info["success"] and n == info["optimal_steps"] + 1
+        assert info["path_length_m"] == info["optimal_path_length_m"]  # SPL of the oracle is exactly 1
+        assert info["optimal_path_length_m"] == pytest.approx(best[int(s)][0], abs=1e-6)
+    assert np.all(paths.min_steps[finite] <= paths.steps(finite))
+
+
+def _episode_at(env, s):
+    x, z, rot, hor = env.graph.pose(int(s))
+    return Episode(env.episode.scene_id, env.episode.arrangement_seed, env.episode.target, x, z, rot, 0, 0, 0.0)
+
+
+def test_success_rule_distance_and_view():
+    env = ProcRoomEnv(rooms=["living_room_02"], frame_size_px=32, targets=["tv"])
+    env.reset(seed=0)
+    scene, graph = env.scene, env.graph
+    tv = scene.instances_of("tv")[0]
+    pos = scene.positions_m
+    dist = tv.floor_distance_m(pos[:, 0], pos[:, 1])
+    v0 = HORIZONS_DEG.index(0)
+
+    def visible(s):
+        counts = visible_pixels(scene, env.renderer, graph.pose(s), [tv.instance_id], env.visibility_resolution_px)
+        return counts[tv.instance_id] >= env.min_visible_pixels
+
+    def done(s):
+        env.reset(options={"episode": _episode_at(env, s)})
+        return env.step(DONE)[4]["success"]
+
+    cases = {"near": None, "far": None}
+    for p in np.argsort(np.abs(dist - 0.9)):
+        for h in range(8):
+            s = state_index(int(p), h, v0)
+            if 0.75 <= dist[p] <= 1.0 and visible(s) and cases["near"] is None:
+                cases["near"] = (s, int(p), h)
+            if 1.15 <= dist[p] <= 1.4 and visible(s) and cases["far"] is None:
+                cases["far"] = (s, int(p), h)
+    assert cases["near"] and cases["far"], cases
+    s, p, h = cases["near"]
+    assert done(s)
+    away = state_index(p, (h + 4) % 8, v0)
+    assert not visible(away) and not done(away)
+    assert not done(cases["far"][0])
+
+
+def test_rewards_and_episode_end(env):
+    env.reset(seed=3)
+    total = 0.0
+    while True:
+        _, r, term, trunc, info = env.step(env.oracle_action())
+        total += r
+        if term or trunc:
+            break
+    assert info["success"] and total == pytest.approx(4.0 - 0.005 * info["steps"])
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(0)
+    env.reset(seed=4)
+    _, r, term, _, info = env.step(DONE) if not env.paths.goal[env.state] else (None, None, True, None, None)
+    assert term and not info["success"] and r == pytest.approx(-0.005)
+
+
+def test_truncation_at_max_steps():
+    env = ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=32, max_steps=3)
+    env.reset(seed=0)
+    out = [env.step(ROTATE_LEFT) for _ in range(3)]
+    assert [o[3] for o in out] == [False, False, True] and not any(o[2] for o in out)
+
+
+@pytest.mark.parametrize("action", [7, -1, "MoveAhead", 1.5, True])
+def test_invalid_action(env, action):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="invalid action"):
+        env.step(action)
+
+
+def test_bad_configuration_errors():
+    with pytest.raises(ValueError, match="unknown room 'kitchen_99'"):
+        ProcRoomEnv(rooms=["kitchen_99"])
+    with pytest.raises(ValueError, match="unknown target class 'sofa_cushion'"):
+        ProcRoomEnv(rooms=["kitchen_01"], targets=["sofa_cushion"])
+    with pytest.raises(ValueError, match="frame_size_px"):
+        ProcRoomEnv(rooms=["kitchen_01"], frame_size_px=0)
+    with pytest.raises(ValueError, match="unknown option 'frame_size'.*frame_size_px"):
+        mvfm.envs.make("procroom", frame_size=64)
+    with pytest.raises(ValueError, match="unknown modality 'normals'"):
+        ProcRoomEnv(rooms=["kitchen_01"], modalities=["rgb", "normals"])
+    with pytest.raises(LookupError, match="no env named 'procrom'.*procroom"):
+        mvfm.envs.make("procrom")
+
+
+def test_observation_contract(env):
+    obs, info = env.reset(seed=5)
+    assert obs["rgb"].dtype == np.uint8 and obs["rgb"].shape == (64, 64, 3)
+    assert obs["depth"].dtype == np.float32 and (obs["depth"] > 0).all()
+    assert env.class_names[int(obs["target"])] == info["target_name"]
+    classes = env.instance_classes()
+    assert np.array_equal(classes[obs["instance"]], obs["semantic"])
+    valid = obs["box_instances"] >= 0
+    for (x0, y0, x1, y1), iid in zip(obs["boxes"][valid], obs["box_instances"][valid]):
+        ys, xs = np.nonzero(obs["instance"] == iid)
+        assert (x0, y0, x1, y1) == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+    for key in ("success", "pose", "geodesic_distance_m", "optimal_path_length_m", "optimal_steps", "state_key"):
+        assert key in info
+    assert info["geodesic_distance_m"] == pytest.approx(info["optimal_path_length_m"])
+    assert ACTIONS[DONE] == "Done" and len(ACTIONS) == 7
+
+
+def test_offline_mode_is_bit_identical(tmp_path):
+    kwargs = dict(rooms=["bathroom_02"], frame_size_px=32, fixed_arrangement=True,
+                  modalities=["rgb", "depth", "semantic", "instance", "boxes"])
+    live = ProcRoomEnv(**kwargs)
+    offline = ProcRoomEnv(**kwargs, offline_cache_dir=str(tmp_path))
+    for seed in range(3):
+        o1, i1 = live.reset(seed=seed)
+        o2, i2 = offline.reset(seed=seed)
+        assert i1["state_key"] == i2["state_key"]
+        for a in [0, 1, 0, 3, 2, 0, 5, 4]:
+            for k in o1:
+                assert np.array_equal(o1[k], o2[k]), k
+            o1, *_ = live.step(a)
+            o2, *_ = offline.step(a)
+    assert len(list(tmp_path.iterdir())) == 1  # one cache folder, no temp leftovers
+
+
+def test_worker_processes_each_make_their_own_context(tiny_procroom_kwargs):
+    parent = ProcRoomEnv(**tiny_procroom_kwargs)
+    parent_obs, _ = parent.reset(seed=0)  # the parent holds a GL context before the workers start
+    make = functools.partial(ProcRoomEnv, **tiny_procroom_kwargs)
+    vec = gym.vector.AsyncVectorEnv([make] * 2, context="forkserver")
+    try:
+        obs, infos = vec.reset(seed=[0, 1])
+        assert np.array_equal(obs["rgb"][0], parent_obs["rgb"])
+        obs, *_ = vec.step(np.array([0, 1]))
+        assert obs["rgb"].shape == (2, 64, 64, 3)
+    finally:
+        vec.close()
+
+
+def test_forked_child_of_a_rendering_parent_gets_a_clear_error(tiny_procroom_kwargs):
+    import multiprocessing as mp
+
+    ProcRoomEnv(**tiny_procroom_kwargs).reset(seed=0)
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_render_in_child, args=(tiny_procroom_kwargs, queue))
+    proc.start()
+    message = queue.get(timeout=60)
+    proc.join(timeout=60)
+    assert "forkserver" in message and "fork" in message
+
+
+def _render_in_child(kwargs, queue):
+    try:
+        ProcRoomEnv(**kwargs).reset(seed=0)
+        queue.put("rendered")
+    except Exception as exc:  # the error must arrive instead of a deadlock
+        queue.put(str(exc))
+
+
+def test_missing_gl_libraries_message(monkeypatch):
+    import ctypes.util
+
+    from mvfm.envs.procroom import gl
+
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    monkeypatch.setattr(gl.os.path, "exists", lambda p: False)
+    with pytest.raises(gl.GLUnavailableError, match="apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri"):
+        gl.require_gl()
+
+
+def test_step_epsilon_below_grid_resolution():
+    # the action-count tie-break must never outweigh a real difference in path length
+    a, b = np.meshgrid(np.arange(60), np.arange(60))
+    lengths = np.unique(np.round(GRID_M * (a + b * np.sqrt(2)), 9))
+    assert np.diff(lengths).min() > 1000 * STEP_EPS
