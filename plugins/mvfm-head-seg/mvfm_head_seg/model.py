@@ -75,6 +75,10 @@ class SegHead(Head):
         logits = self.classifier(self.aspp(features))
         return self.embedding(logits), {"logits": logits}
 
+    def embed(self, features: Tensor) -> Tensor:
+        """The policy path: ASPP, the score maps and the pointwise embedding conv (no upsampling)."""
+        return self.embedding(self.classifier(self.aspp(features)))
+
     def policy_parameters(self) -> list[nn.Parameter]:
         """The paper's two learnable layers at policy time: the score-map conv and the embedding conv."""
         return [*self.classifier.parameters(), *self.embedding.parameters()]
