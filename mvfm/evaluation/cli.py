@@ -105,8 +105,10 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
                                  frame_size_px=frame, modalities=modalities)
     progress = _progress(args.quiet)
     if args.workers > 1:
+        # CUDA cannot be used in forked children of a process that has initialised it.
+        start = "fork" if args.device == "cpu" else "spawn"
         return run_evaluation_parallel(make_env, make_agent, episodes, args.max_steps, args.workers,
-                                       progress=progress)
+                                       progress=progress, start_method=start)
     env = make_env()
     try:
         return run_evaluation(env, agent if agent is not None else make_agent(env), episodes, args.max_steps,

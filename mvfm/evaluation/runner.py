@@ -97,21 +97,20 @@ def run_evaluation(
     return evaluate_results(results, min_optimal_steps)
 
 
-def _run_chunk(
-    make_env: Callable[[], Any],
-    make_agent: Callable[[Any], Agent],
-    episodes: Sequence[EvalEpisode],
-    max_steps: int,
-) -> list[EpisodeResult]:
+_WORKER: dict[str, Any] = {}
+"""The env and agent of an evaluation worker process (built once by ``_init_worker``)."""
+
+
+def _init_worker(make_env: Callable[[], Any], make_agent: Callable[[Any], Agent]) -> None:
     import torch
 
     torch.set_num_threads(1)  # workers share the cores; one intra-op thread each avoids oversubscription
     env = make_env()
-    try:
-        agent = make_agent(env)
-        return [run_episode(env, agent, ep, max_steps) for ep in episodes]
-    finally:
-        env.close()
+    _WORKER.update(env=env, agent=make_agent(env))
+
+
+def _worker_episode(episode: EvalEpisode, max_steps: int) -> EpisodeResult:
+    return run_episode(_WORKER["env"], _WORKER["agent"], episode, max_steps)
 
 
 def run_evaluation_parallel(
@@ -126,10 +125,11 @@ def run_evaluation_parallel(
 ) -> Evaluation:
     """:func:`run_evaluation` over ``workers`` processes, each with its own env and agent.
 
-    ``make_env()`` and ``make_agent(env)`` run inside the workers, so they must be picklable (module-level
-    functions or ``functools.partial`` of them). Episodes are dealt round-robin; results come back in
-    episode order. An agent that keeps state across episodes (other than what ``reset`` clears) can give
-    different numbers than one process would.
+    ``make_env()`` and ``make_agent(env)`` run once in each worker, so they must be picklable
+    (module-level functions or ``functools.partial`` of them). Episodes go to whichever worker is free;
+    results come back in episode order. Use ``start_method="spawn"`` when this process has initialised
+    CUDA. Agents must not carry state across episodes beyond what ``reset`` clears, or the numbers
+    depend on how episodes were dealt.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -139,13 +139,13 @@ def run_evaluation_parallel(
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     workers = min(workers, max(1, len(episodes)))
-    chunks = [list(episodes[w::workers]) for w in range(workers)]
     results: list[EpisodeResult] = []
     ctx = multiprocessing.get_context(start_method)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_run_chunk, make_env, make_agent, chunk, max_steps) for chunk in chunks if chunk]
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(make_env, make_agent)) as pool:
+        futures = [pool.submit(_worker_episode, ep, max_steps) for ep in episodes]
         for future in as_completed(futures):
-            results.extend(future.result())
+            results.append(future.result())
             if progress is not None:
                 progress(len(results), len(episodes), results[-1])
     position = {ep.index: i for i, ep in enumerate(episodes)}
