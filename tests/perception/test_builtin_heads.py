@@ -219,3 +219,12 @@ def test_edges_logits_are_at_frame_resolution():
     head = small("edges").eval()
     _, pred = head(make_features(size_px=96))
     assert pred["edge_logits"].shape == (2, 96, 96)
+
+
+def test_det_trains_on_images_without_any_box():
+    head = small("det").train()
+    batch = make_batch()
+    batch["boxes"][1] = torch.zeros(0, 4)
+    batch["box_labels"][1] = torch.zeros(0, dtype=torch.long)
+    parts = head.loss(head(make_features())[1], batch)
+    assert torch.isfinite(parts["loss"]) and float(parts["roi_classification"]) > 0

@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from heads_testing import case_id, head_cases, make_batch, make_features
+from heads_testing import FEATURE_CHANNELS, case_id, head_cases, make_batch, make_features
 
 from mvfm.perception.head import GROUND_TRUTH_KEYS, Head
 from mvfm.perception.heads import available_heads, create_head, load_head_checkpoint, save_head_checkpoint
@@ -125,3 +125,19 @@ def test_loss_decreases_on_a_fixed_batch(case):
     with torch.no_grad():
         after = float(loss_value())
     assert math.isfinite(before) and after < 0.95 * before, (before, after)
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_frames_not_divisible_by_the_stride_still_train_and_evaluate(case):
+    """A 100 px frame gives a 7x7 f_im (ceil(100 / 16)); predictions are matched to the 100 px ground truth."""
+    head = _build(case)
+    batch = make_batch(batch_size=2, size_px=100)
+    features = torch.randn(2, FEATURE_CHANNELS, 7, 7)
+    loss = head.train().loss(head(features)[1], batch)["loss"]
+    assert torch.isfinite(loss)
+    head.eval()
+    with torch.no_grad():
+        predictions = head(features)[1]
+    metrics = head.make_metrics()
+    head.update_metrics(metrics, predictions, batch)
+    assert all(math.isfinite(float(v)) for v in metrics.compute().values())
