@@ -39,14 +39,20 @@ layout(location = 1) out float out_depth;
 layout(location = 2) out uint out_instance;
 layout(location = 3) out uint out_class;
 
-float hash(vec2 p) { return fract(sin(dot(p, vec2(127.1, 311.7))) * 43758.5453); }
+// integer hash (cheaper than the classic sin() hash on a software rasteriser)
+float hash(vec2 p) {
+    uvec2 q = uvec2(ivec2(p) + ivec2(4096));
+    uint h = q.x * 1597334673u ^ q.y * 3812015801u;
+    h = (h ^ (h >> 16u)) * 2246822519u;
+    return float(h >> 8u) * (1.0 / 16777216.0);
+}
 
 vec3 pattern(vec3 base, vec3 n, vec3 p) {
     // surface coordinates: floor/ceiling use (x, z), walls use (x + z, y)
     vec2 uv = abs(n.y) > 0.5 ? p.xz : vec2(p.x + p.z, p.y);
     if (v_material == 1) {          // wood planks
         float plank = floor(uv.x * 5.0);
-        float g = 0.86 + 0.14 * hash(vec2(plank, 1.0)) + 0.04 * sin(uv.y * 37.0 + plank * 3.1);
+        float g = 0.86 + 0.14 * hash(vec2(plank, 1.0)) + 0.04 * abs(fract(uv.y * 6.0 + plank * 0.37) - 0.5);
         float seam = smoothstep(0.0, 0.04, fract(uv.x * 5.0));
         return base * g * (0.75 + 0.25 * seam);
     } else if (v_material == 2) {   // tiles with grout
@@ -59,7 +65,9 @@ vec3 pattern(vec3 base, vec3 n, vec3 p) {
         return base * (0.9 + 0.1 * hash(floor(uv * 60.0)));
     } else if (v_material == 5) {   // metal: a soft highlight
         vec3 r = reflect(normalize(p - eye), n);
-        return base * (0.85 + 0.35 * pow(max(dot(r, -light_dir), 0.0), 8.0));
+        float k = max(dot(r, -light_dir), 0.0);
+        k *= k; k *= k;
+        return base * (0.85 + 0.35 * k * k);
     } else if (v_material == 6) {   // screen: self-lit
         return base + vec3(0.05);
     } else if (v_material == 7) {   // glass-like
