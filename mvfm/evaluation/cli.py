@@ -106,7 +106,7 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
     progress = _progress(args.quiet)
     if args.workers > 1:
         # CUDA cannot be used in forked children of a process that has initialised it.
-        start = "fork" if args.device == "cpu" else "spawn"
+        start = None if args.device == "cpu" else "spawn"
         return run_evaluation_parallel(make_env, make_agent, episodes, args.max_steps, args.workers,
                                        progress=progress, start_method=start)
     env = make_env()

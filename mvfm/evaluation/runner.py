@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -113,6 +114,11 @@ def _worker_episode(episode: EvalEpisode, max_steps: int) -> EpisodeResult:
     return run_episode(_WORKER["env"], _WORKER["agent"], episode, max_steps)
 
 
+def _safe_start_method() -> str:
+    gl = sys.modules.get("mvfm.envs.procroom.gl")
+    return "forkserver" if getattr(gl, "_CONTEXT", None) is not None else "fork"
+
+
 def run_evaluation_parallel(
     make_env: Callable[[], Any],
     make_agent: Callable[[Any], Agent],
@@ -121,14 +127,15 @@ def run_evaluation_parallel(
     workers: int = 2,
     min_optimal_steps: int = MIN_OPTIMAL_STEPS,
     progress: Callable[[int, int, EpisodeResult], None] | None = None,
-    start_method: str = "fork",
+    start_method: str | None = None,
 ) -> Evaluation:
     """:func:`run_evaluation` over ``workers`` processes, each with its own env and agent.
 
     ``make_env()`` and ``make_agent(env)`` run once in each worker, so they must be picklable
     (module-level functions or ``functools.partial`` of them). Episodes go to whichever worker is free;
-    results come back in episode order. Use ``start_method="spawn"`` when this process has initialised
-    CUDA. Agents must not carry state across episodes beyond what ``reset`` clears, or the numbers
+    results come back in episode order. ``start_method=None`` forks (cheap, and envs registered at
+    run time stay visible) unless this process already holds an OpenGL context, which Mesa cannot carry
+    across fork; then ``forkserver``. Pass ``"spawn"`` when this process has initialised CUDA. Agents must not carry state across episodes beyond what ``reset`` clears, or the numbers
     depend on how episodes were dealt.
     """
     import multiprocessing
@@ -140,7 +147,7 @@ def run_evaluation_parallel(
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     workers = min(workers, max(1, len(episodes)))
     results: list[EpisodeResult] = []
-    ctx = multiprocessing.get_context(start_method)
+    ctx = multiprocessing.get_context(start_method or _safe_start_method())
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(make_env, make_agent)) as pool:
         futures = [pool.submit(_worker_episode, ep, max_steps) for ep in episodes]

@@ -37,6 +37,10 @@ def test_oracle_scores_one_on_freshly_sampled_procroom_episodes():
     assert ev.overall.success_rate == 1.0 and ev.overall.spl == pytest.approx(1.0)
     assert [r.optimal_steps for r in ev.episodes] == [e.optimal_steps for e in sampled]
     assert sorted(ev.per_room_type) == ["bathroom", "bedroom", "kitchen", "living_room"]
+    # This process now holds a GL context: parallel evaluation must not fork it (Mesa would fail).
+    from mvfm.evaluation.runner import _safe_start_method
+
+    assert _safe_start_method() == "forkserver"
 
 
 @needs_episode_files
