@@ -228,3 +228,11 @@ def test_det_trains_on_images_without_any_box():
     batch["box_labels"][1] = torch.zeros(0, dtype=torch.long)
     parts = head.loss(head(make_features())[1], batch)
     assert torch.isfinite(parts["loss"]) and float(parts["roi_classification"]) > 0
+
+
+def test_seg_training_on_a_single_frame_says_why_it_cannot():
+    head = small("seg").train()
+    with pytest.raises(ValueError, match="batch of one frame.*head.eval"):
+        head(make_features(batch_size=1))
+    head.eval()
+    assert head.embed(make_features(batch_size=1)).shape == (1, 8, 4, 4)

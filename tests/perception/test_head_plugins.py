@@ -166,7 +166,7 @@ def test_mvfm_heads_show_lists_the_constructor_options_with_their_docs(registry,
     assert main(["heads", "show", "dep"]) == 0
     out = capsys.readouterr().out
     assert "distribution  mvfm-head-dep 0.1.0" in out and "ground truth  depth" in out
-    assert "    mode = 'supervised'\n" in out and "``\"supervised\"`` on ground-truth depth" in out
+    assert "    mode = 'supervised'\n" in out and '``"supervised"`` on ground-truth depth' in out
     assert "    decoder_channels = (256, 128, 64, 32, 16)\n" in out
     assert main(["heads", "show", "normals"]) == 1
     assert "no head named 'normals'" in capsys.readouterr().err

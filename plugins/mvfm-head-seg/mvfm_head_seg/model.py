@@ -72,11 +72,13 @@ class SegHead(Head):
 
     def forward(self, features: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """f_im -> (embedding (B, E, h, w), {"logits": (B, C+1, h, w)} at f_im resolution)."""
+        _check_batch(self, features)
         logits = self.classifier(self.aspp(features))
         return self.embedding(logits), {"logits": logits}
 
     def embed(self, features: Tensor) -> Tensor:
         """The policy path: ASPP, the score maps and the pointwise embedding conv (no upsampling)."""
+        _check_batch(self, features)
         return self.embedding(self.classifier(self.aspp(features)))
 
     def policy_parameters(self) -> list[nn.Parameter]:
@@ -122,6 +124,15 @@ class SegHead(Head):
         target = self.labels(_require(batch, "semantic"))
         logits = self._full_resolution(predictions["logits"].detach(), target.shape[-2:])
         metrics.update(logits.argmax(1), target)
+
+
+def _check_batch(head: nn.Module, features: Tensor) -> None:
+    if head.training and features.shape[0] == 1:
+        raise ValueError(
+            "the seg head cannot train on a batch of one frame: the image-pooling branch of ASPP normalises a "
+            "1x1 map with BatchNorm; use batches of 2 or more, or call head.eval() (the policy's embedding "
+            "layers still train in eval mode)"
+        )
 
 
 def _require(batch: dict[str, Any], key: str) -> Any:
