@@ -3,9 +3,10 @@ navigation contract, so the same perception heads and policy train on it (highwa
 
 What the wrapper serves, and how it differs from a navigation env:
 
-- observation: ``rgb`` is ``env.render()`` resized to ``frame_size_px`` square with ``cv2.INTER_AREA`` (the
-  aspect ratio is not kept); ``target`` is always 0 and ``class_names == ("none",)``: there is no target
-  class, ``env.has_target`` is False and a policy switches its target embedding off. No depth/semantic.
+- observation: ``rgb`` only, ``env.render()`` resized to ``frame_size_px`` square with ``cv2.INTER_AREA``
+  (the aspect ratio is not kept). There is no target class: the ``target`` key is left out of the observation
+  (and its space), ``env.has_target`` is False and ``class_names`` is empty, so a policy switches its target
+  embedding off (``mvfm rl fit`` does so when the observation space has no ``target``). No depth/semantic.
 - actions: the inner env's own ``Discrete(n)`` (not the contract's seven); ``info["last_action"]`` is the
   inner action's label when the env names its actions (highway-env's meta-actions), else its index.
 - success: the env's own signal, at the step that ends the episode (``success_signal``):
@@ -17,7 +18,8 @@ What the wrapper serves, and how it differs from a navigation env:
   ``optimal_steps`` are 0 and ``info["spl_defined"]`` is False; an evaluator must report SPL as undefined
   (not 0, not 1) for such envs. ``path_length_m`` is the distance the ego vehicle drove when the env exposes
   ``unwrapped.vehicle.position`` (highway-env), else 0. ``pose`` is the vehicle's x, y (as ``z_m``) and
-  heading, else zeros. ``state_key`` is None: frames are never cached by key. There is no ``oracle_action``.
+  heading, else zeros. ``state_key`` is ``""`` (the "not cacheable" key of the RL feature cache): frames are
+  never cached by key. There is no ``oracle_action`` (it raises NotImplementedError).
 """
 
 from __future__ import annotations
@@ -98,7 +100,7 @@ class GymNavigationEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
     has_target = False
-    class_names: tuple[str, ...] = ("none",)
+    class_names: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -129,7 +131,8 @@ class GymNavigationEnv(gymnasium.Env):
                 f"config (highway-env: config={{'action': {{'type': 'DiscreteMetaAction'}}}} or 'DiscreteAction')"
             )
         self.action_space = spaces.Discrete(int(self.inner.action_space.n))
-        self.observation_space = observation_space(self.frame_size_px, self.frame_size_px, mods, 1)
+        space = observation_space(self.frame_size_px, self.frame_size_px, mods, 1)
+        self.observation_space = spaces.Dict({"rgb": space["rgb"]})
         self._frame: np.ndarray | None = None
         self._steps = 0
         self._path_length_m = 0.0
@@ -151,7 +154,7 @@ class GymNavigationEnv(gymnasium.Env):
         self._frame = np.asarray(frame, np.uint8)[..., :3]
         size = self.frame_size_px
         rgb = cv2.resize(self._frame, (size, size), interpolation=cv2.INTER_AREA)
-        return {"rgb": np.ascontiguousarray(rgb), "target": np.array(0, np.int64)}
+        return {"rgb": np.ascontiguousarray(rgb)}
 
     def _vehicle_pose(self) -> tuple[dict[str, float], np.ndarray | None]:
         vehicle = getattr(self.inner.unwrapped, "vehicle", None)
@@ -195,9 +198,9 @@ class GymNavigationEnv(gymnasium.Env):
             "optimal_steps": 0,
             "path_length_m": self._path_length_m,
             "steps": self._steps,
-            "target_name": "none",
+            "target_name": "",
             "scene_id": self.env_id,
-            "state_key": None,
+            "state_key": "",
             "spl_defined": False,
         }
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import warnings
 
@@ -69,7 +70,7 @@ def test_success_is_the_envs_own_signal(outcome, success):
     obs, info, terminated, truncated = episode(env)
     assert info["success"] is success and info["steps"] == 3
     assert set(INFO_KEYS) <= set(info) and info["spl_defined"] is False
-    assert info["optimal_path_length_m"] == 0.0 and info["state_key"] is None
+    assert info["optimal_path_length_m"] == 0.0 and info["state_key"] == ""
 
 
 def test_rgb_is_the_render_resized_with_inter_area():
@@ -79,7 +80,8 @@ def test_rgb_is_the_render_resized_with_inter_area():
     frame = env.inner.render()
     np.testing.assert_array_equal(obs["rgb"], cv2.resize(frame, (16, 16), interpolation=cv2.INTER_AREA))
     assert obs["rgb"][:, :4].min() == 200 and obs["rgb"][:, 4:].max() == 0  # 10 of 40 columns lit -> 4 of 16
-    assert int(obs["target"]) == 0 and env.has_target is False and env.class_names == ("none",)
+    assert set(obs) == {"rgb"} and set(env.observation_space.spaces) == {"rgb"}
+    assert env.has_target is False and env.class_names == ()
     with pytest.raises(NotImplementedError, match="no oracle_action"):
         env.oracle_action()
 
@@ -116,3 +118,22 @@ def test_highway_preset_and_bad_input():
         GymNavigationEnv("parking-v0", config={"action": {"type": "ContinuousAction"}})
     with pytest.raises(ValueError, match=r"serves only rgb"):
         GymNavigationEnv("mvfm_test/Toy-v0", modalities=("rgb", "depth"))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("mvfm.rl.fit") is None, reason="mvfm rl fit is not there yet")
+def test_rl_fit_trains_on_highway(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cmd = [str(Path(sys.executable).with_name("mvfm")), "rl", "fit", "--env", "gym:highway-fast-v0", "--heads", "none",
+           "--no-meta", "env.frame_size_px=32", "env.max_steps=10", "model.backbone=resnet18", "rl.num_envs=1",
+           "rl.vector_env=sync", "rl.rollout_steps=5", "trainer.max_updates=2", f"trainer.run_dir={tmp_path}",
+           "trainer.mlflow_uri=null", "trainer.progress_bar=false", "env.offline_cache_dir=null"]
+    out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "SDL_VIDEODRIVER": "dummy", "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout[out.stdout.index("{"):])
+    assert summary["updates"] == 2 and summary["env_steps"] == 10

@@ -492,7 +492,7 @@ class ThorEnv(gymnasium.Env):
             "target_name": self.class_names[self._target],
             "scene_id": scene.name,
             # Navigation leaves the scene's objects alone, so an on-grid pose fixes the frame (SAVN relies on it).
-            "state_key": f"{scene.name}/{key}" if on_grid else None,
+            "state_key": f"{scene.name}/{key}" if on_grid else "",  # "": not cacheable
             "savn_state": key,
             "success_mode": self.success_mode,
             "spl": spl,
