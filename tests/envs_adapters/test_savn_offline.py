@@ -224,3 +224,20 @@ def test_unknown_target_lists_vocabulary(data_dir):
     with pytest.raises(ValueError, match=r"unknown target 'Spaceship'"):
         make(data_dir, targets=["Spaceship"])
     assert BOWL in VISIBLE
+
+
+def test_gymnasium_ids_and_lazy_imports(data_dir):
+    import subprocess
+    import sys
+
+    import gymnasium
+
+    import mvfm.envs  # noqa: F401  (registers the gymnasium ids)
+
+    env = gymnasium.make("mvfm/SavnOffline-v0", data_dir=str(data_dir), targets=["Mug"])
+    obs, info = env.reset(seed=0)
+    assert info["target_name"] == "Mug" and obs["rgb"].shape == (16, 16, 3)
+    code = ("import sys, mvfm.envs; print(sorted(m for m in ('h5py', 'ai2thor', 'highway_env', 'pygame', 'cv2') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "[]", out.stderr
