@@ -1,0 +1,2 @@
+# Plain A3C (no meta-SGD).
+meta: false

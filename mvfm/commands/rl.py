@@ -1,0 +1,67 @@
+"""``mvfm rl``: train (``fit``) and evaluate (``eval``) navigation policies."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("rl", help="train and evaluate navigation policies (A3C + meta-SGD)")
+    s = p.add_subparsers(dest="rl_command", metavar="SUBCOMMAND", required=True)
+    fit = s.add_parser(
+        "fit",
+        help="train the MVFM policy",
+        description="Train the MVFM navigation policy. Config: dataclass defaults <- --config YAML <- "
+        "key=value overrides (e.g. rl.num_envs=2 env.frame_size_px=64; a group name alone picks a file: "
+        "model=tiny loads configs/model/tiny.yaml).",
+    )
+    fit.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
+    fit.add_argument("--config", default=None, help="a YAML file with env/model/heads/rl/trainer sections")
+    fit.add_argument("--heads", default=None,
+                     help="comma-separated head plugins to fuse (e.g. det,seg,dep); 'none': plain A3C on f_im")
+    fit.add_argument("--env", default=None, help="env name (mvfm envs list), e.g. procroom or gym:<id>")
+    fit.add_argument("--pretrained", default=None, help="folder from `mvfm pretrain` with backbone.pt, <head>.pt")
+    fit.add_argument("--meta", action=argparse.BooleanOptionalAction, default=None,
+                     help="meta-SGD with the learned interaction loss (default on)")
+    fit.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN_DIR",
+                     help="continue a run from its last checkpoint (RUN_DIR, or the run named by trainer.run_name)")
+    fit.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
+    fit.set_defaults(handler=_fit)
+    try:
+        from mvfm.evaluation.cli import add_eval_parser
+    except ImportError:  # the evaluation package is optional for training
+        pass
+    else:
+        add_eval_parser(s)
+
+
+def fit_overrides(args: argparse.Namespace) -> list[str]:
+    """Command-line flags as config overrides (applied after the key=value ones, so flags win)."""
+    out = list(args.overrides)
+    if args.heads is not None:
+        names = [] if args.heads.strip().lower() in ("none", "") else [h.strip() for h in args.heads.split(",")]
+        out.append(f"heads.names=[{','.join(names)}]")
+    if args.env is not None:
+        out.append(f"env.name={args.env}")
+    if args.pretrained is not None:
+        out.append(f"heads.pretrained={args.pretrained}")
+    if args.meta is not None:
+        out.append(f"rl.meta={str(args.meta).lower()}")
+    return out
+
+
+def _fit(args: argparse.Namespace) -> int:
+    import torch
+
+    from mvfm.rl.config import load_config
+    from mvfm.rl.fit import fit
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    cfg = load_config(args.config, fit_overrides(args))
+    result = fit(cfg, resume=args.resume)
+    if result["rank"] == 0:
+        json.dump({k: v for k, v in result.items() if k not in ("pid", "rank")}, sys.stdout, indent=2)
+        print()
+    return 0

@@ -1,0 +1,226 @@
+"""A3C with meta-SGD (paper III-D, Eq. 2, after SAVN), read top to bottom.
+
+One policy step for a batch of envs (``step``):
+
+1. ``core`` runs on the joint map with each env's *adapted* parameters ``theta'_b`` (``torch.func.functional_call``
+   with per-env weights stacked along the batch), giving policy logits, a value and the next LSTM state.
+2. The step's (LSTM hidden, action distribution) enters a per-env window of the last k steps.
+3. Every k steps, the learned interaction loss L_int on each env's window gives an inner SGD step
+   ``theta'_b <- theta'_b - alpha * grad L_int`` (``create_graph=True`` for the second-order meta-gradient).
+   All envs step together (every k ticks of the shared clock; an env takes part once its episode is at least
+   k steps old, so its window never crosses an episode start): with per-env steps at different times, each
+   inner gradient would have to run back through the other envs' earlier second-order graphs (the batched
+   weights tie them together), and its cost would grow with every inner step. With one env (evaluation) the
+   clock is the episode's step count, exactly SAVN's schedule.
+4. On episode end the env's LSTM state, window and adaptation reset to theta.
+
+The navigation loss (``a3c_loss``: policy loss + 0.5 value loss - 0.01 entropy with GAE) is taken on the
+outputs computed at theta' and differentiated back to theta and to L_int's own parameters. The same inner updates
+run when collecting rollouts and at evaluation time (first-order there: only the values are needed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.func import functional_call
+
+from mvfm.rl.model import MVFMModel
+
+
+@dataclass
+class MetaSettings:
+    """Inner-loop settings (plain values, from ``RLConfig``)."""
+
+    every_steps: int = 6
+    """k: an inner step every k steps (see the module docstring for the schedule)."""
+    lr: float = 1e-4
+    """alpha."""
+    modules: tuple[str, ...] = ("fusion", "joint", "actor")
+    """PolicyCore modules adapted per env."""
+    first_order: bool = False
+    """Drop second-order terms."""
+
+
+@dataclass
+class RecurrentState:
+    """Per-env recurrent state of the agent: LSTM, previous action, episode step count and meta-adaptation."""
+
+    h: Tensor
+    c: Tensor
+    prev_action: Tensor
+    """(B,) long; -1 after a reset (no previous action)."""
+    steps: Tensor
+    """(B,) long: steps taken in the current episode."""
+    adapted: list[dict[str, Tensor]] | None = None
+    """Per env: adapted-parameter name -> tensor (None: meta-learning off)."""
+    window_h: list[Tensor] = field(default_factory=list)
+    window_p: list[Tensor] = field(default_factory=list)
+    tick: int = 0
+    """Steps taken by the whole batch (the clock of the inner steps)."""
+
+    def detached(self, requires_grad: bool = False) -> RecurrentState:
+        """A copy cut from the autograd graph (rollout boundary); adapted tensors become leaves."""
+        adapted = None
+        if self.adapted is not None:
+            adapted = [{k: v.detach().clone().requires_grad_(requires_grad) for k, v in a.items()}
+                       for a in self.adapted]
+        return RecurrentState(
+            self.h.detach().clone(), self.c.detach().clone(), self.prev_action.clone(), self.steps.clone(),
+            adapted, [w.detach() for w in self.window_h], [w.detach() for w in self.window_p], self.tick,
+        )
+
+
+def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, device="cpu") -> RecurrentState:
+    """A fresh episode for ``batch`` envs (adaptation = theta)."""
+    h, c = model.initial_state(batch, device)
+    adapted = None
+    if meta is not None:
+        theta = model.adaptable_parameters(meta.modules)
+        adapted = [{k: p.detach().clone() for k, p in theta.items()} for _ in range(batch)]
+    return RecurrentState(h, c, torch.full((batch,), -1, dtype=torch.long, device=device),
+                          torch.zeros(batch, dtype=torch.long, device=device), adapted)
+
+
+def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings) -> RecurrentState:
+    """Re-express stored adapted parameters as ``theta + delta`` so that gradients reach theta (first order
+    through the delta carried over a rollout boundary)."""
+    theta = model.adaptable_parameters(meta.modules)
+    adapted = [{k: theta[k] + (v - theta[k]).detach() for k, v in a.items()} for a in state.adapted]
+    return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
+                          list(state.window_h), list(state.window_p), state.tick)
+
+
+def core_forward(model: MVFMModel, joint_map: Tensor, target_vec: Tensor | None, state: RecurrentState,
+                 detach_theta: bool = False) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """PolicyCore at each env's adapted parameters -> logits, value, h, c (the state is not changed)."""
+    prev = state.prev_action
+    onehot = F.one_hot(prev.clamp_min(0), model.num_actions).to(joint_map.dtype) * (prev >= 0).unsqueeze(1)
+    args = (joint_map, target_vec, onehot, state.h, state.c)
+    if state.adapted is None and not detach_theta:
+        return model.core(*args)
+    params: dict[str, Tensor] = {}
+    if detach_theta:
+        params.update({k: p.detach() for k, p in model.core.named_parameters()})
+    if state.adapted is not None:
+        for name in state.adapted[0]:
+            params[name] = torch.stack([a[name] for a in state.adapted])
+    return functional_call(model.core, params, args)
+
+
+def step(
+    model: MVFMModel,
+    joint_map: Tensor,
+    target_vec: Tensor | None,
+    state: RecurrentState,
+    meta: MetaSettings | None,
+    create_graph: bool,
+    collecting: bool = False,
+) -> tuple[Tensor, Tensor, RecurrentState, dict[str, float]]:
+    """One policy step for all envs, including the inner meta-SGD update of envs at a multiple of k steps.
+
+    ``collecting``: rollout collection / evaluation (theta detached, inner gradients first order, adapted
+    parameters stay leaves). Returns logits, value, the new state (previous action not yet set) and stats.
+    """
+    logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
+    new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted,
+                         list(state.window_h), list(state.window_p), state.tick + 1)
+    stats: dict[str, float] = {}
+    if meta is None:
+        return logits, value, new, stats
+    k = meta.every_steps
+    new.window_h = (new.window_h + [h])[-k:]
+    new.window_p = (new.window_p + [torch.softmax(logits, -1)])[-k:]
+    if new.tick % k != 0:
+        return logits, value, new, stats
+    due = torch.nonzero(new.steps >= k).flatten().tolist()
+    if not due or len(new.window_h) < k:
+        return logits, value, new, stats
+    hid = torch.stack(new.window_h, 1)[due]
+    probs = torch.stack(new.window_p, 1)[due]
+    if collecting:  # the window was computed without graph to theta; only the inner gradient is needed
+        with torch.enable_grad():
+            loss = model.interaction(hid, probs).sum()
+    else:
+        loss = model.interaction(hid, probs).sum()
+    names = list(state.adapted[0])
+    inputs = [state.adapted[b][n] for b in due for n in names]
+    if not loss.requires_grad:
+        return logits, value, new, stats
+    grads = torch.autograd.grad(loss, inputs, create_graph=create_graph and not meta.first_order,
+                                allow_unused=True, retain_graph=True)
+    adapted = list(state.adapted)
+    gi = iter(grads)
+    for b in due:
+        updated = {}
+        for n in names:
+            g = next(gi)
+            p = adapted[b][n]
+            if g is None:
+                updated[n] = p
+                continue
+            if collecting or meta.first_order:
+                g = g.detach()
+            updated[n] = p - meta.lr * g
+            if collecting:
+                updated[n] = updated[n].detach().requires_grad_(True)
+        adapted[b] = updated
+    new.adapted = adapted
+    stats["interaction_loss"] = float(loss.detach()) / len(due)
+    return logits, value, new, stats
+
+
+def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: Tensor,
+               meta: MetaSettings | None, collecting: bool) -> RecurrentState:
+    """Set the previous action; reset LSTM state, window and adaptation of envs whose episode ended."""
+    keep = (~done).to(state.h.dtype).unsqueeze(1)
+    prev = torch.where(done, torch.full_like(actions, -1), actions)
+    steps = torch.where(done, torch.zeros_like(state.steps), state.steps)
+    adapted = state.adapted
+    if adapted is not None and bool(done.any()):
+        theta = model.adaptable_parameters(meta.modules)
+        adapted = list(adapted)
+        for b in torch.nonzero(done).flatten().tolist():
+            if collecting:
+                adapted[b] = {k: p.detach().clone().requires_grad_(True) for k, p in theta.items()}
+            else:
+                adapted[b] = {k: p.clone() for k, p in theta.items()}
+    # window rows of a finished episode are never read again: an inner step needs k steps of the new episode
+    return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, state.window_h, state.window_p,
+                          state.tick)
+
+
+def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float
+        ) -> tuple[Tensor, Tensor]:
+    """Generalised advantage estimates and returns over a (T, B) rollout (``dones[t]``: episode ended at t)."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    running = torch.zeros_like(bootstrap)
+    next_value = bootstrap
+    for t in reversed(range(T)):
+        notdone = (~dones[t]).to(rewards.dtype)
+        delta = rewards[t] + gamma * next_value * notdone - values[t]
+        running = delta + gamma * tau * notdone * running
+        adv[t] = running
+        next_value = values[t]
+    return adv, adv + values
+
+
+def a3c_loss(logits: Tensor, values: Tensor, actions: Tensor, rewards: Tensor, dones: Tensor,
+             bootstrap: Tensor, gamma: float = 0.99, tau: float = 1.0, value_coef: float = 0.5,
+             entropy_coef: float = 0.01) -> dict[str, Tensor]:
+    """Actor-critic loss on a (T, B) rollout: summed over time, averaged over envs (one A3C worker each)."""
+    adv, returns = gae(rewards, values.detach(), dones, bootstrap.detach(), gamma, tau)
+    logp = torch.log_softmax(logits, -1)
+    entropy = -(logp.exp() * logp).sum(-1)
+    logp_a = logp.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    b = rewards.shape[1]
+    policy_loss = -(logp_a * adv).sum() / b
+    value_loss = 0.5 * (returns - values).pow(2).sum() / b
+    entropy_sum = entropy.sum() / b
+    loss = policy_loss + value_coef * value_loss - entropy_coef * entropy_sum
+    return {"loss": loss, "policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
+            "entropy": entropy.mean().detach()}

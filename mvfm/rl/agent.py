@@ -1,0 +1,106 @@
+"""A trained MVFM policy as an evaluation agent: ``load_agent(checkpoint) -> Agent`` with reset/act.
+
+The agent runs the same step as training (``mvfm.rl.a3c.step``) on one env: LSTM state and meta-adaptation are
+reset to theta at every episode start, and the inner meta-SGD steps (every k steps of the episode, first order:
+only the values of theta' are needed) run while it acts. Actions are sampled from the policy (as in A3C
+evaluation) unless ``greedy=True``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mvfm.rl import a3c
+from mvfm.rl.build import EnvInfo
+from mvfm.rl.config import FitConfig, from_dict
+
+
+class MVFMAgent:
+    """Evaluation wrapper of a trained :class:`mvfm.rl.model.MVFMModel` (``name``, ``reset``, ``act``)."""
+
+    modalities = ("rgb",)
+
+    def __init__(self, model, config: FitConfig, env: EnvInfo, name: str = "mvfm", greedy: bool = False,
+                 seed: int = 0, device: str = "cpu") -> None:
+        self.model = model.eval()
+        self.config = config
+        self.env = env
+        self.name = name
+        self.greedy = greedy
+        self.device = torch.device(device)
+        self.meta = None
+        if config.rl.meta:
+            self.meta = a3c.MetaSettings(config.rl.meta_every_steps, config.rl.meta_lr, tuple(config.rl.meta_adapt),
+                                         first_order=True)
+        self.frame_size_px = int(env.frame_hw[0])
+        self.env_config = config.env
+        self._generator = torch.Generator().manual_seed(seed)
+        self._seed = seed
+        self.state = None
+
+    def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
+        """New episode: zero LSTM state, no previous action, adaptation back to theta."""
+        self.state = a3c.initial_state(self.model, 1, self.meta, self.device)
+        if self.meta is not None:
+            self.state = self.state.detached(requires_grad=True)
+
+    def act(self, obs: dict[str, Any] | np.ndarray, info: dict[str, Any]) -> int:
+        """The next action index for one observation (runs the inner meta-SGD steps when due)."""
+        if self.state is None:
+            self.reset(obs, info)
+        rgb = obs["rgb"] if isinstance(obs, dict) else obs
+        rgb_t = torch.as_tensor(np.ascontiguousarray(rgb), device=self.device)[None]
+        target = None
+        if isinstance(obs, dict) and "target" in obs and self.model.target_table is not None:
+            target = torch.as_tensor(np.asarray(obs["target"]), dtype=torch.long, device=self.device).reshape(1)
+        with torch.no_grad():
+            joint = self.model.embed(self.model.frozen_features(rgb_t))
+        ctx = torch.enable_grad if self.meta is not None else torch.no_grad
+        with ctx():
+            logits, _, state, _ = a3c.step(self.model, joint, self.model.target_vectors(target), self.state,
+                                           self.meta, create_graph=False, collecting=True)
+        logits = logits.detach()
+        if self.greedy:
+            action = int(logits.argmax(-1))
+        else:
+            action = int(torch.multinomial(torch.softmax(logits, -1), 1, generator=self._generator))
+        self.state = a3c.reset_done(self.model, state, torch.tensor([action]), torch.tensor([False]), self.meta,
+                                    collecting=True)
+        if self.meta is not None:  # keep the graph to one window: cut it at every inner step
+            self.state = self.state.detached(requires_grad=True) if state.tick % self.meta.every_steps == 0 \
+                else self.state
+        return action
+
+
+def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0) -> MVFMAgent:
+    """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed)."""
+    from mvfm.rl.lightning import CHECKPOINT_FORMAT
+    from mvfm.rl.model import MVFMModel  # noqa: F401  (imported for the error below to name it)
+
+    path = Path(checkpoint_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist (`mvfm rl fit` writes <run>/checkpoints/*.ckpt)")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    info = ckpt.get("mvfm") if isinstance(ckpt, dict) else None
+    if not info or info.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not an `mvfm rl fit` checkpoint (no 'mvfm' entry of format {CHECKPOINT_FORMAT})")
+    from mvfm.rl.build import build_model
+
+    cfg = from_dict(info["config"])
+    env = EnvInfo.from_dict(info["env"])
+    shape = info.get("target_shape")
+    table = torch.zeros(*shape) if shape else None
+    model = build_model(cfg, env, head_hparams=info["head_hparams"], target_table=table, warn_random=False)
+    state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
+    model.load_state_dict(state)
+    model.to(device)
+    heads = "+".join(cfg.heads.names) or "none"
+    name = f"mvfm[{heads}{'+meta' if cfg.rl.meta else ''}]@{ckpt.get('global_step', 0)}"
+    agent = MVFMAgent(model, cfg, env, name=name, greedy=greedy, seed=seed, device=device)
+    agent.env_steps = int(info.get("env_steps", 0))
+    agent.global_step = int(ckpt.get("global_step", 0))
+    return agent

@@ -1,0 +1,157 @@
+"""Build the env description and the policy model from a config (the edge where configs become objects)."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mvfm.rl.config import EnvConfig, FitConfig
+from mvfm.rl.model import MVFMModel
+
+
+@dataclass
+class EnvInfo:
+    """What the learner needs to know about an env (probed once in the parent process; stored in checkpoints)."""
+
+    name: str
+    entry_point: str
+    kwargs: dict[str, Any]
+    num_actions: int
+    frame_hw: tuple[int, int]
+    class_names: tuple[str, ...] | None
+    has_target: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["frame_hw"] = list(self.frame_hw)
+        d["class_names"] = None if self.class_names is None else list(self.class_names)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EnvInfo:
+        names = d.get("class_names")
+        return cls(d["name"], d["entry_point"], dict(d["kwargs"]), int(d["num_actions"]), tuple(d["frame_hw"]),
+                   None if names is None else tuple(names), bool(d["has_target"]))
+
+
+def resolve_env(name: str) -> tuple[str, dict[str, Any]]:
+    """A registered env name (``procroom``, ``gym:<id>``) or an import path ``package.module:Class``."""
+    from mvfm.envs.registry import ENVS, split_name
+    from mvfm.rl.envs import env_spec
+
+    base, _ = split_name(name)
+    if base not in ENVS.names() and "." in base:
+        return name, {}
+    return env_spec(name)
+
+
+def probe_env(cfg: EnvConfig) -> EnvInfo:
+    """Build one env in this process to read its spaces and class names, then close it."""
+    from gymnasium import spaces
+
+    from mvfm.registry import load_attr
+    from mvfm.rl.envs import env_kwargs
+
+    entry_point, fixed = resolve_env(cfg.name)
+    typed = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in ("name", "options")}
+    kwargs = env_kwargs(entry_point, typed, {**fixed, **cfg.options})
+    env = load_attr(entry_point)(**kwargs)
+    try:
+        if not isinstance(env.action_space, spaces.Discrete):
+            raise ValueError(f"env {cfg.name!r} has action space {env.action_space}; the policy needs Discrete actions")
+        space = env.observation_space
+        rgb_space = space["rgb"] if isinstance(space, spaces.Dict) and "rgb" in space.spaces else space
+        if not isinstance(rgb_space, spaces.Box) or len(rgb_space.shape) != 3 or rgb_space.shape[-1] != 3:
+            raise ValueError(f"env {cfg.name!r} has no (H, W, 3) 'rgb' observation (observation space: {space})")
+        has_target = isinstance(space, spaces.Dict) and "target" in space.spaces
+        names = getattr(env.unwrapped, "class_names", None) if has_target else None
+        if has_target and names is None:
+            raise ValueError(f"env {cfg.name!r} has a 'target' observation but no env.class_names to embed it")
+        return EnvInfo(cfg.name, entry_point, kwargs, int(env.action_space.n), tuple(rgb_space.shape[:2]),
+                       None if names is None else tuple(names), has_target)
+    finally:
+        env.close()
+
+
+def load_backbone(cfg: FitConfig) -> torch.nn.Module:
+    """The pretrained backbone from ``heads.pretrained``/backbone.pt, else a random one (with a warning)."""
+    from mvfm.perception.backbone import Backbone
+
+    if cfg.heads.pretrained:
+        path = Path(cfg.heads.pretrained) / "backbone.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist: --pretrained must be a folder written by `mvfm pretrain` "
+                                    "(with backbone.pt and <head>.pt)")
+        from mvfm.perception.lightning import load_backbone_checkpoint
+
+        backbone, _ = load_backbone_checkpoint(path)
+        # the stored config must rebuild this architecture when a checkpoint is reloaded
+        cfg.model.backbone, cfg.model.backbone_channels = backbone.name, backbone.out_channels
+        return backbone
+    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels)
+
+
+def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] | None = None) -> dict[str, Any]:
+    """Heads by name: from ``<pretrained>/<name>.pt``, from stored hparams (checkpoint reload) or fresh."""
+    from mvfm.perception.heads import create_head, load_head_checkpoint
+
+    heads = {}
+    for name in cfg.heads.names:
+        if head_hparams is not None:
+            heads[name] = create_head(name, **head_hparams[name])
+        elif cfg.heads.pretrained:
+            path = Path(cfg.heads.pretrained) / f"{name}.pt"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path} does not exist: pretrain head {name!r} with `mvfm pretrain {name}` "
+                                        f"or drop it from --heads")
+            heads[name], _ = load_head_checkpoint(path)
+        else:
+            opts = dict(cfg.heads.options.get(name, {}))
+            opts.setdefault("in_channels", in_channels)
+            heads[name] = create_head(name, **opts)
+    return heads
+
+
+def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | None = None,
+                target_table: torch.Tensor | None = None, warn_random: bool = True) -> MVFMModel:
+    """The MVFM policy for ``env``. ``head_hparams``/``target_table`` rebuild a stored model without files."""
+    backbone = load_backbone(cfg) if head_hparams is None else _bare_backbone(cfg)
+    heads = load_heads(cfg, backbone.out_channels, head_hparams)
+    if warn_random and head_hparams is None and not cfg.heads.pretrained:
+        warnings.warn("no --pretrained folder: the backbone and heads are random and frozen, so the policy learns "
+                      "from random features; run `mvfm pretrain all` and pass --pretrained runs/pretrain/<run>",
+                      stacklevel=2)
+    use_target = env.has_target and cfg.model.target_embedding
+    if use_target and target_table is None:
+        from mvfm.rl.target_embedding import TargetEmbedding
+
+        emb = TargetEmbedding(env.class_names, cfg.model.glove_path)
+        target_table = emb.table if hasattr(emb, "table") else torch.as_tensor(emb)
+    m = cfg.model
+    return MVFMModel(
+        backbone, heads, env.frame_hw, env.num_actions, target_table if use_target else None,
+        train_backbone=m.train_backbone, train_trunk=cfg.heads.train_trunk,
+        interaction_hidden=cfg.rl.interaction_hidden if cfg.rl.meta else None,
+        fused_channels=m.fused_channels, target_channels=m.target_channels, action_channels=m.action_channels,
+        joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size,
+    )
+
+
+def _bare_backbone(cfg: FitConfig):
+    from mvfm.perception.backbone import Backbone
+
+    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels)
+
+
+def meta_settings(cfg: FitConfig):
+    """Inner-loop settings from the config (None when meta-learning is off)."""
+    from mvfm.rl.a3c import MetaSettings
+
+    if not cfg.rl.meta:
+        return None
+    return MetaSettings(cfg.rl.meta_every_steps, cfg.rl.meta_lr, tuple(cfg.rl.meta_adapt), cfg.rl.meta_first_order)

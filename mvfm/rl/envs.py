@@ -1,0 +1,130 @@
+"""Env worker processes for RL: a gymnasium vector env of self-resetting, contract-following envs.
+
+Workers are a gymnasium ``AsyncVectorEnv`` (one process per env, ``spawn``/``forkserver`` start so each opens
+its own GL context) or a ``SyncVectorEnv``. Each env is wrapped by :class:`EpisodeEnv`, which resets the env
+itself at episode end and reports the finished episode in ``info`` (so vector-env auto-reset never eats a step
+and the learner sees the ``state_key`` of the observation it acts on). This module imports no torch: it is
+what every worker process imports.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+INFO_KEYS = ("state_key", "episode_done", "episode_success", "episode_length", "episode_return")
+
+
+class EpisodeEnv(gymnasium.Wrapper):
+    """Resets the wrapped env on termination/truncation itself; info carries the finished episode.
+
+    The returned ``terminated``/``truncated`` are always False (the vector env must not auto-reset); the
+    learner reads ``info["episode_done"]`` instead.
+    """
+
+    def __init__(self, env: gymnasium.Env, seed: int) -> None:
+        super().__init__(env)
+        self._seed = seed
+        self._first = True
+        self._return = 0.0
+        self._length = 0
+
+    def _info(self, info: dict[str, Any], done: bool, success: bool) -> dict[str, Any]:
+        return {
+            "state_key": str(info.get("state_key", "")),
+            "episode_done": done,
+            "episode_success": success,
+            "episode_length": self._length if done else 0,
+            "episode_return": self._return if done else 0.0,
+        }
+
+    def reset(self, *, seed=None, options=None):
+        seed = self._seed if self._first and seed is None else seed
+        self._first = False
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._return, self._length = 0.0, 0
+        return obs, self._info(info, False, False)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._return += float(reward)
+        self._length += 1
+        if terminated or truncated:
+            out = self._info(info, True, bool(info.get("success", False)))
+            obs, new_info = self.env.reset()
+            out["state_key"] = str(new_info.get("state_key", ""))
+            self._return, self._length = 0.0, 0
+            return obs, reward, False, False, out
+        return obs, reward, False, False, self._info(info, False, False)
+
+
+def env_spec(name: str) -> tuple[str, dict[str, Any]]:
+    """The entry point and fixed keyword arguments (``gym:<id>`` argument) of a registered env name."""
+    from mvfm.envs.registry import ENVS, split_name
+
+    base, arg = split_name(name)
+    spec = ENVS.spec(base)
+    fixed: dict[str, Any] = {}
+    if arg is not None:
+        if not spec.metadata.get("takes_argument"):
+            raise ValueError(f"env {base!r} takes no ':argument' (got {name!r})")
+        fixed[spec.metadata.get("argument_name", "env_id")] = arg
+    return spec.entry_point, fixed
+
+
+def env_kwargs(entry_point: str, typed: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
+    """Keep the typed EnvConfig fields the env's constructor accepts; ``options`` pass through unchanged."""
+    from mvfm.registry import load_attr
+
+    factory = load_attr(entry_point)
+    target = factory.__init__ if isinstance(factory, type) else factory
+    params = inspect.signature(target).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        accepted = dict(typed)
+    else:
+        accepted = {k: v for k, v in typed.items() if k in params}
+    return {**accepted, **options}
+
+
+def build_env(entry_point: str, kwargs: dict[str, Any], seed: int) -> gymnasium.Env:
+    """Build one wrapped env (runs inside the worker process)."""
+    from mvfm.registry import load_attr
+
+    return EpisodeEnv(load_attr(entry_point)(**kwargs), seed)
+
+
+class _EnvFn:
+    """A picklable env factory for worker processes."""
+
+    def __init__(self, entry_point: str, kwargs: dict[str, Any], seed: int) -> None:
+        self.entry_point, self.kwargs, self.seed = entry_point, kwargs, seed
+
+    def __call__(self) -> gymnasium.Env:
+        return build_env(self.entry_point, self.kwargs, self.seed)
+
+
+def make_vector_env(entry_point: str, kwargs: dict[str, Any], num_envs: int, seed: int, mode: str = "async",
+                    start_method: str = "spawn") -> gymnasium.vector.VectorEnv:
+    """``num_envs`` wrapped envs, stepping in worker processes (``async``) or in this process (``sync``)."""
+    fns = [_EnvFn(entry_point, kwargs, seed + i) for i in range(num_envs)]
+    if mode == "sync":
+        return gymnasium.vector.SyncVectorEnv(fns, copy=False)
+    return gymnasium.vector.AsyncVectorEnv(fns, shared_memory=True, context=start_method, copy=False)
+
+
+def split_observation(obs: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """A batch of contract observations -> (rgb (B, H, W, 3) uint8, target (B,) or None)."""
+    if isinstance(obs, dict):
+        if "rgb" not in obs:
+            raise ValueError(f"the env's observation has no 'rgb' (keys: {sorted(obs)}); the policy needs frames")
+        return obs["rgb"], obs.get("target")
+    arr = np.asarray(obs)
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(f"the env's observations of shape {arr.shape[1:]} are not (H, W, 3) frames; wrap the env "
+                         "so that it returns RGB frames (e.g. gymnasium's AddRenderObservation)")
+    return arr, None
+
+

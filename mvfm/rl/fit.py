@@ -1,0 +1,121 @@
+"""``mvfm rl fit``: build the LightningModule, logger, checkpoints and Trainer from a FitConfig and run."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from mvfm.rl.config import FitConfig, to_dict
+
+
+def run_name(cfg: FitConfig) -> str:
+    heads = "+".join(cfg.heads.names) if cfg.heads.names else "none"
+    return f"{heads}-{'meta' if cfg.rl.meta else 'a3c'}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def last_checkpoint(run_dir: Path) -> Path | None:
+    """The checkpoint ``--resume`` continues from: ``last.ckpt``, else the newest stored one."""
+    ckpt_dir = run_dir / "checkpoints"
+    last = ckpt_dir / "last.ckpt"
+    if last.is_file():
+        return last
+    stored = sorted(ckpt_dir.glob("*.ckpt"), key=lambda p: p.stat().st_mtime)
+    return stored[-1] if stored else None
+
+
+def _ddp_strategy(cfg: FitConfig):
+    if cfg.trainer.strategy != "ddp":
+        return "auto"
+    from lightning.pytorch.strategies import DDPStrategy
+
+    backend = "gloo" if cfg.trainer.accelerator == "cpu" else None
+    # L_int is unused on updates without an inner step, and first-order runs never reach it
+    return DDPStrategy(process_group_backend=backend, find_unused_parameters=True)
+
+
+def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
+    """Train; returns the run folder, the counters and the checkpoint paths. ``resume``: True (the run named
+    by ``trainer.run_name``) or a run folder."""
+    import lightning as L
+    import torch
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from mvfm.perception.lightning import AtomicCheckpointIO
+    from mvfm.rl.build import probe_env
+    from mvfm.rl.lightning import MVFMLightning
+
+    if resume and resume is not True:
+        run_dir = Path(resume)
+    else:
+        if resume and not cfg.trainer.run_name:
+            raise ValueError("--resume needs the run: pass --resume RUN_DIR or trainer.run_name=NAME")
+        run_dir = Path(cfg.trainer.run_dir) / (cfg.trainer.run_name or run_name(cfg))
+    ckpt_path = None
+    if resume:
+        ckpt_path = last_checkpoint(run_dir)
+        if ckpt_path is None:
+            raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} to resume from")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.rl.seed)
+    env = probe_env(cfg.env)
+    module = MVFMLightning(to_dict(cfg), env.to_dict())
+    loggers: list[Any] = []
+    if cfg.trainer.mlflow_uri:
+        from lightning.pytorch.loggers import MLFlowLogger
+
+        uri = cfg.trainer.mlflow_uri
+        if uri.startswith("sqlite:///"):
+            Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+        loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name))
+    checkpoint = ModelCheckpoint(
+        dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
+        every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,
+        auto_insert_metric_name=False,
+    )
+    trainer = L.Trainer(
+        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
+        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1,
+        logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=cfg.trainer.progress_bar,
+        enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_updates, default_root_dir=run_dir,
+        use_distributed_sampler=False, plugins=[AtomicCheckpointIO()], num_sanity_val_steps=0,
+    )
+    if loggers:
+        loggers[0].log_hyperparams(_flatten(to_dict(cfg)))
+    if cfg.trainer.max_env_steps is not None:
+        trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))
+    trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
+    ckpt_dir = run_dir / "checkpoints"
+    if trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
+        trainer.save_checkpoint(ckpt_dir / f"env_steps={module.env_steps}-update={trainer.global_step}.ckpt")
+        trainer.save_checkpoint(ckpt_dir / "last.ckpt")
+    return {"run_dir": str(run_dir), "updates": trainer.global_step, "env_steps": module.env_steps,
+            "episodes": module.episodes.total, "rolling_success_rate": module.episodes.success_rate(),
+            "checkpoints": sorted(str(p) for p in (run_dir / "checkpoints").glob("*.ckpt")),
+            "rank": trainer.global_rank, "world_size": trainer.world_size, "pid": os.getpid()}
+
+
+class StopAtEnvSteps:
+    """Stop training once this rank's module has counted ``max_env_steps`` env steps."""
+
+    def __new__(cls, max_env_steps: int):
+        from lightning.pytorch.callbacks import Callback
+
+        class _Stop(Callback):
+            def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+                if pl_module.env_steps >= max_env_steps:
+                    trainer.should_stop = True
+
+        return _Stop()
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

@@ -1,0 +1,162 @@
+"""The Lightning wrapper of the MVFM policy: A3C + meta-SGD with manual optimisation.
+
+Each ``training_step`` pulls one rollout from the ``RolloutDataset`` (through ``dataloader_iter``, so the rollout
+is collected with the newest parameters), recomputes it with gradients (the inner meta-SGD steps included) and
+takes one Adam step on the navigation loss. Counters (updates, env steps, finished episodes) live in the
+checkpoint, so ``--resume`` continues them.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import lightning as L
+import torch
+
+from mvfm.rl import a3c
+from mvfm.rl.build import EnvInfo, build_model, meta_settings
+from mvfm.rl.config import FitConfig, from_dict, to_dict
+from mvfm.rl.rollout import Collector, FeatureCache, RollingEpisodes, Rollout, RolloutDataset
+
+CHECKPOINT_FORMAT = "mvfm.rl.agent"
+
+
+def _identity(x):
+    return x
+
+
+class MVFMLightning(L.LightningModule):
+    """A3C/meta-SGD training of :class:`mvfm.rl.model.MVFMModel` on parallel env workers.
+
+    Args:
+        config: the run's FitConfig as a plain dict (``mvfm.rl.config.to_dict``).
+        env: the probed env description (``EnvInfo.to_dict``).
+        head_hparams: rebuild heads from these constructor kwargs instead of files (checkpoint reload).
+        target_shape: with ``head_hparams``: the stored target table's shape (the table itself is in the weights).
+    """
+
+    def __init__(self, config: dict[str, Any], env: dict[str, Any], head_hparams: dict | None = None,
+                 target_shape: tuple[int, int] | None = None) -> None:
+        super().__init__()
+        self.automatic_optimization = False
+        self.cfg: FitConfig = from_dict(config)
+        self.env_info = EnvInfo.from_dict(env)
+        table = torch.zeros(*target_shape) if target_shape is not None else None
+        self.model = build_model(self.cfg, self.env_info, head_hparams, table, warn_random=head_hparams is None)
+        self.meta = meta_settings(self.cfg)
+        self.env_steps = 0
+        self.episodes = RollingEpisodes(self.cfg.trainer.rolling_episodes)
+        self._dataset: RolloutDataset | None = None
+        self._t_last: float | None = None
+        self._sps: float | None = None
+
+    # -- data ----------------------------------------------------------------------------------------
+    def _collector(self) -> Collector:
+        from mvfm.rl.envs import make_vector_env
+
+        rl = self.cfg.rl
+        rank = self.global_rank if self._trainer is not None else 0
+        seed = rl.seed + 1000 * rank
+        venv = make_vector_env(self.env_info.entry_point, self.env_info.kwargs, rl.num_envs, seed,
+                               rl.vector_env, rl.start_method)
+        use_cache = rl.feature_cache and self.model.frozen_is_constant
+        cache = FeatureCache(rl.feature_cache_mb) if use_cache else None
+        gen = torch.Generator().manual_seed(seed)
+        collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen)
+        collector.start(seed=seed)
+        return collector
+
+    def train_dataloader(self):
+        self._dataset = RolloutDataset(self._collector)
+        return torch.utils.data.DataLoader(self._dataset, batch_size=None, num_workers=0, collate_fn=_identity)
+
+    def on_train_end(self) -> None:
+        if self._dataset is not None:
+            self._dataset.close()
+
+    # -- optimisation --------------------------------------------------------------------------------
+    def configure_optimizers(self):
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        return torch.optim.Adam(params, lr=self.cfg.rl.lr)
+
+    def rollout_loss(self, rollout: Rollout) -> dict[str, torch.Tensor]:
+        """Recompute a rollout with gradients (inner meta steps included) and return the A3C loss parts."""
+        model, meta, rl = self.model, self.meta, self.cfg.rl
+        T, B = rollout.actions.shape
+        if rollout.parts is not None:
+            flat = tuple(p.reshape(T * B, *p.shape[2:]) for p in rollout.parts)
+        else:
+            flat = model.frozen_features(rollout.rgb.reshape(T * B, *rollout.rgb.shape[2:]))
+        joint = model.embed(flat)
+        joint = joint.reshape(T, B, *joint.shape[1:])
+        state = rollout.init_state
+        if meta is not None:
+            state = a3c.attach_to_theta(model, state, meta)
+        logits, values, inner = [], [], []
+        for t in range(T):
+            target = None if rollout.targets is None else model.target_vectors(rollout.targets[t])
+            lg, v, state, stats = a3c.step(model, joint[t], target, state, meta, create_graph=True)
+            if "interaction_loss" in stats:
+                inner.append(stats["interaction_loss"])
+            logits.append(lg)
+            values.append(v)
+            state = a3c.reset_done(model, state, rollout.actions[t], rollout.dones[t], meta, collecting=False)
+        out = a3c.a3c_loss(torch.stack(logits), torch.stack(values), rollout.actions, rollout.rewards,
+                           rollout.dones, rollout.bootstrap, rl.gamma, rl.gae_tau, rl.value_coef, rl.entropy_coef)
+        if inner:
+            out["interaction_loss"] = torch.tensor(sum(inner) / len(inner))
+        return out
+
+    def training_step(self, dataloader_iter):
+        rollout, _, _ = next(dataloader_iter)
+        opt = self.optimizers()
+        out = self.rollout_loss(rollout)
+        opt.zero_grad()
+        self.manual_backward(out["loss"])
+        self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
+        opt.step()
+        world = self.trainer.world_size if self._trainer is not None else 1
+        self.env_steps += rollout.env_steps * world
+        self.episodes.extend(rollout.episodes)
+        now = time.perf_counter()
+        if self._t_last is not None:  # env steps/s over the whole update (collection + learning), smoothed
+            sps = rollout.env_steps * world / max(now - self._t_last, 1e-9)
+            self._sps = sps if self._sps is None else 0.8 * self._sps + 0.2 * sps
+        self._t_last = now
+        logs = {"env_steps": float(self.env_steps)}
+        every = self.cfg.trainer.log_every_updates
+        logs["sps"] = float(self._sps or 0.0)
+        logs["sr"] = self.episodes.success_rate()
+        self.log_dict(logs, prog_bar=True, on_step=True, logger=False, sync_dist=False, batch_size=1)
+        if self.trainer.global_step % every == 0:
+            metrics = {f"train/{k}": float(v) for k, v in out.items()}
+            metrics.update({"train/rolling_success_rate": self.episodes.success_rate(),
+                            "train/rolling_episode_length": self.episodes.mean_length(),
+                            "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
+                            "train/env_steps": float(self.env_steps)})
+            metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
+            self.log_dict(metrics, on_step=True, prog_bar=False, logger=True, sync_dist=False, batch_size=1)
+        return out["loss"].detach()
+
+    # -- checkpoints ---------------------------------------------------------------------------------
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        heads = {name: head.hparams() for name, head in self.model.heads.items()}
+        table = self.model.target_table
+        checkpoint["mvfm"] = {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": 1,
+            "config": to_dict(self.cfg),
+            "env": self.env_info.to_dict(),
+            "head_hparams": heads,
+            "target_shape": None if table is None else list(table.shape),
+            "env_steps": self.env_steps,
+            "episodes_total": self.episodes.total,
+            "episodes_recent": list(self.episodes.episodes),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        info = checkpoint.get("mvfm", {})
+        self.env_steps = int(info.get("env_steps", 0))
+        self.episodes.episodes.extend(tuple(e) for e in info.get("episodes_recent", []))
+        self.episodes.total = int(info.get("episodes_total", 0))

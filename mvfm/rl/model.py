@@ -1,0 +1,419 @@
+"""The MVFM navigation policy (paper Algorithm 1) as a plain ``nn.Module``.
+
+``f_im = M_ext(I_t)`` (frozen backbone) -> each selected head's embedding (only its policy parameters train)
+-> ``Concat`` -> pointwise fusion conv -> [fused map, tiled target word embedding, tiled previous action]
+(SAVN) -> pointwise conv -> flatten -> linear -> LSTM (hidden 512) -> policy logits and a scalar value.
+
+The frozen part (backbone and the frozen trunk of every head) is split off with ``torch.fx`` so that its output
+can be cached per simulator state; ``policy`` then only runs trainable layers. The recurrent part is written
+with its own layers (:class:`Linear`, :class:`PointwiseConv`, :class:`LSTMCell`) that accept either shared
+weights ``(out, in)`` or one weight per batch row ``(B, out, in)``: meta-SGD adapts a copy of the parameters
+per environment and swaps them in with ``torch.func.functional_call``. The LSTM cell is plain matmuls and
+sigmoid/tanh because torch's fused cell has no double backward (second-order meta-gradients need one).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+ADAPTABLE_MODULES: tuple[str, ...] = (
+    "fusion", "target_embed", "action_embed", "joint", "lstm_input", "lstm", "actor", "critic",
+)
+"""Modules of :class:`PolicyCore` that meta-SGD may adapt (``rl.meta_adapt``)."""
+
+
+def batched_linear(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """``x (B, ..., in)`` times a shared ``(out, in)`` or per-row ``(B, out, in)`` weight."""
+    if weight.dim() == 2:
+        return F.linear(x, weight, bias)
+    b = weight.shape[0]
+    y = torch.bmm(x.reshape(b, -1, x.shape[-1]), weight.transpose(1, 2))
+    if bias is not None:
+        y = y + (bias if bias.dim() == 1 else bias.unsqueeze(1))
+    return y.reshape(*x.shape[:-1], weight.shape[1])
+
+
+class Linear(nn.Module):
+    """A linear layer whose weight may be batched (one per batch row), initialised like ``nn.Linear``."""
+
+    def __init__(self, in_features: int, out_features: int, bias: bool = True) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(out_features, in_features))
+        self.bias = nn.Parameter(torch.empty(out_features)) if bias else None
+        nn.init.kaiming_uniform_(self.weight, a=math.sqrt(5))
+        if self.bias is not None:
+            bound = 1 / math.sqrt(in_features) if in_features > 0 else 0
+            nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return batched_linear(x, self.weight, self.bias)
+
+
+class PointwiseConv(Linear):
+    """A 1x1 convolution over ``(B, C, h, w)`` maps (a linear layer over channels), batchable weights."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.weight.dim() == 2:
+            return F.conv2d(x, self.weight[:, :, None, None], self.bias)
+        return batched_linear(x.permute(0, 2, 3, 1), self.weight, self.bias).permute(0, 3, 1, 2)
+
+
+class LSTMCell(nn.Module):
+    """An LSTM cell from matmuls and sigmoid/tanh (double-differentiable, batchable weights)."""
+
+    def __init__(self, input_size: int, hidden_size: int) -> None:
+        super().__init__()
+        self.hidden_size = hidden_size
+        bound = 1 / math.sqrt(hidden_size)
+        self.weight_ih = nn.Parameter(torch.empty(4 * hidden_size, input_size).uniform_(-bound, bound))
+        self.weight_hh = nn.Parameter(torch.empty(4 * hidden_size, hidden_size).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(4 * hidden_size).uniform_(-bound, bound))
+
+    def forward(self, x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        gates = batched_linear(x, self.weight_ih, self.bias) + batched_linear(h, self.weight_hh, None)
+        i, f, g, o = gates.chunk(4, dim=-1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        return h, c
+
+
+class PolicyCore(nn.Module):
+    """Fusion conv -> SAVN target/action tiling -> pointwise conv -> linear -> LSTM -> policy and value."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        map_hw: tuple[int, int],
+        num_actions: int,
+        target_dim: int,
+        fused_channels: int = 64,
+        target_channels: int = 64,
+        action_channels: int = 10,
+        joint_channels: int = 64,
+        lstm_input_size: int = 512,
+        hidden_size: int = 512,
+    ) -> None:
+        super().__init__()
+        self.map_hw = tuple(map_hw)
+        self.num_actions = num_actions
+        self.hidden_size = hidden_size
+        self.fusion = PointwiseConv(in_channels, fused_channels)
+        self.target_embed = Linear(target_dim, target_channels) if target_dim > 0 else None
+        self.action_embed = Linear(num_actions, action_channels)
+        joint_in = fused_channels + (target_channels if target_dim > 0 else 0) + action_channels
+        self.joint = PointwiseConv(joint_in, joint_channels)
+        self.lstm_input = Linear(joint_channels * self.map_hw[0] * self.map_hw[1], lstm_input_size)
+        self.lstm = LSTMCell(lstm_input_size, hidden_size)
+        self.actor = Linear(hidden_size, num_actions)
+        self.critic = Linear(hidden_size, 1)
+        with torch.no_grad():  # near-uniform initial policy (A3C's normalised-column init, scale 0.01)
+            self.actor.weight.mul_(0.01 / self.actor.weight.norm(dim=1, keepdim=True).clamp_min(1e-8))
+            self.actor.bias.zero_()
+            self.critic.bias.zero_()
+
+    def forward(
+        self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor, h: Tensor, c: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(B, C, h, w) map, (B, D) target vectors, (B, A) one-hot previous action, LSTM state ->
+        (logits (B, A), value (B,), h, c)."""
+        x = F.relu(self.fusion(joint_map))
+        hh, ww = x.shape[-2:]
+        parts = [x]
+        if self.target_embed is not None:
+            t = F.relu(self.target_embed(target_vec))
+            parts.append(t[:, :, None, None].expand(-1, -1, hh, ww))
+        a = F.relu(self.action_embed(prev_action))
+        parts.append(a[:, :, None, None].expand(-1, -1, hh, ww))
+        x = F.relu(self.joint(torch.cat(parts, 1)))
+        x = F.relu(self.lstm_input(x.flatten(1)))
+        h, c = self.lstm(x, h, c)
+        return self.actor(h), self.critic(h).squeeze(-1), h, c
+
+
+class InteractionLoss(nn.Module):
+    """SAVN's learned interaction loss L_int: a temporal conv net over the last k (hidden, policy) pairs."""
+
+    def __init__(self, hidden_size: int, num_actions: int, channels: int = 32) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv1d(hidden_size + num_actions, channels, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv1d(channels, 1, kernel_size=1),
+        )
+
+    def forward(self, hidden: Tensor, probs: Tensor) -> Tensor:
+        """``hidden (B, k, H)``, ``probs (B, k, A)`` -> per-row loss ``(B,)`` (squared output, summed)."""
+        x = torch.cat([hidden, probs], -1).transpose(1, 2)
+        return self.net(x).pow(2).sum(dim=(1, 2))
+
+
+# --- the frozen/trainable split of a head ---------------------------------------------------------------
+
+
+class _EmbedOnly(nn.Module):
+    def __init__(self, head: nn.Module) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, features: Tensor) -> Tensor:
+        return self.head.embed(features)
+
+
+class HeadSplit(nn.Module):
+    """A head's ``embed`` cut into a frozen ``trunk`` (cacheable) and a trainable ``tail``.
+
+    Traced with ``torch.fx``: every op that depends on a trainable parameter goes to the tail, everything
+    else to the trunk. Non-tensor values crossing the cut (e.g. a size) are baked in as constants, so a
+    split is valid for one input resolution. When tracing fails or the split does not reproduce ``embed``
+    exactly, the trunk is the identity and the tail the whole ``embed`` (correct, only slower).
+    """
+
+    def __init__(self, head: nn.Module, example: Tensor) -> None:
+        super().__init__()
+        self.head = head
+        self.split_ok = False
+        try:
+            trunk, tail = _fx_split(head, example)
+            with torch.no_grad():
+                ref = head.embed(example)
+                got = tail(*trunk(example))
+            if got.shape == ref.shape and torch.allclose(got, ref, rtol=1e-4, atol=1e-5):
+                self.trunk_fn, self.tail_fn, self.split_ok = trunk, tail, True
+            else:
+                warnings.warn(f"head {head.name!r}: traced split does not match embed(); caching f_im only",
+                              stacklevel=2)
+        except Exception as exc:  # any untraceable head still works, only uncached
+            warnings.warn(f"head {getattr(head, 'name', '?')!r} cannot be traced ({exc}); caching f_im only",
+                          stacklevel=2)
+
+    def trunk(self, f_im: Tensor) -> tuple[Tensor, ...]:
+        return tuple(self.trunk_fn(f_im)) if self.split_ok else (f_im,)
+
+    def tail(self, *parts: Tensor) -> Tensor:
+        return self.tail_fn(*parts) if self.split_ok else self.head.embed(parts[0])
+
+
+def _fx_split(head: nn.Module, example: Tensor):
+    import torch.fx as fx
+
+    trainable = {id(p) for p in head.parameters() if p.requires_grad}
+    root = _EmbedOnly(head)
+    gm = fx.symbolic_trace(root)
+    modules = dict(gm.named_modules())
+    dynamic: set[fx.Node] = set()
+
+    def fetch(target: str):
+        obj = gm
+        for part in target.split("."):
+            obj = getattr(obj, part)
+        return obj
+
+    for node in gm.graph.nodes:
+        if node.op == "output":
+            continue
+        if node.op == "call_module" and any(id(p) in trainable for p in modules[node.target].parameters()):
+            dynamic.add(node)
+        elif node.op == "get_attr" and id(fetch(node.target)) in trainable:
+            dynamic.add(node)
+        elif any(inp in dynamic for inp in node.all_input_nodes):
+            dynamic.add(node)
+    output = next(n for n in gm.graph.nodes if n.op == "output")
+    boundary: list[fx.Node] = []
+    for node in gm.graph.nodes:
+        if node.op == "output" or node in dynamic:
+            continue
+        if any(u in dynamic or u is output for u in node.users) and node not in boundary:
+            boundary.append(node)
+
+    trunk_graph = fx.Graph()
+    env: dict[fx.Node, fx.Node] = {}
+    for node in gm.graph.nodes:
+        if node.op == "output" or node in dynamic:
+            continue
+        env[node] = trunk_graph.node_copy(node, lambda n: env[n])
+    trunk_graph.output(tuple(env[n] for n in boundary))
+    trunk = _compact(fx.GraphModule(gm, trunk_graph))
+    with torch.no_grad():
+        values = trunk(example)
+    tensor_boundary = [n for n, v in zip(boundary, values) if isinstance(v, Tensor)]
+    constants = {n: (tuple(v) if isinstance(v, torch.Size) else v) for n, v in zip(boundary, values)
+                 if not isinstance(v, Tensor)}
+
+    tail_graph = fx.Graph()
+    tenv: dict[fx.Node, object] = {}
+    for i, n in enumerate(tensor_boundary):
+        tenv[n] = tail_graph.placeholder(f"part{i}")
+    tenv.update(constants)
+    for node in gm.graph.nodes:
+        if node in dynamic:
+            tenv[node] = tail_graph.node_copy(node, lambda n: tenv[n])
+    tail_graph.output(fx.map_arg(output.args[0], lambda n: tenv[n]))
+    tail = fx.GraphModule(gm, tail_graph)
+
+    trunk_graph2 = fx.Graph()  # the trunk returns only the tensors that cross the cut
+    env2: dict[fx.Node, fx.Node] = {}
+    for node in gm.graph.nodes:
+        if node.op == "output" or node in dynamic:
+            continue
+        env2[node] = trunk_graph2.node_copy(node, lambda n: env2[n])
+    trunk_graph2.output(tuple(env2[n] for n in tensor_boundary))
+    return _compact(fx.GraphModule(gm, trunk_graph2)), tail
+
+
+def _compact(gm):
+    gm.graph.eliminate_dead_code()
+    gm.recompile()
+    return gm
+
+
+# --- the whole model ------------------------------------------------------------------------------------
+
+
+class MVFMModel(nn.Module):
+    """Backbone + heads + PolicyCore + interaction loss; ``frozen_features`` is the cacheable part.
+
+    Args:
+        backbone: the feature extraction modality (``mvfm.perception.backbone.Backbone``).
+        heads: perception heads by name (empty: the plain A3C baseline, a 1x1 conv on f_im).
+        frame_hw: input frame (height, width): fixes the map size of the flatten layer.
+        num_actions: size of the discrete action space.
+        target_table: (num_classes, D) word vectors of the target classes, or None (env without targets).
+        train_backbone / train_trunk: train the backbone / whole heads too (no feature caching then).
+        interaction_hidden: channels of the interaction loss net (None: no meta-learning).
+        core_kwargs: PolicyCore widths (fused_channels, target_channels, action_channels, joint_channels,
+            lstm_input_size, hidden_size).
+    """
+
+    def __init__(
+        self,
+        backbone: nn.Module,
+        heads: dict[str, nn.Module],
+        frame_hw: tuple[int, int],
+        num_actions: int,
+        target_table: Tensor | None,
+        train_backbone: bool = False,
+        train_trunk: bool = False,
+        interaction_hidden: int | None = 32,
+        **core_kwargs: int,
+    ) -> None:
+        super().__init__()
+        self.backbone = backbone
+        self.heads = nn.ModuleDict(heads)
+        self.head_names = tuple(heads)
+        self.frame_hw = tuple(frame_hw)
+        self.num_actions = num_actions
+        for p in backbone.parameters():
+            p.requires_grad_(train_backbone)
+        for head in self.heads.values():
+            policy = {id(p) for p in head.policy_parameters()}
+            for p in head.parameters():
+                p.requires_grad_(train_trunk or id(p) in policy)
+        if target_table is not None:
+            self.register_buffer("target_table", target_table.float().clone())
+        else:
+            self.target_table = None
+        self.backbone.eval()
+        for head in self.heads.values():
+            head.eval()
+        with torch.no_grad():
+            f_im = backbone(torch.zeros(1, 3, *frame_hw))
+        self.map_hw = tuple(f_im.shape[-2:])
+        self.splits: dict[str, HeadSplit] = {}
+        in_channels = 0
+        for name, head in self.heads.items():
+            split = HeadSplit(head, torch.randn_like(f_im))
+            self.splits[name] = split
+            with torch.no_grad():
+                emb = head.embed(f_im)
+            if tuple(emb.shape[-2:]) != self.map_hw:
+                raise ValueError(
+                    f"head {name!r} returns embeddings of size {tuple(emb.shape[-2:])}, but f_im is {self.map_hw}: "
+                    "a head's embedding must be at f_im resolution (see mvfm/perception/head.py)"
+                )
+            if emb.shape[1] != head.embedding_channels:
+                raise ValueError(f"head {name!r} declares embedding_channels={head.embedding_channels} but "
+                                 f"returns {emb.shape[1]} channels")
+            in_channels += head.embedding_channels
+        if not heads:
+            in_channels = f_im.shape[1]
+        self.fusion_in_channels = in_channels
+        target_dim = 0 if target_table is None else int(target_table.shape[1])
+        self.core = PolicyCore(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
+        self.hidden_size = self.core.hidden_size
+        self.interaction = (
+            InteractionLoss(self.hidden_size, num_actions, interaction_hidden) if interaction_hidden else None
+        )
+        # with a frozen backbone every trainable head layer lies in a tail, so the trunks' output is a
+        # deterministic function of the state and may be cached
+        self.frozen_is_constant = not train_backbone
+        # a head that could not be split keeps trainable layers after f_im: cache f_im for it
+        self._needs_f_im = not heads or any(not s.split_ok for s in self.splits.values())
+
+    def train(self, mode: bool = True) -> MVFMModel:
+        """Frozen parts (backbone, head trunks) stay in eval mode: their BatchNorm statistics are fixed."""
+        super().train(mode)
+        self.backbone.eval()
+        for head in self.heads.values():
+            head.eval()
+        return self
+
+    def frozen_features(self, rgb: Tensor) -> tuple[Tensor, ...]:
+        """(B, H, W, 3) uint8 frames -> the tensors the trainable part starts from (cacheable per state)."""
+        f_im = self.backbone(self.backbone.normalize(rgb))
+        parts: list[Tensor] = [f_im] if self._needs_f_im else []
+        for split in self.splits.values():
+            if split.split_ok:
+                parts.extend(split.trunk(f_im))
+        return tuple(p.contiguous() for p in parts)
+
+    def embed(self, parts: Sequence[Tensor]) -> Tensor:
+        """Frozen features -> the joint map ``Concat(head embeddings)`` (or f_im for the baseline)."""
+        i = 0
+        f_im = None
+        if self._needs_f_im:
+            f_im, i = parts[0], 1
+        if not self.head_names:
+            return f_im
+        maps = []
+        for split in self.splits.values():
+            if split.split_ok:
+                n = _n_outputs(split)
+                maps.append(split.tail(*parts[i:i + n]))
+                i += n
+            else:
+                maps.append(split.tail(f_im))
+        return torch.cat(maps, 1)
+
+    def target_vectors(self, target: Tensor | None) -> Tensor | None:
+        if self.target_table is None or target is None:
+            return None
+        return self.target_table[target.long()]
+
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[Tensor, Tensor]:
+        """Zero LSTM state (a new episode)."""
+        z = torch.zeros(batch, self.hidden_size, device=device)
+        return z, z.clone()
+
+    def adaptable_parameters(self, modules: Sequence[str]) -> dict[str, nn.Parameter]:
+        """``core`` parameter names -> parameters of the given PolicyCore modules (what meta-SGD adapts)."""
+        out = {}
+        for name, p in self.core.named_parameters():
+            if name.split(".")[0] in modules:
+                out[name] = p
+        missing = [m for m in modules if not any(k.split(".")[0] == m for k in out)]
+        if missing:
+            raise ValueError(f"rl.meta_adapt: module {missing[0]!r} is not part of this model (e.g. no target "
+                             f"embedding for an env without targets); choose from {', '.join(ADAPTABLE_MODULES)}")
+        return out
+
+
+def _n_outputs(split: HeadSplit) -> int:
+    if not hasattr(split, "_n_out"):
+        split._n_out = sum(1 for n in split.tail_fn.graph.nodes if n.op == "placeholder")
+    return split._n_out

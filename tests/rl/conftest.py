@@ -1,0 +1,50 @@
+"""Fixtures of the RL tests: one torch thread, the toy grid env, a tiny head, tiny configs."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import pytest
+import torch
+from torch import nn
+
+from mvfm.perception.head import Head
+
+TOY_ENV = "tests.rl.toy_env:ToyRoomEnv"
+TINY = [
+    f"env.name={TOY_ENV}", "env.frame_size_px=64", "model.backbone=resnet18", "model.fused_channels=16",
+    "model.target_channels=8", "model.joint_channels=16", "model.lstm_input_size=32", "model.hidden_size=32",
+    "rl.num_envs=2", "rl.rollout_steps=8", "trainer.mlflow_uri=null", "trainer.progress_bar=false",
+]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch.set_num_threads(1)
+    yield
+
+
+class TinyHead(Head):
+    """A two-layer head: a frozen trunk conv and a trainable pointwise embedding."""
+
+    name: ClassVar[str] = "tiny"
+    ground_truth: ClassVar[tuple[str, ...]] = ("semantic",)
+
+    def __init__(self, in_channels: int = 1024, embedding_channels: int = 8) -> None:
+        super().__init__()
+        self._hparams = {"in_channels": in_channels, "embedding_channels": embedding_channels}
+        self.embedding_channels = embedding_channels
+        self.trunk = nn.Sequential(nn.Conv2d(in_channels, 16, 1), nn.ReLU())
+        self.embedding = nn.Conv2d(16, embedding_channels, 1)
+
+    def forward(self, features):
+        return self.embedding(self.trunk(features)), {}
+
+    def loss(self, predictions, batch: dict[str, Any]):  # pragma: no cover - unused by RL
+        raise NotImplementedError
+
+    def make_metrics(self):  # pragma: no cover
+        raise NotImplementedError
+
+    def update_metrics(self, metrics, predictions, batch) -> None:  # pragma: no cover
+        raise NotImplementedError

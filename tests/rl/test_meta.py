@@ -1,0 +1,147 @@
+"""Meta-SGD: the inner step, its second-order gradient against finite differences, first vs second order."""
+
+from __future__ import annotations
+
+import torch
+
+from mvfm.rl import a3c
+from mvfm.rl.model import InteractionLoss, LSTMCell, PolicyCore
+
+
+class ToyModel(torch.nn.Module):
+    """The parts of MVFMModel that a3c.step uses, tiny and in float64."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        torch.manual_seed(0)
+        self.num_actions = 3
+        self.hidden_size = 5
+        self.core = PolicyCore(4, (2, 2), 3, 0, fused_channels=3, action_channels=2, joint_channels=3,
+                               lstm_input_size=4, hidden_size=5).double()
+        with torch.no_grad():  # a non-trivial policy so that the inner gradient matters
+            self.core.actor.weight.normal_()
+        self.interaction = InteractionLoss(5, 3, channels=4).double()
+
+    def initial_state(self, batch, device="cpu"):
+        z = torch.zeros(batch, self.hidden_size, dtype=torch.float64)
+        return z, z.clone()
+
+    def adaptable_parameters(self, modules):
+        return {n: p for n, p in self.core.named_parameters() if n.split(".")[0] in modules}
+
+
+def _episode(model, maps, meta, create_graph, collecting=False):
+    """k steps, the inner update, then k more steps: the navigation 'loss' of the last steps."""
+    state = a3c.initial_state(model, maps.shape[1], meta)
+    state = a3c.attach_to_theta(model, state, meta)
+    losses = []
+    for t in range(maps.shape[0]):
+        logits, value, state, _ = a3c.step(model, maps[t], None, state, meta, create_graph, collecting)
+        state = a3c.reset_done(model, state, torch.zeros(maps.shape[1], dtype=torch.long),
+                               torch.zeros(maps.shape[1], dtype=torch.bool), meta, collecting)
+        if t >= meta.every_steps:
+            losses.append((torch.log_softmax(logits, -1)[:, 1] + value).sum())
+    return (torch.stack(losses).sum() if losses else torch.zeros((), dtype=torch.float64)), state
+
+
+def _maps(steps=6, batch=2):
+    g = torch.Generator().manual_seed(1)
+    return torch.randn(steps, batch, 4, 2, 2, generator=g, dtype=torch.float64)
+
+
+def test_inner_step_changes_adapted_parameters_not_the_originals():
+    model = ToyModel()
+    meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))
+    before = {n: p.detach().clone() for n, p in model.core.named_parameters()}
+    _, state = _episode(model, _maps(3), meta, create_graph=True)
+    for n, p in model.core.named_parameters():
+        assert torch.equal(p, before[n]), f"theta {n} changed"
+    for b in range(2):
+        for n in ("fusion.weight", "actor.weight"):
+            delta = (state.adapted[b][n] - before[n]).abs().max()
+            assert delta > 1e-4, f"env {b}: {n} not adapted"
+    # the two envs saw different inputs, so they adapted differently
+    assert not torch.allclose(state.adapted[0]["actor.weight"], state.adapted[1]["actor.weight"])
+
+
+def _set(p, idx, value):
+    with torch.no_grad():
+        p.view(-1)[idx] = value
+
+
+def test_meta_gradient_matches_finite_differences():
+    model = ToyModel()
+    meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))
+    maps = _maps(6)
+    loss, _ = _episode(model, maps, meta, create_graph=True)
+    params = [model.core.fusion.weight, model.core.actor.weight, model.interaction.net[0].weight]
+    grads = torch.autograd.grad(loss, params)
+    eps = 1e-6
+    checked = 0
+    for p, g in zip(params, grads):
+        for idx in (0, 5, 9):
+            old = p.view(-1)[idx].item()
+            _set(p, idx, old + eps)
+            up, _ = _episode(model, maps, meta, create_graph=False)  # grad mode on: the inner step needs it
+            _set(p, idx, old - eps)
+            down, _ = _episode(model, maps, meta, create_graph=False)
+            _set(p, idx, old)
+            fd = (up - down).item() / (2 * eps)
+            assert abs(fd - g.reshape(-1)[idx].item()) < 1e-7 + 1e-5 * abs(fd), (p.shape, idx, fd, g.reshape(-1)[idx].item())
+            checked += abs(fd) > 1e-6
+    assert checked >= 5, "most probed entries must have a non-zero gradient for the comparison to mean anything"
+    assert grads[2].abs().max() > 1e-6, "the interaction loss gets a (second-order) gradient"
+    # and the adaptation matters: without it (alpha = 0) the gradient is different
+    no_meta = a3c.MetaSettings(every_steps=3, lr=0.0, modules=("fusion", "actor"))
+    g0 = torch.autograd.grad(_episode(model, maps, no_meta, True)[0], params[1])[0]
+    assert (g0 - grads[1]).abs().max() > 1e-4
+
+
+def test_first_and_second_order_gradients_differ():
+    model = ToyModel()
+    maps = _maps(6)
+    second = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))
+    first = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"), first_order=True)
+    g2 = torch.autograd.grad(_episode(model, maps, second, True)[0], model.core.fusion.weight)[0]
+    g1 = torch.autograd.grad(_episode(model, maps, first, True)[0], model.core.fusion.weight)[0]
+    assert (g1 - g2).abs().max() > 1e-6 * g2.abs().max()
+    # the forward values agree: only the gradient drops the second-order term
+    v1 = _episode(model, maps, first, True)[0]
+    v2 = _episode(model, maps, second, True)[0]
+    assert torch.allclose(v1, v2)
+
+
+def test_collection_replays_the_same_adaptation_as_training():
+    model = ToyModel()
+    meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))
+    maps = _maps(7)
+    with torch.enable_grad():
+        _, collected = _episode(model, maps, meta, create_graph=False, collecting=True)
+    _, trained = _episode(model, maps, meta, create_graph=True)
+    for b in range(2):
+        for n, v in collected.adapted[b].items():
+            assert torch.allclose(v, trained.adapted[b][n], atol=1e-12)
+
+
+def test_lstm_cell_matches_torch_and_has_double_backward():
+    torch.manual_seed(0)
+    cell = LSTMCell(6, 4).double()
+    ref = torch.nn.LSTMCell(6, 4).double()
+    with torch.no_grad():
+        ref.weight_ih.copy_(cell.weight_ih)
+        ref.weight_hh.copy_(cell.weight_hh)
+        ref.bias_ih.copy_(cell.bias)
+        ref.bias_hh.zero_()
+    x = torch.randn(3, 6, dtype=torch.float64)
+    h = torch.randn(3, 4, dtype=torch.float64)
+    c = torch.randn(3, 4, dtype=torch.float64)
+    h1, c1 = cell(x, h, c)
+    h2, c2 = ref(x, (h, c))
+    assert torch.allclose(h1, h2) and torch.allclose(c1, c2)
+    (g,) = torch.autograd.grad(h1.pow(2).sum(), cell.weight_ih, create_graph=True)
+    (gg,) = torch.autograd.grad(g.pow(2).sum(), cell.weight_hh)
+    assert gg.abs().sum() > 0
+    # per-row weights give the same result as shared ones
+    w = cell.weight_ih.detach().expand(3, -1, -1).clone()
+    hb, _ = torch.func.functional_call(cell, {"weight_ih": w}, (x, h, c))
+    assert torch.allclose(hb, h1)

@@ -1,0 +1,87 @@
+"""A tiny grid room that follows the observation contract (for RL tests: fast, deterministic frames).
+
+The agent walks a ``width x length`` grid facing one of 4 directions; the target (a "mug") sits in the far
+cell. Frames are deterministic per state (colour bands encode the cell and the heading), ``state_key`` names
+the state, Done at the target cell succeeds.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from mvfm.envs.contract import ACTIONS, observation_space
+
+CLASS_NAMES = ("background", "mug", "bowl")
+_DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0))  # (dx, dz) for heading 0..3 (0 faces the target row)
+
+
+class ToyRoomEnv(gymnasium.Env):
+    """Grid room with a fixed target; ``fixed_heading`` keeps the agent facing the target (a corridor task)."""
+
+    metadata = {"render_modes": []}
+    class_names = CLASS_NAMES
+
+    def __init__(self, frame_size_px: int = 64, max_steps: int = 20, width: int = 1, length: int = 3,
+                 step_penalty: float = -0.01, success_reward: float = 4.0, fixed_heading: bool = True) -> None:
+        self.frame_size_px = frame_size_px
+        self.max_steps = max_steps
+        self.width, self.length = width, length
+        self.step_penalty, self.success_reward = step_penalty, success_reward
+        self.fixed_heading = fixed_heading
+        self.action_space = spaces.Discrete(len(ACTIONS))
+        self.observation_space = observation_space(frame_size_px, frame_size_px, ("rgb",), len(CLASS_NAMES))
+        self.target_cell = (width - 1, length - 1)
+        self._frames: dict[tuple[int, int, int], np.ndarray] = {}
+
+    def _frame(self, x: int, z: int, heading: int) -> np.ndarray:
+        key = (x, z, heading)
+        if key not in self._frames:
+            s = self.frame_size_px
+            img = np.zeros((s, s, 3), np.uint8)
+            img[: s // 2, :, 0] = 40 + 200 * z // max(1, self.length - 1)
+            img[s // 2:, :, 1] = 40 + 200 * x // max(1, self.width - 1)
+            img[:, heading * s // 4:(heading + 1) * s // 4, 2] = 255
+            if (x, z) == self.target_cell:
+                img[s // 4: 3 * s // 4, s // 4: 3 * s // 4] = (255, 255, 255)
+            self._frames[key] = img
+        return self._frames[key]
+
+    def _obs(self):
+        return {"rgb": self._frame(self.x, self.z, self.heading).copy(), "target": np.int64(1)}
+
+    def _info(self, success=False):
+        return {"success": success, "state_key": f"toy:{self.x},{self.z},{self.heading}", "steps": self.steps,
+                "target_name": "mug", "scene_id": "toy", "pose": {"x_m": float(self.x), "z_m": float(self.z),
+                                                                   "rotation_deg": 90.0 * self.heading,
+                                                                   "horizon_deg": 0.0}}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        while True:
+            self.x = int(self.np_random.integers(self.width))
+            self.z = int(self.np_random.integers(self.length))
+            if (self.x, self.z) != self.target_cell:
+                break
+        self.heading = 0 if self.fixed_heading else int(self.np_random.integers(4))
+        self.steps = 0
+        return self._obs(), self._info()
+
+    def step(self, action):
+        name = ACTIONS[int(action)]
+        self.steps += 1
+        if name == "Done":
+            success = (self.x, self.z) == self.target_cell
+            return self._obs(), self.success_reward if success else self.step_penalty, True, False, \
+                self._info(success)
+        if name in ("MoveAhead", "MoveBack"):
+            dx, dz = _DIRS[self.heading]
+            sign = 1 if name == "MoveAhead" else -1
+            nx, nz = self.x + sign * dx, self.z + sign * dz
+            if 0 <= nx < self.width and 0 <= nz < self.length:
+                self.x, self.z = nx, nz
+        elif name in ("RotateLeft", "RotateRight") and not self.fixed_heading:
+            self.heading = (self.heading + (1 if name == "RotateRight" else -1)) % 4
+        truncated = self.steps >= self.max_steps
+        return self._obs(), self.step_penalty, False, truncated, self._info()
