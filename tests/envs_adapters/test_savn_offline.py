@@ -223,7 +223,6 @@ def test_missing_files_and_modalities_are_named(data_dir):
 def test_unknown_target_lists_vocabulary(data_dir):
     with pytest.raises(ValueError, match=r"unknown target 'Spaceship'"):
         make(data_dir, targets=["Spaceship"])
-    assert BOWL in VISIBLE
 
 
 def test_gymnasium_ids_and_lazy_imports(data_dir):
@@ -241,3 +240,19 @@ def test_gymnasium_ids_and_lazy_imports(data_dir):
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stderr
+
+
+def test_reads_raw_metadata_json_and_edges_key(data_dir):
+    scene = data_dir / "FloorPlan1_physics"
+    graph = json.loads((scene / "graph.json").read_text())
+    graph["edges"] = graph.pop("links")  # networkx >= 3.4 writes "edges"
+    (scene / "graph.json").write_text(json.dumps(graph))
+    (scene / "visible_object_map.json").unlink()
+    raw = {n["id"]: {"objects": [{"objectId": oid, "visible": n["id"] in keys} for oid, keys in VISIBLE.items()]}
+           for n in graph["nodes"]}
+    (scene / "metadata.json").write_text(json.dumps(raw))  # SAVN's older state -> AI2-THOR metadata file
+    env = make(data_dir, success_mode="savn")
+    env.reset(options={"state_key": START, "target": "Mug"})
+    _, _, info = run(env, ["RotateRight", "Done"])
+    assert info["success"]
+    assert sorted(env.scenes[0].visible_objects(env.scenes[0].graph.index_of("0.00|0.00|180|0"))) == [BOWL]
