@@ -256,3 +256,14 @@ def test_reads_raw_metadata_json_and_edges_key(data_dir):
     _, _, info = run(env, ["RotateRight", "Done"])
     assert info["success"]
     assert sorted(env.scenes[0].visible_objects(env.scenes[0].graph.index_of("0.00|0.00|180|0"))) == [BOWL]
+
+
+def test_procroom_vocabulary_maps_thor_types(data_dir):
+    from mvfm.envs.procroom.catalog import CLASS_ID
+
+    env = SavnOfflineEnv(str(data_dir), class_vocabulary="procroom", targets=["mug"])
+    obs, info = env.reset(options={"state_key": START})
+    assert info["target_name"] == "mug" and int(obs["target"]) == CLASS_ID["mug"]
+    assert info["optimal_path_length_m"] == pytest.approx(DIAG + 0.25)  # same goals as the "Mug" type
+    default = SavnOfflineEnv(str(data_dir), class_vocabulary="procroom")  # SAVN's kitchen targets, mapped
+    assert {default.class_names[t] for _, t in default._episodes} == {"bowl"}

@@ -174,3 +174,18 @@ def test_cli_export_thor_without_ai2thor_fails_clearly(tmp_path, monkeypatch, ca
     monkeypatch.setitem(sys.modules, "ai2thor.controller", None)
     assert main(["data", "export-thor", "FloorPlan1", "--out", str(tmp_path)]) == 1
     assert "pip install mvfm[thor]" in capsys.readouterr().err
+
+
+def test_splits_and_procroom_vocabulary():
+    from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES
+    from mvfm.envs.thor.env import floor_plans
+
+    assert floor_plans("paper_test", ["bedroom"]) == [f"FloorPlan{n}" for n in range(327, 331)]
+    assert floor_plans("train", ["kitchen"])[-1] == "FloorPlan20" and len(floor_plans("test", ["bathroom"])) == 10
+    env = make(class_vocabulary="procroom", targets=["fridge"], modalities=("semantic",))
+    obs, info = env.reset(options={"state_key": "0.75|0.50|0|0"})
+    assert env.class_names == CLASS_NAMES and int(obs["target"]) == CLASS_ID["fridge"]
+    mask = env.controller.last_event.instance_masks["Fridge|+01.10|+00.90|+01.20"]
+    assert np.all(obs["semantic"][mask] == CLASS_ID["fridge"])
+    assert np.all(obs["semantic"][~mask & (obs["semantic"] > 0)] == CLASS_ID["floor"])  # "Floor" -> floor
+    assert env.step(A["Done"])[4]["success"]

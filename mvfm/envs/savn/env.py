@@ -59,8 +59,9 @@ class SavnOfflineEnv(gymnasium.Env):
         data_dir: folder of scene folders (SAVN's ``thor_offline_data`` or ``mvfm data export`` output), or one
             scene folder.
         scenes: scene folder names to use (``FloorPlan1`` matches ``FloorPlan1_physics``); None: all of ``split``.
-        split: ``train`` (floor plans 1-20 of each type, SAVN's training scenes), ``test`` (21-30) or ``all``
-            (also folders not named FloorPlanN).
+        split: ``train`` (floor plans 1-20 of each type, SAVN's training scenes), ``test`` (21-30),
+            ``paper_train`` / ``paper_val`` / ``paper_test`` (1-22 / 23-26 / 27-30, paper IV-B) or ``all`` (also
+            folders not named FloorPlanN).
         frame_size_px: square frame size served (frames are resized); None: the data's own size.
         modalities: ``rgb`` plus ``depth``/``semantic``/``instance``/``boxes`` when the data holds them.
         targets: target class names (in ``class_names``); None: the data's targets (``mvfm_metadata.json``) or

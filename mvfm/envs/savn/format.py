@@ -58,8 +58,13 @@ METADATA_FORMAT = "mvfm-savn/1"
 
 FLOOR_PLAN_TYPES: dict[int, str] = {0: "kitchen", 2: "living_room", 3: "bedroom", 4: "bathroom"}
 """AI2-THOR floor-plan numbering: kitchens 1-30, living rooms 201-230, bedrooms 301-330, bathrooms 401-430."""
-SAVN_SPLITS: dict[str, range] = {"train": range(1, 21), "test": range(21, 31), "all": range(1, 31)}
-"""SAVN trains on floor plans 1-20 of each room type and evaluates on 21-30."""
+SAVN_SPLITS: dict[str, range] = {
+    "train": range(1, 21), "test": range(21, 31),
+    "paper_train": range(1, 23), "paper_val": range(23, 27), "paper_test": range(27, 31),
+    "all": range(1, 31),
+}
+"""Floor-plan index (1-30 within a room type) ranges: SAVN trains on 1-20 and evaluates on 21-30; the paper
+(IV-B) uses 22 / 4 / 4 per room type (``paper_*``, the same numbering as ProcRoom's splits)."""
 SAVN_TARGETS: dict[str, tuple[str, ...]] = {
     "kitchen": ("Toaster", "Microwave", "Fridge", "CoffeeMaker", "GarbageCan", "Box", "Bowl"),
     "living_room": ("Pillow", "Laptop", "Television", "GarbageCan", "Box", "Bowl"),

@@ -85,7 +85,7 @@ def cloud_rendering_platform() -> Any:
 
 
 def floor_plans(split: str, room_types: Sequence[str]) -> list[str]:
-    """iTHOR floor-plan names of a SAVN split (train 1-20, test 21-30, all) for the given room types."""
+    """iTHOR floor-plan names of a split (``SAVN_SPLITS``) for the given room types."""
     if split not in SAVN_SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {', '.join(SAVN_SPLITS)}")
     offsets = {v: k * 100 for k, v in FLOOR_PLAN_TYPES.items()}
@@ -126,7 +126,8 @@ class ThorEnv(gymnasium.Env):
 
     Args:
         scenes: iTHOR floor plans (``FloorPlan1`` ...); None: those of ``split`` and ``room_types``.
-        split: ``train`` (floor plans 1-20 of each type, as SAVN), ``test`` (21-30) or ``all``.
+        split: ``train`` (floor plans 1-20 of each type, as SAVN), ``test`` (21-30), ``paper_train`` /
+            ``paper_val`` / ``paper_test`` (1-22 / 23-26 / 27-30, paper IV-B) or ``all``.
         room_types: kitchen, living_room, bedroom, bathroom.
         frame_size_px: width and height of the rendered frames.
         fov_deg: the camera's field of view.
