@@ -103,13 +103,19 @@ def test_module_is_a_frozen_buffer_lookup():
         emb(torch.zeros(2))
 
 
-def test_the_parsed_table_is_cached(tmp_path):
+def test_the_parsed_table_is_cached(tmp_path, monkeypatch):
+    from mvfm.rl import target_embedding as te
+
     path = write_glove(tmp_path / "g.txt", [("sink", [1.0, 2.0])])
+    reads = []
+    real = te._read_text
+    monkeypatch.setattr(te, "_read_text", lambda p, w: reads.append(p) or real(p, w))
     a = target_embedding_table(["sink"], glove_path=path)
+    assert torch.equal(target_embedding_table(["sink"], glove_path=path), a) and len(reads) == 1
     write_glove(path, [("sink", [3.0, 4.0])])  # an edited file is read again (mtime is in the key)
     import os
 
     st = os.stat(path)
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     b = target_embedding_table(["sink"], glove_path=path)
-    assert a.tolist() == [[1.0, 2.0]] and b.tolist() == [[3.0, 4.0]]
+    assert a.tolist() == [[1.0, 2.0]] and b.tolist() == [[3.0, 4.0]] and len(reads) == 2
