@@ -1,5 +1,6 @@
 """Environments: the registry, the embedded ProcRoom simulator and adapters to other simulators."""
 
+from mvfm.envs.adapters import register_adapters
 from mvfm.envs.registry import ENVS, describe, env_class, make, register_env
 
 register_env(
@@ -8,8 +9,6 @@ register_env(
     description="Embedded procedural indoor rooms (kitchen/living/bed/bath), moderngl on EGL, exact shortest paths",
     gym_id="mvfm/ProcRoom-v0",
 )
+register_adapters()
 
 __all__ = ["ENVS", "describe", "env_class", "make", "register_env"]
-
-from mvfm.envs.adapters import register_adapters  # noqa: E402, I001
-register_adapters()
