@@ -107,3 +107,37 @@ def test_mvfm_pretrain_edges_end_to_end(tmp_path):
     assert summary["heads"] == ["edges"] and set(summary["metrics"]["edges"]) == {"edge_f1", "edge_iou"}
     head, _ = load_head_checkpoint(summary["exported"]["heads"]["edges"])
     assert head.hparams()["hidden_channels"] == 8
+
+
+def test_mvfm_rl_fit_uses_edges_next_to_a_built_in_head(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from mvfm.cli import main
+
+    tiny = Path(__file__).resolve().parents[3] / "configs" / "tiny.yaml"
+    rc = main(
+        [
+            "rl",
+            "fit",
+            "--heads",
+            "det,edges",
+            "--config",
+            str(tiny),
+            "rl.num_envs=1",
+            "rl.vector_env=sync",
+            "rl.rollout_steps=4",
+            "trainer.max_updates=1",
+            f"trainer.run_dir={tmp_path}",
+            "trainer.mlflow_uri=null",
+            "trainer.progress_bar=false",
+            "env.offline_cache_dir=null",
+            "env.rooms=[kitchen_01]",
+            "heads.options={edges: {hidden_channels: 8}, det: {hidden_channels: 16, rpn_channels: 16}}",
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    result = json.loads(out[out.index("{") :])
+    assert result["updates"] == 1 and Path(result["run_dir"]).name.startswith("det+edges")
+    assert any(Path(c).is_file() for c in result["checkpoints"])
