@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from typing import Any
 
@@ -144,6 +145,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                 "repeats": len(times),
                                 "gflops": gflops,
                             }
+                        )
+                        print(  # progress: the full table comes at the end
+                            f"  {backbone_name} {size}px batch {batch} {component}: {median:.1f} ms",
+                            file=sys.stderr,
+                            flush=True,
                         )
     finally:
         torch.set_num_threads(previous_threads)
