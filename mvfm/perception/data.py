@@ -1,0 +1,593 @@
+"""Pretraining datasets: rendered once from ProcRoom's *train* floor plans, stored as checksummed shards.
+
+Layout of one dataset (``<cache_dir>/procroom-<key>/``, ``key`` = a hash of every parameter that changes the
+frames, so the same parameters reuse the same folder across runs)::
+
+    manifest.json        parameters, rooms per part, shard list with sample counts and sha256, array dtypes
+    train-00000.npz ...  training frames (N samples per shard, uncompressed numpy arrays)
+    holdout-00000.npz    held-out frames for validation
+
+Held-out frames come from *different train floor plans* (``holdout_rooms``), never from the val/test split:
+validation during pretraining must not see the rooms the navigation policy is evaluated in, and frames from
+unseen floor plans measure generalisation rather than memorised layouts. Both parts are checked to hold
+train rooms only, at build time and again at every load.
+
+Writing is atomic: the whole dataset is written into a temporary sibling folder and moved into place with
+``os.replace`` after its manifest, so a half-written dataset is never taken for a complete one. Every load
+verifies each shard's size and sha256; a corrupted or truncated shard raises :class:`DatasetError` naming the
+shard and the fix (delete the folder or pass ``--rebuild``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from lightning import LightningDataModule
+
+from mvfm.envs.procroom.catalog import SPLITS, parse_room_id, split_of
+
+MANIFEST = "manifest.json"
+FORMAT = "mvfm-pretrain-shards/1"
+PARTS = ("train", "holdout")
+GROUND_TRUTH_MODALITY = {"semantic": "semantic", "depth": "depth", "boxes": "boxes", "instance": "instance"}
+"""Head ground-truth key -> simulator modality that provides it (``rgb_right`` comes from stereo rendering)."""
+
+RenderFn = Callable[..., Iterable[dict[str, np.ndarray]]]
+
+
+class DatasetError(RuntimeError):
+    """A dataset on disk is incomplete, corrupted or leaks non-train rooms; the message says how to fix it."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _param_key(params: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def select_rooms(
+    room_types: Sequence[str], rooms_per_type: int | None, holdout_rooms_per_type: int, seed: int
+) -> tuple[list[str], list[str]]:
+    """Disjoint (training rooms, held-out rooms), both drawn from the *train* split only.
+
+    Per room type the train floor plans are shuffled with ``seed``; the first ``holdout_rooms_per_type`` are
+    held out and the next ``rooms_per_type`` (all remaining when None) are used for training.
+    """
+    from mvfm.envs.procroom.catalog import room_ids
+
+    train_plans = len(SPLITS["train"])
+    if holdout_rooms_per_type < 1 or holdout_rooms_per_type >= train_plans:
+        raise ValueError(f"holdout_rooms_per_type must be 1..{train_plans - 1}, got {holdout_rooms_per_type}")
+    rng = np.random.default_rng(seed)
+    train, holdout = [], []
+    for room_type in room_types:
+        plans = room_ids("train", [room_type])
+        order = [plans[i] for i in rng.permutation(len(plans))]
+        holdout += order[:holdout_rooms_per_type]
+        rest = order[holdout_rooms_per_type:]
+        if rooms_per_type is not None:
+            if not 1 <= rooms_per_type <= len(rest):
+                raise ValueError(f"rooms_per_type must be 1..{len(rest)} with {holdout_rooms_per_type} held out, "
+                                 f"got {rooms_per_type}")
+            rest = rest[:rooms_per_type]
+        train += rest
+    return sorted(train), sorted(holdout)
+
+
+def assert_train_rooms_only(rooms: Iterable[str], where: str) -> None:
+    """Raise :class:`DatasetError` if any room is not a train floor plan (val/test rooms must never leak)."""
+    leaked = sorted(f"{r} ({split_of(r)})" for r in rooms if split_of(r) != "train")
+    if leaked:
+        raise DatasetError(
+            f"{where} include rooms outside the train split: {', '.join(leaked)}; pretraining may only use train floor "
+            f"plans (val/test rooms are for evaluating navigation). Rebuild the dataset with train rooms."
+        )
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """Everything that determines a rendered pretraining dataset (its hash is the dataset's folder name)."""
+
+    train_rooms: tuple[str, ...]
+    holdout_rooms: tuple[str, ...]
+    train_views_per_room: int
+    holdout_views_per_room: int
+    frame_size_px: int
+    seed: int
+    modalities: tuple[str, ...]
+    stereo_baseline_m: float | None = None
+    shard_size: int = 256
+    source: str = "mvfm.envs.procroom.dataset:render_views"
+
+    def __post_init__(self) -> None:
+        for rid in (*self.train_rooms, *self.holdout_rooms):
+            parse_room_id(rid)
+        assert_train_rooms_only(self.train_rooms, "the training rooms")
+        assert_train_rooms_only(self.holdout_rooms, "the held-out rooms")
+        overlap = sorted(set(self.train_rooms) & set(self.holdout_rooms))
+        if overlap:
+            raise ValueError(f"held-out rooms {overlap} are also training rooms; they must be disjoint")
+        if self.train_views_per_room < 1 or self.holdout_views_per_room < 1:
+            raise ValueError("train_views_per_room and holdout_views_per_room must be at least 1")
+        if self.shard_size < 1:
+            raise ValueError(f"shard_size must be at least 1, got {self.shard_size}")
+
+    def params(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def key(self) -> str:
+        return _param_key({"format": FORMAT, **self.params()})
+
+
+def _room_seed(seed: int, room: str, part: str) -> int:
+    return int.from_bytes(hashlib.sha256(f"{seed}:{part}:{room}".encode()).digest()[:4], "little")
+
+
+def _stack(samples: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    keys = set(samples[0])
+    for s in samples:
+        if set(s) != keys:
+            raise ValueError(f"samples disagree on their arrays: {sorted(keys)} vs {sorted(s)}")
+    return {k: np.stack([np.asarray(s[k]) for s in samples]) for k in sorted(keys)}
+
+
+def _write_shard(folder: Path, name: str, samples: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    arrays = _stack(samples)
+    tmp = folder / f".{name}.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    os.replace(tmp, folder / name)
+    path = folder / name
+    return {"file": name, "num_samples": len(samples), "bytes": path.stat().st_size, "sha256": _sha256(path)}
+
+
+def _write_parts(
+    folder: Path, parts: dict[str, Iterable[dict[str, np.ndarray]]], shard_size: int
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Write every part's samples into shards; returns (part entries, array dtype/shape table)."""
+    entries: dict[str, Any] = {}
+    arrays: dict[str, Any] = {}
+    for part, samples in parts.items():
+        shards, buffer, total = [], [], 0
+        for sample in samples:
+            if not arrays:
+                arrays = {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))} for k, v in sample.items()}
+            buffer.append(sample)
+            if len(buffer) == shard_size:
+                shards.append(_write_shard(folder, f"{part}-{len(shards):05d}.npz", buffer))
+                total += len(buffer)
+                buffer = []
+        if buffer:
+            shards.append(_write_shard(folder, f"{part}-{len(shards):05d}.npz", buffer))
+            total += len(buffer)
+        if total == 0:
+            raise ValueError(f"the {part} part of the dataset received no samples")
+        entries[part] = {"num_samples": total, "shards": shards}
+    return entries, arrays
+
+
+def _publish(tmp: Path, final: Path, manifest: dict[str, Any]) -> None:
+    """Write the manifest last, then move the finished folder into place in one rename."""
+    with open(tmp / f".{MANIFEST}.tmp", "w") as f:
+        json.dump(manifest, f, indent=1)
+    os.replace(tmp / f".{MANIFEST}.tmp", tmp / MANIFEST)
+    if final.exists():  # --rebuild: move the old one aside first (os.replace cannot replace a non-empty dir)
+        trash = final.with_name(f".trash-{final.name}-{uuid.uuid4().hex[:8]}")
+        os.replace(final, trash)
+        shutil.rmtree(trash, ignore_errors=True)
+    try:
+        os.replace(tmp, final)
+    except OSError:
+        # Another process published the same dataset first: keep theirs if it is complete.
+        shutil.rmtree(tmp, ignore_errors=True)
+        verify_dataset(final)
+
+
+def _build(
+    final: Path, parts: dict[str, Iterable[dict]], params: dict[str, Any], shard_size: int, extra: dict[str, Any]
+) -> Path:
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    tmp.mkdir()
+    try:
+        entries, arrays = _write_parts(tmp, parts, shard_size)
+        manifest = {
+            "format": FORMAT,
+            "key": final.name,
+            "params": params,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "arrays": arrays,
+            "parts": entries,
+            **{k: v for k, v in extra.items() if k != "rooms"},
+        }
+        for part, rooms in extra.get("rooms", {}).items():
+            entries[part]["rooms"] = rooms
+        _publish(tmp, final, manifest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def _resolve_render(spec: RenderSpec, render: RenderFn | None) -> RenderFn:
+    if render is not None:
+        return render
+    from mvfm.registry import load_attr
+
+    try:
+        return load_attr(spec.source)
+    except (ImportError, AttributeError) as exc:
+        raise RuntimeError(f"the dataset source {spec.source} is not available ({exc})") from exc
+
+
+def _render_part(
+    spec: RenderSpec, render: RenderFn, part: str, rooms: Sequence[str], views: int, log: bool
+) -> Iterator[dict[str, np.ndarray]]:
+    for index, room in enumerate(rooms):
+        if log:
+            print(f"  rendering {part} room {room} ({index + 1}/{len(rooms)}, {views} views)", file=sys.stderr)
+        count = 0
+        for sample in render(
+            [room], views, spec.frame_size_px, _room_seed(spec.seed, room, part), spec.modalities,
+            stereo_baseline_m=spec.stereo_baseline_m,
+        ):
+            out = {k: np.asarray(v) for k, v in sample.items() if k not in ("room", "room_id")}
+            out["room_index"] = np.int16(index)
+            count += 1
+            yield out
+        if count != views:
+            raise RuntimeError(f"the renderer yielded {count} views for room {room}, {views} were asked for")
+
+
+def dataset_dir(cache_dir: str | Path, spec: RenderSpec) -> Path:
+    """The folder a rendered dataset lives in: ``<cache_dir>/procroom-<hash of its parameters>``."""
+    return Path(cache_dir) / f"procroom-{spec.key()}"
+
+
+def build_dataset(
+    spec: RenderSpec, cache_dir: str | Path, *, rebuild: bool = False, render: RenderFn | None = None,
+    log: bool = True,
+) -> Path:
+    """Render ``spec`` once into ``cache_dir`` (or reuse the complete, verified copy already there).
+
+    Args:
+        spec: the dataset parameters.
+        cache_dir: the parent folder of datasets.
+        rebuild: render again even if a dataset with these parameters exists (the fix for a corrupted one).
+        render: a ``render_views``-compatible callable; default: ``spec.source``.
+        log: print one line per rendered room to stderr.
+    """
+    final = dataset_dir(cache_dir, spec)
+    if final.exists() and not rebuild:
+        verify_dataset(final)
+        return final
+    render_fn = _resolve_render(spec, render)
+    if log:
+        print(f"mvfm: rendering pretraining dataset {final} (written once, reused by later runs)", file=sys.stderr)
+    parts = {
+        "train": _render_part(spec, render_fn, "train", spec.train_rooms, spec.train_views_per_room, log),
+        "holdout": _render_part(spec, render_fn, "holdout", spec.holdout_rooms, spec.holdout_views_per_room, log),
+    }
+    rooms = {"train": list(spec.train_rooms), "holdout": list(spec.holdout_rooms)}
+    return _build(final, parts, spec.params(), spec.shard_size, {"kind": "procroom", "rooms": rooms})
+
+
+def _fix(folder: Path) -> str:
+    return f"delete {folder} or rerun with --rebuild"
+
+
+def read_manifest(folder: str | Path) -> dict[str, Any]:
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not path.is_file():
+        raise DatasetError(f"dataset {folder} is incomplete (no {MANIFEST}); {_fix(folder)}")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"dataset manifest {path} is unreadable ({exc}); {_fix(folder)}") from exc
+    if manifest.get("format") != FORMAT:
+        raise DatasetError(f"dataset {folder} has format {manifest.get('format')!r}, expected {FORMAT}; {_fix(folder)}")
+    return manifest
+
+
+def verify_dataset(folder: str | Path) -> dict[str, Any]:
+    """Check the manifest, every shard's size and sha256, and that only train rooms are used."""
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    for part, entry in manifest["parts"].items():
+        if manifest.get("kind") == "procroom":
+            assert_train_rooms_only(entry.get("rooms", []), f"the {part} frames of dataset {folder}")
+        for shard in entry["shards"]:
+            path = folder / shard["file"]
+            if not path.is_file():
+                raise DatasetError(f"dataset shard {path} is missing; {_fix(folder)}")
+            size = path.stat().st_size
+            if size != shard["bytes"]:
+                raise DatasetError(
+                    f"dataset shard {path} is truncated or corrupted ({size} bytes, manifest says "
+                    f"{shard['bytes']}); {_fix(folder)}"
+                )
+            digest = _sha256(path)
+            if digest != shard["sha256"]:
+                raise DatasetError(
+                    f"dataset shard {path} is corrupted (sha256 {digest[:12]}..., manifest says "
+                    f"{shard['sha256'][:12]}...); {_fix(folder)}"
+                )
+    return manifest
+
+
+def load_part(folder: str | Path, part: str, verify: bool = True) -> dict[str, np.ndarray]:
+    """All samples of one part as stacked arrays (the datasets here are small enough to hold in memory)."""
+    folder = Path(folder)
+    manifest = verify_dataset(folder) if verify else read_manifest(folder)
+    if part not in manifest["parts"]:
+        raise DatasetError(f"dataset {folder} has no {part!r} part (parts: {', '.join(manifest['parts'])})")
+    chunks: list[dict[str, np.ndarray]] = []
+    for shard in manifest["parts"][part]["shards"]:
+        path = folder / shard["file"]
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                chunks.append({k: npz[k] for k in npz.files})
+        except Exception as exc:
+            raise DatasetError(f"dataset shard {path} is unreadable ({exc}); {_fix(folder)}") from exc
+        if any(len(v) != shard["num_samples"] for v in chunks[-1].values()):
+            raise DatasetError(f"dataset shard {path} does not hold {shard['num_samples']} samples; {_fix(folder)}")
+    return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+
+
+# -- external datasets --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ExternalSpec:
+    """An external dataset on disk, converted once into the simulator's style (see mvfm.perception.external)."""
+
+    kind: str
+    path: str
+    class_map: str | None = None
+    annotations: str | None = None
+    style: str = "reinhard"
+    fda_beta: float = 0.05
+    depth_png_scale_m: float = 0.001
+
+    def ground_truth(self) -> tuple[str, ...]:
+        from mvfm.perception.external import ground_truth_of
+
+        return ground_truth_of(self.kind)
+
+
+def _files_fingerprint(paths: Iterable[Path]) -> list[list[Any]]:
+    out = []
+    for root in paths:
+        files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+        out += [[str(p), p.stat().st_size, int(p.stat().st_mtime)] for p in files]
+    return out
+
+
+def build_external_dataset(
+    ext: ExternalSpec, frame_size_px: int, references: np.ndarray, reference_key: str, cache_dir: str | Path,
+    *, rebuild: bool = False, shard_size: int = 256, log: bool = True,
+) -> Path:
+    """Read an external dataset, style-transfer its images towards ``references`` and store it as shards."""
+    from mvfm.perception import external
+    from mvfm.perception.style import StyleTransfer
+
+    if not Path(ext.path).exists():
+        raise FileNotFoundError(f"external dataset path {ext.path} does not exist")
+    watched = [Path(p) for p in (ext.path, ext.class_map, ext.annotations) if p]
+    params = {**asdict(ext), "frame_size_px": frame_size_px, "reference": reference_key,
+              "files": _files_fingerprint(watched), "shard_size": shard_size}
+    final = Path(cache_dir) / f"external-{ext.kind}-{_param_key(params)}"
+    if final.exists() and not rebuild:
+        verify_dataset(final)
+        return final
+    if ext.kind == "image_mask":
+        if not ext.class_map:
+            raise ValueError(f"external image_mask dataset {ext.path} needs class_map (source id -> ProcRoom class)")
+        samples = external.read_image_mask_folder(ext.path, ext.class_map, frame_size_px)
+    elif ext.kind == "image_depth":
+        samples = external.read_image_depth_folder(ext.path, frame_size_px, ext.depth_png_scale_m)
+    elif ext.kind == "coco":
+        if not ext.annotations:
+            raise ValueError(f"external coco dataset {ext.path} needs annotations (the instances JSON)")
+        samples = external.read_coco_boxes(ext.path, ext.annotations, frame_size_px, ext.class_map)
+    else:
+        raise ValueError(f"unknown external dataset kind {ext.kind!r}; choose from {', '.join(external.EXTERNAL_KINDS)}")
+    transfer = StyleTransfer(ext.style, list(references), ext.fda_beta, frame_size_px)
+
+    def styled() -> Iterator[dict]:
+        for sample in samples:
+            yield {**sample, "rgb": transfer(sample["rgb"])}
+
+    if log:
+        print(f"mvfm: converting external {ext.kind} dataset {ext.path} ({ext.style} style) -> {final}", file=sys.stderr)
+    return _build(final, {"train": styled()}, params, shard_size, {"kind": "external"})
+
+
+# -- torch side ---------------------------------------------------------------------------------------------
+class FrameDataset:
+    """A map-style dataset over in-memory arrays with optional style augmentation of ``rgb``.
+
+    Items are dicts of numpy arrays (one frame); :func:`collate_frames` batches them.
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], keys: Sequence[str], style_augmentation=None) -> None:
+        missing = [k for k in keys if k not in arrays]
+        if missing:
+            raise DatasetError(f"the dataset lacks {missing} (it has {sorted(arrays)}); render it with those modalities")
+        self.arrays = {k: arrays[k] for k in keys}
+        self.style_augmentation = style_augmentation
+        self._len = len(arrays["rgb"])
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        item = {k: v[index] for k, v in self.arrays.items()}
+        if self.style_augmentation is not None and self.style_augmentation.method != "none":
+            import torch
+
+            rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, ()).item()))
+            reference = self.arrays["rgb"][int(rng.integers(self._len))]
+            item["rgb"] = self.style_augmentation(item["rgb"], reference, rng)
+        return item
+
+
+def collate_frames(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Batch frames in the head contract's layout.
+
+    ``rgb`` (and ``rgb_right``) stay uint8 (B, H, W, 3): the LightningModule normalises them with the
+    backbone's statistics so there is a single place that does it. ``semantic`` -> int64 (B, H, W), ``depth``
+    -> float32 (B, H, W), ``boxes`` -> a list of (N_i, 4) float32 with ``box_labels`` a list of (N_i,) int64
+    (padding rows dropped).
+    """
+    import torch
+
+    batch: dict[str, Any] = {}
+    keys = items[0].keys()
+    for key in keys:
+        if key in ("boxes", "box_classes", "box_instances"):
+            continue
+        stacked = torch.from_numpy(np.stack([it[key] for it in items]))
+        if key == "semantic":
+            stacked = stacked.long()
+        elif key == "depth":
+            stacked = stacked.float()
+        batch[key] = stacked
+    if "boxes" in keys:
+        batch["boxes"], batch["box_labels"] = [], []
+        for it in items:
+            keep = it["box_classes"] >= 0
+            batch["boxes"].append(torch.from_numpy(np.ascontiguousarray(it["boxes"][keep], np.float32)))
+            batch["box_labels"].append(torch.from_numpy(it["box_classes"][keep].astype(np.int64)))
+    return batch
+
+
+def array_keys(ground_truth: Iterable[str]) -> list[str]:
+    """Arrays a dataset must provide for heads that train on ``ground_truth``."""
+    keys = ["rgb"]
+    for gt in ground_truth:
+        keys += ["boxes", "box_classes"] if gt == "boxes" else [gt]
+    return list(dict.fromkeys(keys))
+
+
+@dataclass
+class StyleAugmentationSpec:
+    """Plain values for :class:`mvfm.perception.style.StyleAugmentation`."""
+
+    method: str = "none"
+    probability: float = 0.5
+    fda_beta: float = 0.05
+
+
+@dataclass
+class PretrainDataSpec:
+    """What the data module needs, as plain values built from a recipe at the edge."""
+
+    render: RenderSpec
+    cache_dir: str
+    ground_truth: tuple[str, ...]
+    batch_size: int = 16
+    num_workers: int = 0
+    style_augmentation: StyleAugmentationSpec = field(default_factory=StyleAugmentationSpec)
+    external: tuple[ExternalSpec, ...] = ()
+    rebuild: bool = False
+
+
+class PretrainDataModule(LightningDataModule):
+    """Renders (once) and serves the pretraining frames: train part for fitting, holdout part for validation.
+
+    External datasets (already converted into the simulator's style) are added to the training frames when
+    they provide every ground truth the heads need; otherwise an error says which heads they suit.
+    """
+
+    def __init__(self, spec: PretrainDataSpec, render: RenderFn | None = None, log: bool = True) -> None:
+        super().__init__()
+        self.spec = spec
+        self.render = render
+        self.log_progress = log
+        self.keys = array_keys(spec.ground_truth)
+        self.directory: Path | None = None
+        self.external_dirs: list[Path] = []
+        self.train_set: Any = None
+        self.holdout_set: FrameDataset | None = None
+
+    def prepare_data(self) -> None:
+        self.directory = build_dataset(
+            self.spec.render, self.spec.cache_dir, rebuild=self.spec.rebuild, render=self.render,
+            log=self.log_progress,
+        )
+        self.external_dirs = []
+        if self.spec.external:
+            references = load_part(self.directory, "train")["rgb"]
+            for ext in self.spec.external:
+                missing = [g for g in self.spec.ground_truth if g not in ext.ground_truth()]
+                if missing:
+                    raise ValueError(
+                        f"external {ext.kind} dataset {ext.path} provides {list(ext.ground_truth())} but the heads "
+                        f"being trained also need {missing}; use it when pretraining a head that needs only "
+                        f"{list(ext.ground_truth())}"
+                    )
+                self.external_dirs.append(build_external_dataset(
+                    ext, self.spec.render.frame_size_px, references, self.directory.name, self.spec.cache_dir,
+                    rebuild=self.spec.rebuild, shard_size=self.spec.render.shard_size, log=self.log_progress,
+                ))
+
+    def setup(self, stage: str | None = None) -> None:
+        import torch.utils.data as tud
+
+        from mvfm.perception.style import StyleAugmentation
+
+        if self.directory is None:
+            self.prepare_data()
+        if self.train_set is not None:
+            return
+        aug = self.spec.style_augmentation
+        augmentation = StyleAugmentation(aug.method, aug.probability, aug.fda_beta)
+        train = [FrameDataset(load_part(self.directory, "train"), self.keys, augmentation)]
+        train += [FrameDataset(load_part(d, "train"), self.keys, augmentation) for d in self.external_dirs]
+        self.train_set = train[0] if len(train) == 1 else tud.ConcatDataset(train)
+        self.holdout_set = FrameDataset(load_part(self.directory, "holdout"), self.keys)
+
+    def train_dataloader(self):
+        from torch.utils.data import DataLoader
+
+        return DataLoader(
+            self.train_set, batch_size=self.spec.batch_size, shuffle=True, drop_last=len(self.train_set) >
+            self.spec.batch_size, num_workers=self.spec.num_workers, collate_fn=collate_frames,
+            persistent_workers=self.spec.num_workers > 0,
+        )
+
+    def val_dataloader(self):
+        from torch.utils.data import DataLoader
+
+        return DataLoader(
+            self.holdout_set, batch_size=self.spec.batch_size, shuffle=False, num_workers=self.spec.num_workers,
+            collate_fn=collate_frames, persistent_workers=self.spec.num_workers > 0,
+        )
+
+    def train_statistics(self) -> dict[str, Any]:
+        """Ground-truth statistics of the training frames, for trivial baselines (majority class, mean depth)."""
+        arrays = load_part(self.directory, "train", verify=False)
+        stats: dict[str, Any] = {"num_train": len(arrays["rgb"])}
+        if "semantic" in arrays:
+            stats["majority_class"] = int(np.bincount(arrays["semantic"].ravel()).argmax())
+        if "depth" in arrays:
+            valid = arrays["depth"] > 0
+            stats["mean_depth_m"] = float(arrays["depth"][valid].mean())
+        return stats
