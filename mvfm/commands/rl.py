@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 
@@ -59,6 +60,10 @@ def _fit(args: argparse.Namespace) -> int:
     from mvfm.rl.fit import fit
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
+    if isinstance(args.resume, str) and "=" in args.resume and not os.path.isdir(args.resume):
+        # `--resume key=value`: argparse took the first override for the optional RUN_DIR
+        args.overrides.insert(0, args.resume)
+        args.resume = True
     cfg = load_config(args.config, fit_overrides(args))
     result = fit(cfg, resume=args.resume)
     if result["rank"] == 0:

@@ -192,7 +192,7 @@ def _check_keys(node: Any, cls, prefix: str) -> None:
     for key, value in node.items():
         if key not in fields:
             raise ValueError(
-                f"unknown config key {prefix}{key!r}; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
+                f"unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
                 f"{', '.join(fields)}"
             )
         sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None

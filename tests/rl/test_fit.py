@@ -1,0 +1,149 @@
+"""``mvfm rl fit`` end to end from the CLI, checkpoints, load_agent, resume, configs, DDP on 2 CPU processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mvfm.cli import main
+from mvfm.rl.config import load_config
+from tests.rl.conftest import TINY, TOY_ENV
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _fit_args(tmp_path, *extra):
+    """Flags first, then every key=value override (argparse collects the positionals in one run)."""
+    flags, overrides, it = [], [], iter(extra)
+    for a in it:
+        if a.startswith("--"):
+            flags.append(a)
+            if a == "--heads" or (a == "--resume" and "=" not in a):
+                nxt = next(it)
+                (overrides if "=" in nxt else flags).append(nxt)
+        else:
+            overrides.append(a)
+    return ["rl", "fit", "--env", TOY_ENV, *flags, *TINY, f"trainer.run_dir={tmp_path}", "trainer.run_name=run",
+            "trainer.checkpoint_every_updates=2", *overrides]
+
+
+def test_fit_cli_writes_checkpoints_and_the_agent_loads(tmp_path, capsys):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    rc = main(_fit_args(tmp_path, "--heads", "none", "trainer.max_updates=4", f"trainer.mlflow_uri={uri}"))
+    assert rc == 0
+    out = capsys.readouterr().out
+    result = json.loads(out[out.index("{"):])
+    assert result["updates"] == 4 and result["env_steps"] == 64
+    ckpts = sorted((tmp_path / "run" / "checkpoints").glob("*.ckpt"))
+    names = sorted(p.name for p in ckpts)
+    # every 2 updates, named by env steps (4 updates x 8 steps x 2 envs) and update, plus last.ckpt
+    assert names == ["env_steps=32-update=2.ckpt", "env_steps=64-update=4.ckpt", "last.ckpt"], names
+    assert (tmp_path / "mlflow.db").is_file()
+    from mvfm.rl.agent import load_agent
+
+    agent = load_agent(str(tmp_path / "run" / "checkpoints" / "env_steps=64-update=4.ckpt"))
+    assert agent.env_config.name == TOY_ENV and agent.frame_size_px == 64 and agent.env_steps == 64
+    from tests.rl.toy_env import ToyRoomEnv
+
+    env = ToyRoomEnv(frame_size_px=64)
+    obs, info = env.reset(seed=0)
+    agent.reset(obs, info)
+    actions = [agent.act(obs, info) for _ in range(7)]  # crosses an inner meta step (k = 6)
+    assert all(0 <= a < 7 for a in actions)
+    assert agent.state.tick == 7
+
+
+def test_resume_continues_counters_and_optimizer_state(tmp_path):
+    args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync")
+    assert main([*args, "trainer.max_updates=3"]) == 0
+    first = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert first["global_step"] == 3 and first["mvfm"]["env_steps"] == 3 * 16
+    assert main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "--resume", "rl.vector_env=sync",
+                          "trainer.max_updates=5")) == 0
+    second = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert second["global_step"] == 5
+    assert second["mvfm"]["env_steps"] == 5 * 16
+    adam_first = first["optimizer_states"][0]["state"]
+    adam_second = second["optimizer_states"][0]["state"]
+    assert all(int(s["step"]) == 3 for s in adam_first.values())
+    assert all(int(s["step"]) == 5 for s in adam_second.values()), "Adam restarted instead of continuing"
+    assert second["mvfm"]["episodes_total"] >= first["mvfm"]["episodes_total"]
+    names = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("*.ckpt"))
+    assert "env_steps=32-update=2.ckpt" in names and "env_steps=64-update=4.ckpt" in names
+
+
+def test_resume_without_checkpoint_names_the_problem(tmp_path):
+    rc = main(_fit_args(tmp_path, "--heads", "none", "--resume", str(tmp_path / "nothing")))
+    assert rc == 1
+
+
+def test_config_overrides_and_unknown_keys():
+    cfg = load_config(None, ["rl.num_envs=3", "env.frame_size_px=64", "model=tiny", "heads.names=[seg]"])
+    assert cfg.rl.num_envs == 3 and cfg.env.frame_size_px == 64 and cfg.model.backbone == "resnet18"
+    assert cfg.heads.names == ["seg"]
+    with pytest.raises(ValueError, match=r"unknown config key 'rl.num_env'.*num_envs"):
+        load_config(None, ["rl.num_env=2"])
+    with pytest.raises(ValueError, match=r"unknown config key 'bogus'.*env, model, heads, rl, trainer"):
+        load_config(None, ["bogus.x=1"])
+    with pytest.raises(ValueError, match="rl.meta_adapt.*choose from"):
+        load_config(None, ["rl.meta_adapt=[lstmm]"])
+    with pytest.raises(ValueError, match="no config model=huge"):
+        load_config(None, ["model=huge"])
+    tiny = load_config(str(REPO / "configs" / "tiny.yaml"), [])
+    assert tiny.env.frame_size_px == 64 and tiny.rl.num_envs == 2
+
+
+def test_fusion_channels_are_derived_from_the_heads():
+    from mvfm.perception.backbone import Backbone
+    from mvfm.rl.model import MVFMModel
+    from tests.rl.conftest import TinyHead
+
+    backbone = Backbone("resnet18")
+    heads = {"a": TinyHead(embedding_channels=5), "b": TinyHead(embedding_channels=7)}
+    model = MVFMModel(backbone, heads, (64, 64), 7, torch.randn(3, 50), hidden_size=16, lstm_input_size=16)
+    assert model.fusion_in_channels == 12 and model.core.fusion.weight.shape[1] == 12
+    assert all(s.split_ok for s in model.splits.values())
+    # the frozen part: backbone and head trunks; trainable: the embedding convs and the policy
+    assert not any(p.requires_grad for p in backbone.parameters())
+    assert not any(p.requires_grad for h in heads.values() for p in h.trunk.parameters())
+    assert all(p.requires_grad for h in heads.values() for p in h.embedding.parameters())
+    rgb = torch.randint(0, 255, (2, 64, 64, 3), dtype=torch.uint8)
+    parts = model.frozen_features(rgb)
+    assert [tuple(p.shape) for p in parts] == [(2, 16, 4, 4), (2, 16, 4, 4)]  # the trunks' output is cached
+    joint = model.embed(parts)
+    direct = torch.cat([h.embed(backbone(backbone.normalize(rgb))) for h in heads.values()], 1)
+    assert torch.allclose(joint, direct, atol=1e-5)
+    baseline = MVFMModel(Backbone("resnet18"), {}, (64, 64), 7, None, hidden_size=16, lstm_input_size=16)
+    assert baseline.fusion_in_channels == 1024 and baseline.core.target_embed is None
+
+
+def test_feature_cache_is_bounded():
+    from mvfm.rl.rollout import FeatureCache
+
+    cache = FeatureCache(max_megabytes=1.0)
+    item = (torch.zeros(1024, 64, dtype=torch.float16),)  # 128 KiB
+    for i in range(20):
+        cache.put(f"s{i}", item)
+    assert len(cache) == 8 and cache.bytes <= 2**20
+    assert cache.get("s0") is None and cache.get("s19") is not None
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "mvfm.cli", *_fit_args(tmp_path, "--heads", "none", "--no-meta"),
+           "trainer.max_updates=2", "trainer.devices=2", "trainer.strategy=ddp", "rl.num_envs=1",
+           "rl.vector_env=sync"]
+    out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout[out.stdout.index("{"):])
+    assert result["world_size"] == 2 and result["updates"] == 2
+    assert result["env_steps"] == 2 * 8 * 1 * 2  # updates x rollout steps x envs x ranks
+    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == 2

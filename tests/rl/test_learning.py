@@ -1,0 +1,51 @@
+"""Learning signal: a short A3C run on one small room with a fixed target beats the random agent clearly."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mvfm.rl.agent import MVFMAgent
+from mvfm.rl.build import probe_env
+from mvfm.rl.config import load_config, to_dict
+from mvfm.rl.lightning import MVFMLightning
+from tests.rl.conftest import TINY
+from tests.rl.toy_env import ToyRoomEnv
+
+
+def success_rate(env, act, episodes, seed):
+    wins = 0
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        act.reset(obs, info) if hasattr(act, "reset") else None
+        for _ in range(env.max_steps):
+            obs, _, term, trunc, info = env.step(act.act(obs, info) if hasattr(act, "act") else act(obs))
+            if term or trunc:
+                wins += bool(info["success"])
+                break
+    return wins / episodes
+
+
+def test_short_training_beats_random(meta=False):
+    torch.manual_seed(0)
+    cfg = load_config(None, [*TINY, "heads.names=[]", "rl.vector_env=sync", "rl.num_envs=8", "rl.rollout_steps=8",
+                             "rl.lr=0.002", f"rl.meta={str(meta).lower()}", "env.max_steps=12",
+                             "env.options={length: 3, step_penalty: -0.05}"])
+    env_info = probe_env(cfg.env)
+    module = MVFMLightning(to_dict(cfg), env_info.to_dict())
+    collector = module._collector()
+    opt = module.configure_optimizers()
+    for _ in range(150):
+        out = module.rollout_loss(collector.collect())
+        opt.zero_grad()
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(module.model.parameters(), 40.0)
+        opt.step()
+    collector.venv.close()
+    env = ToyRoomEnv(frame_size_px=64, max_steps=12, length=3, step_penalty=-0.05)
+    rng = np.random.default_rng(0)
+    random_sr = success_rate(env, lambda obs: int(rng.integers(7)), 200, seed=1000)
+    agent = MVFMAgent(module.model, module.cfg, env_info)  # sampling, as A3C evaluates
+    trained_sr = success_rate(env, agent, 100, seed=1000)
+    assert random_sr < 0.35
+    assert trained_sr > random_sr + 0.3, (trained_sr, random_sr)
