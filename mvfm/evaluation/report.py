@@ -132,15 +132,17 @@ def format_table(evaluation: Evaluation, agent_name: str) -> str:
             f"{label:<14}{s.num_episodes:>6}  {_pct(s.spl)} {_ci(s.spl_ci95):<15} {_pct(s.success_rate)} "
             f"{_ci(s.success_rate_ci95):<15} {s.mean_episode_length_steps:>7.1f}"
         )
+    ours = f"this: {agent_name}"
+    width = max(16, len(ours) + 1)
     lines += [
         "",
         "Paper Table I (AI2-THOR test set, for reference)  vs this run",
-        f"{'method':<16}{'SPL %':>7}{'SR %':>8}{'inference ms':>14}",
+        f"{'method':<{width}}{'SPL %':>7}{'SR %':>8}{'inference ms':>14}",
     ]
     for method, spl, sr, seconds in PAPER_TABLE_I:
-        lines.append(f"{method:<16}{spl:>7.2f}{sr:>8.2f}{1000 * seconds:>14.1f}")
+        lines.append(f"{method:<{width}}{spl:>7.2f}{sr:>8.2f}{1000 * seconds:>14.1f}")
     lines.append(
-        f"{'this: ' + agent_name:<16}{_pct(evaluation.overall.spl):>7}{_pct(evaluation.overall.success_rate):>8}"
+        f"{ours:<{width}}{_pct(evaluation.overall.spl):>7}{_pct(evaluation.overall.success_rate):>8}"
         f"{evaluation.inference_time_ms_per_step:>14.3f}"
     )
     return "\n".join(lines)

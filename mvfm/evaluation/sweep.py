@@ -87,9 +87,11 @@ def checkpoint_step(path: str | os.PathLike) -> int:
             f"loading it failed ({exc})"
         ) from exc
     if isinstance(state, dict):
-        for key in _STEP_KEYS:
-            if isinstance(state.get(key), int):
-                return int(state[key])
+        # `mvfm rl fit` keeps its counters under "mvfm"; Lightning's update count is "global_step".
+        for where in (state.get("mvfm"), state):
+            for key in _STEP_KEYS:
+                if isinstance(where, dict) and isinstance(where.get(key), int):
+                    return int(where[key])
     raise ValueError(
         f"checkpoint {str(path)!r} has no training step: name it like 'step=12000.ckpt' or store "
         f"one of {', '.join(_STEP_KEYS)} in it"

@@ -56,6 +56,8 @@ def test_checkpoint_steps_from_names_and_from_contents(tmp_path):
     path = tmp_path / "last.ckpt"
     torch.save({"global_step": 4242, "state_dict": {}}, path)
     assert checkpoint_step(path) == 4242
+    torch.save({"global_step": 10, "mvfm": {"env_steps": 200}}, path)  # mvfm rl fit: env steps preferred
+    assert checkpoint_step(path) == 200
     torch.save({"state_dict": {}}, tmp_path / "weird.ckpt")
     with pytest.raises(ValueError, match="step=12000"):
         checkpoint_step(tmp_path / "weird.ckpt")
