@@ -1,0 +1,52 @@
+"""`mvfm rl fit` checkpoints through `mvfm rl eval --checkpoint` and `--sweep` (real load_agent, ProcRoom)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+pytest.importorskip("mvfm.rl.agent")
+pytest.importorskip("mvfm.envs.procroom.env")
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Two stored checkpoints of a 2-update run in one small room (64 px, resnet18, no heads)."""
+    from mvfm.cli import main
+    from mvfm.envs.procroom.episodes import generate_episodes, write_episodes
+
+    root = tmp_path_factory.mktemp("rl")
+    assert main(["rl", "fit", "--env", "procroom", "--heads", "none", "--no-meta", "env.rooms=[kitchen_01]",
+                 "env.frame_size_px=64", "model.backbone=resnet18", "rl.num_envs=1", "rl.vector_env=sync",
+                 "rl.rollout_steps=4", "trainer.max_updates=2", "trainer.checkpoint_every_updates=1",
+                 f"trainer.run_dir={root}", "trainer.run_name=tiny", "trainer.mlflow_uri=null",
+                 "trainer.progress_bar=false", "env.offline_cache_dir=null"]) == 0
+    episodes = root / "episodes.json"
+    write_episodes(generate_episodes("test", 4, seed=1), episodes, "test", 1)
+    return root / "tiny", episodes
+
+
+@pytest.mark.slow
+def test_checkpoint_and_sweep(tiny_run, tmp_path):
+    from tests.evaluation.test_eval_cli import run_cli
+
+    run_dir, episodes = tiny_run
+    ckpts = sorted((run_dir / "checkpoints").glob("env_steps=*.ckpt"))
+    assert len(ckpts) == 2
+    out = tmp_path / "ckpt.json"
+    assert run_cli(["rl", "eval", "--checkpoint", str(ckpts[-1]), "--episodes-file", str(episodes),
+                    "--max-steps", "6", "--out", str(out), "--tracking-uri", "none", "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["overall"]["num_episodes"] == 4 and report["metadata"]["frame_size_px"] == 64
+    assert all(1 <= e["steps"] <= 6 for e in report["episodes"])
+    assert report["inference_time_ms_per_step"] > 0
+
+    sweep_out = tmp_path / "sweep"
+    assert run_cli(["rl", "eval", "--sweep", str(run_dir), "--episodes-file", str(episodes), "--max-steps", "6",
+                    "--out", str(sweep_out), "--tracking-uri", "none", "--quiet"]) == 0
+    with open(sweep_out / "sweep.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [4, 8]  # env steps: 1 env x 4 rollout steps per update
+    assert (sweep_out / "sweep.png").stat().st_size > 0
