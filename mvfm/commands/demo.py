@@ -1,0 +1,135 @@
+"""``mvfm demo``: the whole pipeline at small scale on the CPU (what ``make demo`` runs).
+
+1. simulator: render a room sheet, walk the oracle (frames, mp4, top-down map), measure frames/s;
+2. pretraining of the three heads on one backbone (``pretrain/tiny.yaml``);
+3. ``mvfm rl fit --heads det,seg,dep`` on a tiny configuration (``configs/tiny.yaml``);
+4. ``mvfm rl eval`` of the trained agent, the random agent and the oracle on the same test episodes.
+
+Each stage runs the real CLI in a subprocess, so what the demo does is exactly what a user types.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+
+FULL_SCALE = """Full scale (hours to days; a GPU helps):
+  mvfm pretrain all                                   # pretrain/all.yaml: resnet50, 16k frames of 128^2
+  mvfm rl fit --heads det,seg,dep --pretrained $(python -c "import json;print(json.load(open('runs/pretrain/latest.json'))['run'])") \\
+      env.frame_size_px=224 rl.num_envs=10            # the paper's 10 asynchronous workers
+  mvfm rl eval --checkpoint runs/rl/<run>/checkpoints/<last>.ckpt   # all 1200 test episodes, 5000-step limit
+  mvfm rl eval --sweep runs/rl/<run>                  # SR/SPL vs training steps (paper Fig. 3)"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval")
+    p.add_argument("--out", default=os.path.join("outputs", "demo"), help="output folder")
+    p.add_argument("--episodes", type=int, default=40, help="test episodes for the evaluation (balanced over room types)")
+    p.add_argument("--stages", default="sim,pretrain,fit,eval", help="comma-separated subset of sim,pretrain,fit,eval")
+    p.set_defaults(handler=_demo)
+
+
+def _run(cmd: list[str], log: list[str]) -> None:
+    line = "mvfm " + " ".join(shlex.quote(c) for c in cmd)
+    print(f"\n$ {line}", flush=True)
+    log.append(line)
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "mvfm.cli", *cmd], env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    if proc.returncode != 0:
+        raise RuntimeError(f"demo stage failed (exit {proc.returncode}): {line}")
+    print(f"  ({time.perf_counter() - t:.0f} s)", flush=True)
+
+
+def _sim_stage(out: str) -> dict:
+    import numpy as np
+
+    from mvfm.envs.procroom.env import ProcRoomEnv
+    from mvfm.envs.procroom.viz import render_sheet, walk_oracle
+
+    env = ProcRoomEnv(rooms=["kitchen_07"], frame_size_px=300, modalities=["rgb", "depth", "semantic", "instance"])
+    env.reset(seed=1)
+    sheet = render_sheet(env, os.path.join(out, "sim", "kitchen_07_sheet.png"))
+    walk = walk_oracle(env, os.path.join(out, "sim", "walk_kitchen_07"))
+    print(f"room sheet: {sheet}")
+    print(f"oracle walk to {env.episode.target}: {walk['frames'] - 1} actions, success={walk['success']}, "
+          f"{walk['path_length_m']:.2f} m; frames, {walk['video']} and {walk['topdown']}")
+    fps = {}
+    for size in (128, 224):
+        env = ProcRoomEnv(rooms=["living_room_03"], frame_size_px=size, modalities=["rgb", "depth", "semantic"],
+                          max_steps=100_000, arrangements_per_room=1)
+        env.reset(seed=0)
+        actions = np.random.default_rng(0).integers(0, 6, 400)
+        t = time.perf_counter()
+        for a in actions:
+            env.step(int(a))
+        fps[size] = len(actions) / (time.perf_counter() - t)
+        print(f"step+render rgb+depth+semantic at {size}^2: {fps[size]:.0f} frames/s (one process)")
+    return {"sheet": sheet, "walk": walk, "fps": fps}
+
+
+def _demo(args) -> int:
+    out = args.out
+    stages = set(args.stages.split(","))
+    os.makedirs(out, exist_ok=True)
+    log: list[str] = []
+    t0 = time.perf_counter()
+    runs = os.path.join(out, "runs")
+    uri = f"sqlite:///{os.path.abspath(runs)}/mlflow.db"
+    os.makedirs(runs, exist_ok=True)
+    if "sim" in stages:
+        print("== 1. the embedded simulator (ProcRoom)")
+        _sim_stage(out)
+    if "pretrain" in stages:
+        print("\n== 2. pretraining seg + dep + det on one backbone (tiny recipe)")
+        _run(["pretrain", "all", "--recipe", "pretrain/tiny.yaml", "--runs-dir", runs, "--tracking-uri", uri, "--show"], log)
+    pretrained = None
+    latest = os.path.join(runs, "pretrain", "latest.json")
+    if os.path.isfile(latest):
+        with open(latest) as f:
+            pretrained = json.load(f)["run"]
+    if "fit" in stages:
+        print("\n== 3. mvfm rl fit --heads det,seg,dep (tiny configuration)")
+        cmd = ["rl", "fit", "--heads", "det,seg,dep", "--config", "configs/tiny.yaml",
+               f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
+               f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}"]
+        if pretrained:
+            cmd[5:5] = ["--pretrained", pretrained]
+        _run(cmd, log)
+    if "eval" in stages:
+        print(f"\n== 4. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")
+        ckpt_dir = os.path.join(runs, "rl", "demo", "checkpoints")
+        ckpts = sorted(f for f in os.listdir(ckpt_dir) if f.endswith(".ckpt")) if os.path.isdir(ckpt_dir) else []
+        reports = {}
+        common = ["--split", "test", "--episodes", str(args.episodes), "--max-steps", "200", "--tracking-uri", uri, "--quiet"]
+        agents = [("oracle", ["--agent", "oracle"]), ("random", ["--agent", "random"])]
+        if ckpts:
+            last = "last.ckpt" if "last.ckpt" in ckpts else ckpts[-1]
+            agents.append(("mvfm det+seg+dep", ["--checkpoint", os.path.join(ckpt_dir, last)]))
+        for name, agent_args in agents:
+            path = os.path.join(out, "eval", f"{name.split()[0]}.json")
+            _run(["rl", "eval", *agent_args, *common, "--out", path], log)
+            with open(path) as f:
+                reports[name] = json.load(f)
+        _print_table(reports)
+    print(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min; outputs in {out}")
+    print("\n" + FULL_SCALE)
+    return 0
+
+
+def _pct(summary: dict, key: str) -> str:
+    value = summary.get(key)
+    return f"{100 * value:6.2f}" if isinstance(value, (int, float)) else "   n/a"
+
+
+def _print_table(reports: dict) -> None:
+    print("\n agent               SR (%)   SPL (%)   SR L>=5   SPL L>=5   ms/step")
+    for name, rep in reports.items():
+        o, long = rep["overall"], rep["at_least_min_steps"]
+        print(f" {name:18s} {_pct(o, 'success_rate')}   {_pct(o, 'spl')}    {_pct(long, 'success_rate')}    "
+              f"{_pct(long, 'spl')}   {rep.get('inference_time_ms_per_step', float('nan')):7.2f}")
+    print(" paper (AI2-THOR, Table I): A3C 30.04 / 11.68, SAVN 40.86 / 16.15, MVFM 43.21 / 18.25 (SR / SPL %)")
