@@ -43,6 +43,8 @@ PARTS = ("train", "holdout")
 GROUND_TRUTH_MODALITY = {"semantic": "semantic", "depth": "depth", "boxes": "boxes", "instance": "instance"}
 """Head ground-truth key -> simulator modality that provides it (``rgb_right`` comes from stereo rendering)."""
 
+RENDER_FOV_DEG = 90.0
+"""Horizontal field of view of render_views' camera (its default), for the stereo rig's focal length."""
 RenderFn = Callable[..., Iterable[dict[str, np.ndarray]]]
 
 
@@ -250,6 +252,10 @@ def _render_part(
         ):
             out = {k: np.asarray(v) for k, v in sample.items() if k not in ("room", "room_id")}
             out["room_index"] = np.int16(index)
+            if spec.stereo_baseline_m is not None:
+                # The stereo rig, per frame, so a self-supervised depth head can turn disparity into metres.
+                out["stereo_baseline_m"] = np.float32(spec.stereo_baseline_m)
+                out["focal_px"] = np.float32(spec.frame_size_px / 2 / np.tan(np.radians(RENDER_FOV_DEG) / 2))
             count += 1
             yield out
         if count != views:
@@ -442,9 +448,11 @@ class FrameDataset:
         if self.style_augmentation is not None and self.style_augmentation.method != "none":
             import torch
 
-            rng = np.random.default_rng(int(torch.randint(0, 2**31 - 1, ()).item()))
-            reference = self.arrays["rgb"][int(rng.integers(self._len))]
-            item["rgb"] = self.style_augmentation(item["rgb"], reference, rng)
+            seed = int(torch.randint(0, 2**31 - 1, ()).item())
+            reference = self.arrays["rgb"][int(np.random.default_rng(seed).integers(self._len))]
+            for key in ("rgb", "rgb_right"):  # both eyes get the same restyling (same draw, same reference)
+                if key in item:
+                    item[key] = self.style_augmentation(item[key], reference, np.random.default_rng(seed + 1))
         return item
 
 
@@ -482,7 +490,12 @@ def array_keys(ground_truth: Iterable[str]) -> list[str]:
     """Arrays a dataset must provide for heads that train on ``ground_truth``."""
     keys = ["rgb"]
     for gt in ground_truth:
-        keys += ["boxes", "box_classes"] if gt == "boxes" else [gt]
+        if gt == "boxes":
+            keys += ["boxes", "box_classes"]
+        elif gt == "rgb_right":
+            keys += ["rgb_right", "focal_px", "stereo_baseline_m"]
+        else:
+            keys.append(gt)
     return list(dict.fromkeys(keys))
 
 

@@ -140,3 +140,23 @@ def test_collate_drops_box_padding():
             "box_classes": np.array([5, -1], np.int16)}
     batch = collate_frames([item])
     assert batch["boxes"][0].tolist() == [[1, 2, 3, 4]] and batch["box_labels"][0].tolist() == [5]
+
+
+def test_stereo_frames_carry_the_rig_and_both_eyes_get_the_same_style(tmp_path):
+    from mvfm.perception.data import StyleAugmentationSpec
+
+    spec = PretrainDataSpec(
+        render=small_spec(stereo_baseline_m=0.1), cache_dir=str(tmp_path), ground_truth=("rgb_right", "depth"),
+        batch_size=3, style_augmentation=StyleAugmentationSpec("reinhard", probability=1.0),
+    )
+    dm = PretrainDataModule(spec, render=fakes.fake_render_views, log=False)
+    dm.prepare_data()
+    dm.setup("fit")
+    raw = load_part(dm.directory, "train")
+    item = dm.train_set[0]
+    assert not np.array_equal(item["rgb"], raw["rgb"][0])  # restyled
+    # the fake right eye is the left one shifted by 2 px; Reinhard is per-pixel, so the shift survives restyling
+    np.testing.assert_array_equal(np.roll(item["rgb"], -2, axis=1), item["rgb_right"])
+    batch = collate_frames([dm.train_set[i] for i in range(3)])
+    assert batch["stereo_baseline_m"].tolist() == pytest.approx([0.1] * 3)
+    assert batch["focal_px"].tolist() == pytest.approx([16.0] * 3)  # 32 px frame, 90 degree field of view

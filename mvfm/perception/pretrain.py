@@ -1,0 +1,708 @@
+"""Pretraining recipes (``pretrain/*.yaml``) and the run that ``mvfm pretrain`` performs.
+
+A recipe is a structured config (:class:`Recipe`, dataclasses + OmegaConf, a docstring per field). Loading
+validates it: an unknown key or a wrong type raises :class:`RecipeError` naming the key and the allowed keys or
+the expected type. :func:`run_pretraining` builds every object from the recipe here, at the edge, and passes
+plain values inward (the data module, the LightningModule, the Trainer).
+
+Outputs of a run ``<runs-dir>/pretrain/<target>-<time>/``: ``recipe.yaml`` (resolved), ``checkpoints/``
+(Lightning checkpoints, ``last.ckpt`` for ``--resume``), ``backbone.pt`` and ``<head>.pt`` (what ``mvfm rl fit``
+loads), ``metrics.json`` (held-out metrics beside a trivial predictor's) and with ``--show`` ``show.png``.
+``<runs-dir>/pretrain/latest.json`` names the newest backbone and the heads trained on it (a head run on a frozen
+``--backbone`` is added to the heads already listed for that backbone).
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from mvfm.envs.procroom.catalog import ROOM_TYPES
+
+ALL_HEADS = ("seg", "dep", "det")
+"""What ``mvfm pretrain all`` trains jointly."""
+RECIPE_DIR = Path(__file__).resolve().parents[2] / "pretrain"
+
+
+class RecipeError(ValueError):
+    """A recipe key is unknown, has the wrong type or a value outside the allowed ones."""
+
+
+# -- the recipe schema --------------------------------------------------------------------------------------
+@dataclass
+class StyleAugmentationConfig:
+    """Style augmentation between rendering styles of the simulator (mvfm.perception.style)."""
+
+    method: str = "none"
+    """none, reinhard or fda: restyle a training frame towards another training frame (another room)."""
+    probability: float = 0.5
+    """Chance that a training frame is restyled."""
+    fda_beta: float = 0.05
+    """FDA window half-width as a fraction of the frame size."""
+
+
+@dataclass
+class ExternalConfig:
+    """An external dataset on disk, style-transferred into the simulator's look (mvfm.perception.external)."""
+
+    kind: str = "image_mask"
+    """image_mask (segmentation), image_depth (depth) or coco (boxes)."""
+    path: str = ""
+    """Root folder (image_mask / image_depth: with images/ and masks/ or depth/) or COCO image folder."""
+    class_map: str | None = None
+    """JSON/YAML file mapping source label ids (image_mask) or COCO category names to ProcRoom class names."""
+    annotations: str | None = None
+    """COCO instances JSON (coco only)."""
+    style: str = "reinhard"
+    """none, reinhard or fda: the transfer into the simulator's style (references: rendered train frames)."""
+    fda_beta: float = 0.05
+    """FDA window half-width as a fraction of the frame size."""
+    depth_png_scale_m: float = 0.001
+    """Metres per unit of a 16-bit depth PNG (0.001: millimetres, as NYU)."""
+
+
+@dataclass
+class DataConfig:
+    """The rendered pretraining dataset and its loaders (mvfm.perception.data)."""
+
+    room_types: list[str] = field(default_factory=lambda: list(ROOM_TYPES))
+    """Room types whose *train* floor plans are rendered."""
+    rooms_per_type: int | None = None
+    """Training floor plans per room type (None: every train plan not held out)."""
+    holdout_rooms_per_type: int = 2
+    """Train floor plans per room type held out for validation (never val/test plans)."""
+    train_views_per_room: int = 200
+    """Frames rendered per training room (random reachable poses of random arrangements)."""
+    holdout_views_per_room: int = 50
+    """Frames rendered per held-out room."""
+    frame_size_px: int = 128
+    """Square frame size in pixels."""
+    seed: int = 0
+    """Seed of the room selection and the rendering."""
+    modalities: list[str] = field(default_factory=lambda: ["depth", "semantic", "boxes"])
+    """Rendered ground truth (the heads' needs are added); rendering all of it lets seg/dep/det share one dataset."""
+    stereo_baseline_m: float | None = None
+    """Render right-eye frames with this baseline (needed by a stereo-mode depth head)."""
+    shard_size: int = 256
+    """Frames per shard file."""
+    cache_dir: str | None = None
+    """Where datasets are stored (None: <runs-dir>/datasets); the same parameters reuse the same folder."""
+    batch_size: int = 16
+    """Frames per batch."""
+    num_workers: int = 0
+    """DataLoader worker processes."""
+    style_augmentation: StyleAugmentationConfig = field(default_factory=StyleAugmentationConfig)
+    """Style augmentation between rendering styles."""
+    external: list[ExternalConfig] = field(default_factory=list)
+    """External datasets added to the training frames (only for heads whose ground truth they provide)."""
+
+
+@dataclass
+class BackboneConfig:
+    """The feature-extraction backbone M_ext (mvfm.perception.backbone)."""
+
+    name: str = "resnet18"
+    """timm model name (resnet50 as in the paper; resnet18 for CPU)."""
+    out_channels: int = 1024
+    """Channels of f_im."""
+    weights_path: str | None = None
+    """Trunk weights file (ImageNet-style state dict) to start from; nothing is downloaded."""
+    checkpoint: str | None = None
+    """A backbone.pt from an earlier run (set by --backbone); its name/out_channels win."""
+    freeze: bool | None = None
+    """Keep the backbone fixed; None: frozen exactly when a checkpoint is given."""
+
+
+@dataclass
+class TrainerConfig:
+    """Optimisation and the Lightning Trainer."""
+
+    max_steps: int = 2000
+    """Optimisation steps (a resumed run continues up to this)."""
+    learning_rate: float = 1e-3
+    """Peak AdamW learning rate."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup_steps: int = 100
+    """Linear warm-up steps before the cosine decay."""
+    val_every_n_steps: int = 500
+    """Validate on the held-out frames every this many steps."""
+    checkpoint_every_n_steps: int = 500
+    """Write a resumable checkpoint every this many steps (and at the end)."""
+    log_every_n_steps: int = 20
+    """Logging interval."""
+    accelerator: str = "auto"
+    """Lightning accelerator: auto, cpu, gpu, mps."""
+    devices: int = 1
+    """Number of devices."""
+    precision: str = "32-true"
+    """Lightning precision: 32-true, 16-mixed, bf16-mixed."""
+    seed: int = 0
+    """Seed of weights initialisation and data order."""
+    num_threads: int | None = None
+    """torch CPU threads (None: torch's default)."""
+    progress_bar: bool = True
+    """Show Lightning's progress bar."""
+
+
+@dataclass
+class ShowConfig:
+    """The ``--show`` figure of predictions vs ground truth on held-out frames."""
+
+    num_frames: int = 4
+    """Held-out frames shown (one row each)."""
+    score_threshold: float = 0.3
+    """Detections drawn above this score."""
+
+
+@dataclass
+class Recipe:
+    """A pretraining recipe (pretrain/*.yaml)."""
+
+    experiment: str = "pretrain"
+    """MLflow experiment name."""
+    data: DataConfig = field(default_factory=DataConfig)
+    """The rendered dataset."""
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    """The backbone."""
+    heads: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per head name, keyword options of its constructor (e.g. det: {anchor_sizes_px: [16, 32, 48]})."""
+    loss_weights: dict[str, float] = field(default_factory=dict)
+    """Per head name, the weight of its loss in the joint sum (1.0 when absent)."""
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    """Optimisation."""
+    show: ShowConfig = field(default_factory=ShowConfig)
+    """The --show figure."""
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass (the string literal under each field)."""
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant):
+                docs[node.target.id] = " ".join(str(following.value.value).split())
+    return docs
+
+
+def describe_keys(cls: type, prefix: str = "") -> list[str]:
+    """``key: doc`` lines for every field of a recipe section, nested sections flattened."""
+    lines = []
+    docs = field_docs(cls)
+    for f in fields(cls):
+        sub = _dataclass_of(f.type, cls)
+        if sub is not None and f.name != "external":
+            lines += describe_keys(sub, f"{prefix}{f.name}.")
+        else:
+            lines.append(f"{prefix}{f.name}: {docs.get(f.name, '')}")
+    return lines
+
+
+def _dataclass_of(annotation: Any, owner: type) -> type | None:
+    if isinstance(annotation, str):
+        annotation = globals().get(annotation, None)
+    return annotation if isinstance(annotation, type) and is_dataclass(annotation) else None
+
+
+def _valid_keys_message(cls: type | None) -> str:
+    if cls is None or not is_dataclass(cls):
+        return ""
+    docs = field_docs(cls)
+    return "; valid keys here: " + ", ".join(f"{f.name} ({docs.get(f.name, '')})" for f in fields(cls))
+
+
+def _expected_type(cls: type | None, key: str) -> str:
+    if cls is None or not is_dataclass(cls):
+        return "?"
+    for f in fields(cls):
+        if f.name == key:
+            return str(f.type)
+    return "?"
+
+
+def load_recipe(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
+    """Read a recipe file (or the defaults) plus ``key=value`` overrides, validated against :class:`Recipe`."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
+
+    schema = OmegaConf.structured(Recipe)
+    source = str(path) if path else "the default recipe"
+    try:
+        if path is not None:
+            file = Path(path)
+            if not file.is_file():
+                raise RecipeError(f"recipe {file} does not exist; recipes live in {RECIPE_DIR}")
+            schema = OmegaConf.merge(schema, OmegaConf.load(file))
+        for item in overrides:
+            if "=" not in item:
+                raise RecipeError(f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)")
+            source = f"{source} with override {item!r}"
+            schema = OmegaConf.merge(schema, OmegaConf.from_dotlist([item]))
+    except ConfigKeyError as exc:
+        raise RecipeError(
+            f"{source}: unknown key {exc.full_key!r}{_valid_keys_message(exc.object_type)}"
+        ) from None
+    except ValidationError as exc:
+        expected = _expected_type(exc.object_type, str(exc.key))
+        raise RecipeError(f"{source}: key {exc.full_key!r} has the wrong type ({exc.msg.splitlines()[0]}); "
+                          f"expected {expected}") from None
+    except OmegaConfBaseException as exc:
+        raise RecipeError(f"{source}: {exc}") from None
+    recipe = OmegaConf.to_object(schema)
+    validate_recipe(recipe)
+    return recipe
+
+
+def _check_choice(key: str, value: Any, allowed: tuple[str, ...] | list[str]) -> None:
+    if value not in allowed:
+        raise RecipeError(f"recipe key {key!r} is {value!r}; allowed values: {', '.join(map(str, allowed))}")
+
+
+def validate_recipe(recipe: Recipe) -> None:
+    """Value checks OmegaConf's types cannot express (choices and ranges)."""
+    from mvfm.envs.contract import OPTIONAL_MODALITIES
+    from mvfm.perception.external import EXTERNAL_KINDS
+    from mvfm.perception.style import STYLE_METHODS
+
+    for t in recipe.data.room_types:
+        _check_choice("data.room_types", t, ROOM_TYPES)
+    for m in recipe.data.modalities:
+        _check_choice("data.modalities", m, OPTIONAL_MODALITIES)
+    _check_choice("data.style_augmentation.method", recipe.data.style_augmentation.method, STYLE_METHODS)
+    for i, ext in enumerate(recipe.data.external):
+        _check_choice(f"data.external[{i}].kind", ext.kind, EXTERNAL_KINDS)
+        _check_choice(f"data.external[{i}].style", ext.style, STYLE_METHODS)
+        if not ext.path:
+            raise RecipeError(f"recipe key 'data.external[{i}].path' is empty; give the dataset's folder")
+    _check_choice("trainer.precision", recipe.trainer.precision, ("32-true", "32", "16-mixed", "bf16-mixed"))
+    positive = {
+        "data.frame_size_px": recipe.data.frame_size_px, "data.batch_size": recipe.data.batch_size,
+        "data.train_views_per_room": recipe.data.train_views_per_room,
+        "data.holdout_views_per_room": recipe.data.holdout_views_per_room,
+        "trainer.max_steps": recipe.trainer.max_steps, "trainer.val_every_n_steps": recipe.trainer.val_every_n_steps,
+        "trainer.checkpoint_every_n_steps": recipe.trainer.checkpoint_every_n_steps,
+    }
+    for key, value in positive.items():
+        if value < 1:
+            raise RecipeError(f"recipe key {key!r} must be at least 1, got {value}")
+    if recipe.data.frame_size_px % 16:
+        raise RecipeError(f"recipe key 'data.frame_size_px' must be a multiple of 16 (the backbone's stride), "
+                          f"got {recipe.data.frame_size_px}")
+
+
+def recipe_to_yaml(recipe: Recipe) -> str:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.structured(recipe))
+
+
+def default_recipe_path(target: str) -> Path | None:
+    """``pretrain/<target>.yaml`` (current folder first, then the source checkout), or None."""
+    for folder in (Path.cwd() / "pretrain", RECIPE_DIR):
+        candidate = folder / f"{target}.yaml"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def heads_of_target(target: str) -> list[str]:
+    """``all`` -> seg, dep, det; any other name -> that installed head (unknown names list the installed)."""
+    from mvfm.perception.head import HEADS
+
+    names = list(ALL_HEADS) if target == "all" else [target]
+    for name in names:
+        HEADS.spec(name)  # raises PluginError listing the installed heads
+    return names
+
+
+# -- the run ------------------------------------------------------------------------------------------------
+@dataclass
+class RunOptions:
+    """Command-line level options of one pretraining run."""
+
+    runs_dir: str = "runs"
+    tracking_uri: str | None = None
+    """MLflow tracking URI; None: sqlite:///<runs-dir>/mlflow.db; "none": no MLflow."""
+    resume: str | None = None
+    """"latest" (the newest run of this target) or a run folder."""
+    show: bool = False
+    rebuild: bool = False
+    run_name: str | None = None
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def find_resume_dir(runs_dir: Path, target: str, resume: str) -> Path:
+    """The run folder to resume: an explicit folder, or the newest ``<target>-*`` run with a last.ckpt."""
+    if resume != "latest":
+        run = Path(resume)
+        if not (run / "checkpoints" / "last.ckpt").is_file():
+            raise FileNotFoundError(f"cannot resume {run}: it has no checkpoints/last.ckpt")
+        return run
+    candidates = sorted(
+        (p for p in (runs_dir / "pretrain").glob(f"{target}-*") if (p / "checkpoints" / "last.ckpt").is_file()),
+        key=lambda p: p.name,
+    )
+    if not candidates:
+        raise FileNotFoundError(
+            f"--resume: no earlier `mvfm pretrain {target}` run with checkpoints/last.ckpt under {runs_dir}/pretrain"
+        )
+    return candidates[-1]
+
+
+def build_module(recipe: Recipe, head_names: list[str]):
+    """The LightningModule for ``head_names`` from the recipe's plain values."""
+    from mvfm.perception.lightning import PretrainModule
+
+    # Options for heads this run does not train are ignored: one recipe serves several targets.
+    frozen = recipe.backbone.freeze if recipe.backbone.freeze is not None else recipe.backbone.checkpoint is not None
+    return PretrainModule(
+        backbone_name=recipe.backbone.name,
+        backbone_out_channels=recipe.backbone.out_channels,
+        backbone_weights_path=recipe.backbone.weights_path,
+        backbone_checkpoint=recipe.backbone.checkpoint,
+        freeze_backbone=frozen,
+        heads={name: dict(recipe.heads.get(name, {})) for name in head_names},
+        loss_weights={name: recipe.loss_weights.get(name, 1.0) for name in head_names},
+        learning_rate=recipe.trainer.learning_rate,
+        weight_decay=recipe.trainer.weight_decay,
+        warmup_steps=recipe.trainer.warmup_steps,
+        max_steps=recipe.trainer.max_steps,
+    )
+
+
+def ground_truth_needed(module) -> tuple[str, ...]:
+    """Ground truth the module's heads train on and are evaluated against (instance attributes included)."""
+    keys: list[str] = []
+    for head in module.heads.values():
+        keys += list(head.ground_truth) + list(getattr(head, "metric_ground_truth", ()))
+    return tuple(dict.fromkeys(keys))
+
+
+def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: Path, rebuild: bool, render=None,
+                     log: bool = True):
+    """The data module (rendered dataset + external sources) from the recipe's plain values."""
+    from mvfm.perception.data import (
+        GROUND_TRUTH_MODALITY,
+        ExternalSpec,
+        PretrainDataModule,
+        PretrainDataSpec,
+        RenderSpec,
+        StyleAugmentationSpec,
+        select_rooms,
+    )
+
+    d = recipe.data
+    modalities = list(d.modalities)
+    for gt in ground_truth:
+        if gt == "rgb_right":
+            if d.stereo_baseline_m is None:
+                raise RecipeError("a head trains on stereo pairs (rgb_right): set data.stereo_baseline_m (e.g. 0.1)")
+        elif GROUND_TRUTH_MODALITY[gt] not in modalities:
+            modalities.append(GROUND_TRUTH_MODALITY[gt])
+    train_rooms, holdout_rooms = select_rooms(d.room_types, d.rooms_per_type, d.holdout_rooms_per_type, d.seed)
+    render_spec = RenderSpec(
+        train_rooms=tuple(train_rooms), holdout_rooms=tuple(holdout_rooms),
+        train_views_per_room=d.train_views_per_room, holdout_views_per_room=d.holdout_views_per_room,
+        frame_size_px=d.frame_size_px, seed=d.seed,
+        modalities=tuple(m for m in ("depth", "semantic", "instance", "boxes") if m in modalities),
+        stereo_baseline_m=d.stereo_baseline_m, shard_size=d.shard_size,
+    )
+    external = tuple(
+        ExternalSpec(e.kind, e.path, e.class_map, e.annotations, e.style, e.fda_beta, e.depth_png_scale_m)
+        for e in d.external
+    )
+    aug = d.style_augmentation
+    spec = PretrainDataSpec(
+        render=render_spec, cache_dir=str(cache_dir), ground_truth=ground_truth, batch_size=d.batch_size,
+        num_workers=d.num_workers, style_augmentation=StyleAugmentationSpec(aug.method, aug.probability, aug.fda_beta),
+        external=external, rebuild=rebuild,
+    )
+    return PretrainDataModule(spec, render=render, log=log)
+
+
+def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: Path):
+    from lightning.pytorch.loggers import CSVLogger, MLFlowLogger
+
+    uri = options.tracking_uri
+    if uri is not None and uri.lower() == "none":
+        return CSVLogger(str(run_dir), name="logs", version="")
+    if uri is None:
+        uri = f"sqlite:///{(runs_dir / 'mlflow.db').resolve()}"
+    run_id_file = run_dir / "mlflow_run_id"
+    run_id = run_id_file.read_text().strip() if run_id_file.is_file() else None
+    logger = MLFlowLogger(
+        experiment_name=recipe.experiment, tracking_uri=uri, run_name=run_dir.name, run_id=run_id,
+        artifact_location=(runs_dir / "mlartifacts").resolve().as_uri() if uri.startswith("sqlite") else None,
+    )
+    _atomic_write_text(run_id_file, logger.run_id)
+    return logger
+
+
+def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Path:
+    """Point ``<runs-dir>/pretrain/latest.json`` at this run's backbone, keeping heads trained on the same one."""
+    path = runs_dir / "pretrain" / "latest.json"
+    heads: dict[str, str] = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        if old.get("backbone_fingerprint") == exported["backbone_fingerprint"]:
+            heads.update({k: v for k, v in old.get("heads", {}).items() if Path(v).is_file()})
+            exported = {**exported, "backbone": old.get("backbone", exported["backbone"])}
+    heads.update(exported["heads"])
+    latest = {
+        "run": str(run_dir), "backbone": exported["backbone"], "backbone_name": exported["backbone_name"],
+        "backbone_fingerprint": exported["backbone_fingerprint"], "heads": heads,
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    _atomic_write_text(path, json.dumps(latest, indent=1))
+    return path
+
+
+def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=None) -> dict[str, Any]:
+    """Pretrain the target's heads; returns a summary (run folder, exported files, metrics vs trivial)."""
+    import lightning
+    import torch
+    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+
+    from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
+
+    head_names = heads_of_target(target)
+    runs_dir = Path(options.runs_dir)
+    if recipe.trainer.num_threads:
+        torch.set_num_threads(recipe.trainer.num_threads)
+    if options.resume:
+        run_dir = find_resume_dir(runs_dir, target, options.resume)
+        ckpt_path: str | None = str(run_dir / "checkpoints" / "last.ckpt")
+    else:
+        name = options.run_name or f"{target}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = runs_dir / "pretrain" / name
+        if (run_dir / "checkpoints" / "last.ckpt").exists():
+            raise RuntimeError(f"run {run_dir} exists already; pass --resume to continue it")
+        ckpt_path = None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
+
+    lightning.seed_everything(recipe.trainer.seed, workers=True, verbose=False)
+    module = build_module(recipe, head_names)
+    cache_dir = Path(recipe.data.cache_dir) if recipe.data.cache_dir else runs_dir / "datasets"
+    datamodule = build_datamodule(recipe, ground_truth_needed(module), cache_dir, options.rebuild, render)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    logger = _make_logger(recipe, options, runs_dir, run_dir)
+    t = recipe.trainer
+    checkpoints = ModelCheckpoint(
+        dirpath=str(run_dir / "checkpoints"), filename="step{step:06d}", auto_insert_metric_name=False,
+        every_n_train_steps=t.checkpoint_every_n_steps, save_last=True, save_top_k=1,
+    )
+    callbacks: list[Any] = [checkpoints]
+    if t.progress_bar:
+        callbacks.append(TQDMProgressBar(refresh_rate=max(1, t.log_every_n_steps // 4)))
+    trainer = lightning.Trainer(
+        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
+        val_check_interval=min(t.val_every_n_steps, t.max_steps), check_val_every_n_epoch=None,
+        log_every_n_steps=t.log_every_n_steps, callbacks=callbacks, logger=logger,
+        plugins=[AtomicCheckpointIO()], enable_progress_bar=t.progress_bar, enable_model_summary=False,
+        num_sanity_val_steps=0, default_root_dir=str(run_dir),
+    )
+    started_at = 0
+    if ckpt_path is not None:
+        started_at = int(torch.load(ckpt_path, map_location="cpu", weights_only=False).get("global_step", 0))
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    trainer.save_checkpoint(str(run_dir / "checkpoints" / "last.ckpt"))
+
+    module.cpu()
+    metrics = evaluate(module, datamodule.val_dataloader())
+    baselines = trivial_metrics(module, datamodule)
+    exported = export_artifacts(module, run_dir, extra={"run": str(run_dir), "metrics": metrics,
+                                                       "recipe": recipe_to_yaml(recipe)})
+    latest = update_latest(runs_dir, exported, run_dir)
+    summary = {
+        "target": target, "heads": head_names, "run_dir": str(run_dir), "resumed_from_step": started_at,
+        "global_step": int(trainer.global_step), "dataset": str(datamodule.directory),
+        "metrics": metrics, "trivial": baselines, "exported": exported, "latest": str(latest),
+    }
+    if options.show:
+        summary["show"] = str(write_show_png(module, datamodule, run_dir / "show.png", recipe.show.num_frames,
+                                             recipe.show.score_threshold))
+    _atomic_write_text(run_dir / "metrics.json", json.dumps(summary, indent=1, default=str))
+    _log_to_tracker(logger, metrics, baselines, run_dir, summary)
+    return summary
+
+
+def _log_to_tracker(logger, metrics: dict, baselines: dict, run_dir: Path, summary: dict) -> None:
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    flat = {f"heldout/{h}/{k}": v for h, m in metrics.items() for k, v in m.items()}
+    flat.update({f"trivial/{h}/{k}": v for h, m in baselines.items() for k, v in m.items()})
+    logger.log_metrics(flat, step=summary["global_step"])
+    if isinstance(logger, MLFlowLogger):
+        files = [run_dir / "metrics.json", run_dir / "recipe.yaml", Path(summary["exported"]["backbone"]),
+                 *map(Path, summary["exported"]["heads"].values())]
+        if "show" in summary:
+            files.append(Path(summary["show"]))
+        for file in files:
+            if file.is_file():
+                logger.experiment.log_artifact(logger.run_id, str(file))
+    logger.finalize("success")
+
+
+def print_summary(summary: dict[str, Any], stream=None) -> None:
+    """A short table of held-out metrics beside the trivial predictor's."""
+    stream = stream or sys.stdout
+    print(f"run: {summary['run_dir']} (global step {summary['global_step']})", file=stream)
+    for head, values in summary["metrics"].items():
+        trivial = summary["trivial"].get(head, {})
+        for key, value in values.items():
+            base = f"{trivial[key]:.4f}" if key in trivial else "-"
+            print(f"  {head:>6} {key:<16} {value:.4f}   trivial {base}", file=stream)
+    for head, path in summary["exported"]["heads"].items():
+        print(f"  wrote {path} ({head})", file=stream)
+    print(f"  wrote {summary['exported']['backbone']}; latest: {summary['latest']}", file=stream)
+    if "show" in summary:
+        print(f"  wrote {summary['show']}", file=stream)
+
+
+# -- trivial baselines --------------------------------------------------------------------------------------
+def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
+    """Held-out metrics of the trivial predictor of each built-in head, computed with the head's own metrics.
+
+    seg: every pixel is the training frames' majority label; dep: every pixel is the training frames' mean
+    depth; det: no boxes at all (mAP 0 by definition, still computed). Heads without a defined trivial
+    predictor are left out.
+    """
+    import numpy as np
+    import torch
+
+    from mvfm.perception.data import load_part
+
+    train = load_part(datamodule.directory, "train", verify=False)
+    results: dict[str, dict[str, float]] = {}
+    from mvfm.perception.lightning import scalar_metrics
+
+    for name, head in module.heads.items():
+        metrics = head.make_metrics()
+        kind = None
+        if "semantic" in head.ground_truth and hasattr(head, "labels"):
+            labels = head.labels(torch.from_numpy(train["semantic"].astype(np.int64)))
+            labels = labels[labels >= 0]
+            majority = int(torch.bincount(labels.flatten()).argmax())
+            kind = "seg"
+        elif "depth" in (*head.ground_truth, *getattr(head, "metric_ground_truth", ())) and "depth" in train:
+            depth = train["depth"]
+            mean_depth = float(depth[depth > 0].mean())
+            kind = "dep"
+        elif "boxes" in head.ground_truth and hasattr(head, "targets"):
+            kind = "det"
+        if kind is None:
+            continue
+        for batch in datamodule.val_dataloader():
+            if kind == "seg":
+                target = head.labels(batch["semantic"])
+                metrics.update(torch.full_like(target, majority), target)
+            elif kind == "dep":
+                gt = batch["depth"].float()
+                valid = torch.isfinite(gt) & (gt > 0)
+                lo, hi = getattr(head, "min_depth_m", 0.0), getattr(head, "max_depth_m", float("inf"))
+                metrics.update(torch.full_like(gt[valid], mean_depth).clamp(lo, hi), gt[valid])
+            else:
+                empty = [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0, dtype=torch.long)}
+                         for _ in batch["boxes"]]
+                metrics.update(empty, [{k: v.cpu() for k, v in t.items()} for t in head.targets(batch, torch.device("cpu"))])
+        results[name] = scalar_metrics(metrics.compute())
+    return results
+
+
+# -- the --show figure --------------------------------------------------------------------------------------
+def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_threshold: float = 0.3) -> Path:
+    """A PNG with one row per held-out frame: the frame, then ground truth and prediction for every head."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import torch
+    from matplotlib.patches import Rectangle
+
+    from mvfm.perception.data import collate_frames
+
+    holdout = datamodule.holdout_set
+    count = min(num_frames, len(holdout))
+    picks = np.linspace(0, len(holdout) - 1, count).round().astype(int)
+    batch = module.prepare_batch(collate_frames([holdout[int(i)] for i in picks]))
+    module.eval()
+    with torch.no_grad():
+        predictions = module(batch["rgb"])
+    panels: list[tuple[str, str, Any]] = []  # (title, kind, per-frame arrays)
+    for name, head in module.heads.items():
+        preds = predictions[name]
+        if "semantic" in head.ground_truth and hasattr(head, "labels"):
+            logits = torch.nn.functional.interpolate(preds["logits"], size=batch["semantic"].shape[-2:],
+                                                     mode="bilinear", align_corners=False)
+            panels += [(f"{name}: ground truth", "mask", head.labels(batch["semantic"]).clamp_min(0).numpy()),
+                       (f"{name}: prediction", "mask", logits.argmax(1).numpy())]
+        elif hasattr(head, "predict_depth") and "depth" in batch:
+            depth = head.predict_depth(preds, batch)
+            panels += [(f"{name}: ground truth (m)", "depth", batch["depth"].numpy()),
+                       (f"{name}: prediction (m)", "depth", depth.numpy())]
+        elif hasattr(head, "detect") and "boxes" in batch:
+            detections = head.detect(preds)
+            gt = []
+            for boxes, labels in zip(batch["boxes"], batch["box_labels"]):
+                labels = head.labels(labels) if hasattr(head, "labels") else labels
+                keep = labels > 0  # structure/background instances are not detection targets
+                gt.append((boxes[keep].numpy(), labels[keep].numpy()))
+            pred = [(d["boxes"][d["scores"] >= score_threshold].numpy(), d["labels"][d["scores"] >= score_threshold].numpy())
+                    for d in detections]
+            panels += [(f"{name}: ground truth", "boxes", gt), (f"{name}: prediction", "boxes", pred)]
+    rgb = batch["rgb_uint8"].numpy()
+    cols = 1 + len(panels)
+    fig, axes = plt.subplots(count, cols, figsize=(2.2 * cols, 2.2 * count), squeeze=False)
+    depth_max = max([float(np.nanmax(p[2])) for p in panels if p[1] == "depth"] or [1.0])
+    mask_max = max([int(p[2].max()) for p in panels if p[1] == "mask"] or [1])  # one colour per label everywhere
+    for r in range(count):
+        axes[r, 0].imshow(rgb[r])
+        axes[r, 0].set_title("held-out frame" if r == 0 else "", fontsize=8)
+        for c, (title, kind, data) in enumerate(panels, start=1):
+            ax = axes[r, c]
+            if kind == "mask":
+                ax.imshow(data[r], cmap="tab20", vmin=0, vmax=mask_max, interpolation="nearest")
+            elif kind == "depth":
+                ax.imshow(data[r], cmap="viridis", vmin=0, vmax=depth_max)
+            else:
+                ax.imshow(rgb[r])
+                boxes, labels = data[r]
+                for box, label in zip(boxes, labels):
+                    x0, y0, x1, y1 = box
+                    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="yellow", lw=1))
+                    ax.text(x0, y0, str(int(label)), color="yellow", fontsize=6)
+            if r == 0:
+                ax.set_title(title, fontsize=8)
+    for ax in axes.flat:
+        ax.set_axis_off()
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

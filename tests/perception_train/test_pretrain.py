@@ -1,0 +1,119 @@
+"""The pretraining run end to end: exports, latest pointer, resume, frozen backbone, MLflow, the CLI, --show."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from mvfm.perception.lightning import backbone_fingerprint, load_backbone_checkpoint
+from mvfm.perception.pretrain import RECIPE_DIR, RunOptions, load_recipe, run_pretraining
+from tests.perception_train import fakes
+
+# A recipe small enough for a few steps in seconds (the heads only need to run, not to learn, here).
+QUICK = [
+    "data.rooms_per_type=1", "data.holdout_rooms_per_type=1", "data.room_types=[kitchen,bedroom]",
+    "data.train_views_per_room=6", "data.holdout_views_per_room=4", "data.frame_size_px=32", "data.batch_size=4",
+    "backbone.name=lcnet_050", "backbone.out_channels=64", "trainer.max_steps=3", "trainer.val_every_n_steps=3",
+    "trainer.checkpoint_every_n_steps=3", "trainer.warmup_steps=0", "trainer.progress_bar=false",
+    "trainer.log_every_n_steps=1",
+]
+
+
+def quick_run(tmp_path, target="tinyseg", extra=(), **options):
+    recipe = load_recipe(RECIPE_DIR / "tiny.yaml", [*QUICK, *extra])
+    opts = RunOptions(runs_dir=str(tmp_path / "runs"), tracking_uri=options.pop("tracking_uri", "none"), **options)
+    return run_pretraining(target, recipe, opts, render=fakes.fake_render_views)
+
+
+def test_run_exports_backbone_heads_latest_and_metrics(tmp_path):
+    summary = quick_run(tmp_path, run_name="first")
+    run = Path(summary["run_dir"])
+    assert run == tmp_path / "runs/pretrain/first" and summary["global_step"] == 3
+    for name in ("backbone.pt", "tinyseg.pt", "metrics.json", "recipe.yaml", "checkpoints/last.ckpt"):
+        assert (run / name).is_file(), name
+    backbone, fingerprint = load_backbone_checkpoint(run / "backbone.pt")
+    assert fingerprint == summary["exported"]["backbone_fingerprint"] == backbone_fingerprint(backbone)
+    head_ckpt = torch.load(run / "tinyseg.pt", weights_only=False)
+    extra = head_ckpt.get("extra", head_ckpt)
+    assert extra["backbone_fingerprint"] == fingerprint and extra["backbone_name"] == "lcnet_050"
+    latest = json.loads((tmp_path / "runs/pretrain/latest.json").read_text())
+    assert latest["backbone"] == str(run / "backbone.pt") and latest["heads"] == {"tinyseg": str(run / "tinyseg.pt")}
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert 0.0 <= metrics["metrics"]["tinyseg"]["miou"] <= 1.0 and "miou" in metrics["trivial"]["tinyseg"]
+    assert not list(run.rglob(".*.tmp*"))  # atomic writes leave no temp files
+
+
+def test_resume_continues_the_global_step(tmp_path):
+    first = quick_run(tmp_path, run_name="tinyseg-a")
+    assert first["global_step"] == 3
+    ckpt = Path(first["run_dir"]) / "checkpoints/last.ckpt"
+    assert torch.load(ckpt, weights_only=False)["global_step"] == 3
+    resumed = quick_run(tmp_path, extra=["trainer.max_steps=6"], resume="latest")
+    assert resumed["run_dir"] == first["run_dir"]
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 6
+    assert torch.load(ckpt, weights_only=False)["global_step"] == 6
+    with pytest.raises(RuntimeError, match="exists already; pass --resume"):
+        quick_run(tmp_path, run_name="tinyseg-a")
+
+
+def test_head_on_a_frozen_backbone_keeps_it_and_joins_latest(tmp_path):
+    base = quick_run(tmp_path, run_name="base")
+    backbone_file = base["exported"]["backbone"]
+    before = torch.load(backbone_file, weights_only=False)["state_dict"]
+    second = quick_run(tmp_path, extra=[f"backbone.checkpoint={backbone_file}", "trainer.learning_rate=0.05"],
+                       run_name="on-frozen")
+    after = torch.load(second["exported"]["backbone"], weights_only=False)["state_dict"]
+    assert all(torch.equal(before[k], after[k]) for k in before)  # frozen, BatchNorm statistics included
+    assert second["exported"]["backbone_fingerprint"] == base["exported"]["backbone_fingerprint"]
+    latest = json.loads((tmp_path / "runs/pretrain/latest.json").read_text())
+    assert latest["backbone"] == backbone_file  # still the original backbone
+    assert latest["heads"]["tinyseg"] == second["exported"]["heads"]["tinyseg"]
+
+
+def test_mlflow_sqlite_store_gets_params_metrics_and_artifacts(tmp_path):
+    import mlflow
+
+    summary = quick_run(tmp_path, run_name="tracked", tracking_uri=None)
+    db = tmp_path / "runs/mlflow.db"
+    assert db.is_file()
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
+    run_id = (Path(summary["run_dir"]) / "mlflow_run_id").read_text().strip()
+    run = client.get_run(run_id)
+    assert "heldout/tinyseg/miou" in run.data.metrics and "train/loss" in run.data.metrics
+    assert run.data.params["backbone_name"] == "lcnet_050"
+    artifacts = {a.path for a in client.list_artifacts(run_id)}
+    assert {"backbone.pt", "tinyseg.pt", "metrics.json", "recipe.yaml"} <= artifacts
+
+
+def test_cli_pretrain_all_with_show_on_the_simulator(tmp_path, monkeypatch, capsys):
+    """The real command, the real renderer and the three real heads for two steps, plus the --show figure."""
+    from mvfm.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["pretrain", "all", "--recipe", str(RECIPE_DIR / "tiny.yaml"), *QUICK, "trainer.max_steps=2",
+            "--show", "--tracking-uri", "none", "--runs-dir", str(tmp_path / "runs")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    latest = json.loads((tmp_path / "runs/pretrain/latest.json").read_text())
+    assert set(latest["heads"]) == {"seg", "dep", "det"}
+    run = Path(latest["run"])
+    assert (run / "show.png").stat().st_size > 10_000 and "show.png" in out
+    from mvfm.perception.heads import load_head_checkpoint
+
+    for name in ("seg", "dep", "det"):
+        head, extra = load_head_checkpoint(run / f"{name}.pt")
+        assert head.name == name and extra["backbone_fingerprint"] == latest["backbone_fingerprint"]
+
+
+def test_cli_errors_name_the_problem(tmp_path, capsys):
+    from mvfm.cli import main
+
+    assert main(["pretrain", "sonar", "--runs-dir", str(tmp_path)]) == 1
+    assert "no head named 'sonar'" in capsys.readouterr().err
+    assert main(["pretrain", "seg", "data.frame_sizepx=3", "--runs-dir", str(tmp_path)]) == 1
+    assert "unknown key 'data.frame_sizepx'" in capsys.readouterr().err
+    assert main(["pretrain", "seg", "--resume", "--runs-dir", str(tmp_path)]) == 1
+    assert "no earlier `mvfm pretrain seg` run" in capsys.readouterr().err
+    assert main(["pretrain", "--keys"]) == 0
+    assert "trainer.max_steps:" in capsys.readouterr().out
