@@ -99,19 +99,19 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
     ``make_agent(env)`` builds the agent (in each worker when parallel); ``agent``, when given, is used
     as is in this process.
     """
-    from mvfm.evaluation.runner import make_eval_env, run_evaluation, run_evaluation_parallel
+    from mvfm.evaluation import runner
 
-    make_env = functools.partial(make_eval_env, args.env, split=args.split, max_steps=args.max_steps,
-                                 frame_size_px=frame, modalities=modalities)
+    make_env = runner.eval_env_factory(args.env, split=args.split, max_steps=args.max_steps,
+                                       frame_size_px=frame, modalities=modalities)
     progress = _progress(args.quiet)
     if args.workers > 1:
         # CUDA cannot be used in forked children of a process that has initialised it.
         start = None if args.device == "cpu" else "spawn"
-        return run_evaluation_parallel(make_env, make_agent, episodes, args.max_steps, args.workers,
+        return runner.run_evaluation_parallel(make_env, make_agent, episodes, args.max_steps, args.workers,
                                        progress=progress, start_method=start)
     env = make_env()
     try:
-        return run_evaluation(env, agent if agent is not None else make_agent(env), episodes, args.max_steps,
+        return runner.run_evaluation(env, agent if agent is not None else make_agent(env), episodes, args.max_steps,
                               progress=progress)
     finally:
         env.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 import sys
 import time
@@ -164,6 +165,49 @@ ENV_OPTIONS = ("split", "frame_size_px", "max_steps", "modalities")
 """Keywords the evaluator passes to an env factory, when the factory takes them."""
 
 
+def eval_env_factory(
+    env_name: str,
+    *,
+    split: str,
+    max_steps: int,
+    frame_size_px: int | None,
+    modalities: Sequence[str] | None,
+) -> functools.partial:
+    """A picklable ``() -> env`` for ``env_name``, passing only the options its factory declares.
+
+    The registry is read here, in the calling process, and the factory is carried by its ``"module:attr"``
+    entry point, so workers started with ``spawn``/``forkserver`` can build envs registered at run time.
+    """
+    from mvfm.envs import ENVS
+    from mvfm.envs.registry import split_name
+
+    base, arg = split_name(env_name)
+    spec = ENVS.spec(base)
+    if arg is not None and not spec.metadata.get("takes_argument"):
+        raise LookupError(f"env {base!r} takes no ':argument' (got {env_name!r}); use plain {base!r}")
+    if arg is None and spec.metadata.get("takes_argument"):
+        raise LookupError(f"env {base!r} needs an argument, e.g. '{base}:<id>'")
+    factory = ENVS.load(base)
+    wanted = {"split": split, "max_steps": max_steps, "frame_size_px": frame_size_px, "modalities": modalities}
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        params = {}
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    kwargs: dict[str, Any] = {k: v for k, v in wanted.items() if v is not None and (takes_any or k in params)}
+    if "modalities" in kwargs:
+        kwargs["modalities"] = tuple(kwargs["modalities"])
+    if arg is not None:
+        kwargs[spec.metadata.get("argument_name", "env_id")] = arg
+    return functools.partial(_build_env, spec.entry_point, kwargs)
+
+
+def _build_env(entry_point: str, kwargs: dict[str, Any]) -> Any:
+    from mvfm.registry import load_attr
+
+    return load_attr(entry_point)(**kwargs)
+
+
 def make_eval_env(
     env_name: str,
     *,
@@ -172,17 +216,6 @@ def make_eval_env(
     frame_size_px: int | None,
     modalities: Sequence[str] | None,
 ) -> Any:
-    """Build ``env_name`` for evaluation, passing only the options its factory declares."""
-    from mvfm.envs import env_class, make
-
-    wanted = {"split": split, "max_steps": max_steps, "frame_size_px": frame_size_px, "modalities": modalities}
-    factory = env_class(env_name)
-    try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        params = {}
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    kwargs = {k: v for k, v in wanted.items() if v is not None and (takes_any or k in params)}
-    if "modalities" in kwargs:
-        kwargs["modalities"] = tuple(kwargs["modalities"])
-    return make(env_name, **kwargs)
+    """Build ``env_name`` for evaluation (see :func:`eval_env_factory`)."""
+    return eval_env_factory(env_name, split=split, max_steps=max_steps, frame_size_px=frame_size_px,
+                            modalities=modalities)()

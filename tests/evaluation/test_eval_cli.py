@@ -82,7 +82,7 @@ def test_sweep_from_the_cli(tmp_path, fake_env_name, monkeypatch):
     from mvfm.evaluation import runner
 
     monkeypatch.setattr(eval_cli, "_agent_loader", fake_loader)
-    monkeypatch.setattr(runner, "make_eval_env", lambda name, **kw: made.setdefault("env", GridNavEnv(**{
+    monkeypatch.setattr(runner, "eval_env_factory", lambda name, **kw: lambda: made.setdefault("env", GridNavEnv(**{
         k: v for k, v in kw.items() if k in ("split", "max_steps", "frame_size_px") and v is not None})))
     out = tmp_path / "sweep-out"
     assert run_cli(["rl", "eval", "--sweep", str(run), "--env", fake_env_name, "--out", str(out),

@@ -176,3 +176,17 @@ def test_stale_episode_file_is_reported():
     stored = StoredEpisode(**dataclasses.asdict(load_grid_episodes("test")[0]))
     with pytest.warns(UserWarning, match="optimal_steps=999 in the file, 5 from the env"):
         run_episode(GridNavEnv(), RandomAgent(), EvalEpisode(0, 0, {"episode": stored}))
+
+
+def test_workers_started_fresh_build_envs_registered_at_run_time(fake_env_name):
+    import functools
+
+    from mvfm.evaluation.runner import eval_env_factory, run_evaluation_parallel
+
+    make_env = eval_env_factory(fake_env_name, split="test", max_steps=100, frame_size_px=16, modalities=None)
+    eps = fixed()[:4]
+    ev = run_evaluation_parallel(make_env, functools.partial(make_reference_agent, "oracle"), eps, max_steps=100,
+                                 workers=2, start_method="forkserver")
+    assert ev.overall.num_episodes == 4 and ev.overall.success_rate == 1.0
+    with pytest.raises(LookupError, match="takes no ':argument'"):
+        eval_env_factory(f"{fake_env_name}:x", split="test", max_steps=1, frame_size_px=None, modalities=None)
