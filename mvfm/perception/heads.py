@@ -232,3 +232,12 @@ def label_lookup(label_space: str, num_classes: int | None) -> torch.Tensor:
             )
         return torch.arange(num_classes + 1, dtype=torch.long)
     raise ValueError(f"unknown label_space {label_space!r}; choose 'procroom' or 'contiguous'")
+
+
+def label_names(label_space: str, num_classes: int) -> tuple[str, ...]:
+    """Names of head labels ``0..C``: ``("background", *OBJECT_CLASSES)`` for ProcRoom, else generic names."""
+    if label_space == "procroom":
+        from mvfm.envs.procroom.catalog import OBJECT_CLASSES
+
+        return ("background", *OBJECT_CLASSES)
+    return ("background", *(f"class_{i}" for i in range(1, num_classes + 1)))

@@ -32,6 +32,8 @@ def test_seg_maps_procroom_ids_to_objects_plus_background():
         ]
     )
     assert head.labels(ids).tolist() == [0, 0, 0, 0, 1, len(OBJECT_CLASSES), IGNORE_LABEL, IGNORE_LABEL]
+    assert head.class_names[head.labels(torch.tensor([CLASS_ID["fridge"]])).item()] == "fridge"
+    assert head.class_names[0] == "background" and len(head.class_names) == head.num_classes + 1
 
 
 def test_seg_policy_time_has_two_learnable_layers():
@@ -184,6 +186,7 @@ def test_det_targets_drop_padding_and_structure_boxes():
     fridge, table = OBJECT_CLASSES.index("fridge") + 1, OBJECT_CLASSES.index("table") + 1
     assert target["labels"].tolist() == [fridge, table]
     assert target["boxes"].tolist() == [[0, 0, 10, 10], [5, 5, 20, 30]]
+    assert [head.class_names[i] for i in target["labels"].tolist()] == ["fridge", "table"]
 
 
 def test_det_map_is_one_for_detections_equal_to_the_ground_truth():

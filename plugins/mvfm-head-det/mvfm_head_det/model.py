@@ -32,7 +32,7 @@ from torchvision.models.detection.rpn import RegionProposalNetwork, concat_box_p
 from torchvision.ops import batched_nms, box_iou, clip_boxes_to_image, ps_roi_align, remove_small_boxes
 
 from mvfm.perception.head import Head
-from mvfm.perception.heads import label_lookup
+from mvfm.perception.heads import label_lookup, label_names
 
 
 class RPNConvHead(nn.Module):
@@ -131,6 +131,8 @@ class DetHead(Head):
             "detections_per_image": detections_per_image,
         }
         self.num_classes = num_classes
+        self.class_names = label_names(label_space, num_classes)
+        """Name of each head label (index 0: background)."""
         self.embedding_channels = embedding_channels
         self.k = position_sensitive_size
         self.feature_stride = feature_stride
@@ -230,6 +232,13 @@ class DetHead(Head):
         return out
 
     # -- targets and loss -----------------------------------------------------------------------------------
+    def labels(self, class_ids: Tensor) -> Tensor:
+        """Map dataset class ids to head labels 1..C; background, structure and unknown ids -> 0 (dropped)."""
+        ids = class_ids.long()
+        inside = (ids >= 0) & (ids < len(self.lookup))
+        lookup = self.lookup.to(ids.device)
+        return torch.where(inside, lookup[ids.clamp(0, len(lookup) - 1)], 0)
+
     def targets(self, batch: dict[str, Any], device: torch.device) -> list[dict[str, Tensor]]:
         """Per-image ``{"boxes": (N, 4), "labels": (N,) in 1..C}`` (padding and background boxes dropped)."""
         if "boxes" not in batch:
@@ -243,9 +252,7 @@ class DetHead(Head):
         out = []
         for boxes, ids in zip(batch["boxes"], batch[label_key]):
             boxes = torch.as_tensor(boxes, dtype=torch.float32, device=device).reshape(-1, 4)
-            ids = torch.as_tensor(ids, device=device).long().reshape(-1)
-            inside = (ids >= 0) & (ids < len(self.lookup))
-            labels = torch.where(inside, self.lookup.to(device)[ids.clamp(0, len(self.lookup) - 1)], 0)
+            labels = self.labels(torch.as_tensor(ids, device=device).long().reshape(-1))
             keep = (labels > 0) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
             out.append({"boxes": boxes[keep], "labels": labels[keep]})
         return out

@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from torchvision.models.segmentation.deeplabv3 import ASPP
 
 from mvfm.perception.head import Head
-from mvfm.perception.heads import IGNORE_LABEL, label_lookup
+from mvfm.perception.heads import IGNORE_LABEL, label_lookup, label_names
 
 
 class SegHead(Head):
@@ -64,6 +64,8 @@ class SegHead(Head):
             "label_space": label_space,
         }
         self.num_classes = num_classes
+        self.class_names = label_names(label_space, num_classes)
+        """Name of each head label (index 0: background)."""
         self.embedding_channels = embedding_channels
         self.register_buffer("lookup", lookup, persistent=False)
         self.aspp = ASPP(in_channels, list(atrous_rates), out_channels=aspp_channels)
