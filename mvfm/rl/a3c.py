@@ -136,40 +136,9 @@ def step(
     new.window_p = (new.window_p + [torch.softmax(logits, -1)])[-k:]
     if new.tick % k != 0:
         return logits, value, new, stats
-    due = torch.nonzero(new.steps >= k).flatten().tolist()
-    if not due or len(new.window_h) < k:
-        return logits, value, new, stats
-    hid = torch.stack(new.window_h, 1)[due]
-    probs = torch.stack(new.window_p, 1)[due]
-    if collecting:  # the window was computed without graph to theta; only the inner gradient is needed
-        with torch.enable_grad():
-            loss = model.interaction(hid, probs).sum()
-    else:
-        loss = model.interaction(hid, probs).sum()
-    names = list(state.adapted[0])
-    inputs = [state.adapted[b][n] for b in due for n in names]
-    if not loss.requires_grad:
-        return logits, value, new, stats
-    grads = torch.autograd.grad(loss, inputs, create_graph=create_graph and not meta.first_order,
-                                allow_unused=True, retain_graph=True)
-    adapted = list(state.adapted)
-    gi = iter(grads)
-    for b in due:
-        updated = {}
-        for n in names:
-            g = next(gi)
-            p = adapted[b][n]
-            if g is None:
-                updated[n] = p
-                continue
-            if collecting or meta.first_order:
-                g = g.detach()
-            updated[n] = p - meta.lr * g
-            if collecting:
-                updated[n] = updated[n].detach().requires_grad_(True)
-        adapted[b] = updated
-    new.adapted = adapted
-    stats["interaction_loss"] = float(loss.detach()) / len(due)
+    new, loss = _inner_update(model, new, meta, create_graph, collecting)
+    if loss is not None:
+        stats["interaction_loss"] = loss
     return logits, value, new, stats
 
 
@@ -224,3 +193,118 @@ def a3c_loss(logits: Tensor, values: Tensor, actions: Tensor, rewards: Tensor, d
     loss = policy_loss + value_coef * value_loss - entropy_coef * entropy_sum
     return {"loss": loss, "policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
             "entropy": entropy.mean().detach()}
+
+
+def _params(model: MVFMModel, state: RecurrentState) -> dict[str, Tensor]:
+    if state.adapted is None:
+        return {}
+    return {name: torch.stack([a[name] for a in state.adapted]) for name in state.adapted[0]}
+
+
+def _env_major(x: Tensor) -> Tensor:
+    """(S, B, ...) -> (B * S, ...) with the rows of one env together (what batched weights need)."""
+    return x.transpose(0, 1).reshape(-1, *x.shape[2:])
+
+
+def unroll(
+    model: MVFMModel,
+    joint: Tensor,
+    targets: Tensor | None,
+    actions: Tensor,
+    dones: Tensor,
+    init_state: RecurrentState,
+    meta: MetaSettings | None,
+    create_graph: bool,
+) -> tuple[Tensor, Tensor, list[float]]:
+    """The training-time recomputation of a (T, B) rollout: the same values as ``step`` applied T times.
+
+    Everything before and after the recurrence is computed for a whole segment of steps at once (the segment
+    ends at an inner meta step or, with meta-SGD, at an episode end: within it each env's parameters are
+    fixed), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then come from a few large
+    matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
+    interaction losses of the inner steps.
+    """
+    T, B = actions.shape
+    state = attach_to_theta(model, init_state, meta) if meta is not None else init_state
+    prev = torch.empty_like(actions)
+    prev[0] = state.prev_action
+    prev[1:] = torch.where(dones[:-1], torch.full_like(actions[1:], -1), actions[:-1])
+    onehot = F.one_hot(prev.clamp_min(0), model.num_actions).to(joint.dtype) * (prev >= 0).unsqueeze(-1)
+    target_vec = model.target_vectors(targets) if targets is not None else None
+    k = meta.every_steps if meta is not None else 0
+    logits_out, values_out, inner = [], [], []
+    h, c, steps, tick = state.h, state.c, state.steps, state.tick
+    t0 = 0
+    while t0 < T:
+        t1 = t0
+        while t1 < T - 1 and not (meta is not None and ((tick + t1 - t0 + 1) % k == 0 or bool(dones[t1].any()))):
+            t1 += 1
+        S = t1 - t0 + 1
+        params = _params(model, state)
+        tv = None if target_vec is None else _env_major(target_vec[t0:t1 + 1])
+        gates_x = functional_call(model.core, params, (_env_major(joint[t0:t1 + 1]), tv,
+                                                       _env_major(onehot[t0:t1 + 1])),
+                                  {"part": "input_gates"}).reshape(B, S, -1)
+        hs = []
+        for s in range(S):
+            h, c = functional_call(model.core, params, (gates_x[:, s], h, c), {"part": "cell"})
+            hs.append(h)
+            keep = (~dones[t0 + s]).to(h.dtype).unsqueeze(1)
+            h, c = h * keep, c * keep
+        hidden = torch.stack(hs, 1)  # (B, S, H), before the episode-end resets
+        logits, values = functional_call(model.core, params, (hidden,), {"part": "heads_out"})
+        logits_out.append(logits.transpose(0, 1))
+        values_out.append(values.transpose(0, 1))
+        tick += S
+        if meta is not None:
+            probs = torch.softmax(logits, -1)
+            window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
+            window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
+            steps = steps + S  # no episode ends inside a segment when meta-learning is on
+            state = RecurrentState(h, c, state.prev_action, steps, state.adapted, window_h, window_p, tick)
+            if tick % k == 0:
+                state, loss = _inner_update(model, state, meta, create_graph)
+                if loss is not None:
+                    inner.append(loss)
+            state = reset_done(model, state, actions[t1], dones[t1], meta, collecting=False)
+            h, c, steps = state.h, state.c, state.steps
+        t0 = t1 + 1
+    return torch.cat(logits_out), torch.cat(values_out), inner
+
+
+def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, create_graph: bool,
+                  collecting: bool = False) -> tuple[RecurrentState, float | None]:
+    """theta'_b <- theta'_b - alpha * grad L_int(window_b) for every env whose episode is >= k steps old."""
+    k = meta.every_steps
+    due = torch.nonzero(state.steps >= k).flatten().tolist()
+    if not due or len(state.window_h) < k:
+        return state, None
+    hid = torch.stack(state.window_h, 1)[due]
+    probs = torch.stack(state.window_p, 1)[due]
+    with torch.enable_grad():
+        loss = model.interaction(hid, probs).sum()
+    if not loss.requires_grad:
+        return state, None
+    names = list(state.adapted[0])
+    inputs = [state.adapted[b][n] for b in due for n in names]
+    grads = torch.autograd.grad(loss, inputs, create_graph=create_graph and not meta.first_order,
+                                allow_unused=True, retain_graph=True)
+    adapted = list(state.adapted)
+    gi = iter(grads)
+    for b in due:
+        updated = {}
+        for n in names:
+            g = next(gi)
+            p = adapted[b][n]
+            if g is None:
+                updated[n] = p
+                continue
+            if collecting or meta.first_order:
+                g = g.detach()
+            updated[n] = p - meta.lr * g
+            if collecting:
+                updated[n] = updated[n].detach().requires_grad_(True)
+        adapted[b] = updated
+    new = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
+                         state.window_p, state.tick)
+    return new, float(loss.detach()) / len(due)

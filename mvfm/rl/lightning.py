@@ -90,19 +90,10 @@ class MVFMLightning(L.LightningModule):
             flat = model.frozen_features(rollout.rgb.reshape(T * B, *rollout.rgb.shape[2:]))
         joint = model.embed(flat)
         joint = joint.reshape(T, B, *joint.shape[1:])
-        state = rollout.init_state
-        if meta is not None:
-            state = a3c.attach_to_theta(model, state, meta)
-        logits, values, inner = [], [], []
-        for t in range(T):
-            target = None if rollout.targets is None else model.target_vectors(rollout.targets[t])
-            lg, v, state, stats = a3c.step(model, joint[t], target, state, meta, create_graph=True)
-            if "interaction_loss" in stats:
-                inner.append(stats["interaction_loss"])
-            logits.append(lg)
-            values.append(v)
-            state = a3c.reset_done(model, state, rollout.actions[t], rollout.dones[t], meta, collecting=False)
-        out = a3c.a3c_loss(torch.stack(logits), torch.stack(values), rollout.actions, rollout.rewards,
+        targets = rollout.targets
+        logits, values, inner = a3c.unroll(model, joint, targets, rollout.actions, rollout.dones,
+                                           rollout.init_state, meta, create_graph=True)
+        out = a3c.a3c_loss(logits, values, rollout.actions, rollout.rewards,
                            rollout.dones, rollout.bootstrap, rl.gamma, rl.gae_tau, rl.value_coef, rl.entropy_coef)
         if inner:
             out["interaction_loss"] = torch.tensor(sum(inner) / len(inner))

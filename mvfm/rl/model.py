@@ -76,7 +76,11 @@ class LSTMCell(nn.Module):
         self.bias = nn.Parameter(torch.empty(4 * hidden_size).uniform_(-bound, bound))
 
     def forward(self, x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
-        gates = batched_linear(x, self.weight_ih, self.bias) + batched_linear(h, self.weight_hh, None)
+        return self.step(batched_linear(x, self.weight_ih, self.bias), h, c)
+
+    def step(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        """The recurrence given the input part of the gates (precomputed for a whole sequence at once)."""
+        gates = gates_x + batched_linear(h, self.weight_hh, None)
         i, f, g, o = gates.chunk(4, dim=-1)
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         h = torch.sigmoid(o) * torch.tanh(c)
@@ -117,11 +121,26 @@ class PolicyCore(nn.Module):
             self.actor.bias.zero_()
             self.critic.bias.zero_()
 
-    def forward(
+    def forward(self, *args: Tensor | None, part: str = "step"):
+        """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates``, ``cell``,
+        ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
+        return getattr(self, part)(*args)
+
+    def step(
         self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor, h: Tensor, c: Tensor
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """(B, C, h, w) map, (B, D) target vectors, (B, A) one-hot previous action, LSTM state ->
         (logits (B, A), value (B,), h, c)."""
+        gates_x = self.input_gates(joint_map, target_vec, prev_action)
+        h, c = self.cell(gates_x, h, c)
+        logits, value = self.heads_out(h)
+        return logits, value, h, c
+
+    def input_gates(self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor) -> Tensor:
+        """Everything before the recurrence: the LSTM's input contribution ``W_ih x + b`` (N, 4H).
+
+        With per-env (batched) weights the N rows must be env-major (all steps of env 0, then env 1, ...).
+        """
         x = F.relu(self.fusion(joint_map))
         hh, ww = x.shape[-2:]
         parts = [x]
@@ -132,8 +151,15 @@ class PolicyCore(nn.Module):
         parts.append(a[:, :, None, None].expand(-1, -1, hh, ww))
         x = F.relu(self.joint(torch.cat(parts, 1)))
         x = F.relu(self.lstm_input(x.flatten(1)))
-        h, c = self.lstm(x, h, c)
-        return self.actor(h), self.critic(h).squeeze(-1), h, c
+        return batched_linear(x, self.lstm.weight_ih, self.lstm.bias)
+
+    def cell(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        """One recurrent step from precomputed input gates."""
+        return self.lstm.step(gates_x, h, c)
+
+    def heads_out(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        """Hidden states (..., H) -> policy logits and value."""
+        return self.actor(h), self.critic(h).squeeze(-1)
 
 
 class InteractionLoss(nn.Module):

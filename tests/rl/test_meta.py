@@ -145,3 +145,30 @@ def test_lstm_cell_matches_torch_and_has_double_backward():
     w = cell.weight_ih.detach().expand(3, -1, -1).clone()
     hb, _ = torch.func.functional_call(cell, {"weight_ih": w}, (x, h, c))
     assert torch.allclose(hb, h1)
+
+
+def test_segment_unroll_equals_stepwise_with_episode_ends():
+    model = ToyModel()
+    T, B = 14, 3
+    maps = _maps(T, B)
+    g = torch.Generator().manual_seed(3)
+    actions = torch.randint(0, 3, (T, B), generator=g)
+    dones = torch.zeros(T, B, dtype=torch.bool)
+    dones[4, 0] = dones[9, 2] = dones[10, 1] = True
+    for meta in (None, a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))):
+        state = a3c.initial_state(model, B, meta)
+        s = a3c.attach_to_theta(model, state, meta) if meta is not None else state
+        ref_logits, ref_values = [], []
+        for t in range(T):
+            lg, v, s, _ = a3c.step(model, maps[t], None, s, meta, create_graph=True)
+            ref_logits.append(lg)
+            ref_values.append(v)
+            s = a3c.reset_done(model, s, actions[t], dones[t], meta, collecting=False)
+        logits, values, inner = a3c.unroll(model, maps, None, actions, dones, state, meta, create_graph=True)
+        assert torch.allclose(logits, torch.stack(ref_logits), atol=1e-10)
+        assert torch.allclose(values, torch.stack(ref_values), atol=1e-10)
+        if meta is not None:
+            assert len(inner) == T // 3
+            g1 = torch.autograd.grad(values.sum(), model.core.fusion.weight, retain_graph=True)[0]
+            g2 = torch.autograd.grad(torch.stack(ref_values).sum(), model.core.fusion.weight)[0]
+            assert torch.allclose(g1, g2, atol=1e-9)

@@ -1,0 +1,134 @@
+"""RL training throughput (env steps/s) and per-step inference time of the MVFM policy.
+
+For every combination of heads (none vs det,seg,dep), meta-SGD on/off, frame size and num_envs this trains for
+``--warmup`` updates (filling the per-state feature cache in offline-graph mode), then times ``--updates``
+updates and reports medians over them: env steps/s of the whole update (collection + learning), of the learner
+alone, the cache hit rate in the timed window, and the median per-step inference time of the evaluation agent
+(frozen backbone and heads included, no cache: the paper's Table I column).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import time
+import warnings
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--env", default="procroom", help="env name (default procroom in offline-graph mode)")
+    p.add_argument("--rooms", default="bathroom_01", help="comma-separated room ids")
+    p.add_argument("--heads", default="none;det,seg,dep", help="';'-separated head sets ('none' = baseline)")
+    p.add_argument("--meta", default="off,on", help="meta-SGD settings to run: off,on")
+    p.add_argument("--sizes", default="128,224", help="frame sizes in pixels")
+    p.add_argument("--num-envs", default="1,2,10", help="env worker counts")
+    p.add_argument("--backbone", default="resnet18", help="timm backbone of the frozen feature extractor")
+    p.add_argument("--warmup", type=int, default=30, help="updates before timing (fill the feature cache)")
+    p.add_argument("--updates", type=int, default=10, help="timed updates")
+    p.add_argument("--inference-steps", type=int, default=20, help="timed agent steps per config")
+    p.add_argument("--vector-env", default="async", choices=("async", "sync"))
+    p.add_argument("--cache-dir", default="runs/offline_cache", help="offline-graph frame cache of ProcRoom")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke test: 64 px, num_envs 2, 2 warm-up and 2 timed updates")
+
+
+def _config(args, heads: str, meta: bool, size: int, num_envs: int):
+    from mvfm.rl.config import load_config
+
+    names = [] if heads == "none" else heads.split(",")
+    overrides = [
+        f"env.name={args.env}", f"env.frame_size_px={size}", "env.max_steps=50", "env.fixed_arrangement=true",
+        f"env.offline_cache_dir={args.cache_dir}", f"model.backbone={args.backbone}",
+        f"heads.names=[{','.join(names)}]", f"rl.meta={str(meta).lower()}", f"rl.num_envs={num_envs}",
+        f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null",
+    ]
+    if args.env == "procroom" and args.rooms:
+        overrides.append(f"env.rooms=[{args.rooms}]")
+    return load_config(None, overrides)
+
+
+def _one(args, heads: str, meta: bool, size: int, num_envs: int) -> dict:
+    import numpy as np
+    import torch
+
+    from mvfm.rl.agent import MVFMAgent
+    from mvfm.rl.build import probe_env
+    from mvfm.rl.config import to_dict
+    from mvfm.rl.lightning import MVFMLightning
+
+    cfg = _config(args, heads, meta, size, num_envs)
+    env_info = probe_env(cfg.env)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = MVFMLightning(to_dict(cfg), env_info.to_dict())
+    collector = module._collector()
+    opt = module.configure_optimizers()
+
+    def update():
+        t0 = time.perf_counter()
+        rollout = collector.collect()
+        t1 = time.perf_counter()
+        out = module.rollout_loss(rollout)
+        opt.zero_grad()
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(module.model.parameters(), cfg.rl.max_grad_norm)
+        opt.step()
+        return rollout.env_steps, t1 - t0, time.perf_counter() - t1
+
+    try:
+        for _ in range(args.warmup):
+            update()
+        cache = collector.cache
+        hits0, misses0 = (cache.hits, cache.misses) if cache else (0, 0)
+        total, learn = [], []
+        for _ in range(args.updates):
+            steps, t_collect, t_learn = update()
+            total.append(steps / (t_collect + t_learn))
+            learn.append(steps / t_learn)
+        hit_rate = None
+        if cache is not None:
+            n = (cache.hits - hits0) + (cache.misses - misses0)
+            hit_rate = (cache.hits - hits0) / max(1, n)
+        # per-step inference of the evaluation agent on real frames (no feature cache)
+        agent = MVFMAgent(module.model, cfg, env_info)
+        obs = collector.obs
+        one = {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
+        agent.reset(one, {})
+        times = []
+        for _ in range(args.inference_steps):
+            t0 = time.perf_counter()
+            agent.act(one, {})
+            times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        collector.venv.close()
+    return {
+        "heads": heads, "meta": meta, "frame_size_px": size, "num_envs": num_envs,
+        "env_steps_per_s": statistics.median(total), "learner_env_steps_per_s": statistics.median(learn),
+        "cache_hit_rate": hit_rate, "cache_states": len(collector.cache) if collector.cache else 0,
+        "inference_ms_per_step": float(np.median(times)), "fusion_in_channels": module.model.fusion_in_channels,
+    }
+
+
+def run(args: argparse.Namespace) -> dict:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    if args.quick:
+        args.sizes, args.num_envs, args.warmup, args.updates, args.inference_steps = "64", "2", 2, 2, 5
+    heads_sets = [h.strip() for h in args.heads.split(";") if h.strip()]
+    metas = [m.strip() == "on" for m in args.meta.split(",")]
+    sizes = [int(s) for s in args.sizes.split(",")]
+    envs = [int(n) for n in args.num_envs.split(",")]
+    rows = []
+    print(f"{'heads':12} {'meta':4} {'px':>4} {'envs':>4} {'steps/s':>9} {'learner/s':>9} {'hit':>5} {'ms/step':>8}")
+    for heads, meta, size, n in itertools.product(heads_sets, metas, sizes, envs):
+        row = _one(args, heads, meta, size, n)
+        rows.append(row)
+        hit = "-" if row["cache_hit_rate"] is None else f"{row['cache_hit_rate']:.2f}"
+        print(f"{heads:12} {'on' if meta else 'off':4} {size:>4} {n:>4} {row['env_steps_per_s']:>9.0f} "
+              f"{row['learner_env_steps_per_s']:>9.0f} {hit:>5} {row['inference_ms_per_step']:>8.1f}", flush=True)
+    return {"benchmark": "rl", "backbone": args.backbone, "env": args.env, "rooms": args.rooms,
+            "warmup_updates": args.warmup, "timed_updates": args.updates, "torch_threads": torch.get_num_threads(),
+            "rows": rows}
