@@ -28,10 +28,12 @@ def test_json_is_written_atomically_and_keeps_the_old_file_on_failure(tmp_path):
     assert data["overall"]["spl"] == pytest.approx(0.25) and data["overall"]["success_rate"] == 0.5
     assert data["at_least_min_steps"]["num_episodes"] == 1
     assert data["episodes"][0]["spl"] == pytest.approx(0.5)
+    write_json(tmp_path / "nan.json", {"spl": float("nan"), "n": np.float32(0.5)})
+    assert json.loads((tmp_path / "nan.json").read_text()) == {"spl": None, "n": 0.5}
     with pytest.raises(TypeError):
         write_json(path, {"bad": object()})
     assert json.loads(path.read_text())["metadata"]["agent"] == "x"  # untouched
-    assert [p.name for p in path.parent.iterdir()] == ["report.json"]  # no temp file left
+    assert sorted(p.name for p in path.parent.iterdir()) == ["report.json"]  # no temp file left
 
 
 def test_table_shows_our_numbers_and_table_i():
