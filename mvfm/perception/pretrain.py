@@ -20,6 +20,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -600,36 +601,45 @@ def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
     from mvfm.perception.lightning import scalar_metrics
 
     for name, head in module.heads.items():
-        metrics = head.make_metrics()
-        kind = None
-        if "semantic" in head.ground_truth and hasattr(head, "labels"):
-            labels = head.labels(torch.from_numpy(train["semantic"].astype(np.int64)))
-            labels = labels[labels >= 0]
-            majority = int(torch.bincount(labels.flatten()).argmax())
-            kind = "seg"
-        elif "depth" in (*head.ground_truth, *getattr(head, "metric_ground_truth", ())) and "depth" in train:
-            depth = train["depth"]
-            mean_depth = float(depth[depth > 0].mean())
-            kind = "dep"
-        elif "boxes" in head.ground_truth and hasattr(head, "targets"):
-            kind = "det"
+        kind = trivial_kind(head)
         if kind is None:
             continue
-        for batch in datamodule.val_dataloader():
-            if kind == "seg":
-                target = head.labels(batch["semantic"])
-                metrics.update(torch.full_like(target, majority), target)
-            elif kind == "dep":
-                gt = batch["depth"].float()
-                valid = torch.isfinite(gt) & (gt > 0)
-                lo, hi = getattr(head, "min_depth_m", 0.0), getattr(head, "max_depth_m", float("inf"))
-                metrics.update(torch.full_like(gt[valid], mean_depth).clamp(lo, hi), gt[valid])
-            else:
-                empty = [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0, dtype=torch.long)}
-                         for _ in batch["boxes"]]
-                metrics.update(empty, [{k: v.cpu() for k, v in t.items()} for t in head.targets(batch, torch.device("cpu"))])
-        results[name] = scalar_metrics(metrics.compute())
+        metrics = head.make_metrics()
+        if kind == "seg":
+            labels = head.labels(torch.from_numpy(train["semantic"].astype(np.int64)))
+            majority = int(torch.bincount(labels[labels >= 0].flatten()).argmax())
+        elif kind == "dep":
+            mean_depth = float(train["depth"][train["depth"] > 0].mean())
+        try:
+            for batch in datamodule.val_dataloader():
+                if kind == "seg":
+                    target = head.labels(batch["semantic"])
+                    metrics.update(torch.full_like(target, majority), target)
+                elif kind == "dep":
+                    gt = batch["depth"].float()
+                    valid = torch.isfinite(gt) & (gt > 0)
+                    lo, hi = getattr(head, "min_depth_m", 0.0), getattr(head, "max_depth_m", float("inf"))
+                    metrics.update(torch.full_like(gt[valid], mean_depth).clamp(lo, hi), gt[valid])
+                else:
+                    empty = [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0),
+                              "labels": torch.zeros(0, dtype=torch.long)} for _ in batch["boxes"]]
+                    targets = [{k: v.cpu() for k, v in t.items()} for t in head.targets(batch, torch.device("cpu"))]
+                    metrics.update(empty, targets)
+            results[name] = scalar_metrics(metrics.compute())
+        except Exception as exc:  # a baseline is a report, never a reason to fail a finished run
+            warnings.warn(f"no trivial baseline for head {name!r}: {type(exc).__name__}: {exc}", stacklevel=2)
     return results
+
+
+def trivial_kind(head) -> str | None:
+    """Which trivial predictor fits a head: by the interface of the built-in heads, else None."""
+    if "semantic" in head.ground_truth and hasattr(head, "labels") and hasattr(head, "num_classes"):
+        return "seg"
+    if hasattr(head, "predict_depth") and "depth" in (*head.ground_truth, *getattr(head, "metric_ground_truth", ())):
+        return "dep"
+    if "boxes" in head.ground_truth and hasattr(head, "targets") and hasattr(head, "detect"):
+        return "det"
+    return None
 
 
 # -- the --show figure --------------------------------------------------------------------------------------

@@ -72,6 +72,7 @@ class TinySegHead(Head):
         super().__init__()
         self._hparams: dict[str, Any] = {"in_channels": in_channels, "embedding_channels": embedding_channels}
         self.embedding_channels = embedding_channels
+        self.num_classes = len(CLASS_NAMES) - 1
         self.classifier = nn.Conv2d(in_channels, len(CLASS_NAMES), 1)
         self.embedding = nn.Conv2d(len(CLASS_NAMES), embedding_channels, 1)
 
