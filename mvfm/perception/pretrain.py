@@ -676,11 +676,10 @@ def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_th
                        (f"{name}: prediction (m)", "depth", depth.numpy())]
         elif hasattr(head, "detect") and "boxes" in batch:
             detections = head.detect(preds)
-            gt = []
-            for boxes, labels in zip(batch["boxes"], batch["box_labels"]):
-                labels = head.labels(labels) if hasattr(head, "labels") else labels
-                keep = labels > 0  # structure/background instances are not detection targets
-                gt.append((boxes[keep].numpy(), labels[keep].numpy()))
+            if hasattr(head, "targets"):  # the head's own view of the ground truth (background boxes dropped)
+                gt = [(t["boxes"].numpy(), t["labels"].numpy()) for t in head.targets(batch, torch.device("cpu"))]
+            else:
+                gt = [(b.numpy(), lab.numpy()) for b, lab in zip(batch["boxes"], batch["box_labels"])]
             pred = [(d["boxes"][d["scores"] >= score_threshold].numpy(), d["labels"][d["scores"] >= score_threshold].numpy())
                     for d in detections]
             panels += [(f"{name}: ground truth", "boxes", gt), (f"{name}: prediction", "boxes", pred)]
