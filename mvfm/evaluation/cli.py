@@ -86,8 +86,12 @@ def _progress(quiet: bool):
     if quiet:
         return None
 
+    shown = [0]
+
     def show(done: int, total: int, result: Any) -> None:
-        if done == total or done % max(1, total // 20) == 0:
+        # About 20 lines per evaluation; parallel runs report whole chunks, so compare, don't divide.
+        if done == total or done - shown[0] >= max(1, total // 20):
+            shown[0] = done
             print(f"  episode {done}/{total}", file=sys.stderr, flush=True)
 
     return show

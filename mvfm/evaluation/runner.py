@@ -100,19 +100,24 @@ def run_evaluation(
 
 
 _WORKER: dict[str, Any] = {}
-"""The env and agent of an evaluation worker process (built once by ``_init_worker``)."""
+"""The env of an evaluation worker process (built once by ``_init_worker``)."""
+CHUNKS_PER_WORKER = 4
+"""Episodes are split into this many chunks per worker: finer progress and load balance, few agent builds."""
 
 
-def _init_worker(make_env: Callable[[], Any], make_agent: Callable[[Any], Agent]) -> None:
+def _init_worker(make_env: Callable[[], Any]) -> None:
     import torch
 
     torch.set_num_threads(1)  # workers share the cores; one intra-op thread each avoids oversubscription
-    env = make_env()
-    _WORKER.update(env=env, agent=make_agent(env))
+    _WORKER["env"] = make_env()
 
 
-def _worker_episode(episode: EvalEpisode, max_steps: int) -> EpisodeResult:
-    return run_episode(_WORKER["env"], _WORKER["agent"], episode, max_steps)
+def _worker_chunk(make_agent: Callable[[Any], Agent], episodes: Sequence[EvalEpisode], max_steps: int):
+    # A fresh agent per chunk: whichever process runs a chunk, its episodes see the same agent state (a
+    # sampling policy's generator included), so results do not depend on scheduling.
+    env = _WORKER["env"]
+    agent = make_agent(env)
+    return [run_episode(env, agent, ep, max_steps) for ep in episodes]
 
 
 def _safe_start_method() -> str:
@@ -130,14 +135,14 @@ def run_evaluation_parallel(
     progress: Callable[[int, int, EpisodeResult], None] | None = None,
     start_method: str | None = None,
 ) -> Evaluation:
-    """:func:`run_evaluation` over ``workers`` processes, each with its own env and agent.
+    """:func:`run_evaluation` over ``workers`` processes, each with its own env.
 
-    ``make_env()`` and ``make_agent(env)`` run once in each worker, so they must be picklable
-    (module-level functions or ``functools.partial`` of them). Episodes go to whichever worker is free;
-    results come back in episode order. ``start_method=None`` forks (cheap, and envs registered at
-    run time stay visible) unless this process already holds an OpenGL context, which Mesa cannot carry
-    across fork; then ``forkserver``. Pass ``"spawn"`` when this process has initialised CUDA. Agents must not carry state across episodes beyond what ``reset`` clears, or the numbers
-    depend on how episodes were dealt.
+    ``make_env()`` runs once per worker and ``make_agent(env)`` once per chunk of episodes (contiguous
+    chunks, ``CHUNKS_PER_WORKER`` per worker), so results are reproducible whatever the scheduling; both
+    must be picklable (module-level functions or ``functools.partial`` of them, e.g.
+    :func:`eval_env_factory`). Results come back in episode order. ``start_method=None`` forks (cheap)
+    unless this process already holds an OpenGL context, which Mesa cannot carry across fork; then
+    ``forkserver``. Pass ``"spawn"`` when this process has initialised CUDA.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -147,17 +152,18 @@ def run_evaluation_parallel(
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     workers = min(workers, max(1, len(episodes)))
-    results: list[EpisodeResult] = []
+    size = max(1, -(-len(episodes) // (workers * CHUNKS_PER_WORKER)))
+    chunks = [list(episodes[i : i + size]) for i in range(0, len(episodes), size)]
     ctx = multiprocessing.get_context(start_method or _safe_start_method())
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(make_env, make_agent)) as pool:
-        futures = [pool.submit(_worker_episode, ep, max_steps) for ep in episodes]
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(make_env,)) as pool:
+        futures = [pool.submit(_worker_chunk, make_agent, chunk, max_steps) for chunk in chunks]
+        finished = 0
         for future in as_completed(futures):
-            results.append(future.result())
-            if progress is not None:
-                progress(len(results), len(episodes), results[-1])
-    position = {ep.index: i for i, ep in enumerate(episodes)}
-    results.sort(key=lambda r: position[r.episode_index])
+            done = future.result()
+            finished += len(done)
+            if progress is not None and done:
+                progress(finished, len(episodes), done[-1])
+        results = [r for future in futures for r in future.result()]  # chunk order = episode order
     return evaluate_results(results, min_optimal_steps)
 
 

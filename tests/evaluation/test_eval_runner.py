@@ -17,6 +17,23 @@ def fixed(split="test"):
     return [EvalEpisode(i, 100 + i, {"episode": e}) for i, e in enumerate(load_grid_episodes(split))]
 
 
+class StatefulRandomAgent:
+    """A sampling policy whose generator runs on across episodes (as a trained agent's may)."""
+
+    name = "stateful-random"
+
+    def __init__(self, env=None, seed: int = 0) -> None:
+        import numpy as np
+
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, obs, info) -> None:
+        pass
+
+    def act(self, obs, info) -> int:
+        return int(self.rng.integers(7))
+
+
 class ConstantAgent:
     """Always the same action; claims success in every way it can (the evaluator must ignore it)."""
 
@@ -190,3 +207,17 @@ def test_workers_started_fresh_build_envs_registered_at_run_time(fake_env_name):
     assert ev.overall.num_episodes == 4 and ev.overall.success_rate == 1.0
     with pytest.raises(LookupError, match="takes no ':argument'"):
         eval_env_factory(f"{fake_env_name}:x", split="test", max_steps=1, frame_size_px=None, modalities=None)
+
+
+def test_parallel_results_do_not_depend_on_scheduling():
+    import functools
+
+    from mvfm.evaluation.runner import run_evaluation_parallel
+
+    eps = [EvalEpisode(i, i, e.options) for i, e in enumerate(fixed() + fixed("val"))]
+    runs = [
+        run_evaluation_parallel(functools.partial(GridNavEnv), StatefulRandomAgent, eps, max_steps=30, workers=2)
+        for _ in range(2)
+    ]
+    a, b = ([(r.episode_index, r.steps, r.success) for r in ev.episodes] for ev in runs)
+    assert a == b and [i for i, _, _ in a] == list(range(24))
