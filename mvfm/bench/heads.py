@@ -8,6 +8,8 @@ For every backbone x frame size x batch size it times (median over ``--repeats``
 - ``<head>/forward``: the head's full forward with its task predictions (what pretraining/eval runs);
 - ``stack``: backbone + every ``--heads`` embed path, i.e. the perception cost of one policy step.
 
+``--precision bf16`` runs everything under ``torch.autocast("cpu", dtype=torch.bfloat16)``.
+
 Each row also gives the GFLOP of one call (torch's FLOP counter: convolutions and matmuls; RoI pooling and
 NMS are not counted), a noise-free measure of the work next to the noisy wall-clock time.
 
@@ -62,6 +64,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     parser.add_argument("--no-forward", action="store_true", help="skip the heads' full forward (embed only)")
     parser.add_argument(
+        "--precision",
+        choices=("fp32", "bf16"),
+        default="fp32",
+        help="bf16: torch.autocast on the CPU (fast where the CPU has AMX / AVX-512 BF16)",
+    )
+    parser.add_argument(
         "--quick", action="store_true", help="smoke run: resnet18, 64 px, batch 1, 2 repeats, 1 warmup"
     )
 
@@ -78,7 +86,7 @@ def _time_ms(fn, repeats: int, warmup: int) -> list[float]:
 
 
 def _gflops(fn) -> float:
-    """Floating-point operations of one call in GFLOP (torch's FLOP counter: convolutions and matmuls only)."""
+    """Floating-point operations of one call in GFLOP (torch's FLOP counter: convolutions and matmuls)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
@@ -90,7 +98,8 @@ def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tu
     """(component, times in ms, GFLOP) for the backbone, each head's embed (and forward) and the stack."""
     import torch
 
-    with torch.inference_mode():
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.precision == "bf16")
+    with torch.inference_mode(), autocast:
         features = backbone(images)
 
         def stack() -> None:
@@ -157,6 +166,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     target = _target_check(rows, args)
     result = {
         "threads": args.threads,
+        "precision": args.precision,
         "torch": torch.__version__,
         "heads": list(args.heads),
         "repeats": args.repeats,
@@ -181,6 +191,7 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[
         and r["batch"] == TARGET["batch"]
     ]
     applicable = bool(measured) and args.threads == TARGET["threads"] and set(PAPER_HEADS) <= set(args.heads)
+    target["precision"] = args.precision
     target["measured_ms_per_frame"] = measured[0]["per_frame_ms"] if applicable else None
     target["met"] = None if not applicable else measured[0]["per_frame_ms"] < TARGET["stack_ms_per_frame"]
     return target
@@ -192,7 +203,8 @@ def _print(result: dict[str, Any]) -> None:
         f"{'GFLOP':>8}"
     )
     print(
-        f"perception latency, {result['threads']} threads, median of {result['repeats']} "
+        f"perception latency, {result['threads']} threads, {result['precision']}, "
+        f"median of {result['repeats']} "
         f"(torch {result['torch']})"
     )
     print(header)

@@ -239,3 +239,11 @@ def test_seg_training_on_a_single_frame_says_why_it_cannot():
         head(make_features(batch_size=1))
     head.eval()
     assert head.embed(make_features(batch_size=1)).shape == (1, 8, 4, 4)
+
+
+def test_det_keeps_boxes_in_float32_under_bf16_autocast():
+    head = small("det").eval()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        _, pred = head(make_features())
+    assert all(p.dtype == torch.float32 for p in pred["proposals"]) and len(pred["proposals"][0]) > 0
+    assert all(d["boxes"].dtype == torch.float32 for d in pred["detections"])

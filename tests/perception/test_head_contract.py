@@ -141,3 +141,16 @@ def test_frames_not_divisible_by_the_stride_still_train_and_evaluate(case):
     metrics = head.make_metrics()
     head.update_metrics(metrics, predictions, batch)
     assert all(math.isfinite(float(v)) for v in metrics.compute().values())
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_embed_and_forward_run_under_bf16_autocast(case):
+    """`mvfm bench heads --precision bf16` and a bf16 policy run the heads under CPU autocast."""
+    head = _build(case).eval()
+    features = make_features()
+    with torch.no_grad():
+        reference = head.embed(features)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            embedded = head.embed(features)
+            head(features)
+    assert (embedded.float() - reference).abs().max() <= 0.05 * reference.abs().max()

@@ -179,9 +179,13 @@ class DetHead(Head):
         objectness, deltas = self.rpn.head([features])
         # AnchorGenerator reads only the image tensor's spatial size and the per-image sizes.
         images = ImageList(features.new_empty((0, 0, *image_size)), [image_size] * b)
-        anchors = self.rpn.anchor_generator(images, [features])
+        # Anchors, proposals and RoI pooling stay in float32 under bf16 autocast: box coordinates need the
+        # precision, and torchvision's CPU PS-RoI/NMS kernels have no bf16 version.
+        grid = features.new_empty((b, 0, h, w), dtype=torch.float32)
+        anchors = self.rpn.anchor_generator(images, [grid])
         anchors_per_level = [int(o[0].numel()) for o in objectness]
         objectness, deltas = concat_box_prediction_layers(objectness, deltas)
+        objectness, deltas = objectness.float(), deltas.float()
         decoded = self.rpn.box_coder.decode(deltas.detach(), anchors).view(b, -1, 4)
         proposals, _scores = self.rpn.filter_proposals(
             decoded, objectness, images.image_sizes, anchors_per_level
@@ -202,8 +206,9 @@ class DetHead(Head):
     def score_rois(self, ps_cls: Tensor, ps_box: Tensor, rois: list[Tensor]) -> tuple[Tensor, Tensor]:
         """Position-sensitive RoI pooling + average voting -> class logits (K, C+1) and box deltas (K, 4)."""
         scale = 1.0 / self.feature_stride
-        cls = ps_roi_align(ps_cls, rois, self.k, spatial_scale=scale, sampling_ratio=2)
-        box = ps_roi_align(ps_box, rois, self.k, spatial_scale=scale, sampling_ratio=2)
+        rois = [r.float() for r in rois]
+        cls = ps_roi_align(ps_cls.float(), rois, self.k, spatial_scale=scale, sampling_ratio=2)
+        box = ps_roi_align(ps_box.float(), rois, self.k, spatial_scale=scale, sampling_ratio=2)
         return cls.mean((2, 3)), box.mean((2, 3))
 
     @torch.no_grad()
