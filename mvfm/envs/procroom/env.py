@@ -211,7 +211,9 @@ class ProcRoomEnv(gym.Env):
         for k in order:
             target = candidates[k]
             paths = self.shortest_paths(scene, graph, target)
-            starts = np.flatnonzero(np.isfinite(paths.cost) & ~paths.goal & (unpack_state(np.arange(graph.num_states))[2] == 1))
+            # starts must need at least one move: with l_i = 0 (turning alone reaches the target) SPL is degenerate
+            starts = np.flatnonzero(np.isfinite(paths.cost) & (paths.position_metres[unpack_state(np.arange(graph.num_states))[0]] > 0)
+                                    & (unpack_state(np.arange(graph.num_states))[2] == 1))
             if len(starts) == 0:
                 continue
             s = int(starts[rng.integers(len(starts))])

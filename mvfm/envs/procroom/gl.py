@@ -74,6 +74,11 @@ def context():
     return ctx
 
 
+def context_created() -> bool:
+    """Whether this process (or the parent it was forked from) has created a GL context."""
+    return _CONTEXT is not None
+
+
 def renderer_name() -> str:
     return context().info["GL_RENDERER"]
 
