@@ -73,12 +73,6 @@ def test_edges_pretrains_with_the_shared_lightning_module_and_exports_a_loadable
         torch.testing.assert_close(head(features)[0], module.heads["edges"](features)[0])
 
 
-@pytest.mark.xfail(
-    raises=RuntimeError,
-    strict=False,
-    reason="mvfm.perception.pretrain.trivial_metrics treats every head trained on depth as a depth "
-    "head and feeds depth values into the edge metrics",
-)
 def test_mvfm_pretrain_edges_end_to_end(tmp_path):
     from mvfm.perception import pretrain
 
