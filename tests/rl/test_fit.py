@@ -147,3 +147,25 @@ def test_ddp_two_cpu_processes(tmp_path):
     assert result["env_steps"] == 2 * 8 * 1 * 2  # updates x rollout steps x envs x ranks
     ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert ckpt["global_step"] == 2
+
+
+def test_pretrained_folder_is_loaded(tmp_path):
+    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.heads import create_head, save_head_checkpoint
+    from mvfm.perception.lightning import save_backbone_checkpoint
+    from mvfm.rl.build import build_model, probe_env
+
+    backbone = Backbone("resnet18")
+    save_backbone_checkpoint(backbone, tmp_path / "backbone.pt")
+    head = create_head("edges", in_channels=1024)
+    save_head_checkpoint(tmp_path / "edges.pt", head)
+    cfg = load_config(None, [*TINY, "model.backbone=resnet50", "heads.names=[edges]", f"heads.pretrained={tmp_path}"])
+    model = build_model(cfg, probe_env(cfg.env))
+    assert cfg.model.backbone == "resnet18", "the stored config names the pretrained architecture"
+    for (name, p), q in zip(model.backbone.state_dict().items(), backbone.state_dict().values()):
+        assert torch.equal(p, q), name
+    for p, q in zip(model.heads["edges"].state_dict().values(), head.state_dict().values()):
+        assert torch.equal(p, q)
+    missing = load_config(None, [*TINY, "heads.names=[seg]", f"heads.pretrained={tmp_path}"])
+    with pytest.raises(FileNotFoundError, match="seg.pt does not exist.*mvfm pretrain seg"):
+        build_model(missing, probe_env(missing.env))
