@@ -18,7 +18,7 @@ def test_shipped_sets_are_balanced_and_in_their_split(split, count):
     per_type = collections.Counter(e.room_type for e in episodes)
     assert set(per_type.values()) == {count // 4}
     assert {e.scene_id for e in episodes} == set(room_ids(split))
-    assert all(e.optimal_steps >= 1 for e in episodes)
+    assert all(e.optimal_steps >= 1 and e.optimal_path_length_m > 0 for e in episodes)  # SPL needs l_i > 0
 
 
 def test_shipped_optimal_lengths_match_the_simulator():
