@@ -49,3 +49,34 @@ def test_short_training_beats_random(meta=False):
     trained_sr = success_rate(env, agent, 100, seed=1000)
     assert random_sr < 0.35
     assert trained_sr > random_sr + 0.3, (trained_sr, random_sr)
+
+
+def test_procroom_fixed_episode_training_beats_random():
+    """One small ProcRoom room, fixed target and start (replayed episode): training success clearly beats random."""
+    from tests.rl.fixed_episode_env import FixedEpisodeEnv
+
+    torch.manual_seed(0)
+    cfg = load_config(None, [*TINY, "heads.names=[]", "rl.vector_env=sync", "rl.num_envs=8", "rl.rollout_steps=8",
+                             "rl.lr=0.0025", "rl.meta=false", "env.name=tests.rl.fixed_episode_env:FixedEpisodeEnv",
+                             "env.max_steps=10", "env.offline_cache_dir=null"])
+    env_info = probe_env(cfg.env)
+    module = MVFMLightning(to_dict(cfg), env_info.to_dict())
+    collector = module._collector()
+    opt = module.configure_optimizers()
+    episodes, best = [], 0.0
+    for update in range(220):
+        rollout = collector.collect()
+        episodes += rollout.episodes
+        out = module.rollout_loss(rollout)
+        opt.zero_grad()
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(module.model.parameters(), 40.0)
+        opt.step()
+        if update % 10 == 9 and len(episodes) >= 60:
+            best = max(best, float(np.mean([e[0] for e in episodes[-60:]])))
+    collector.venv.close()
+    env = FixedEpisodeEnv(max_steps=10)
+    rng = np.random.default_rng(0)
+    random_sr = success_rate(env, lambda obs: int(rng.integers(7)), 300, seed=0)
+    assert random_sr < 0.15
+    assert best > random_sr + 0.2, (best, random_sr)
