@@ -29,6 +29,12 @@ def _make(size: int, **extra):
                        arrangements_per_room=2, **extra)
 
 
+def _make_worker(size: int, gl_threads: int):
+    # set before this worker creates its GL context: llvmpipe sizes its thread pool from it
+    os.environ["LP_NUM_THREADS"] = str(gl_threads)
+    return _make(size)
+
+
 def _single(size: int, steps: int, repeats: int, **extra) -> list[float]:
     env = _make(size, **extra)
     env.reset(seed=0)
@@ -47,7 +53,9 @@ def _single(size: int, steps: int, repeats: int, **extra) -> list[float]:
 def _vector(size: int, workers: int, steps: int, repeats: int) -> list[float]:
     import gymnasium as gym
 
-    vec = gym.vector.AsyncVectorEnv([functools.partial(_make, size)] * workers, context="forkserver")
+    # one rasteriser thread per worker once the workers alone fill the cores (no oversubscription)
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    vec = gym.vector.AsyncVectorEnv([functools.partial(_make_worker, size, threads)] * workers, context="forkserver")
     vec.reset(seed=list(range(workers)))
     rng = np.random.default_rng(0)
     rates = []

@@ -18,21 +18,26 @@ NEAR_M, FAR_M = 0.05, 30.0
 VERTEX_SHADER = """
 #version 330
 uniform mat4 view_proj;
+uniform vec3 light_dir; uniform vec3 light_color; uniform float ambient; uniform vec3 lamp_pos;
 in vec3 in_pos; in vec3 in_normal; in vec3 in_color; in float in_material; in float in_instance; in float in_class;
-out vec3 v_pos; out vec3 v_normal; out vec3 v_color;
+out vec3 v_pos; out vec3 v_normal; out vec3 v_color; out vec3 v_light;
 flat out int v_material; flat out uint v_instance; flat out uint v_class;
 void main() {
     gl_Position = view_proj * vec4(in_pos, 1.0);
     v_pos = in_pos; v_normal = in_normal; v_color = in_color;
     v_material = int(in_material + 0.5); v_instance = uint(in_instance + 0.5); v_class = uint(in_class + 0.5);
+    // lighting per vertex (Gouraud): the software rasteriser's cost is per pixel, scenes are low-poly
+    vec3 n = normalize(in_normal);
+    vec3 to_lamp = lamp_pos - in_pos;
+    float lamp = abs(dot(n, normalize(to_lamp))) / (1.0 + 0.08 * dot(to_lamp, to_lamp));
+    v_light = ambient + (1.0 - ambient) * (0.55 * abs(dot(n, light_dir)) + 0.6 * lamp) * light_color;
 }
 """
 
 FRAGMENT_SHADER = """
 #version 330
-uniform vec3 eye; uniform vec3 forward; uniform vec3 light_dir; uniform vec3 light_color; uniform float ambient;
-uniform vec3 lamp_pos;
-in vec3 v_pos; in vec3 v_normal; in vec3 v_color;
+uniform vec3 eye; uniform vec3 forward; uniform vec3 light_dir;
+in vec3 v_pos; in vec3 v_normal; in vec3 v_color; in vec3 v_light;
 flat in int v_material; flat in uint v_instance; flat in uint v_class;
 layout(location = 0) out vec4 out_rgb;
 layout(location = 1) out float out_depth;
@@ -79,11 +84,7 @@ vec3 pattern(vec3 base, vec3 n, vec3 p) {
 void main() {
     vec3 n = normalize(v_normal);
     vec3 base = pattern(v_color, n, v_pos);
-    float sun = abs(dot(n, light_dir));
-    vec3 to_lamp = lamp_pos - v_pos;
-    float lamp = abs(dot(n, normalize(to_lamp))) / (1.0 + 0.08 * dot(to_lamp, to_lamp));
-    vec3 lit = base * (ambient + (1.0 - ambient) * (0.55 * sun + 0.6 * lamp) * light_color);
-    if (v_material == 6) lit = base;
+    vec3 lit = v_material == 6 ? base : base * v_light;
     out_rgb = vec4(clamp(lit, 0.0, 1.0), 1.0);
     out_depth = dot(v_pos - eye, forward);
     out_instance = v_instance;
