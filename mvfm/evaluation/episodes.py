@@ -44,8 +44,15 @@ def room_type_of(scene_id: str) -> str:
     try:
         return parse_room_id(scene_id)[0]
     except ValueError:
-        base, sep, num = scene_id.rpartition("_")
-        return base if sep and base and num.isdigit() else scene_id
+        pass
+    if scene_id.startswith("FloorPlan"):  # AI2-THOR / SAVN numbering: kitchens 1-30, living 201-230, ...
+        from mvfm.envs.savn.format import room_type_of as thor_room_type
+
+        room_type = thor_room_type(scene_id)
+        if room_type is not None:
+            return room_type
+    base, sep, num = scene_id.rpartition("_")
+    return base if sep and base and num.isdigit() else scene_id
 
 
 def balanced_subset(items: Sequence[Any], key: Callable[[Any], str], limit: int | None) -> list[Any]:

@@ -42,10 +42,14 @@ class EpisodeResult:
     reward: float = 0.0
     inference_time_ms: float = 0.0
     """Total wall time spent in ``agent.act`` over the episode, milliseconds."""
+    spl_defined: bool = True
+    """False for envs without path lengths (e.g. gym:<id> envs): SPL is NaN and left out of means."""
 
     @property
     def spl(self) -> float:
         """``S_i * l_i / max(p_i, l_i)``; an episode that starts at a success state (l = p = 0) scores S_i."""
+        if not self.spl_defined:
+            return math.nan
         return spl_term(self.success, self.optimal_path_length_m, self.path_length_m)
 
     def to_dict(self) -> dict[str, Any]:
@@ -121,14 +125,14 @@ def summarize(results: Sequence[EpisodeResult]) -> Summary:
         nan = math.nan
         return Summary(0, nan, (0.0, 1.0), nan, (0.0, 1.0), nan, (nan, nan), nan)
     successes = sum(bool(r.success) for r in results)
-    spls = [r.spl for r in results]
+    spls = [r.spl for r in results if r.spl_defined]
     lengths = [float(r.steps) for r in results]
     return Summary(
         num_episodes=n,
         success_rate=successes / n,
         success_rate_ci95=wilson_interval(successes, n),
-        spl=sum(spls) / n,
-        spl_ci95=mean_interval(spls, 0.0, 1.0),
+        spl=sum(spls) / len(spls) if spls else math.nan,
+        spl_ci95=mean_interval(spls, 0.0, 1.0) if spls else (math.nan, math.nan),
         mean_episode_length_steps=sum(lengths) / n,
         mean_episode_length_ci95=mean_interval(lengths, 0.0),
         mean_optimal_steps=sum(r.optimal_steps for r in results) / n,

@@ -77,6 +77,7 @@ def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = D
         steps=steps,
         reward=reward_sum,
         inference_time_ms=1000.0 * act_seconds,
+        spl_defined=bool(info.get("spl_defined", True)),
     )
 
 
