@@ -30,6 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval")
     p.add_argument("--out", default=os.path.join("outputs", "demo"), help="output folder")
     p.add_argument("--episodes", type=int, default=40, help="test episodes for the evaluation (balanced over room types)")
+    p.add_argument("--updates", type=int, default=150, help="optimizer updates of the tiny RL run")
     p.add_argument("--stages", default="sim,pretrain,fit,eval", help="comma-separated subset of sim,pretrain,fit,eval")
     p.set_defaults(handler=_demo)
 
@@ -95,10 +96,10 @@ def _demo(args) -> int:
     if "fit" in stages:
         print("\n== 3. mvfm rl fit --heads det,seg,dep (tiny configuration)")
         cmd = ["rl", "fit", "--heads", "det,seg,dep", "--config", "configs/tiny.yaml",
+               *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
+               f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
                f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}"]
-        if pretrained:
-            cmd[5:5] = ["--pretrained", pretrained]
         _run(cmd, log)
     if "eval" in stages:
         print(f"\n== 4. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")
