@@ -8,6 +8,7 @@ evaluation) unless ``greedy=True``.
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,14 @@ class MVFMAgent:
         self.state = None
 
     def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
-        """New episode: zero LSTM state, no previous action, adaptation back to theta."""
+        """New episode: zero LSTM state, no previous action, adaptation back to theta.
+
+        The sampling generator is reseeded from the seed and the episode's identity, so an episode gets the
+        same actions whatever subset, order or worker it is evaluated in.
+        """
+        pose = info.get("pose") or {}
+        identity = repr((info.get("scene_id"), info.get("target_name"), sorted(pose.items())))
+        self._generator = torch.Generator().manual_seed(self._seed * 1_000_003 + zlib.crc32(identity.encode("utf-8")))
         self.state = a3c.initial_state(self.model, 1, self.meta, self.device)
         if self.meta is not None:
             self.state = self.state.detached(requires_grad=True)

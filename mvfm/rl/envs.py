@@ -34,7 +34,7 @@ class EpisodeEnv(gymnasium.Wrapper):
 
     def _info(self, info: dict[str, Any], done: bool, success: bool) -> dict[str, Any]:
         return {
-            "state_key": str(info.get("state_key", "")),
+            "state_key": str(info.get("state_key") or ""),  # None/"" mean: do not cache
             "episode_done": done,
             "episode_success": success,
             "episode_length": self._length if done else 0,
@@ -55,7 +55,7 @@ class EpisodeEnv(gymnasium.Wrapper):
         if terminated or truncated:
             out = self._info(info, True, bool(info.get("success", False)))
             obs, new_info = self.env.reset()
-            out["state_key"] = str(new_info.get("state_key", ""))
+            out["state_key"] = str(new_info.get("state_key") or "")
             self._return, self._length = 0.0, 0
             return obs, reward, False, False, out
         return obs, reward, False, False, self._info(info, False, False)
