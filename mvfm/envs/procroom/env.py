@@ -212,8 +212,9 @@ class ProcRoomEnv(gym.Env):
             target = candidates[k]
             paths = self.shortest_paths(scene, graph, target)
             # starts must need at least one move: with l_i = 0 (turning alone reaches the target) SPL is degenerate
-            starts = np.flatnonzero(np.isfinite(paths.cost) & (paths.position_metres[unpack_state(np.arange(graph.num_states))[0]] > 0)
-                                    & (unpack_state(np.arange(graph.num_states))[2] == 1))
+            position, _, horizon = unpack_state(np.arange(graph.num_states))
+            starts = np.flatnonzero(np.isfinite(paths.cost) & (paths.position_metres[position] > 0)
+                                    & (horizon == HORIZONS_DEG.index(0)))
             if len(starts) == 0:
                 continue
             s = int(starts[rng.integers(len(starts))])
