@@ -48,6 +48,18 @@ _CONTEXT = None
 _CONTEXT_PID: int | None = None
 
 
+def _load_triton_first() -> None:
+    """Import triton (if installed) before Mesa: both bring their own LLVM, and loading triton's after
+    llvmpipe's segfaults the process (torch imports triton lazily, e.g. from Lightning or torch.compile)."""
+    import importlib.util
+
+    if importlib.util.find_spec("triton") is not None:
+        try:
+            import triton.runtime  # noqa: F401
+        except Exception:  # a broken triton install is torch's problem, not the renderer's
+            pass
+
+
 def context():
     """This process's moderngl EGL context (created on first use, recreated after a fork)."""
     global _CONTEXT, _CONTEXT_PID
@@ -61,6 +73,7 @@ def context():
             "gymnasium.vector.AsyncVectorEnv(fns, context='forkserver'), or create envs before rendering in the parent"
         )
     require_gl()
+    _load_triton_first()
     import moderngl
 
     try:
