@@ -46,6 +46,16 @@ INFO_KEYS: tuple[str, ...] = (
 )
 
 
+def validate_action(action, num_actions: int = len(ACTIONS), names: Sequence[str] = ACTIONS) -> int:
+    """The action as an int; anything but an integer in ``0..num_actions-1`` raises ValueError naming it."""
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action.item()
+    if not isinstance(action, (int, np.integer)) or isinstance(action, bool) or not 0 <= action < num_actions:
+        listed = f" ({', '.join(names)})" if names else ""
+        raise ValueError(f"invalid action {action!r}: action must be an integer 0..{num_actions - 1}{listed}")
+    return int(action)
+
+
 def validate_modalities(modalities: Sequence[str]) -> tuple[str, ...]:
     """Return the modalities as a tuple that always includes ``rgb``; unknown names raise ValueError."""
     unknown = [m for m in modalities if m not in MODALITIES]

@@ -177,17 +177,10 @@ def test_object_pixels_carry_their_class_and_project_where_expected():
 def test_move_into_wall_is_blocked(env):
     env.reset(seed=1)
     graph = env.graph
-    blocked = np.flatnonzero(graph.next_state[:, MOVE_AHEAD] < 0)
-    s = int(blocked[0])
-    x, z, rot, hor = graph.pose(s)
-    env.reset(options={"episode": Episode(env.episode.scene_id, env.episode.arrangement_seed, env.episode.target,
-                                          x, z, rot, 0, 0, 0.0)})
-    if hor != 0:
-        for _ in range(HORIZONS_DEG.index(hor) - 1):
-            env.step(LOOK_DOWN)
-        if hor < 0:
-            env.step(LOOK_UP)
-    before = dict(env._info(None, True)["pose"])
+    level = unpack_state(np.arange(graph.num_states))[2] == HORIZONS_DEG.index(0)
+    s = int(np.flatnonzero((graph.next_state[:, MOVE_AHEAD] < 0) & level)[0])
+    _, info = env.reset(options={"episode": _episode_at(env, s)})
+    before = dict(info["pose"])
     _, reward, _, _, info = env.step(MOVE_AHEAD)
     assert info["last_action_success"] is False and info["pose"] == before and info["path_length_m"] == 0.0
     assert reward == pytest.approx(-0.005)
@@ -313,7 +306,8 @@ def test_rewards_and_episode_end(env):
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)
     env.reset(seed=4)
-    _, r, term, _, info = env.step(DONE) if not env.paths.goal[env.state] else (None, None, True, None, None)
+    assert not env.paths.goal[env.state]  # starts always need a move
+    _, r, term, _, info = env.step(DONE)
     assert term and not info["success"] and r == pytest.approx(-0.005)
 
 
@@ -431,3 +425,16 @@ def test_step_epsilon_below_grid_resolution():
     a, b = np.meshgrid(np.arange(60), np.arange(60))
     lengths = np.unique(np.round(GRID_M * (a + b * np.sqrt(2)), 9))
     assert np.diff(lengths).min() > 1000 * STEP_EPS
+
+
+def test_torch_triton_import_after_rendering_does_not_crash():
+    # Mesa's llvmpipe and triton each load an LLVM; the wrong order used to segfault the process
+    import subprocess
+    import sys
+
+    pytest.importorskip("triton")
+    code = ("from mvfm.envs.procroom.env import ProcRoomEnv\n"
+            "ProcRoomEnv(rooms=['bathroom_01'], frame_size_px=32).reset(seed=0)\n"
+            "import triton.runtime\nprint('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

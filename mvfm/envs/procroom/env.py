@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -20,7 +19,7 @@ from mvfm.envs import contract
 from mvfm.envs.contract import ACTIONS, DONE
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
 from mvfm.envs.procroom.episodes import Episode
-from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, state_index, unpack_state
+from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, unpack_state
 from mvfm.envs.procroom.renderer import Renderer
 from mvfm.envs.procroom.scene import Scene
 from mvfm.envs.procroom.success import success_states
@@ -76,9 +75,6 @@ class ProcRoomConfig:
     """Offline-graph mode: render every state's frames once into this folder and step by lookup."""
     render_mode: str | None = None
     """gymnasium render mode: None or rgb_array."""
-
-
-CONFIG_FIELDS = tuple(f.name for f in dataclasses.fields(ProcRoomConfig))
 
 
 class ProcRoomEnv(gym.Env):
@@ -260,11 +256,7 @@ class ProcRoomEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("the episode is over: call reset() before step()")
-        if isinstance(action, np.ndarray) and action.shape == ():
-            action = action.item()
-        if not isinstance(action, (int, np.integer)) or isinstance(action, bool) or not 0 <= action < len(ACTIONS):
-            raise ValueError(f"invalid action {action!r}: use an integer 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)})")
-        action = int(action)
+        action = contract.validate_action(action)
         self._steps += 1
         reward = self.step_penalty
         moved = True
@@ -407,4 +399,4 @@ def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, fold
         raise
 
 
-__all__ = ["ProcRoomEnv", "ProcRoomConfig", "CONFIG_FIELDS", "state_index"]
+__all__ = ["ProcRoomEnv", "ProcRoomConfig", "NoReachableTargetError"]

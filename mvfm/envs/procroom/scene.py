@@ -77,13 +77,18 @@ def static_geometry(room_id: str) -> tuple[np.ndarray, tuple[Instance, ...]]:
          ("ceiling", ceil, plan.ceiling_color, M.PLAIN)], start=1):
         verts.append(_vertices(tris, M.Part(tris, color, mat), iid, CLASS_ID[name]))
         instances.append(Instance(iid, name, CLASS_ID[name], True, lo, hi))
-    for obj in plan.static:
+    _add_objects(plan.static, True, verts, instances)
+    return np.concatenate(verts), tuple(instances)
+
+
+def _add_objects(objects, static: bool, verts: list[np.ndarray], instances: list[Instance]) -> None:
+    """Append the vertices and instances of placed objects, numbering instances after the existing ones."""
+    for obj in objects:
         iid = len(instances) + 1
         for tris, part in obj.world_triangles():
             verts.append(_vertices(tris, part, iid, CLASS_ID[obj.category]))
-        lo_, hi_ = obj.world_bounds()
-        instances.append(Instance(iid, obj.category, CLASS_ID[obj.category], True, lo_, hi_))
-    return np.concatenate(verts), tuple(instances)
+        lo, hi = obj.world_bounds()
+        instances.append(Instance(iid, obj.category, CLASS_ID[obj.category], static, lo, hi))
 
 
 class Scene:
@@ -97,20 +102,14 @@ class Scene:
         self.key = f"{room_id}:{self.arrangement_seed}"
         static_vertices, static_instances = static_geometry(room_id)
         self.static_vertices = static_vertices
-        self._static_free = self._free_space(())
-        self.movables = self._arrange()
+        self.movables, free = self._arrange()
         verts, instances = [], list(static_instances)
-        for obj in self.movables:
-            iid = len(instances) + 1
-            for tris, part in obj.world_triangles():
-                verts.append(_vertices(tris, part, iid, CLASS_ID[obj.category]))
-            lo, hi = obj.world_bounds()
-            instances.append(Instance(iid, obj.category, CLASS_ID[obj.category], False, lo, hi))
+        _add_objects(self.movables, False, verts, instances)
         self.dynamic_vertices = np.concatenate(verts) if verts else np.zeros((0, VERTEX_FLOATS), np.float32)
         self.instances: tuple[Instance, ...] = tuple(instances)
         self.instance_classes = np.array([0] + [i.class_id for i in instances], np.int16)
         """Class id of each instance id (index 0: nothing)."""
-        self._build_grid()
+        self._build_grid(free)
 
     # -- arrangement ---------------------------------------------------------------------------------
     def _free_space(self, extra: tuple[Placed, ...]) -> np.ndarray:
@@ -127,10 +126,13 @@ class Scene:
         pad[1:-1, 1:-1] = free
         return ndimage.distance_transform_edt(pad)[1:-1, 1:-1] * OBSTACLE_RES_M
 
-    def _arrange(self) -> list[Placed]:
+    def _arrange(self) -> tuple[list[Placed], np.ndarray]:
+        """Place the movables; returns them with the free-space map they leave (fewer than 85% of the
+        positions reachable without them still reachable: the floor objects are drawn again)."""
         plan = self.plan
         rng = np.random.default_rng(seed_of("arrangement", self.room_id, self.arrangement_seed))
         static_rects = [o.footprint() for o in plan.static]
+        reachable_without = self._reachable_count(self._free_space(()))
         for _attempt in range(30):
             placed: list[Placed] = []
             taken: list[tuple[float, float, float, float, float]] = []  # x0, z0, x1, z1, y
@@ -142,9 +144,10 @@ class Scene:
                     taken.append((*fp, obj.y))
             floor_objs = tuple(o for o in placed if o.blocks)
             free = self._free_space(floor_objs)
-            if self._reachable_count(free) >= 0.85 * self._reachable_count(self._static_free):
-                return placed
-        return [o for o in placed if not o.blocks]
+            if self._reachable_count(free) >= 0.85 * reachable_without:
+                return placed, free
+        on_surfaces = [o for o in placed if not o.blocks]
+        return on_surfaces, self._free_space(())
 
     def _place(self, spec, rng, static_rects, taken) -> Placed | None:
         plan = self.plan
@@ -223,8 +226,7 @@ class Scene:
         gi, _, nb = self._move_table(free)
         return int(_largest_component(nb).size) if len(gi) else 0
 
-    def _build_grid(self) -> None:
-        free = self._free_space(tuple(o for o in self.movables if o.blocks))
+    def _build_grid(self, free: np.ndarray) -> None:
         gi, gj, nb = self._move_table(free)
         keep = _largest_component(nb)
         remap = -np.ones(len(gi) + 1, np.int64)

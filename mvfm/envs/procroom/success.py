@@ -79,5 +79,3 @@ def success_states(
         goal[np.asarray(states)[counts >= min_visible_pixels]] = True
     return goal
 
-
-__all__ = ["success_states", "visible_pixels", "N_HORIZONS"]

@@ -10,7 +10,13 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from mvfm.envs.contract import ACTIONS, boxes_from_instances, observation_space, validate_modalities
+from mvfm.envs.contract import (
+    ACTIONS,
+    boxes_from_instances,
+    observation_space,
+    validate_action,
+    validate_modalities,
+)
 from mvfm.envs.savn.format import (
     DEPTH_FILE,
     FEATURES_FILE,
@@ -331,9 +337,7 @@ class SavnOfflineEnv(gymnasium.Env):
         return obs, self._info(last_action=None, last_action_success=True, success=False, done=False)
 
     def step(self, action: int):
-        action = int(action)
-        if not 0 <= action < len(ACTIONS):
-            raise ValueError(f"action must be 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)}), got {action}")
+        action = validate_action(action)
         name = ACTIONS[action]
         self._steps += 1
         goal = self._goal(self._scene, self._target)

@@ -40,6 +40,7 @@ from mvfm.envs.contract import (
     ACTIONS,
     boxes_from_instances,
     observation_space,
+    validate_action,
     validate_frame_size,
     validate_modalities,
 )
@@ -345,9 +346,7 @@ class ThorEnv(gymnasium.Env):
         return self._event
 
     def step(self, action: int):
-        action = int(action)
-        if not 0 <= action < len(ACTIONS):
-            raise ValueError(f"action must be 0..{len(ACTIONS) - 1} ({', '.join(ACTIONS)}), got {action}")
+        action = validate_action(action)
         name = ACTIONS[action]
         self._steps += 1
         success, moved = False, True
