@@ -28,13 +28,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--updates", type=int, default=10, help="timed updates")
     p.add_argument("--inference-steps", type=int, default=20, help="timed agent steps per config")
     p.add_argument("--vector-env", default="async", choices=("async", "sync"))
+    p.add_argument("--overlap", default="on", help="collector thread overlapping the learner: on, off or on,off")
+    p.add_argument("--feature-table", default="on", choices=("on", "off"),
+                   help="whole-scene feature tables in offline-graph mode (off: per-state LRU cache only)")
     p.add_argument("--cache-dir", default="runs/offline_cache", help="offline-graph frame cache of ProcRoom")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: 64 px, num_envs 2, 2 warm-up and 2 timed updates")
 
 
-def _config(args, heads: str, meta: bool, size: int, num_envs: int):
+def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool = True):
     from mvfm.rl.config import load_config
 
     names = [] if heads == "none" else heads.split(",")
@@ -42,14 +45,15 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int):
         f"env.name={args.env}", f"env.frame_size_px={size}", "env.max_steps=50", "env.fixed_arrangement=true",
         f"env.offline_cache_dir={args.cache_dir}", f"model.backbone={args.backbone}",
         f"heads.names=[{','.join(names)}]", f"rl.meta={str(meta).lower()}", f"rl.num_envs={num_envs}",
-        f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null",
+        f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null", f"rl.overlap={str(overlap).lower()}",
+        f"rl.feature_table={str(getattr(args, 'feature_table', 'on') == 'on').lower()}",
     ]
     if args.env == "procroom" and args.rooms:
         overrides.append(f"env.rooms=[{args.rooms}]")
     return load_config(None, overrides)
 
 
-def _one(args, heads: str, meta: bool, size: int, num_envs: int) -> dict:
+def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) -> dict:
     import numpy as np
     import torch
 
@@ -57,40 +61,48 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int) -> dict:
     from mvfm.rl.build import probe_env
     from mvfm.rl.config import to_dict
     from mvfm.rl.lightning import MVFMLightning
+    from mvfm.rl.rollout import RolloutDataset
 
-    cfg = _config(args, heads, meta, size, num_envs)
+    cfg = _config(args, heads, meta, size, num_envs, overlap)
     env_info = probe_env(cfg.env)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
+    dataset = RolloutDataset(lambda: collector, overlap=overlap)
+    rollouts = iter(dataset)
     opt = module.configure_optimizers()
 
     def update():
         t0 = time.perf_counter()
-        rollout = collector.collect()
+        rollout = next(rollouts)
         t1 = time.perf_counter()
         out = module.rollout_loss(rollout)
         opt.zero_grad()
         out["loss"].backward()
         torch.nn.utils.clip_grad_norm_(module.model.parameters(), cfg.rl.max_grad_norm)
         opt.step()
+        dataset.publish(module.model)
         return rollout.env_steps, t1 - t0, time.perf_counter() - t1
 
     try:
+        t_fill = time.perf_counter()
         for _ in range(args.warmup):
             update()
-        cache = collector.cache
+        warmup_s = time.perf_counter() - t_fill
+        cache, table = collector.cache, collector.table
         hits0, misses0 = (cache.hits, cache.misses) if cache else (0, 0)
+        lookups0 = table.lookups if table else 0
         total, learn = [], []
         for _ in range(args.updates):
-            steps, t_collect, t_learn = update()
-            total.append(steps / (t_collect + t_learn))
+            steps, t_wait, t_learn = update()
+            total.append(steps / (t_wait + t_learn))
             learn.append(steps / t_learn)
         hit_rate = None
+        table_lookups = (table.lookups - lookups0) if table else 0
         if cache is not None:
             n = (cache.hits - hits0) + (cache.misses - misses0)
-            hit_rate = (cache.hits - hits0) / max(1, n)
+            hit_rate = (cache.hits - hits0) / max(1, n) if n else None
         # per-step inference of the evaluation agent on real frames (no feature cache)
         agent = MVFMAgent(module.model, cfg, env_info)
         obs = collector.obs
@@ -102,11 +114,14 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int) -> dict:
             agent.act(one, {})
             times.append((time.perf_counter() - t0) * 1e3)
     finally:
-        collector.venv.close()
+        dataset.close()
+    source = "table" if table_lookups else ("cache" if cache is not None else "none")
     return {
-        "heads": heads, "meta": meta, "frame_size_px": size, "num_envs": num_envs,
+        "heads": heads, "meta": meta, "frame_size_px": size, "num_envs": num_envs, "overlap": overlap,
         "env_steps_per_s": statistics.median(total), "learner_env_steps_per_s": statistics.median(learn),
-        "cache_hit_rate": hit_rate, "cache_states": len(collector.cache) if collector.cache else 0,
+        "features": source, "cache_hit_rate": hit_rate,
+        "table_states": len(table) if table else 0, "table_fill_s": table.fill_s if table else 0.0,
+        "warmup_s": warmup_s, "cache_states": len(cache) if cache else 0,
         "inference_ms_per_step": float(np.median(times)), "fusion_in_channels": module.model.fusion_in_channels,
     }
 
@@ -121,14 +136,19 @@ def run(args: argparse.Namespace) -> dict:
     metas = [m.strip() == "on" for m in args.meta.split(",")]
     sizes = [int(s) for s in args.sizes.split(",")]
     envs = [int(n) for n in args.num_envs.split(",")]
+    overlaps = [o.strip() == "on" for o in args.overlap.split(",")]
     rows = []
-    print(f"{'heads':12} {'meta':4} {'px':>4} {'envs':>4} {'steps/s':>9} {'learner/s':>9} {'hit':>5} {'ms/step':>8}")
-    for heads, meta, size, n in itertools.product(heads_sets, metas, sizes, envs):
-        row = _one(args, heads, meta, size, n)
+    print(f"{'heads':12} {'meta':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "
+          f"{'features':>8} {'fill s':>6} {'ms/step':>8}")
+    for heads, meta, size, n, ovl in itertools.product(heads_sets, metas, sizes, envs, overlaps):
+        row = _one(args, heads, meta, size, n, ovl)
         rows.append(row)
-        hit = "-" if row["cache_hit_rate"] is None else f"{row['cache_hit_rate']:.2f}"
-        print(f"{heads:12} {'on' if meta else 'off':4} {size:>4} {n:>4} {row['env_steps_per_s']:>9.0f} "
-              f"{row['learner_env_steps_per_s']:>9.0f} {hit:>5} {row['inference_ms_per_step']:>8.1f}", flush=True)
+        feat = row["features"]
+        if feat == "cache" and row["cache_hit_rate"] is not None:
+            feat = f"hit {row['cache_hit_rate']:.2f}"
+        print(f"{heads:12} {'on' if meta else 'off':4} {size:>4} {n:>4} {'on' if ovl else 'off':>3} "
+              f"{row['env_steps_per_s']:>9.0f} {row['learner_env_steps_per_s']:>9.0f} {feat:>8} "
+              f"{row['table_fill_s']:>6.1f} {row['inference_ms_per_step']:>8.1f}", flush=True)
     return {"benchmark": "rl", "backbone": args.backbone, "env": args.env, "rooms": args.rooms,
-            "warmup_updates": args.warmup, "timed_updates": args.updates, "torch_threads": torch.get_num_threads(),
+            "warmup_updates": args.warmup, "timed_updates": args.updates, "vector_env": args.vector_env, "torch_threads": torch.get_num_threads(),
             "rows": rows}

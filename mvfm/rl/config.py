@@ -97,6 +97,12 @@ class RLConfig:
     """Env worker processes per rank (paper: 10 asynchronous workers)."""
     vector_env: str = "async"
     """``async``: one process per env (gymnasium AsyncVectorEnv); ``sync``: all envs in the learner process."""
+    overlap: bool = True
+    """Collect the next rollout in a background thread while the learner updates on the current one (rollouts
+    lag the learner by exactly one update, like A3C's asynchronous workers); false: strictly on-policy."""
+    torch_threads: int = 0
+    """torch intra-op threads of the learner process (0: torch's default; with ``overlap`` on a small CPU, 1
+    lets the collector and the learner each have a core)."""
     start_method: str = "spawn"
     """Process start method of the env workers: spawn or forkserver (each worker opens its own GL context)."""
     rollout_steps: int = 20
@@ -131,6 +137,12 @@ class RLConfig:
     """Cache the frozen backbone/head-trunk output per state (info["state_key"], offline-graph mode)."""
     feature_cache_mb: int = 1024
     """Memory bound of the feature cache (least recently used states are dropped)."""
+    feature_table: bool = True
+    """Offline-graph envs (info["frame_table"]): compute the frozen features of all states of a scene in one
+    batched pass the first time the scene is seen, then look them up (no misses); bounded by
+    ``feature_table_mb``, scenes that do not fit fall back to the per-state cache."""
+    feature_table_mb: int = 4096
+    """Memory bound of the whole-scene feature tables (least recently used scenes are dropped)."""
     seed: int = 0
     """Seed of envs, sampling and initialisation (each rank and env offsets it)."""
 
@@ -253,6 +265,8 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
+    if rl.torch_threads < 0:
+        raise ValueError(f"rl.torch_threads must be 0 (torch's default) or a positive count, got {rl.torch_threads}")
     if rl.num_envs < 1:
         raise ValueError(f"rl.num_envs must be at least 1, got {rl.num_envs}")
     if rl.vector_env not in ("async", "sync"):

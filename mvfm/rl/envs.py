@@ -15,7 +15,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-INFO_KEYS = ("state_key", "episode_done", "episode_success", "episode_length", "episode_return")
+INFO_KEYS = ("state_key", "frame_table", "frame_index", "episode_done", "episode_success", "episode_length",
+             "episode_return")
 
 
 class EpisodeEnv(gymnasium.Wrapper):
@@ -35,6 +36,9 @@ class EpisodeEnv(gymnasium.Wrapper):
     def _info(self, info: dict[str, Any], done: bool, success: bool) -> dict[str, Any]:
         return {
             "state_key": str(info.get("state_key") or ""),  # None/"" mean: do not cache
+            # optional: the observation's frame is row frame_index of the (N, H, W, 3) uint8 .npy frame_table
+            "frame_table": str(info.get("frame_table") or ""),
+            "frame_index": int(info.get("frame_index", -1)),
             "episode_done": done,
             "episode_success": success,
             "episode_length": self._length if done else 0,
@@ -55,7 +59,9 @@ class EpisodeEnv(gymnasium.Wrapper):
         if terminated or truncated:
             out = self._info(info, True, bool(info.get("success", False)))
             obs, new_info = self.env.reset()
-            out["state_key"] = str(new_info.get("state_key") or "")
+            fresh = self._info(new_info, False, False)
+            for key in ("state_key", "frame_table", "frame_index"):
+                out[key] = fresh[key]
             self._return, self._length = 0.0, 0
             return obs, reward, False, False, out
         return obs, reward, False, False, self._info(info, False, False)

@@ -59,6 +59,8 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
             raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} to resume from")
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.rl.seed)
+    if cfg.rl.torch_threads > 0:
+        torch.set_num_threads(cfg.rl.torch_threads)
     env = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env.to_dict())
     loggers: list[Any] = []

@@ -17,7 +17,7 @@ import torch
 from mvfm.rl import a3c
 from mvfm.rl.build import EnvInfo, build_model, meta_settings
 from mvfm.rl.config import FitConfig, from_dict, to_dict
-from mvfm.rl.rollout import Collector, FeatureCache, RollingEpisodes, Rollout, RolloutDataset
+from mvfm.rl.rollout import Collector, FeatureCache, FeatureTable, RollingEpisodes, Rollout, RolloutDataset
 
 CHECKPOINT_FORMAT = "mvfm.rl.agent"
 
@@ -62,13 +62,16 @@ class MVFMLightning(L.LightningModule):
                                rl.vector_env, rl.start_method)
         use_cache = rl.feature_cache and self.model.frozen_is_constant
         cache = FeatureCache(rl.feature_cache_mb) if use_cache else None
+        table = None
+        if rl.feature_table and self.model.frozen_is_constant:
+            table = FeatureTable(self.model, rl.feature_table_mb, device=self.device)
         gen = torch.Generator().manual_seed(seed)
-        collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen)
+        collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
         collector.start(seed=seed)
         return collector
 
     def train_dataloader(self):
-        self._dataset = RolloutDataset(self._collector)
+        self._dataset = RolloutDataset(self._collector, overlap=self.cfg.rl.overlap)
         return torch.utils.data.DataLoader(self._dataset, batch_size=None, num_workers=0, collate_fn=_identity)
 
     def on_train_end(self) -> None:
@@ -107,6 +110,8 @@ class MVFMLightning(L.LightningModule):
         self.manual_backward(out["loss"])
         self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
         opt.step()
+        if self._dataset is not None:
+            self._dataset.publish(self.model)
         world = self.trainer.world_size if self._trainer is not None else 1
         self.env_steps += rollout.env_steps * world
         self.episodes.extend(rollout.episodes)

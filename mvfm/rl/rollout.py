@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import itertools
+import queue
+import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Iterator
@@ -51,6 +55,92 @@ class FeatureCache:
             self.bytes -= sum(p.numel() * p.element_size() for p in old)
 
 
+class FeatureTable:
+    """Frozen features of every state of an offline-graph scene, computed in one batched pass per scene.
+
+    Offline-graph envs report in ``info`` that an observation's frame is row ``frame_index`` of the
+    ``(N, H, W, 3)`` uint8 ``.npy`` at ``frame_table``. The first time a table is seen, all N frames go through
+    the frozen part (``batch`` frames at a time, no autograd) and the result is kept as float16 ``(N, ...)``
+    tensors; afterwards every lookup is one ``index_select`` per part, with no per-state Python work and no
+    misses. Whole tables are dropped least-recently-used to stay under ``max_megabytes``.
+    """
+
+    def __init__(self, model, max_megabytes: float, batch: int = 64, device="cpu") -> None:
+        self.model = model
+        self.max_bytes = int(max_megabytes * 2**20)
+        self.batch = batch
+        self.device = torch.device(device)
+        self.bytes = 0
+        self.fills = 0
+        self.fill_s = 0.0
+        self.lookups = 0
+        self._tables: OrderedDict[str, tuple[torch.Tensor, ...]] = OrderedDict()
+        self._fits: dict[str, bool] = {}
+
+    def __len__(self) -> int:
+        return sum(t[0].shape[0] for t in self._tables.values())
+
+    def fits(self, path: str) -> bool:
+        """Whether the table at ``path`` fits the memory bound at all (else per-state caching is used)."""
+        if path not in self._fits:
+            self._fits[path] = self.entry_bytes() * _table_rows(path) <= self.max_bytes
+        return self._fits[path]
+
+    def entry_bytes(self) -> int:
+        if not hasattr(self, "_entry_bytes"):
+            h, w = self.model.frame_hw
+            with torch.inference_mode():
+                parts = self.model.frozen_features(torch.zeros(1, h, w, 3, dtype=torch.uint8, device=self.device))
+            self._entry_bytes = sum(p[0].numel() * 2 for p in parts)
+        return self._entry_bytes
+
+    def table(self, path: str) -> tuple[torch.Tensor, ...]:
+        entry = self._tables.get(path)
+        if entry is not None:
+            self._tables.move_to_end(path)
+            return entry
+        t0 = time.perf_counter()
+        frames = np.load(path, mmap_mode="r")
+        if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+            raise ValueError(f"frame table {path} holds {frames.dtype} {frames.shape}, expected (N, H, W, 3) uint8 "
+                             "frames; delete the offline cache folder so that the env renders it again")
+        chunks: list[tuple[torch.Tensor, ...]] = []
+        with torch.inference_mode():
+            for start in range(0, frames.shape[0], self.batch):
+                rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
+                chunks.append(tuple(p.to(torch.float16) for p in self.model.frozen_features(rgb)))
+        entry = tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
+        self._tables[path] = entry
+        self.bytes += sum(p.numel() * p.element_size() for p in entry)
+        while self.bytes > self.max_bytes and len(self._tables) > 1:
+            _, old = self._tables.popitem(last=False)
+            self.bytes -= sum(p.numel() * p.element_size() for p in old)
+        self.fills += 1
+        self.fill_s += time.perf_counter() - t0
+        return entry
+
+    def lookup(self, paths: list[str], indices: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """Features (float32) of the states ``indices[i]`` of tables ``paths[i]``."""
+        self.lookups += len(paths)
+        idx = torch.as_tensor(np.asarray(indices, dtype=np.int64))
+        first = paths[0]
+        if all(p == first for p in paths):
+            return tuple(t.index_select(0, idx).float() for t in self.table(first))
+        out = None
+        for path in dict.fromkeys(paths):
+            rows = torch.as_tensor([i for i, p in enumerate(paths) if p == path])
+            parts = tuple(t.index_select(0, idx[rows]).float() for t in self.table(path))
+            if out is None:
+                out = [torch.empty(len(paths), *p.shape[1:]) for p in parts]
+            for o, p in zip(out, parts):
+                o[rows] = p
+        return tuple(out)
+
+
+def _table_rows(path: str) -> int:
+    return int(np.load(path, mmap_mode="r").shape[0])
+
+
 @dataclass
 class Rollout:
     """T steps of B envs, everything the recomputation at train time needs."""
@@ -75,25 +165,37 @@ class Collector:
     """Steps the vector env with the current policy and returns Rollouts (the agent side of A3C)."""
 
     def __init__(self, model, venv, meta, rollout_steps: int, cache: FeatureCache | None, device="cpu",
-                 generator=None) -> None:
+                 generator=None, table: FeatureTable | None = None) -> None:
         self.model, self.venv, self.meta = model, venv, meta
         self.rollout_steps = rollout_steps
         self.cache = cache
+        self.table = table
         self.device = torch.device(device)
         self.generator = generator
         self.num_envs = venv.num_envs
         self.obs = None
         self.keys = None
+        self.frames = None
         self.state = None
+
+    def _remember(self, obs, info) -> None:
+        n = self.num_envs
+        self.obs, self.keys = obs, list(info.get("state_key", [""] * n))
+        self.frames = (list(info.get("frame_table", [""] * n)), np.asarray(info.get("frame_index", [-1] * n)))
 
     def start(self, seed: int | None = None) -> None:
         obs, info = self.venv.reset(seed=seed)
-        self.obs, self.keys = obs, list(info.get("state_key", [""] * self.num_envs))
+        self._remember(obs, info)
         self.state = a3c.initial_state(self.model, self.num_envs, self.meta, self.device)
 
-    def frozen(self, rgb_np: np.ndarray, keys: list[str]) -> tuple:
-        """Frozen features of a batch, served from the cache by state key where possible."""
+    def frozen(self, rgb_np: np.ndarray, keys: list[str], frames=None) -> tuple:
+        """Frozen features of a batch: from the whole-scene table where the env names one, else from the
+        per-state cache by state key where possible, else computed."""
         model = self.model
+        if self.table is not None and model.frozen_is_constant and frames is not None:
+            paths, indices = frames
+            if all(paths) and all(self.table.fits(p) for p in dict.fromkeys(paths)):
+                return self.table.lookup(paths, indices)
         rgb = torch.as_tensor(np.ascontiguousarray(rgb_np), device=self.device)
         if self.cache is None or not model.frozen_is_constant:
             with torch.no_grad():
@@ -127,7 +229,7 @@ class Collector:
         grad_ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         for t in range(T):
             rgb, target = split_observation(self.obs)
-            parts = self.frozen(rgb, self.keys)
+            parts = self.frozen(rgb, self.keys, self.frames)
             target_t = None if target is None else torch.as_tensor(np.asarray(target), dtype=torch.long)
             with grad_ctx():
                 with torch.no_grad():
@@ -151,9 +253,9 @@ class Collector:
                 episodes.append((bool(info["episode_success"][i]), int(info["episode_length"][i]),
                                  float(info["episode_return"][i])))
             state = a3c.reset_done(model, state, action, dones[t], self.meta, collecting=True)
-            self.obs, self.keys = obs, list(info["state_key"])
+            self._remember(obs, info)
         rgb, target = split_observation(self.obs)
-        parts = self.frozen(rgb, self.keys)
+        parts = self.frozen(rgb, self.keys, self.frames)
         target_t = None if target is None else torch.as_tensor(np.asarray(target), dtype=torch.long)
         with torch.no_grad():
             _, bootstrap, _, _ = a3c.core_forward(model, model.embed(parts), model.target_vectors(target_t),
@@ -166,6 +268,9 @@ class Collector:
         stats = {}
         if inner:
             stats["interaction_loss"] = float(np.mean(inner))
+        if self.table is not None and self.table.fills:
+            stats["table_states"] = float(len(self.table))
+            stats["table_fill_s"] = self.table.fill_s
         if self.cache is not None:
             stats["cache_hit_rate"] = self.cache.hits / max(1, self.cache.hits + self.cache.misses)
             stats["cache_states"] = float(len(self.cache))
@@ -176,22 +281,104 @@ class Collector:
 class RolloutDataset(torch.utils.data.IterableDataset):
     """The one IterableDataset adapter: iterating it collects rollouts with the current policy, forever.
 
-    The LightningModule's ``training_step`` pulls from it through ``dataloader_iter``, so each rollout is
-    collected with the parameters of the latest update (on-policy, no prefetch).
+    The LightningModule's ``training_step`` pulls from it through ``dataloader_iter`` and calls
+    :meth:`publish` after every optimizer step.
+
+    - ``overlap=False``: each rollout is collected, in the learner's thread, with the parameters of the latest
+      update (strictly on-policy).
+    - ``overlap=True``: a background thread collects rollout ``j`` with a copy of the policy at version
+      ``j - 1`` (the parameters after ``j - 1`` updates) while the learner updates on rollout ``j - 1``: the
+      environment side and the learner run on different cores, and the rollouts lag the learner by exactly one
+      update (as A3C's asynchronous workers lag the shared model), deterministically. Exceptions in the
+      collector thread are re-raised in the learner.
     """
 
-    def __init__(self, collector_factory) -> None:
+    def __init__(self, collector_factory, overlap: bool = False) -> None:
         super().__init__()
         self.collector_factory = collector_factory
+        self.overlap = overlap
         self.collector: Collector | None = None
+        self._learner = None
+        self._thread: threading.Thread | None = None
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
+        self._cv = threading.Condition()
+        self._versions: dict[int, dict[str, torch.Tensor]] = {}
+        self._published = 0
+        self._stop = threading.Event()
 
     def __iter__(self) -> Iterator[Rollout]:
         if self.collector is None:
             self.collector = self.collector_factory()
+        if not self.overlap:
+            while True:
+                rollout = self.collector.collect()
+                rollout.stats["policy_version"] = float(self._published)
+                yield rollout
+        if self._thread is None:
+            self._start_thread()
         while True:
-            yield self.collector.collect()
+            item = self._queue.get()
+            if isinstance(item, BaseException):
+                raise RuntimeError("the rollout collector thread failed (see the exception above)") from item
+            yield item
+
+    def _start_thread(self) -> None:
+        collector = self.collector
+        self._learner = collector.model
+        collector.model = copy.deepcopy(collector.model)  # the collector's own policy copy
+        self._names = [n for n, p in self._learner.named_parameters() if p.requires_grad]
+        self._thread = threading.Thread(target=self._collect_forever, name="mvfm-rollouts", daemon=True)
+        self._thread.start()
+
+    def _collect_forever(self) -> None:
+        params = dict(self.collector.model.named_parameters())
+        try:
+            for j in itertools.count():
+                need = j - 1
+                if need >= 1:
+                    with self._cv:
+                        while self._published < need and not self._stop.is_set():
+                            self._cv.wait(timeout=0.5)
+                        if self._stop.is_set():
+                            return
+                        version = self._versions[need]
+                    with torch.no_grad():
+                        for name, value in version.items():
+                            params[name].copy_(value)
+                rollout = self.collector.collect()
+                rollout.stats["policy_version"] = float(max(0, need))
+                while not self._stop.is_set():
+                    try:
+                        self._queue.put(rollout, timeout=0.5)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop.is_set():
+                    return
+        except BaseException as exc:  # handed to the learner, which re-raises it
+            self._queue.put(exc)
+
+    def publish(self, model) -> None:
+        """Tell the collector that one more update is done (overlap: hand it a copy of the new parameters)."""
+        if not self.overlap or self._thread is None:
+            self._published += 1
+            return
+        named = dict(model.named_parameters())
+        version = {n: named[n].detach().clone() for n in self._names}
+        with self._cv:
+            self._published += 1
+            self._versions[self._published] = version
+            for old in [v for v in self._versions if v < self._published - 1]:
+                del self._versions[old]
+            self._cv.notify_all()
 
     def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            with self._cv:
+                self._cv.notify_all()
+            self._thread.join(timeout=30)
+            self._thread = None
         if self.collector is not None:
             self.collector.venv.close()
             self.collector = None

@@ -366,11 +366,14 @@ def test_offline_mode_is_bit_identical(tmp_path):
         o1, i1 = live.reset(seed=seed)
         o2, i2 = offline.reset(seed=seed)
         assert i1["state_key"] == i2["state_key"]
+        assert i1["frame_table"] == "" and i1["frame_index"] == -1  # live mode has no frame table
         for a in [0, 1, 0, 3, 2, 0, 5, 4]:
             for k in o1:
                 assert np.array_equal(o1[k], o2[k]), k
+            # the frame table the learner reads whole: row frame_index is this observation's frame
+            assert np.array_equal(np.load(i2["frame_table"], mmap_mode="r")[i2["frame_index"]], o2["rgb"])
             o1, *_ = live.step(a)
-            o2, *_ = offline.step(a)
+            o2, _, _, _, i2 = offline.step(a)
     assert len(list(tmp_path.iterdir())) == 1  # one cache folder, no temp leftovers
 
 

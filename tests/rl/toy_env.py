@@ -24,7 +24,8 @@ class ToyRoomEnv(gymnasium.Env):
     class_names = CLASS_NAMES
 
     def __init__(self, frame_size_px: int = 64, max_steps: int = 20, width: int = 1, length: int = 3,
-                 step_penalty: float = -0.01, success_reward: float = 4.0, fixed_heading: bool = True) -> None:
+                 step_penalty: float = -0.01, success_reward: float = 4.0, fixed_heading: bool = True,
+                 frame_table_dir: str | None = None) -> None:
         self.frame_size_px = frame_size_px
         self.max_steps = max_steps
         self.width, self.length = width, length
@@ -34,6 +35,23 @@ class ToyRoomEnv(gymnasium.Env):
         self.observation_space = observation_space(frame_size_px, frame_size_px, ("rgb",), len(CLASS_NAMES))
         self.target_cell = (width - 1, length - 1)
         self._frames: dict[tuple[int, int, int], np.ndarray] = {}
+        self.frame_table = ""
+        if frame_table_dir is not None:  # offline-graph style: every state's frame in one .npy
+            import os
+
+            path = os.path.join(frame_table_dir, f"toy_{frame_size_px}_{width}x{length}.npy")
+            if not os.path.isfile(path):
+                table = np.stack([self._frame(*self._unindex(i)) for i in range(width * length * 4)])
+                tmp = f"{path}.{os.getpid()}.tmp.npy"
+                np.save(tmp, table)
+                os.replace(tmp, path)
+            self.frame_table = os.path.abspath(path)
+
+    def _index(self) -> int:
+        return (self.x * self.length + self.z) * 4 + self.heading
+
+    def _unindex(self, i: int) -> tuple[int, int, int]:
+        return i // 4 // self.length, i // 4 % self.length, i % 4
 
     def _frame(self, x: int, z: int, heading: int) -> np.ndarray:
         key = (x, z, heading)
@@ -55,7 +73,8 @@ class ToyRoomEnv(gymnasium.Env):
         return {"success": success, "state_key": f"toy:{self.x},{self.z},{self.heading}", "steps": self.steps,
                 "target_name": "mug", "scene_id": "toy", "pose": {"x_m": float(self.x), "z_m": float(self.z),
                                                                    "rotation_deg": 90.0 * self.heading,
-                                                                   "horizon_deg": 0.0}}
+                                                                   "horizon_deg": 0.0},
+                "frame_table": self.frame_table, "frame_index": self._index() if self.frame_table else -1}
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)

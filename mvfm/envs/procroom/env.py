@@ -158,6 +158,8 @@ class ProcRoomEnv(gym.Env):
         self._scenes: OrderedDict[str, tuple[Scene, StateGraph]] = OrderedDict()
         self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
         self._offline: dict[str, dict[str, np.ndarray]] = {}
+        self._frame_tables: dict[str, str] = {}
+        self._frame_table = ""
         self.scene: Scene | None = None
         self.graph: StateGraph | None = None
         self.paths: ShortestPaths | None = None
@@ -251,6 +253,7 @@ class ProcRoomEnv(gym.Env):
         self._optimal_m = float(self.paths.walk(self._state)[1])
         if self.offline_cache_dir is not None:
             self._ensure_offline_cache(self.scene, self.graph)
+            self._frame_table = self._frame_tables[self.scene.key]
         return self._observe(), self._info(None, True)
 
     def step(self, action):
@@ -284,6 +287,7 @@ class ProcRoomEnv(gym.Env):
 
     def close(self):
         self._offline.clear()
+        self._frame_tables.clear()
 
     # -- helpers -------------------------------------------------------------------------------------
     def oracle_action(self) -> int:
@@ -336,6 +340,10 @@ class ProcRoomEnv(gym.Env):
             "scene_id": self.episode.scene_id,
             "arrangement_seed": self.episode.arrangement_seed,
             "state_key": f"{self.scene.key}:{self._state}",
+            # offline-graph mode: the frame of this observation is row ``frame_index`` of the .npy at
+            # ``frame_table`` (the learner computes frozen features for a whole table at once)
+            "frame_table": self._frame_table,
+            "frame_index": self._state if self._frame_table else -1,
         }
 
     # -- offline-graph mode --------------------------------------------------------------------------
@@ -358,6 +366,7 @@ class ProcRoomEnv(gym.Env):
         if "boxes" in self.modalities:
             keys += ["boxes", "box_classes", "box_instances"]
         self._offline[scene.key] = {k: np.load(os.path.join(folder, f"{k}.npy"), mmap_mode="r") for k in keys}
+        self._frame_tables[scene.key] = os.path.abspath(os.path.join(folder, "rgb.npy"))
 
 
 def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, folder: str) -> None:

@@ -117,7 +117,9 @@ class ShortestPaths:
             tgt = nxt[:, a]
             ok = (tgt >= 0) & (oracle < 0)
             on_path = np.zeros(n, bool)
-            on_path[ok] = np.abs(w[ok, a] + self.cost[tgt[ok]] - self.cost[ok]) <= 1e-9 * np.maximum(1.0, self.cost[ok])
+            with np.errstate(invalid="ignore"):  # inf - inf at unreachable states: never on a path
+                on_path[ok] = (np.abs(w[ok, a] + self.cost[tgt[ok]] - self.cost[ok])
+                               <= 1e-9 * np.maximum(1.0, self.cost[ok]))
             oracle[on_path & np.isfinite(self.cost)] = a
         oracle[self.goal] = DONE
         self.oracle = oracle

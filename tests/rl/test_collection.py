@@ -1,0 +1,133 @@
+"""Feature tables (whole-scene frozen features) and the overlapped collector thread."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mvfm.rl.build import probe_env
+from mvfm.rl.config import load_config, to_dict
+from mvfm.rl.lightning import MVFMLightning
+from mvfm.rl.rollout import RolloutDataset
+from tests.rl.conftest import TINY
+
+
+def _module(tmp_path, *extra):
+    cfg = load_config(None, [*TINY, "rl.vector_env=sync", "rl.num_envs=3", "heads.names=[]",
+                             f"env.options={{width: 2, length: 3, fixed_heading: false, frame_table_dir: {tmp_path}}}",
+                             *extra])
+    return MVFMLightning(to_dict(cfg), probe_env(cfg.env).to_dict())
+
+
+def _learn(module, opt, rollout):
+    out = module.rollout_loss(rollout)
+    opt.zero_grad()
+    out["loss"].backward()
+    opt.step()
+
+
+def test_feature_table_serves_every_state_exactly(tmp_path):
+    torch.manual_seed(0)
+    module = _module(tmp_path, "rl.overlap=false")
+    collector = module._collector()
+    try:
+        rollout = collector.collect()
+        table = collector.table
+        assert table.fills == 1 and len(table) == 2 * 3 * 4  # every state of the grid, in one pass
+        assert collector.cache.hits + collector.cache.misses == 0  # the per-state cache is never asked
+        frames = np.load(collector.frames[0][0])
+        with torch.no_grad():
+            direct = module.model.frozen_features(torch.from_numpy(frames))
+        idx = torch.as_tensor(collector.frames[1])
+        got = table.lookup(collector.frames[0], collector.frames[1])
+        for g, d in zip(got, direct):
+            torch.testing.assert_close(g, d[idx], rtol=2e-3, atol=2e-3)  # float16 storage
+        assert rollout.parts[0].shape[:2] == (8, 3)
+        assert rollout.stats["table_states"] == 24
+    finally:
+        collector.venv.close()
+
+
+def test_table_too_large_falls_back_to_the_state_cache(tmp_path):
+    module = _module(tmp_path, "rl.overlap=false", "rl.feature_table_mb=0")
+    collector = module._collector()
+    try:
+        collector.collect()
+        assert collector.table.fills == 0 and len(collector.table) == 0
+        assert collector.cache.misses > 0 and collector.cache.hits > 0
+    finally:
+        collector.venv.close()
+
+
+def test_a_bad_frame_table_is_named(tmp_path):
+    from mvfm.rl.rollout import FeatureTable
+
+    module = _module(tmp_path, "rl.overlap=false")
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros((4, 8, 8), np.float32))
+    with pytest.raises(ValueError, match="bad.npy.*expected \\(N, H, W, 3\\) uint8"):
+        FeatureTable(module.model, 64).table(str(bad))
+
+
+def _overlapped_run(tmp_path, updates):
+    torch.manual_seed(0)
+    module = _module(tmp_path, "rl.overlap=true")
+    opt = module.configure_optimizers()
+    dataset = RolloutDataset(module._collector, overlap=True)
+    versions = []
+    try:
+        for rollout, _ in zip(dataset, range(updates)):
+            versions.append(rollout.stats["policy_version"])
+            _learn(module, opt, rollout)
+            dataset.publish(module.model)
+    finally:
+        dataset.close()
+    return versions, [p.detach().clone() for p in module.model.parameters() if p.requires_grad]
+
+
+def test_overlapped_rollouts_lag_exactly_one_update_and_are_deterministic(tmp_path):
+    versions, params = _overlapped_run(tmp_path, 5)
+    assert versions == [0, 0, 1, 2, 3]
+    versions2, params2 = _overlapped_run(tmp_path, 5)
+    assert versions2 == versions
+    for a, b in zip(params, params2):  # thread timing does not change the result
+        assert torch.equal(a, b)
+
+
+def test_overlap_collects_with_its_own_copy_of_the_policy(tmp_path):
+    torch.manual_seed(0)
+    module = _module(tmp_path, "rl.overlap=true")
+    dataset = RolloutDataset(module._collector, overlap=True)
+    try:
+        next(iter(dataset))
+        theirs = dict(dataset.collector.model.named_parameters())
+        ours = dict(module.model.named_parameters())
+        name = next(n for n, p in ours.items() if p.requires_grad)
+        assert theirs[name] is not ours[name]
+        with torch.no_grad():
+            ours[name].add_(1.0)  # a learner update does not reach the collector until it is published
+        assert not torch.equal(theirs[name], ours[name])
+    finally:
+        dataset.close()
+
+
+def test_a_failing_collector_thread_fails_the_learner(tmp_path):
+    module = _module(tmp_path, "rl.overlap=true")
+
+    def broken():
+        collector = module._collector()
+
+        def collect():
+            raise OSError("env worker died")
+
+        collector.collect = collect
+        return collector
+
+    dataset = RolloutDataset(broken, overlap=True)
+    try:
+        with pytest.raises(RuntimeError, match="collector thread failed") as err:
+            next(iter(dataset))
+        assert isinstance(err.value.__cause__, OSError)
+    finally:
+        dataset.close()
