@@ -8,7 +8,10 @@ For every backbone x frame size x batch size it times (median over ``--repeats``
 - ``<head>/forward``: the head's full forward with its task predictions (what pretraining/eval runs);
 - ``stack``: backbone + every ``--heads`` embed path, i.e. the perception cost of one policy step.
 
-``--precision bf16`` runs everything under ``torch.autocast("cpu", dtype=torch.bfloat16)``.
+The frozen stack is prepared for inference first (``mvfm.perception.inference.prepare_frozen``): BatchNorm
+folded into the convolutions (``--no-fold`` keeps it), channels-last, and with ``--precision bf16`` the weights
+stored in bfloat16 (AMX / AVX-512-BF16 convolutions). With bf16 the table also gives each output's relative L2
+error against the fp32 stack on the same frames.
 
 Each row also gives the GFLOP of one call (torch's FLOP counter: convolutions and matmuls; RoI pooling and
 NMS are not counted), a noise-free measure of the work next to the noisy wall-clock time.
@@ -67,8 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--precision",
         choices=("fp32", "bf16"),
         default="fp32",
-        help="bf16: torch.autocast on the CPU (fast where the CPU has AMX / AVX-512 BF16)",
+        help="bf16: frozen weights stored in bfloat16 (fast where the CPU has AMX / AVX-512 BF16)",
     )
+    parser.add_argument("--no-fold", action="store_true", help="keep BatchNorm layers (no folding)")
     parser.add_argument(
         "--quick", action="store_true", help="smoke run: resnet18, 64 px, batch 1, 2 repeats, 1 warmup"
     )
@@ -94,18 +98,24 @@ def _gflops(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tuple[str, list[float], float]]:
-    """(component, times in ms, GFLOP) for the backbone, each head's embed (and forward) and the stack."""
+def _measure(backbone, heads: dict, images, args: argparse.Namespace, reference: dict | None = None
+             ) -> list[tuple[str, list[float], float, float | None]]:
+    """(component, times in ms, GFLOP, relative error vs ``reference`` outputs) for the backbone, each head's
+    embed (and forward) and the stack."""
     import torch
 
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.precision == "bf16")
-    with torch.inference_mode(), autocast:
+    def rel(name: str, out) -> float | None:
+        if reference is None or name not in reference or not isinstance(out, torch.Tensor):
+            return None
+        ref = reference[name]
+        return float((out.float() - ref).norm() / ref.norm().clamp_min(1e-12))
+
+    with torch.inference_mode():
         features = backbone(images)
 
-        def stack() -> None:
+        def stack():
             f = backbone(images)
-            for h in heads.values():
-                h.embed(f)
+            return torch.cat([h.embed(f) for h in heads.values()], 1)
 
         components = [("backbone", lambda: backbone(images))]
         for name, head in heads.items():
@@ -113,7 +123,24 @@ def _measure(backbone, heads: dict, images, args: argparse.Namespace) -> list[tu
             if not args.no_forward:
                 components.append((f"{name}/forward", lambda h=head: h(features)))
         components.append(("stack", stack))
-        return [(name, _time_ms(fn, args.repeats, args.warmup), _gflops(fn)) for name, fn in components]
+        rows = []
+        for name, fn in components:
+            out = fn()
+            rows.append((name, _time_ms(fn, args.repeats, args.warmup), _gflops(fn), rel(name, out)))
+        return rows
+
+
+def _outputs(backbone, heads: dict, images) -> dict:
+    """fp32 reference outputs of the backbone, each embed and the stack."""
+    import torch
+
+    with torch.inference_mode():
+        f = backbone(images)
+        out = {"backbone": f.float()}
+        for name, head in heads.items():
+            out[f"{name}/embed"] = head.embed(f).float()
+        out["stack"] = torch.cat([out[f"{n}/embed"] for n in heads], 1)
+        return out
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -122,6 +149,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from mvfm.perception.backbone import Backbone
     from mvfm.perception.heads import create_head
+    from mvfm.perception.inference import input_dtype
 
     if args.quick:
         args.backbones, args.sizes, args.batches, args.repeats, args.warmup = ["resnet18"], [64], [1], 2, 1
@@ -133,14 +161,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     try:
         torch.manual_seed(0)
         for backbone_name in args.backbones:
-            backbone = Backbone(backbone_name).eval()
-            heads = {n: create_head(n, in_channels=backbone.out_channels).eval() for n in args.heads}
-            for head in heads.values():
-                head.to(memory_format=torch.channels_last)
+            raw_backbone = Backbone(backbone_name).eval().requires_grad_(False)
+            raw_heads = {n: create_head(n, in_channels=raw_backbone.out_channels).eval().requires_grad_(False)
+                         for n in args.heads}
             for size in args.sizes:
+                probe_images = torch.randn(1, 3, size, size).contiguous(memory_format=torch.channels_last)
+                backbone, heads, folds = _prepare(raw_backbone, raw_heads, probe_images, args)
+                dtype = input_dtype(backbone)
                 for batch in args.batches:
                     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
-                    for component, times, gflops in _measure(backbone, heads, images, args):
+                    reference = _outputs(raw_backbone, raw_heads, images) if args.precision != "fp32" else None
+                    for component, times, gflops, err in _measure(backbone, heads, images.to(dtype), args,
+                                                                   reference):
                         median = statistics.median(times)
                         rows.append(
                             {
@@ -153,6 +185,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                 "min_ms": min(times),
                                 "repeats": len(times),
                                 "gflops": gflops,
+                                "rel_error_vs_fp32": err,
+                                "batchnorms_folded": folds,
                             }
                         )
                         print(  # progress: the full table comes at the end
@@ -167,6 +201,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result = {
         "threads": args.threads,
         "precision": args.precision,
+        "batchnorm_folded": not args.no_fold,
         "torch": torch.__version__,
         "heads": list(args.heads),
         "repeats": args.repeats,
@@ -178,6 +213,24 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     _print(result)
     return result
+
+
+def _prepare(backbone, heads: dict, probe_images, args: argparse.Namespace):
+    """The benchmarked stack: BatchNorm folded (unless --no-fold, each part checked on a probe frame),
+    channels-last, weights in --precision. Returns (backbone, heads, number of folded BatchNorms)."""
+    import torch
+
+    from mvfm.perception.inference import prepare_frozen
+
+    with torch.inference_mode():
+        f_probe = backbone(probe_images)
+    fold = not args.no_fold
+    prepared_backbone, folds = prepare_frozen(backbone, args.precision, fold, probe=lambda m: m(probe_images))
+    prepared = {}
+    for name, head in heads.items():
+        prepared[name], n = prepare_frozen(head, args.precision, fold, probe=lambda m: m.embed(f_probe))
+        folds += n
+    return prepared_backbone, prepared, folds
 
 
 def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
@@ -200,10 +253,11 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[
 def _print(result: dict[str, Any]) -> None:
     header = (
         f"{'backbone':<10} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
-        f"{'GFLOP':>8}"
+        f"{'GFLOP':>8} {'err vs fp32':>11}"
     )
     print(
         f"perception latency, {result['threads']} threads, {result['precision']}, "
+        f"BatchNorm {'folded' if result['batchnorm_folded'] else 'kept'}, "
         f"median of {result['repeats']} "
         f"(torch {result['torch']})"
     )
@@ -212,7 +266,8 @@ def _print(result: dict[str, Any]) -> None:
     for r in result["rows"]:
         print(
             f"{r['backbone']:<10} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
-            f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f}"
+            f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f} "
+            f"{'-' if r['rel_error_vs_fp32'] is None else format(r['rel_error_vs_fp32'], '.2%'):>11}"
         )
     print("\npaper Table I, inference time per step (GTX 1080 Ti, whole model):")
     print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in result["paper_table_I_s_per_step"].items()))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import os
 import queue
 import threading
 import time
@@ -105,10 +106,15 @@ class FeatureTable:
             raise ValueError(f"frame table {path} holds {frames.dtype} {frames.shape}, expected (N, H, W, 3) uint8 "
                              "frames; delete the offline cache folder so that the env renders it again")
         chunks: list[tuple[torch.Tensor, ...]] = []
-        with torch.inference_mode():
-            for start in range(0, frames.shape[0], self.batch):
-                rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
-                chunks.append(tuple(p.to(torch.float16) for p in self.model.frozen_features(rgb)))
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, os.cpu_count() or 1))  # the learner waits for the table anyway
+        try:
+            with torch.inference_mode():
+                for start in range(0, frames.shape[0], self.batch):
+                    rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
+                    chunks.append(tuple(p.to(torch.float16) for p in self.model.frozen_features(rgb)))
+        finally:
+            torch.set_num_threads(threads)
         entry = tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
         self._tables[path] = entry
         self.bytes += sum(p.numel() * p.element_size() for p in entry)
