@@ -53,6 +53,10 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
     return load_config(None, overrides)
 
 
+_SHARED_TABLES: dict = {}
+"""Feature tables by (heads, frame size), filled once per benchmark process (``table_fill_s``: first config)."""
+
+
 def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) -> dict:
     import numpy as np
     import torch
@@ -65,10 +69,17 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) 
 
     cfg = _config(args, heads, meta, size, num_envs, overlap)
     env_info = probe_env(cfg.env)
+    torch.manual_seed(0)  # the same frozen weights for every config of one heads set and size: tables are shared
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
+    if collector.table is not None:
+        key = (heads, size)
+        if key in _SHARED_TABLES:
+            collector.table.share(_SHARED_TABLES[key])
+        else:
+            _SHARED_TABLES[key] = collector.table
     dataset = RolloutDataset(lambda: collector, overlap=overlap)
     rollouts = iter(dataset)
     opt = module.configure_optimizers()

@@ -81,6 +81,12 @@ class FeatureTable:
     def __len__(self) -> int:
         return sum(t[0].shape[0] for t in self._tables.values())
 
+    def share(self, other: FeatureTable) -> None:
+        """Use ``other``'s tables (same frozen weights required: checked by :func:`frozen_fingerprint`)."""
+        if frozen_fingerprint(self.model) != frozen_fingerprint(other.model):
+            raise ValueError("feature tables can only be shared between models with identical frozen weights")
+        self._tables, self.bytes = other._tables, other.bytes
+
     def fits(self, path: str) -> bool:
         """Whether the table at ``path`` fits the memory bound at all (else per-state caching is used)."""
         if path not in self._fits:
@@ -141,6 +147,19 @@ class FeatureTable:
             for o, p in zip(out, parts):
                 o[rows] = p
         return tuple(out)
+
+
+def frozen_fingerprint(model) -> str:
+    """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size."""
+    import hashlib
+
+    digest = hashlib.sha256(repr(tuple(model.frame_hw)).encode())
+    for name, t in [*model.named_parameters(), *model.named_buffers()]:
+        if isinstance(t, torch.nn.Parameter) and t.requires_grad:
+            continue
+        digest.update(name.encode())
+        digest.update(t.detach().float().cpu().numpy().tobytes())
+    return digest.hexdigest()[:16]
 
 
 def _table_rows(path: str) -> int:
@@ -325,7 +344,7 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         while True:
             item = self._queue.get()
             if isinstance(item, BaseException):
-                raise RuntimeError("the rollout collector thread failed (see the exception above)") from item
+                raise RuntimeError(f"the rollout collector thread failed: {type(item).__name__}: {item}") from item
             yield item
 
     def _start_thread(self) -> None:

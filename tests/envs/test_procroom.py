@@ -441,3 +441,28 @@ def test_torch_triton_import_after_rendering_does_not_crash():
             "import triton.runtime\nprint('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_an_env_made_in_one_thread_renders_in_another(tiny_procroom_kwargs):
+    """EGL contexts are per thread: the RL collector thread steps in-process envs that the main thread made."""
+    import threading
+
+    env = ProcRoomEnv(**tiny_procroom_kwargs)
+    main_obs, _ = env.reset(seed=3)  # renders in this thread first
+    out = {}
+
+    def other():
+        try:
+            out["obs"], _ = env.reset(seed=3)
+            out["next"], *_ = env.step(1)
+        except Exception as exc:  # surfaced below
+            out["error"] = exc
+
+    t = threading.Thread(target=other)
+    t.start()
+    t.join()
+    assert "error" not in out, out.get("error")
+    assert np.array_equal(out["obs"]["rgb"], main_obs["rgb"])
+    env.step(1)  # and back in this thread
+    env.reset(seed=3)
+    assert np.array_equal(env.step(1)[0]["rgb"], out["next"]["rgb"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes.util
 import os
 import sys
+import threading
 
 INSTALL_LINE = "sudo apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri"
 
@@ -44,7 +45,9 @@ def require_gl() -> None:
         )
 
 
-_CONTEXT = None
+_LOCAL = threading.local()
+"""One context per thread: an EGL context is current in one thread only, so a thread that renders (e.g. the RL
+collector thread stepping in-process envs) gets its own."""
 _CONTEXT_PID: int | None = None
 
 
@@ -61,11 +64,12 @@ def _load_triton_first() -> None:
 
 
 def context():
-    """This process's moderngl EGL context (created on first use, recreated after a fork)."""
-    global _CONTEXT, _CONTEXT_PID
-    if _CONTEXT is not None and _CONTEXT_PID == os.getpid():
-        return _CONTEXT
-    if _CONTEXT is not None:
+    """This thread's moderngl EGL context in this process (created on first use; an error after a fork)."""
+    global _CONTEXT_PID
+    ctx = getattr(_LOCAL, "context", None)
+    if ctx is not None and _CONTEXT_PID == os.getpid():
+        return ctx
+    if _CONTEXT_PID is not None and _CONTEXT_PID != os.getpid():
         # Mesa's EGL state and llvmpipe's threads do not survive fork(): a new context would deadlock.
         raise GLUnavailableError(
             "this process was forked from one that had already created an OpenGL context, and Mesa cannot be "
@@ -83,13 +87,13 @@ def context():
             f"could not create an EGL OpenGL 3.3 context ({exc}). On a headless machine install {INSTALL_LINE}; "
             "on NVIDIA make sure the driver's EGL library (libEGL_nvidia) is visible"
         ) from exc
-    _CONTEXT, _CONTEXT_PID = ctx, os.getpid()
+    _LOCAL.context, _CONTEXT_PID = ctx, os.getpid()
     return ctx
 
 
 def context_created() -> bool:
     """Whether this process (or the parent it was forked from) has created a GL context."""
-    return _CONTEXT is not None
+    return _CONTEXT_PID is not None
 
 
 def renderer_name() -> str:

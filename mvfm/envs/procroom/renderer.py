@@ -143,19 +143,22 @@ class Renderer:
         self.camera_height_m = camera_height_m
         self._ctx = None
         self._pid = None
+        self._thread = None
         self._scene_key = None
         self._static_key = None
 
     def _setup(self) -> None:
         import os
+        import threading
 
-        if self._ctx is not None and self._pid == os.getpid():
+        if self._ctx is not None and self._pid == os.getpid() and self._thread == threading.get_ident():
             return
         import moderngl
 
         self._moderngl = moderngl
-        self._ctx = gl.context()
+        self._ctx = gl.context()  # per thread: a renderer used from a new thread sets up again in its context
         self._pid = os.getpid()
+        self._thread = threading.get_ident()
         self._prog = self._ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
         self._id_prog = self._ctx.program(vertex_shader=ID_VERTEX_SHADER, fragment_shader=ID_FRAGMENT_SHADER)
         self._fbos: dict[tuple[int, int], object] = {}
