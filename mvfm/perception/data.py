@@ -117,6 +117,7 @@ class RenderSpec:
     stereo_baseline_m: float | None = None
     shard_size: int = 256
     source: str = "mvfm.envs.procroom.dataset:render_views"
+    object_view_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         for rid in (*self.train_rooms, *self.holdout_rooms):
@@ -132,7 +133,10 @@ class RenderSpec:
             raise ValueError(f"shard_size must be at least 1, got {self.shard_size}")
 
     def params(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        out = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        if not self.object_view_fraction:  # datasets rendered before the option existed keep their hash
+            del out["object_view_fraction"]
+        return out
 
     def key(self) -> str:
         return _param_key({"format": FORMAT, **self.params()})
@@ -249,6 +253,7 @@ def _render_part(
         for sample in render(
             [room], views, spec.frame_size_px, _room_seed(spec.seed, room, part), spec.modalities,
             stereo_baseline_m=spec.stereo_baseline_m,
+            **({"object_view_fraction": spec.object_view_fraction} if spec.object_view_fraction else {}),
         ):
             out = {k: np.asarray(v) for k, v in sample.items() if k not in ("room", "room_id")}
             out["room_index"] = np.int16(index)

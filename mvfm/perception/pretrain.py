@@ -91,6 +91,9 @@ class DataConfig:
     """Rendered ground truth (the heads' needs are added); rendering all of it lets seg/dep/det share one dataset."""
     stereo_baseline_m: float | None = None
     """Render right-eye frames with this baseline (needed by a stereo-mode depth head)."""
+    object_view_fraction: float = 0.0
+    """Fraction of frames rendered from object views (within 2 m of a visible target object) rather than
+    uniformly random poses: objects then fill more of the frame (held-out frames use the same sampling)."""
     shard_size: int = 256
     """Frames per shard file."""
     cache_dir: str | None = None
@@ -425,6 +428,7 @@ def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: P
         frame_size_px=d.frame_size_px, seed=d.seed,
         modalities=tuple(m for m in ("depth", "semantic", "instance", "boxes") if m in modalities),
         stereo_baseline_m=d.stereo_baseline_m, shard_size=d.shard_size,
+        object_view_fraction=d.object_view_fraction,
     )
     external = tuple(
         ExternalSpec(e.kind, e.path, e.class_map, e.annotations, e.style, e.fda_beta, e.depth_png_scale_m)

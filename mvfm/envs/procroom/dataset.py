@@ -25,8 +25,15 @@ def render_views(
     max_boxes: int = 32,
     fov_deg: float = 90.0,
     camera_height_m: float = 1.5,
+    object_view_fraction: float = 0.0,
+    object_view_distance_m: float = 2.0,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield ``num_views`` frames (dicts of arrays) from random poses of random arrangements, deterministically.
+
+    ``object_view_fraction`` of the frames (drawn per frame) come from *object views* instead: poses within
+    ``object_view_distance_m`` of an instance of a random target class of the room, with at least 10 of its pixels
+    visible (the navigation success test with a wider radius), so that objects fill more of the frame than
+    from a uniformly random pose (on 64x64 ProcRoom frames objects cover ~9% of the pixels).
 
     Each dict has ``rgb`` and the requested ground truth (``depth`` metres, ``semantic`` class ids,
     ``instance`` ids, ``boxes``/``box_classes`` padded with -1), plus ``rgb_right`` (the view from a camera
@@ -38,6 +45,8 @@ def render_views(
     contract.validate_frame_size(frame_size_px)
     mods = contract.validate_modalities(modalities)
     outputs = tuple(["rgb"] + [m for m in ("depth", "semantic", "instance") if m in mods or (m == "instance" and "boxes" in mods)])
+    if not 0.0 <= object_view_fraction <= 1.0:
+        raise ValueError(f"object_view_fraction must be within [0, 1], got {object_view_fraction}")
     renderer = Renderer(fov_deg=fov_deg, camera_height_m=camera_height_m)
     rng = np.random.default_rng(seed_of("render_views", seed))
     size = (frame_size_px, frame_size_px)
@@ -47,8 +56,14 @@ def render_views(
         room = room_ids[k % len(room_ids)]
         scene = Scene(room, int(rng.integers(2**31 - 1)))
         graph = StateGraph(scene)
+        object_states = None
         for _ in range(min(views_per_arrangement, num_views - produced)):
             s = int(rng.integers(graph.num_states))
+            if object_view_fraction > 0 and rng.random() < object_view_fraction:
+                if object_states is None:
+                    object_states = _object_view_states(scene, graph, renderer, room, object_view_distance_m, rng)
+                if len(object_states):
+                    s = int(object_states[rng.integers(len(object_states))])
             x, z, rot, hor = graph.pose(s)
             frame = renderer.render(scene, x, z, rot, hor, size, outputs)
             item = {key: frame[key] for key in outputs if key in mods}
@@ -62,3 +77,17 @@ def render_views(
             yield item
             produced += 1
         k += 1
+
+
+def _object_view_states(scene: Scene, graph: StateGraph, renderer: Renderer, room: str, distance_m: float,
+                        rng: np.random.Generator) -> np.ndarray:
+    """States near a visible instance of one random target class present in the arrangement (may be empty)."""
+    from mvfm.envs.procroom.catalog import TARGETS
+    from mvfm.envs.procroom.success import success_states
+
+    present = [t for t in TARGETS[parse_room_id(room)[0]] if scene.instances_of(t)]
+    for k in rng.permutation(len(present)):
+        goal = np.flatnonzero(success_states(scene, graph, renderer, present[k], distance_m, 10, 128))
+        if len(goal):
+            return goal
+    return np.zeros(0, np.int64)
