@@ -23,7 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fit.add_argument("--heads", default=None,
                      help="comma-separated head plugins to fuse (e.g. det,seg,dep); 'none': plain A3C on f_im")
     fit.add_argument("--env", default=None, help="env name (mvfm envs list), e.g. procroom or gym:<id>")
-    fit.add_argument("--pretrained", default=None, help="folder from `mvfm pretrain` with backbone.pt, <head>.pt")
+    fit.add_argument("--pretrained", default=None,
+                     help="folder from `mvfm pretrain` with backbone.pt, <head>.pt; or a latest.json that `mvfm "
+                          "pretrain` writes (e.g. runs/pretrain/latest.json), or 'latest' for that file")
     fit.add_argument("--meta", action=argparse.BooleanOptionalAction, default=None,
                      help="meta-SGD with the learned interaction loss (default on)")
     fit.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN_DIR",
@@ -47,10 +49,25 @@ def fit_overrides(args: argparse.Namespace) -> list[str]:
     if args.env is not None:
         out.append(f"env.name={args.env}")
     if args.pretrained is not None:
-        out.append(f"heads.pretrained={args.pretrained}")
+        out.append(f"heads.pretrained={resolve_pretrained(args.pretrained)}")
     if args.meta is not None:
         out.append(f"rl.meta={str(args.meta).lower()}")
     return out
+
+
+def resolve_pretrained(value: str) -> str:
+    """A pretraining run folder from a folder, a ``latest.json`` or ``latest`` (runs/pretrain/latest.json)."""
+    path = os.path.join("runs", "pretrain", "latest.json") if value == "latest" else value
+    if os.path.isdir(path) or not path.endswith(".json"):
+        return path
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--pretrained {value}: {path} does not exist; run `mvfm pretrain all` first or pass "
+                                "the run folder (runs/pretrain/<run>)")
+    with open(path) as f:
+        run = json.load(f).get("run")
+    if not run:
+        raise ValueError(f"--pretrained {value}: {path} names no 'run' folder; pass the run folder instead")
+    return run
 
 
 def _fit(args: argparse.Namespace) -> int:

@@ -169,3 +169,49 @@ def test_pretrained_folder_is_loaded(tmp_path):
     missing = load_config(None, [*TINY, "heads.names=[seg]", f"heads.pretrained={tmp_path}"])
     with pytest.raises(FileNotFoundError, match="seg.pt does not exist.*mvfm pretrain seg"):
         build_model(missing, probe_env(missing.env))
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
+    """SIGKILL mid-run (no clean shutdown), then --resume: counters and Adam continue from last.ckpt."""
+    import signal
+    import time
+
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_updates=100000")
+    proc = subprocess.Popen([sys.executable, "-m", "mvfm.cli", *args], cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt_dir = tmp_path / "run" / "checkpoints"
+    try:
+        deadline = time.monotonic() + 240
+        while not (ckpt_dir / "env_steps=96-update=6.ckpt").is_file():  # a few checkpoints in
+            assert proc.poll() is None, "the run ended before it was killed"
+            assert time.monotonic() < deadline, "no checkpoint after 240 s"
+            time.sleep(0.2)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    # a SIGKILL can leave a torn temporary file, never a torn last.ckpt (checkpoints are written atomically)
+    killed = torch.load(ckpt_dir / "last.ckpt", weights_only=False)
+    step = killed["global_step"]
+    assert step >= 6 and step % 2 == 0 and killed["mvfm"]["env_steps"] == step * 16
+    assert main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "--resume", "rl.vector_env=sync",
+                          f"trainer.max_updates={step + 2}")) == 0
+    resumed = torch.load(ckpt_dir / "last.ckpt", weights_only=False)
+    assert resumed["global_step"] == step + 2 and resumed["mvfm"]["env_steps"] == (step + 2) * 16
+    assert all(int(s["step"]) == step + 2 for s in resumed["optimizer_states"][0]["state"].values())
+
+
+def test_pretrained_accepts_latest_json(tmp_path, monkeypatch):
+    from mvfm.commands.rl import resolve_pretrained
+
+    run = tmp_path / "runs" / "pretrain" / "all-1"
+    run.mkdir(parents=True)
+    (tmp_path / "runs" / "pretrain" / "latest.json").write_text(json.dumps({"run": str(run)}))
+    assert resolve_pretrained(str(run)) == str(run)
+    assert resolve_pretrained(str(tmp_path / "runs" / "pretrain" / "latest.json")) == str(run)
+    monkeypatch.chdir(tmp_path)
+    assert resolve_pretrained("latest") == str(run)
+    (tmp_path / "runs" / "pretrain" / "latest.json").unlink()
+    with pytest.raises(FileNotFoundError, match="run `mvfm pretrain all` first"):
+        resolve_pretrained("latest")
