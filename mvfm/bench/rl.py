@@ -28,6 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--updates", type=int, default=10, help="timed updates")
     p.add_argument("--inference-steps", type=int, default=20, help="timed agent steps per config")
     p.add_argument("--vector-env", default="async", choices=("async", "sync"))
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
+                   help="model.frozen_precision: storage of the frozen backbone and head trunks")
     p.add_argument("--overlap", default="on", help="collector thread overlapping the learner: on, off or on,off")
     p.add_argument("--feature-table", default="on", choices=("on", "off"),
                    help="whole-scene feature tables in offline-graph mode (off: per-state LRU cache only)")
@@ -47,6 +49,7 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
         f"heads.names=[{','.join(names)}]", f"rl.meta={str(meta).lower()}", f"rl.num_envs={num_envs}",
         f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null", f"rl.overlap={str(overlap).lower()}",
         f"rl.feature_table={str(getattr(args, 'feature_table', 'on') == 'on').lower()}",
+        f"model.frozen_precision={getattr(args, 'precision', 'fp32')}",
     ]
     if args.env == "procroom" and args.rooms:
         overrides.append(f"env.rooms=[{args.rooms}]")
@@ -75,7 +78,7 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) 
         module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
     if collector.table is not None:
-        key = (heads, size)
+        key = (heads, size, args.precision)
         if key in _SHARED_TABLES:
             collector.table.share(_SHARED_TABLES[key])
         else:
@@ -161,5 +164,5 @@ def run(args: argparse.Namespace) -> dict:
               f"{row['env_steps_per_s']:>9.0f} {row['learner_env_steps_per_s']:>9.0f} {feat:>8} "
               f"{row['table_fill_s']:>6.1f} {row['inference_ms_per_step']:>8.1f}", flush=True)
     return {"benchmark": "rl", "backbone": args.backbone, "env": args.env, "rooms": args.rooms,
-            "warmup_updates": args.warmup, "timed_updates": args.updates, "vector_env": args.vector_env, "torch_threads": torch.get_num_threads(),
+            "warmup_updates": args.warmup, "timed_updates": args.updates, "vector_env": args.vector_env, "precision": args.precision, "torch_threads": torch.get_num_threads(),
             "rows": rows}

@@ -57,6 +57,9 @@ class ModelConfig:
     """Channels of f_im after the 3x3 dilated reduction conv (paper: 1024)."""
     train_backbone: bool = False
     """Train the backbone with the policy (switches feature caching off)."""
+    frozen_precision: str = "fp32"
+    """Storage precision of the frozen backbone and head trunks: fp32, or bf16 (AMX / AVX-512-BF16
+    convolutions, about 2x faster per step on such CPUs, ~0.5% relative error in the features)."""
     fused_channels: int = 64
     """Output channels of the pointwise fusion conv on Concat(head embeddings)."""
     target_embedding: bool = True
@@ -265,6 +268,8 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
+    if cfg.model.frozen_precision not in ("fp32", "bf16"):
+        raise ValueError(f"model.frozen_precision must be fp32 or bf16, got {cfg.model.frozen_precision!r}")
     if rl.torch_threads < 0:
         raise ValueError(f"rl.torch_threads must be 0 (torch's default) or a positive count, got {rl.torch_threads}")
     if rl.num_envs < 1:

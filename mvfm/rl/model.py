@@ -326,6 +326,7 @@ class MVFMModel(nn.Module):
         train_backbone: bool = False,
         train_trunk: bool = False,
         interaction_hidden: int | None = 32,
+        frozen_precision: str = "fp32",
         **core_kwargs: int,
     ) -> None:
         super().__init__()
@@ -380,6 +381,19 @@ class MVFMModel(nn.Module):
         self.frozen_is_constant = not train_backbone
         # a head that could not be split keeps trainable layers after f_im: cache f_im for it
         self._needs_f_im = not heads or any(not s.split_ok for s in self.splits.values())
+        self.frozen_precision = frozen_precision
+        self._frozen_dtype = torch.float32
+        if frozen_precision != "fp32":
+            from mvfm.perception.inference import DTYPES, cast_frozen
+
+            # frozen leaves only (the splits' graphs share these modules); an unsplit head runs its frozen
+            # trunk inside the trainable tail on float32 inputs, so it stays float32
+            self._frozen_dtype = DTYPES[frozen_precision]
+            if not train_backbone:
+                cast_frozen(self.backbone, self._frozen_dtype)
+            for name, split in self.splits.items():
+                if split.split_ok and not train_backbone:
+                    cast_frozen(self.heads[name], self._frozen_dtype)
 
     def train(self, mode: bool = True) -> MVFMModel:
         """Frozen parts (backbone, head trunks) stay in eval mode: their BatchNorm statistics are fixed."""
@@ -391,12 +405,12 @@ class MVFMModel(nn.Module):
 
     def frozen_features(self, rgb: Tensor) -> tuple[Tensor, ...]:
         """(B, H, W, 3) uint8 frames -> the tensors the trainable part starts from (cacheable per state)."""
-        f_im = self.backbone(self.backbone.normalize(rgb))
+        f_im = self.backbone(self.backbone.normalize(rgb).to(self._frozen_dtype))
         parts: list[Tensor] = [f_im] if self._needs_f_im else []
         for split in self.splits.values():
             if split.split_ok:
                 parts.extend(split.trunk(f_im))
-        return tuple(p.contiguous() for p in parts)
+        return tuple(p.float().contiguous() for p in parts)
 
     def embed(self, parts: Sequence[Tensor]) -> Tensor:
         """Frozen features -> the joint map ``Concat(head embeddings)`` (or f_im for the baseline)."""
