@@ -126,7 +126,7 @@ class MVFMLightning(L.LightningModule):
         logs["sr"] = self.episodes.success_rate()
         self.log_dict(logs, prog_bar=True, on_step=True, logger=False, sync_dist=False, batch_size=1)
         if self.trainer.global_step % every == 0:
-            metrics = {f"train/{k}": float(v) for k, v in out.items()}
+            metrics = {f"train/{k}": float(v.detach()) for k, v in out.items()}
             metrics.update({"train/rolling_success_rate": self.episodes.success_rate(),
                             "train/rolling_episode_length": self.episodes.mean_length(),
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
