@@ -32,9 +32,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse(parser, argv: list[str] | None = None):
+    """``parse_args``, except that ``key=value`` overrides may also come after flags (argparse gathers a
+    positional list only from one contiguous run): the leftover ones join ``args.overrides``."""
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if isinstance(getattr(args, "overrides", None), list) and all(
+            "=" in e and not e.startswith("-") for e in extra
+        ):
+            args.overrides.extend(extra)
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2

@@ -215,3 +215,13 @@ def test_pretrained_accepts_latest_json(tmp_path, monkeypatch):
     (tmp_path / "runs" / "pretrain" / "latest.json").unlink()
     with pytest.raises(FileNotFoundError, match="run `mvfm pretrain all` first"):
         resolve_pretrained("latest")
+
+
+def test_overrides_may_come_between_and_after_flags():
+    from mvfm.cli import build_parser, parse
+
+    args = parse(build_parser(), ["rl", "fit", "--heads", "none", "rl.num_envs=2", "--no-meta", "env.max_steps=9"])
+    assert args.heads == "none" and args.meta is False
+    assert args.overrides == ["rl.num_envs=2", "env.max_steps=9"]
+    with pytest.raises(SystemExit):  # anything else left over is still an error
+        parse(build_parser(), ["rl", "fit", "--heads", "none", "rl.num_envs=2", "--no-meta", "stray"])
