@@ -149,6 +149,12 @@ class FeatureTable:
         return tuple(out)
 
 
+def _flushes_denormals() -> bool:
+    """Whether this thread flushes denormal floats to zero (``torch.set_flush_denormal``)."""
+    tiny = torch.tensor([1e-39], dtype=torch.float32)
+    return bool((tiny * 1.0).item() == 0.0)
+
+
 def frozen_fingerprint(model) -> str:
     """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size."""
     import hashlib
@@ -352,10 +358,12 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         self._learner = collector.model
         collector.model = copy.deepcopy(collector.model)  # the collector's own policy copy
         self._names = [n for n, p in self._learner.named_parameters() if p.requires_grad]
+        self._flush_denormal = _flushes_denormals()
         self._thread = threading.Thread(target=self._collect_forever, name="mvfm-rollouts", daemon=True)
         self._thread.start()
 
     def _collect_forever(self) -> None:
+        torch.set_flush_denormal(self._flush_denormal)  # a per-thread CPU flag: inherit the learner's setting
         params = dict(self.collector.model.named_parameters())
         try:
             for j in itertools.count():

@@ -131,3 +131,30 @@ def test_a_failing_collector_thread_fails_the_learner(tmp_path):
         assert isinstance(err.value.__cause__, OSError)
     finally:
         dataset.close()
+
+
+def test_the_collector_thread_flushes_denormals_like_the_learner(tmp_path):
+    from mvfm.rl.rollout import _flushes_denormals
+
+    module = _module(tmp_path, "rl.overlap=true")
+    seen = []
+
+    def recording():
+        collector = module._collector()
+        inner = collector.collect
+
+        def collect():
+            seen.append(_flushes_denormals())
+            return inner()
+
+        collector.collect = collect
+        return collector
+
+    torch.set_flush_denormal(True)
+    dataset = RolloutDataset(recording, overlap=True)
+    try:
+        next(iter(dataset))
+        assert _flushes_denormals() and seen and all(seen)
+    finally:
+        dataset.close()
+        torch.set_flush_denormal(False)
