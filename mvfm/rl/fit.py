@@ -81,7 +81,7 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     )
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
-        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1,
+        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1, max_time=cfg.trainer.max_time,
         logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=cfg.trainer.progress_bar,
         enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_updates, default_root_dir=run_dir,
         use_distributed_sampler=False, plugins=[AtomicCheckpointIO()], num_sanity_val_steps=0,

@@ -225,3 +225,14 @@ def test_overrides_may_come_between_and_after_flags():
     assert args.overrides == ["rl.num_envs=2", "env.max_steps=9"]
     with pytest.raises(SystemExit):  # anything else left over is still an error
         parse(build_parser(), ["rl", "fit", "--heads", "none", "rl.num_envs=2", "--no-meta", "stray"])
+
+
+def test_max_time_stops_cleanly_with_a_final_checkpoint(tmp_path, capsys):
+    rc = main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_updates=1000000",
+                        "trainer.max_time=00:00:00:04", "trainer.checkpoint_every_updates=100000"))
+    assert rc == 0
+    out = capsys.readouterr().out
+    result = json.loads(out[out.index("{"):])
+    assert 0 < result["updates"] < 1000000
+    last = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert last["global_step"] == result["updates"]
