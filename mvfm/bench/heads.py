@@ -98,49 +98,48 @@ def _gflops(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def _measure(backbone, heads: dict, images, args: argparse.Namespace, reference: dict | None = None
-             ) -> list[tuple[str, list[float], float, float | None]]:
-    """(component, times in ms, GFLOP, relative error vs ``reference`` outputs) for the backbone, each head's
-    embed (and forward) and the stack."""
+def _components(backbone, heads: dict, images, forward: bool) -> list[tuple[str, object]]:
+    """(name, call) for the backbone, each head's embed (and full forward) and the stack (backbone + embeds)."""
     import torch
-
-    def rel(name: str, out) -> float | None:
-        if reference is None or name not in reference or not isinstance(out, torch.Tensor):
-            return None
-        ref = reference[name]
-        return float((out.float() - ref).norm() / ref.norm().clamp_min(1e-12))
 
     with torch.inference_mode():
         features = backbone(images)
 
-        def stack():
-            f = backbone(images)
-            return torch.cat([h.embed(f) for h in heads.values()], 1)
+    def stack():
+        f = backbone(images)
+        return torch.cat([h.embed(f) for h in heads.values()], 1)
 
-        components = [("backbone", lambda: backbone(images))]
-        for name, head in heads.items():
-            components.append((f"{name}/embed", lambda h=head: h.embed(features)))
-            if not args.no_forward:
-                components.append((f"{name}/forward", lambda h=head: h(features)))
-        components.append(("stack", stack))
-        rows = []
+    components = [("backbone", lambda: backbone(images))]
+    for name, head in heads.items():
+        components.append((f"{name}/embed", lambda h=head: h.embed(features)))
+        if forward:
+            components.append((f"{name}/forward", lambda h=head: h(features)))
+    components.append(("stack", stack))
+    return components
+
+
+def _measure(components, args: argparse.Namespace, reference: dict | None = None
+             ) -> list[tuple[str, list[float], float, float | None]]:
+    """(component, times in ms, GFLOP, relative L2 error of its output vs ``reference[component]``)."""
+    import torch
+
+    rows = []
+    with torch.inference_mode():
         for name, fn in components:
-            out = fn()
-            rows.append((name, _time_ms(fn, args.repeats, args.warmup), _gflops(fn), rel(name, out)))
-        return rows
+            out, err = fn(), None
+            if reference is not None and isinstance(out, torch.Tensor):
+                ref = reference[name].float()
+                err = float((out.float() - ref).norm() / ref.norm().clamp_min(1e-12))
+            rows.append((name, _time_ms(fn, args.repeats, args.warmup), _gflops(fn), err))
+    return rows
 
 
-def _outputs(backbone, heads: dict, images) -> dict:
-    """fp32 reference outputs of the backbone, each embed and the stack."""
+def _reference(components) -> dict:
+    """Every component's output (the fp32 stack's, for the error column)."""
     import torch
 
     with torch.inference_mode():
-        f = backbone(images)
-        out = {"backbone": f.float()}
-        for name, head in heads.items():
-            out[f"{name}/embed"] = head.embed(f).float()
-        out["stack"] = torch.cat([out[f"{n}/embed"] for n in heads], 1)
-        return out
+        return {name: fn() for name, fn in components}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -170,9 +169,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 dtype = input_dtype(backbone)
                 for batch in args.batches:
                     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
-                    reference = _outputs(raw_backbone, raw_heads, images) if args.precision != "fp32" else None
-                    for component, times, gflops, err in _measure(backbone, heads, images.to(dtype), args,
-                                                                   reference):
+                    reference = None
+                    if args.precision != "fp32":
+                        reference = _reference(_components(raw_backbone, raw_heads, images, not args.no_forward))
+                    components = _components(backbone, heads, images.to(dtype), not args.no_forward)
+                    for component, times, gflops, err in _measure(components, args, reference):
                         median = statistics.median(times)
                         rows.append(
                             {

@@ -1,10 +1,12 @@
 """RL training throughput (env steps/s) and per-step inference time of the MVFM policy.
 
-For every combination of heads (none vs det,seg,dep), meta-SGD on/off, frame size and num_envs this trains for
-``--warmup`` updates (filling the per-state feature cache in offline-graph mode), then times ``--updates``
-updates and reports medians over them: env steps/s of the whole update (collection + learning), of the learner
-alone, the cache hit rate in the timed window, and the median per-step inference time of the evaluation agent
-(frozen backbone and heads included, no cache: the paper's Table I column).
+For every combination of heads (none vs det,seg,dep), meta-SGD on/off, frame size, num_envs and overlap this
+trains for ``--warmup`` updates (the first fills the whole-scene feature table in offline-graph mode; configs
+with the same frozen weights share it), then times ``--updates`` updates and reports medians over them: env
+steps/s of the whole update (collection + learning), of the learner alone, where the features came from (table,
+per-state cache with its hit rate in the timed window), and the median per-step inference time of the
+evaluation agent (frozen backbone and heads included, no cache: the paper's Table I column). Denormals are
+flushed to zero, as in ``mvfm rl fit``.
 """
 
 from __future__ import annotations
@@ -56,11 +58,7 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
     return load_config(None, overrides)
 
 
-_SHARED_TABLES: dict = {}
-"""Feature tables by (heads, frame size), filled once per benchmark process (``table_fill_s``: first config)."""
-
-
-def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) -> dict:
+def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, tables: dict) -> dict:
     import numpy as np
     import torch
 
@@ -68,7 +66,7 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) 
     from mvfm.rl.build import probe_env
     from mvfm.rl.config import to_dict
     from mvfm.rl.lightning import MVFMLightning
-    from mvfm.rl.rollout import RolloutDataset
+    from mvfm.rl.rollout import RolloutDataset, frozen_fingerprint
 
     cfg = _config(args, heads, meta, size, num_envs, overlap)
     env_info = probe_env(cfg.env)
@@ -78,11 +76,11 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool) 
         module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
     if collector.table is not None:
-        key = (heads, size, args.precision)
-        if key in _SHARED_TABLES:
-            collector.table.share(_SHARED_TABLES[key])
+        key = frozen_fingerprint(module.model)
+        if key in tables:
+            collector.table.share(tables[key])
         else:
-            _SHARED_TABLES[key] = collector.table
+            tables[key] = collector.table
     dataset = RolloutDataset(lambda: collector, overlap=overlap)
     rollouts = iter(dataset)
     opt = module.configure_optimizers()
@@ -151,11 +149,13 @@ def run(args: argparse.Namespace) -> dict:
     sizes = [int(s) for s in args.sizes.split(",")]
     envs = [int(n) for n in args.num_envs.split(",")]
     overlaps = [o.strip() == "on" for o in args.overlap.split(",")]
+    torch.set_flush_denormal(True)
+    tables: dict = {}  # feature tables by frozen-weight fingerprint (``table_fill_s`` is the first config's)
     rows = []
     print(f"{'heads':12} {'meta':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "
           f"{'features':>8} {'fill s':>6} {'ms/step':>8}")
     for heads, meta, size, n, ovl in itertools.product(heads_sets, metas, sizes, envs, overlaps):
-        row = _one(args, heads, meta, size, n, ovl)
+        row = _one(args, heads, meta, size, n, ovl, tables)
         rows.append(row)
         feat = row["features"]
         if feat == "cache" and row["cache_hit_rate"] is not None:
@@ -164,5 +164,5 @@ def run(args: argparse.Namespace) -> dict:
               f"{row['env_steps_per_s']:>9.0f} {row['learner_env_steps_per_s']:>9.0f} {feat:>8} "
               f"{row['table_fill_s']:>6.1f} {row['inference_ms_per_step']:>8.1f}", flush=True)
     return {"benchmark": "rl", "backbone": args.backbone, "env": args.env, "rooms": args.rooms,
-            "warmup_updates": args.warmup, "timed_updates": args.updates, "vector_env": args.vector_env, "precision": args.precision, "torch_threads": torch.get_num_threads(),
-            "rows": rows}
+            "warmup_updates": args.warmup, "timed_updates": args.updates, "vector_env": args.vector_env,
+            "precision": args.precision, "torch_threads": torch.get_num_threads(), "rows": rows}

@@ -386,13 +386,15 @@ class MVFMModel(nn.Module):
         if frozen_precision != "fp32":
             from mvfm.perception.inference import DTYPES, cast_frozen
 
+            if train_backbone or train_trunk:
+                raise ValueError(f"frozen_precision={frozen_precision!r} needs a frozen backbone and head trunks "
+                                 "(train_backbone and train_trunk false); use fp32 to train them")
             # frozen leaves only (the splits' graphs share these modules); an unsplit head runs its frozen
             # trunk inside the trainable tail on float32 inputs, so it stays float32
             self._frozen_dtype = DTYPES[frozen_precision]
-            if not train_backbone:
-                cast_frozen(self.backbone, self._frozen_dtype)
+            cast_frozen(self.backbone, self._frozen_dtype)
             for name, split in self.splits.items():
-                if split.split_ok and not train_backbone:
+                if split.split_ok:
                     cast_frozen(self.heads[name], self._frozen_dtype)
 
     def train(self, mode: bool = True) -> MVFMModel:

@@ -21,6 +21,10 @@ from mvfm.rl import a3c
 from mvfm.rl.envs import split_observation
 
 
+def _nbytes(parts) -> int:
+    return sum(p.numel() * p.element_size() for p in parts)
+
+
 class FeatureCache:
     """LRU cache of frozen features per state key, bounded in bytes (stored in float16)."""
 
@@ -46,14 +50,14 @@ class FeatureCache:
     def put(self, key: str, parts: tuple) -> None:
         if key in self._data:
             return
-        size = sum(p.numel() * p.element_size() for p in parts)
+        size = _nbytes(parts)
         if size > self.max_bytes:
             return
         self._data[key] = parts
         self.bytes += size
         while self.bytes > self.max_bytes:
             _, old = self._data.popitem(last=False)
-            self.bytes -= sum(p.numel() * p.element_size() for p in old)
+            self.bytes -= _nbytes(old)
 
 
 class FeatureTable:
@@ -123,10 +127,10 @@ class FeatureTable:
             torch.set_num_threads(threads)
         entry = tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
         self._tables[path] = entry
-        self.bytes += sum(p.numel() * p.element_size() for p in entry)
+        self.bytes += _nbytes(entry)
         while self.bytes > self.max_bytes and len(self._tables) > 1:
             _, old = self._tables.popitem(last=False)
-            self.bytes -= sum(p.numel() * p.element_size() for p in old)
+            self.bytes -= _nbytes(old)
         self.fills += 1
         self.fill_s += time.perf_counter() - t0
         return entry
@@ -329,7 +333,6 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         self.collector_factory = collector_factory
         self.overlap = overlap
         self.collector: Collector | None = None
-        self._learner = None
         self._thread: threading.Thread | None = None
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._cv = threading.Condition()
@@ -355,9 +358,8 @@ class RolloutDataset(torch.utils.data.IterableDataset):
 
     def _start_thread(self) -> None:
         collector = self.collector
-        self._learner = collector.model
+        self._names = [n for n, p in collector.model.named_parameters() if p.requires_grad]
         collector.model = copy.deepcopy(collector.model)  # the collector's own policy copy
-        self._names = [n for n, p in self._learner.named_parameters() if p.requires_grad]
         self._flush_denormal = _flushes_denormals()
         self._thread = threading.Thread(target=self._collect_forever, name="mvfm-rollouts", daemon=True)
         self._thread.start()

@@ -42,3 +42,9 @@ def test_bf16_frozen_features_match_fp32_and_gradients_flow():
 def test_unknown_precision_is_rejected():
     with pytest.raises(ValueError, match="model.frozen_precision must be fp32 or bf16"):
         load_config(None, [*TINY, "model.frozen_precision=fp16"])
+
+
+def test_bf16_with_a_trained_backbone_is_refused():
+    cfg = load_config(None, [*TINY, "heads.names=[]", "model.frozen_precision=bf16", "model.train_backbone=true"])
+    with pytest.raises(ValueError, match="needs a frozen backbone and head trunks"):
+        build_model(cfg, probe_env(cfg.env), warn_random=False)

@@ -83,11 +83,14 @@ def _object_view_states(scene: Scene, graph: StateGraph, renderer: Renderer, roo
                         rng: np.random.Generator) -> np.ndarray:
     """States near a visible instance of one random target class present in the arrangement (may be empty)."""
     from mvfm.envs.procroom.catalog import TARGETS
+    from mvfm.envs.procroom.env import ProcRoomConfig
     from mvfm.envs.procroom.success import success_states
 
+    rule = ProcRoomConfig()  # the navigation success test's visibility rule, with a wider radius
     present = [t for t in TARGETS[parse_room_id(room)[0]] if scene.instances_of(t)]
     for k in rng.permutation(len(present)):
-        goal = np.flatnonzero(success_states(scene, graph, renderer, present[k], distance_m, 10, 128))
+        goal = np.flatnonzero(success_states(scene, graph, renderer, present[k], distance_m, rule.min_visible_pixels,
+                                             rule.visibility_resolution_px))
         if len(goal):
             return goal
     return np.zeros(0, np.int64)

@@ -158,7 +158,6 @@ class ProcRoomEnv(gym.Env):
         self._scenes: OrderedDict[str, tuple[Scene, StateGraph]] = OrderedDict()
         self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
         self._offline: dict[str, dict[str, np.ndarray]] = {}
-        self._frame_tables: dict[str, str] = {}
         self._frame_table = ""
         self.scene: Scene | None = None
         self.graph: StateGraph | None = None
@@ -253,7 +252,7 @@ class ProcRoomEnv(gym.Env):
         self._optimal_m = float(self.paths.walk(self._state)[1])
         if self.offline_cache_dir is not None:
             self._ensure_offline_cache(self.scene, self.graph)
-            self._frame_table = self._frame_tables[self.scene.key]
+            self._frame_table = self._offline[self.scene.key]["rgb"].filename  # the memmap's absolute path
         return self._observe(), self._info(None, True)
 
     def step(self, action):
@@ -287,7 +286,6 @@ class ProcRoomEnv(gym.Env):
 
     def close(self):
         self._offline.clear()
-        self._frame_tables.clear()
 
     # -- helpers -------------------------------------------------------------------------------------
     def oracle_action(self) -> int:
@@ -366,7 +364,6 @@ class ProcRoomEnv(gym.Env):
         if "boxes" in self.modalities:
             keys += ["boxes", "box_classes", "box_instances"]
         self._offline[scene.key] = {k: np.load(os.path.join(folder, f"{k}.npy"), mmap_mode="r") for k in keys}
-        self._frame_tables[scene.key] = os.path.abspath(os.path.join(folder, "rgb.npy"))
 
 
 def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, folder: str) -> None:
