@@ -46,6 +46,21 @@ def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     return path
 
 
+def claim_run_dir(parent: str | Path, name: str) -> Path:
+    """Create and return ``parent/name``, or ``name-2``, ``name-3``, ... if taken: runs started in the same second
+    (their names are timestamps) get folders of their own instead of writing into one another's logs."""
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 10_000):
+        run_dir = parent / (name if k == 1 else f"{name}-{k}")
+        try:
+            run_dir.mkdir()  # atomic: exactly one process creates a folder
+            return run_dir
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"no free run folder name for {parent / name} after 10000 tries")
+
+
 class AtomicCheckpointIO(TorchCheckpointIO):
     """Lightning checkpoint IO that writes next to the target and renames.
 

@@ -489,7 +489,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 
-    from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
+    from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir, evaluate, export_artifacts
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
@@ -498,11 +498,13 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     if options.resume:
         run_dir = find_resume_dir(runs_dir, target, options.resume)
         ckpt_path: str | None = str(run_dir / "checkpoints" / "last.ckpt")
-    else:
-        name = options.run_name or f"{target}-{time.strftime('%Y%m%d-%H%M%S')}"
-        run_dir = runs_dir / "pretrain" / name
+    elif options.run_name:
+        run_dir = runs_dir / "pretrain" / options.run_name
         if (run_dir / "checkpoints" / "last.ckpt").exists():
             raise RuntimeError(f"run {run_dir} exists already; pass --resume to continue it")
+        ckpt_path = None
+    else:
+        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
         ckpt_path = None
     run_dir.mkdir(parents=True, exist_ok=True)
     _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))

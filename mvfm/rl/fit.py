@@ -42,7 +42,7 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.perception.lightning import AtomicCheckpointIO
+    from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir
     from mvfm.rl.build import probe_env
     from mvfm.rl.lightning import MVFMLightning
 
@@ -51,7 +51,10 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     else:
         if resume and not cfg.trainer.run_name:
             raise ValueError("--resume needs the run: pass --resume RUN_DIR or trainer.run_name=NAME")
-        run_dir = Path(cfg.trainer.run_dir) / (cfg.trainer.run_name or run_name(cfg))
+        if cfg.trainer.run_name:
+            run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
+        else:
+            run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
     ckpt_path = None
     if resume:
         ckpt_path = last_checkpoint(run_dir)

@@ -57,6 +57,20 @@ def test_resume_continues_the_global_step(tmp_path):
         quick_run(tmp_path, run_name="tinyseg-a")
 
 
+def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
+    import time
+
+    from mvfm.perception.lightning import claim_run_dir
+
+    # Two concurrent runs once shared seg-<second>/ and the second crashed in Lightning's CSV logger.
+    monkeypatch.setattr(time, "strftime", lambda fmt, *a: "20261214-200821")
+    first, second = quick_run(tmp_path), quick_run(tmp_path)
+    assert Path(first["run_dir"]).name == "tinyseg-20261214-200821"
+    assert Path(second["run_dir"]).name == "tinyseg-20261214-200821-2"
+    assert json.loads((Path(second["run_dir"]) / "metrics.json").read_text())["metrics"]["tinyseg"]
+    assert claim_run_dir(tmp_path / "runs/pretrain", "tinyseg-20261214-200821").name == "tinyseg-20261214-200821-3"
+
+
 def test_head_on_a_frozen_backbone_keeps_it_and_joins_latest(tmp_path):
     base = quick_run(tmp_path, run_name="base")
     backbone_file = base["exported"]["backbone"]
