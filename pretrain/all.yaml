@@ -13,6 +13,7 @@ backbone:
   name: resnet50
   out_channels: 1024
 heads:
+  seg: {class_weighting: median_frequency}   # objects fill ~10-20% of the frames: balance the classes
   det: {anchor_sizes_px: [24, 48, 96]}
 loss_weights: {seg: 1.0, dep: 1.0, det: 1.0}
 trainer:

@@ -14,7 +14,8 @@ backbone:
   name: resnet50
   out_channels: 1024
 heads:
-  seg: {aspp_channels: 256}
+  # median frequency balancing (SegNet): objects fill ~10-20% of ProcRoom frames, background the rest
+  seg: {aspp_channels: 256, class_weighting: median_frequency}
 trainer:
   max_steps: 10000
   learning_rate: 0.001

@@ -13,7 +13,7 @@ backbone:
   name: resnet18
   out_channels: 256            # slimmer f_im than the paper's 1024 so CPU steps stay short
 heads:
-  seg: {aspp_channels: 64}
+  seg: {aspp_channels: 64, class_weighting: median_frequency}
   dep: {decoder_channels: [64, 32, 32, 16, 16]}
   det:
     anchor_sizes_px: [16, 32, 48]   # objects in 64x64 frames are small

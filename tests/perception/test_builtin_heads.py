@@ -71,6 +71,40 @@ def test_seg_miou_is_one_for_perfect_logits_and_ignores_unknown_pixels():
     assert float(metrics.compute()["miou"]) == pytest.approx((0.5 + 0 + 0) / 3, abs=1e-4)
 
 
+def test_seg_median_frequency_weights_in_numbers(tmp_path):
+    from mvfm.perception.heads import load_head_checkpoint, save_head_checkpoint
+
+    head = small("seg", class_weighting="median_frequency", max_class_weight=4.0).train()
+    # 2 frames of 8x8: background 96 px, class 1 24 px, class 2 6 px, 2 ignored pixels.
+    semantic = torch.full((2, 8, 8), CLASS_ID["wall"])
+    semantic[0, :3, :] = CLASS_ID[OBJECT_CLASSES[0]]
+    semantic[1, 0, :6] = CLASS_ID[OBJECT_CLASSES[1]]
+    semantic[1, 7, :2] = 250
+    target = head.labels(semantic)
+    weight = head.class_weights(target)
+    counts = head.label_counts[:3].tolist()
+    assert counts == [96.0, 24.0, 6.0]
+    # frequencies 96/126, 24/126, 6/126; median 24/126 -> weights 0.25, 1, 4 (4 = the bound for class 2).
+    assert weight[:3].tolist() == pytest.approx([0.25, 1.0, 4.0])
+    assert float(weight[3:].min()) == 4.0  # not seen yet: the bound
+    # The weighted loss is what cross-entropy with these weights gives (ignored pixels left out).
+    logits = torch.randn(2, head.num_classes + 1, 8, 8)
+    expected = torch.nn.functional.cross_entropy(logits, target, weight=weight, ignore_index=IGNORE_LABEL)
+    got = head.loss({"logits": logits}, {"semantic": semantic})["loss"]
+    assert float(got) == pytest.approx(float(expected), rel=1e-5)
+    assert head.label_counts[0] == 192  # the loss counted the batch again (training mode) ...
+    head.eval()
+    head.loss({"logits": logits}, {"semantic": semantic})
+    assert head.label_counts[0] == 192  # ... evaluation does not count
+    # The counts are part of the checkpoint, so a resumed or reloaded head weighs classes the same.
+    save_head_checkpoint(tmp_path / "seg.pt", head)
+    loaded, _ = load_head_checkpoint(tmp_path / "seg.pt")
+    assert torch.equal(loaded.label_counts, head.label_counts)
+    assert "label_counts" not in small("seg").state_dict()  # plain cross-entropy heads keep their keys
+    with pytest.raises(ValueError, match="class_weighting"):
+        small("seg", class_weighting="inverse")
+
+
 # -- dep -----------------------------------------------------------------------------------------------------
 def test_dep_outputs_four_disparity_scales_and_depth_in_range():
     head = small("dep").eval()

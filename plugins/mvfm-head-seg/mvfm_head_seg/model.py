@@ -40,6 +40,8 @@ class SegHead(Head):
         aspp_channels: int = 256,
         atrous_rates: tuple[int, int, int] = (6, 12, 18),
         label_space: Literal["procroom", "contiguous"] = "procroom",
+        class_weighting: Literal["none", "median_frequency"] = "none",
+        max_class_weight: float = 10.0,
     ) -> None:
         """Build the head.
 
@@ -50,6 +52,13 @@ class SegHead(Head):
             aspp_channels: width of the ASPP branches.
             atrous_rates: ASPP dilation rates (DeepLabv3's 6/12/18 at output stride 16).
             label_space: how ``batch["semantic"]`` ids map to head labels (see the module docstring).
+            class_weighting: ``"none"`` (DeepLab's plain cross-entropy, the default) or ``"median_frequency"``
+                (SegNet's median frequency balancing: class c's pixels weigh median_f / f_c, with f_c its pixel
+                frequency in the training batches seen so far, counted in the ``label_counts`` buffer, which
+                checkpoints keep). Rare object classes then count more than the background that fills most
+                ProcRoom frames.
+            max_class_weight: upper bound of a median-frequency weight (a class seen in a few pixels would
+                otherwise weigh thousands of times more than the background).
         """
         super().__init__()
         self.lookup: Tensor
@@ -62,7 +71,14 @@ class SegHead(Head):
             "aspp_channels": aspp_channels,
             "atrous_rates": tuple(atrous_rates),
             "label_space": label_space,
+            "class_weighting": class_weighting,
+            "max_class_weight": max_class_weight,
         }
+        if class_weighting not in ("none", "median_frequency"):
+            raise ValueError(f"class_weighting must be 'none' or 'median_frequency', got {class_weighting!r}")
+        if not max_class_weight >= 1.0:
+            raise ValueError(f"max_class_weight must be >= 1 (it bounds weights around the median), got {max_class_weight}")
+        self.class_weighting, self.max_class_weight = class_weighting, float(max_class_weight)
         self.num_classes = num_classes
         self.class_names = label_names(label_space, num_classes)
         """Name of each head label (index 0: background)."""
@@ -71,6 +87,8 @@ class SegHead(Head):
         self.aspp = ASPP(in_channels, list(atrous_rates), out_channels=aspp_channels)
         self.classifier = nn.Conv2d(aspp_channels, num_classes + 1, kernel_size=1)
         self.embedding = nn.Conv2d(num_classes + 1, embedding_channels, kernel_size=1)
+        if class_weighting == "median_frequency":  # only then, so checkpoints of plain heads keep their keys
+            self.register_buffer("label_counts", torch.zeros(num_classes + 1, dtype=torch.float64))
 
     def forward(self, features: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """f_im -> (embedding (B, E, h, w), {"logits": (B, C+1, h, w)} at f_im resolution)."""
@@ -102,8 +120,27 @@ class SegHead(Head):
         """Per-pixel cross-entropy on logits upsampled to the mask's resolution."""
         target = self.labels(_require(batch, "semantic"))
         logits = self._full_resolution(predictions["logits"], target.shape[-2:])
-        loss = F.cross_entropy(logits, target, ignore_index=IGNORE_LABEL)
+        weight = self.class_weights(target) if self.class_weighting == "median_frequency" else None
+        loss = F.cross_entropy(logits, target, weight=weight, ignore_index=IGNORE_LABEL)
         return {"loss": loss, "cross_entropy": loss.detach()}
+
+    def class_weights(self, target: Tensor) -> Tensor:
+        """Median frequency balancing: weight_c = median_f / f_c over the classes seen, clamped to
+        [1 / max_class_weight, max_class_weight]; classes not seen yet weigh max_class_weight.
+
+        In training mode the batch's labels are counted first (so the first batch is already balanced).
+        """
+        if self.training:
+            valid = target[target != IGNORE_LABEL]
+            self.label_counts += torch.bincount(valid.flatten(), minlength=self.num_classes + 1).to(self.label_counts)
+        counts = self.label_counts
+        seen = counts > 0
+        if not bool(seen.any()):
+            return torch.ones(self.num_classes + 1, device=target.device)
+        freq = counts / counts.sum()
+        weight = torch.full_like(freq, self.max_class_weight)
+        weight[seen] = (freq[seen].median() / freq[seen]).clamp(1.0 / self.max_class_weight, self.max_class_weight)
+        return weight.float().to(target.device)
 
     def make_metrics(self):
         """mIoU over the C+1 classes (torchmetrics' multiclass Jaccard index, macro average)."""
