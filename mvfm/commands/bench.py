@@ -32,7 +32,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _runner(name, module):
     def handler(args: argparse.Namespace) -> int:
+        from mvfm.bench._cpu import cpu_share, describe, read_cpu_times
+
+        before = read_cpu_times()
         result = module.run(args)
+        share = cpu_share(before, read_cpu_times())
+        if isinstance(result, dict):
+            result["cpu_share"] = share
+        print(describe(share))
         os.makedirs(args.out, exist_ok=True)
         path = os.path.join(args.out, f"{name}.json")
         tmp = path + ".tmp"

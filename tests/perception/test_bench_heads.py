@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from mvfm.cli import main
 
 
@@ -28,6 +30,25 @@ def test_bench_heads_quick_reports_every_component_and_the_paper_reference(tmp_p
     assert result["paper_table_I_s_per_step"]["MVFM (paper)"] == 0.49
     assert result["target"]["met"] is None  # the target configuration was not run
     assert "SAVN 0.81 s" in out and "< 150 ms/frame" in out and "stack" in out
+    share = result["cpu_share"]  # what the hypervisor left us during the run, beside the timings
+    assert share is not None and "stolen by the hypervisor" in out
+    assert sum(share.values()) == pytest.approx(1.0) and 0 <= share["steal_fraction"] <= 1
+
+
+def test_cpu_share_from_two_proc_stat_readings(tmp_path):
+    from mvfm.bench._cpu import cpu_share, describe, read_cpu_times
+
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 0 20 500 10 0 5 40 0 0\ncpu0 50 0 10 250 5 0 2 20 0 0\n")
+    before = read_cpu_times(stat)
+    assert before == {"user": 100, "nice": 0, "system": 20, "idle": 500, "iowait": 10, "irq": 0, "softirq": 5,
+                      "steal": 40}
+    stat.write_text("cpu  150 0 30 520 10 0 5 60 0 0\n")  # +50 user, +10 system, +20 idle, +20 steal
+    share = cpu_share(before, read_cpu_times(stat))
+    assert share == pytest.approx({"busy_fraction": 0.6, "idle_fraction": 0.2, "steal_fraction": 0.2})
+    assert "stolen by the hypervisor 20%" in describe(share) and "inflated" in describe(share)
+    assert read_cpu_times(tmp_path / "missing") is None and cpu_share(None, before) is None
+    assert "unknown" in describe(None)
 
 
 def test_bench_heads_bf16_folds_batchnorm_and_reports_the_error_against_fp32(tmp_path):

@@ -1,0 +1,53 @@
+"""How much of the CPU the benchmark actually had: Linux's /proc/stat counters around a run.
+
+On a shared virtual machine the hypervisor may run other guests on our cores; that time is counted as *steal*.
+Timings taken while steal is high are inflated by about that fraction (measured on the development machine:
+30% steal during one ``mvfm bench heads`` run whose median stack latency was 3.6x that of a quiet run), so every
+benchmark JSON records it and the CLI prints it beside the results.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+
+
+def read_cpu_times(path: str | Path = "/proc/stat") -> dict[str, int] | None:
+    """The aggregate ``cpu`` line of /proc/stat as {field: jiffies}, or None where it does not exist."""
+    try:
+        with open(path) as f:
+            first = f.readline().split()
+    except OSError:
+        return None
+    if not first or first[0] != "cpu":
+        return None
+    values = [int(v) for v in first[1 : 1 + len(FIELDS)]]
+    return dict(zip(FIELDS, values + [0] * (len(FIELDS) - len(values))))
+
+
+def cpu_share(before: dict[str, int] | None, after: dict[str, int] | None) -> dict[str, float] | None:
+    """Fractions of the elapsed CPU time (all cores) that were busy, idle and stolen between two readings."""
+    if before is None or after is None:
+        return None
+    delta = {k: after[k] - before[k] for k in FIELDS}
+    total = sum(delta.values())
+    if total <= 0:
+        return None
+    busy = delta["user"] + delta["nice"] + delta["system"] + delta["irq"] + delta["softirq"]
+    return {
+        "busy_fraction": busy / total,
+        "idle_fraction": (delta["idle"] + delta["iowait"]) / total,
+        "steal_fraction": delta["steal"] / total,
+    }
+
+
+def describe(share: dict[str, float] | None) -> str:
+    """One line for the console."""
+    if share is None:
+        return "CPU share: unknown (no /proc/stat)"
+    line = (f"CPU share during the run: busy {share['busy_fraction']:.0%}, idle {share['idle_fraction']:.0%}, "
+            f"stolen by the hypervisor {share['steal_fraction']:.0%}")
+    if share["steal_fraction"] > 0.05:
+        line += " -- timings are inflated; rerun when steal is near 0"
+    return line
