@@ -15,7 +15,7 @@ from mvfm.perception.pretrain import (
 )
 
 
-@pytest.mark.parametrize("name", ["seg", "dep", "det", "all", "tiny"])
+@pytest.mark.parametrize("name", ["seg", "dep", "det", "all", "tiny", "tiny_objects"])
 def test_shipped_recipes_load(name):
     recipe = load_recipe(RECIPE_DIR / f"{name}.yaml")
     assert isinstance(recipe, Recipe) and recipe.trainer.max_steps > 0
