@@ -184,7 +184,9 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     ckpt_dir = tmp_path / "run" / "checkpoints"
     try:
         deadline = time.monotonic() + 240
-        while not (ckpt_dir / "env_steps=96-update=6.ckpt").is_file():  # a few checkpoints in
+        # a few checkpoints in: once update 8's checkpoint exists, last.ckpt holds update 6 at least (Lightning
+        # writes the two files one after the other, so waiting for update 6's could kill between them)
+        while not (ckpt_dir / "env_steps=128-update=8.ckpt").is_file():
             assert proc.poll() is None, "the run ended before it was killed"
             assert time.monotonic() < deadline, "no checkpoint after 240 s"
             time.sleep(0.2)
