@@ -2,7 +2,7 @@
 
 On a shared virtual machine the hypervisor may run other guests on our cores; that time is counted as *steal*.
 Timings taken while steal is high are inflated, by far more than the stolen fraction when it lands inside timed
-calls (measured on the development machine: the resnet50 224x224 fp32 stack took 423 ms at 30% steal, 176-195 ms
+calls (measured on the development machine: the resnet50 224x224 fp32 stack took 423 ms at 30% steal, 175-195 ms
 at 0%), so every benchmark JSON records it and the CLI prints it beside the results. 0% steal is necessary, not
 sufficient, for a clean timing: neighbours also share caches and memory bandwidth, which /proc/stat cannot show.
 """

@@ -495,17 +495,16 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     runs_dir = Path(options.runs_dir)
     if recipe.trainer.num_threads:
         torch.set_num_threads(recipe.trainer.num_threads)
+    ckpt_path: str | None = None
     if options.resume:
         run_dir = find_resume_dir(runs_dir, target, options.resume)
-        ckpt_path: str | None = str(run_dir / "checkpoints" / "last.ckpt")
+        ckpt_path = str(run_dir / "checkpoints" / "last.ckpt")
     elif options.run_name:
         run_dir = runs_dir / "pretrain" / options.run_name
         if (run_dir / "checkpoints" / "last.ckpt").exists():
             raise RuntimeError(f"run {run_dir} exists already; pass --resume to continue it")
-        ckpt_path = None
     else:
         run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
-        ckpt_path = None
     run_dir.mkdir(parents=True, exist_ok=True)
     _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
 
