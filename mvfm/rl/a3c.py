@@ -74,6 +74,12 @@ class RecurrentState:
         )
 
 
+    def rows(self, index: Tensor, prev_action: Tensor) -> RecurrentState:
+        """The state of the envs ``index`` with ``prev_action`` as their previous action (for a value query)."""
+        adapted = None if self.adapted is None else [self.adapted[i] for i in index.tolist()]
+        return RecurrentState(self.h[index], self.c[index], prev_action, self.steps[index], adapted)
+
+
 def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, device="cpu") -> RecurrentState:
     """A fresh episode for ``batch`` envs (adaptation = theta)."""
     h, c = model.initial_state(batch, device)
@@ -162,16 +168,21 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
                           state.tick)
 
 
-def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float
-        ) -> tuple[Tensor, Tensor]:
-    """Generalised advantage estimates and returns over a (T, B) rollout (``dones[t]``: episode ended at t)."""
+def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float,
+        truncated_values: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Generalised advantage estimates and returns over a (T, B) rollout (``dones[t]``: episode ended at t).
+
+    ``truncated_values[t]``: the value of the final observation where the step limit cut the episode at t (0
+    elsewhere): the return is bootstrapped from it, as at a rollout cut; a Done or a termination adds nothing.
+    """
     T = rewards.shape[0]
     adv = torch.zeros_like(rewards)
     running = torch.zeros_like(bootstrap)
     next_value = bootstrap
     for t in reversed(range(T)):
         notdone = (~dones[t]).to(rewards.dtype)
-        delta = rewards[t] + gamma * next_value * notdone - values[t]
+        cut = 0.0 if truncated_values is None else truncated_values[t]
+        delta = rewards[t] + gamma * (next_value * notdone + cut) - values[t]
         running = delta + gamma * tau * notdone * running
         adv[t] = running
         next_value = values[t]
@@ -180,9 +191,9 @@ def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma
 
 def a3c_loss(logits: Tensor, values: Tensor, actions: Tensor, rewards: Tensor, dones: Tensor,
              bootstrap: Tensor, gamma: float = 0.99, tau: float = 1.0, value_coef: float = 0.5,
-             entropy_coef: float = 0.01) -> dict[str, Tensor]:
+             entropy_coef: float = 0.01, truncated_values: Tensor | None = None) -> dict[str, Tensor]:
     """Actor-critic loss on a (T, B) rollout: summed over time, averaged over envs (one A3C worker each)."""
-    adv, returns = gae(rewards, values.detach(), dones, bootstrap.detach(), gamma, tau)
+    adv, returns = gae(rewards, values.detach(), dones, bootstrap.detach(), gamma, tau, truncated_values)
     logp = torch.log_softmax(logits, -1)
     entropy = -(logp.exp() * logp).sum(-1)
     logp_a = logp.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
@@ -192,7 +203,20 @@ def a3c_loss(logits: Tensor, values: Tensor, actions: Tensor, rewards: Tensor, d
     entropy_sum = entropy.sum() / b
     loss = policy_loss + value_coef * value_loss - entropy_coef * entropy_sum
     return {"loss": loss, "policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
-            "entropy": entropy.mean().detach()}
+            "value_loss_t": value_loss, "entropy": entropy.mean().detach()}
+
+
+def imitation_loss(logits: Tensor, oracle_actions: Tensor) -> dict[str, Tensor]:
+    """Cross-entropy of the policy towards the oracle's actions (behaviour cloning / DAgger labels), summed over
+    time and averaged over envs like ``a3c_loss``; steps without a label (-1) are left out."""
+    labelled = oracle_actions >= 0
+    b = oracle_actions.shape[1]
+    logp = torch.log_softmax(logits, -1)
+    nll = -logp.gather(-1, oracle_actions.clamp_min(0).unsqueeze(-1)).squeeze(-1) * labelled
+    agree = (logits.argmax(-1) == oracle_actions) & labelled
+    count = labelled.sum().clamp_min(1)
+    return {"imitation_loss": nll.sum() / b, "imitation_nll": (nll.sum() / count).detach(),
+            "oracle_agreement": (agree.sum() / count).detach().float()}
 
 
 def _params(model: MVFMModel, state: RecurrentState) -> dict[str, Tensor]:

@@ -39,6 +39,10 @@ class EnvConfig:
     """Reward of a successful Done (paper IV-B)."""
     success_distance_m: float = 1.0
     """A Done within this distance of a visible target succeeds."""
+    reward_shaping_scale: float = 0.0
+    """Shaped reward (habitat-lab ObjectNav): add scale x (decrease of the geodesic distance in metres to the
+    nearest success state) to every step. Potential-based, so optimal policies are unchanged; 0: the paper's
+    sparse reward."""
     offline_cache_dir: str | None = "runs/offline_cache"
     """Offline-graph mode: frames rendered once per state and cached here (None: render every step)."""
     fixed_arrangement: bool = False
@@ -136,6 +140,19 @@ class RLConfig:
     inner gradient: L_int sees only hidden states and the policy)."""
     interaction_hidden: int = 32
     """Channels of the interaction loss's temporal conv net."""
+    bootstrap_truncation: bool = True
+    """Bootstrap the return from the final observation's value where the step limit (``env.max_steps``) cuts an
+    episode, as at a rollout cut (only a Done or a real termination ends the return). False treats the limit as
+    part of the task (a terminal state), the right choice when training limits are as short as the task."""
+    imitation_updates: int = 0
+    """Updates of an imitation stage before RL (PIRLNav: imitation first, then RL): DAgger on the env's
+    shortest-path actions (``info["oracle_action"]``), the oracle acting with probability beta (from
+    ``imitation_beta_start`` linearly to 0 over the stage), loss = cross-entropy to the oracle + the value loss
+    (the critic is ready when RL starts). 0: no imitation stage."""
+    imitation_beta_start: float = 1.0
+    """DAgger's beta at the first imitation update (1: pure behaviour cloning on the oracle's trajectories)."""
+    imitation_coef: float = 0.0
+    """Weight of the oracle cross-entropy added to the A3C loss after the imitation stage (0: pure RL)."""
     feature_cache: bool = True
     """Cache the frozen backbone/head-trunk output per state (info["state_key"], offline-graph mode)."""
     feature_cache_mb: int = 1024
@@ -281,6 +298,9 @@ def validate(cfg: FitConfig) -> None:
         raise ValueError(f"rl.vector_env must be async or sync, got {rl.vector_env!r}")
     if rl.start_method not in ("spawn", "forkserver"):
         raise ValueError(f"rl.start_method must be spawn or forkserver, got {rl.start_method!r}")
+    if rl.imitation_updates < 0 or rl.imitation_coef < 0 or not 0.0 <= rl.imitation_beta_start <= 1.0:
+        raise ValueError("rl.imitation_updates and rl.imitation_coef must be >= 0 and rl.imitation_beta_start in "
+                         f"[0, 1], got {rl.imitation_updates}, {rl.imitation_coef}, {rl.imitation_beta_start}")
     if rl.rollout_steps < 1 or rl.meta_every_steps < 1:
         raise ValueError("rl.rollout_steps and rl.meta_every_steps must be at least 1")
     from mvfm.rl.model import ADAPTABLE_MODULES

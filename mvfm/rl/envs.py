@@ -15,15 +15,18 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-INFO_KEYS = ("state_key", "frame_table", "frame_index", "episode_done", "episode_success", "episode_length",
-             "episode_return")
+INFO_KEYS = ("state_key", "frame_table", "frame_index", "oracle_action", "episode_done", "episode_truncated",
+             "episode_success", "episode_length", "episode_return")
 
 
 class EpisodeEnv(gymnasium.Wrapper):
     """Resets the wrapped env on termination/truncation itself; info carries the finished episode.
 
     The returned ``terminated``/``truncated`` are always False (the vector env must not auto-reset); the
-    learner reads ``info["episode_done"]`` instead.
+    learner reads ``info["episode_done"]`` instead, and ``info["episode_truncated"]`` for an episode cut by the
+    step limit (its value is bootstrapped from the final observation: ``info["final_obs"]`` (the final rgb
+    frame) and ``final_state_key`` / ``final_frame_table`` / ``final_frame_index``). ``info["oracle_action"]``
+    is the shortest-path action of the observation returned (-1 when the env has no ``oracle_action``).
     """
 
     def __init__(self, env: gymnasium.Env, seed: int) -> None:
@@ -32,6 +35,16 @@ class EpisodeEnv(gymnasium.Wrapper):
         self._first = True
         self._return = 0.0
         self._length = 0
+        self._oracle = getattr(env.unwrapped, "oracle_action", None)
+
+    def _oracle_action(self) -> int:
+        if self._oracle is None:
+            return -1
+        try:
+            return int(self._oracle())
+        except NotImplementedError:
+            self._oracle = None
+            return -1
 
     def _info(self, info: dict[str, Any], done: bool, success: bool) -> dict[str, Any]:
         return {
@@ -39,7 +52,9 @@ class EpisodeEnv(gymnasium.Wrapper):
             # optional: the observation's frame is row frame_index of the (N, H, W, 3) uint8 .npy frame_table
             "frame_table": str(info.get("frame_table") or ""),
             "frame_index": int(info.get("frame_index", -1)),
+            "oracle_action": -1,
             "episode_done": done,
+            "episode_truncated": False,
             "episode_success": success,
             "episode_length": self._length if done else 0,
             "episode_return": self._return if done else 0.0,
@@ -50,7 +65,9 @@ class EpisodeEnv(gymnasium.Wrapper):
         self._first = False
         obs, info = self.env.reset(seed=seed, options=options)
         self._return, self._length = 0.0, 0
-        return obs, self._info(info, False, False)
+        out = self._info(info, False, False)
+        out["oracle_action"] = self._oracle_action()
+        return obs, out
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -58,13 +75,22 @@ class EpisodeEnv(gymnasium.Wrapper):
         self._length += 1
         if terminated or truncated:
             out = self._info(info, True, bool(info.get("success", False)))
+            if truncated and not terminated:
+                # the step limit cut the episode: the learner bootstraps from this final observation
+                out["episode_truncated"] = True
+                out["final_obs"] = np.array(obs["rgb"] if isinstance(obs, dict) else obs)
+                for key in ("state_key", "frame_table", "frame_index"):
+                    out[f"final_{key}"] = out[key]
             obs, new_info = self.env.reset()
             fresh = self._info(new_info, False, False)
             for key in ("state_key", "frame_table", "frame_index"):
                 out[key] = fresh[key]
+            out["oracle_action"] = self._oracle_action()
             self._return, self._length = 0.0, 0
             return obs, reward, False, False, out
-        return obs, reward, False, False, self._info(info, False, False)
+        out = self._info(info, False, False)
+        out["oracle_action"] = self._oracle_action()
+        return obs, reward, False, False, out
 
 
 def env_spec(name: str) -> tuple[str, dict[str, Any]]:

@@ -67,6 +67,7 @@ class MVFMLightning(L.LightningModule):
             table = FeatureTable(self.model, rl.feature_table_mb, device=self.device)
         gen = torch.Generator().manual_seed(seed)
         collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
+        collector.expert_prob = self.imitation_beta(self._updates_done()) or 0.0
         collector.start(seed=seed)
         return collector
 
@@ -96,11 +97,30 @@ class MVFMLightning(L.LightningModule):
         targets = rollout.targets
         logits, values, inner = a3c.unroll(model, joint, targets, rollout.actions, rollout.dones,
                                            rollout.init_state, meta, create_graph=True)
-        out = a3c.a3c_loss(logits, values, rollout.actions, rollout.rewards,
-                           rollout.dones, rollout.bootstrap, rl.gamma, rl.gae_tau, rl.value_coef, rl.entropy_coef)
+        out = a3c.a3c_loss(logits, values, rollout.actions, rollout.rewards, rollout.dones, rollout.bootstrap,
+                           rl.gamma, rl.gae_tau, rl.value_coef, rl.entropy_coef,
+                           rollout.truncated_values if rl.bootstrap_truncation else None)
+        imitating = self.imitation_beta(self._updates_done()) is not None
+        if (imitating or rl.imitation_coef > 0) and rollout.oracle_actions is not None:
+            out.update(a3c.imitation_loss(logits, rollout.oracle_actions))
+            if imitating:  # the imitation stage: clone the oracle, train the critic on the returns it gets
+                out["loss"] = out["imitation_loss"] + rl.value_coef * out["value_loss_t"]
+            else:
+                out["loss"] = out["loss"] + rl.imitation_coef * out["imitation_loss"]
+        out.pop("value_loss_t", None)
         if inner:
             out["interaction_loss"] = torch.tensor(sum(inner) / len(inner))
         return out
+
+    def _updates_done(self) -> int:
+        return int(self.trainer.global_step) if self._trainer is not None else 0
+
+    def imitation_beta(self, update: int) -> float | None:
+        """DAgger's beta at ``update`` (linear from ``imitation_beta_start`` to 0), None after the stage."""
+        rl = self.cfg.rl
+        if update >= rl.imitation_updates:
+            return None
+        return rl.imitation_beta_start * (1.0 - update / rl.imitation_updates)
 
     def training_step(self, dataloader_iter):
         rollout, _, _ = next(dataloader_iter)
@@ -111,6 +131,8 @@ class MVFMLightning(L.LightningModule):
         self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
         opt.step()
         if self._dataset is not None:
+            if self._dataset.collector is not None:  # the next rollouts' share of oracle actions
+                self._dataset.collector.expert_prob = self.imitation_beta(self._updates_done() + 1) or 0.0
             self._dataset.publish(self.model)
         world = self.trainer.world_size if self._trainer is not None else 1
         self.env_steps += rollout.env_steps * world
@@ -132,6 +154,7 @@ class MVFMLightning(L.LightningModule):
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
                             "train/env_steps": float(self.env_steps)})
             metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
+            metrics["train/imitation_beta"] = float(self.imitation_beta(self._updates_done() - 1) or 0.0)
             self.log_dict(metrics, on_step=True, prog_bar=False, logger=True, sync_dist=False, batch_size=1)
         return out["loss"].detach()
 

@@ -190,6 +190,11 @@ class Rollout:
     init_state: Any
     bootstrap: Any
     env_steps: int
+    truncated_values: Any = None
+    """(T, B): the value of the final observation where the step limit cut an episode at step t, else 0 (the
+    return is bootstrapped there; only a Done or a real termination ends it)."""
+    oracle_actions: Any = None
+    """(T, B) long: the env's shortest-path action for each observation acted on (-1: unknown)."""
     episodes: list[tuple[bool, int, float]] = field(default_factory=list)
     """(success, length, return) of every episode finished in this rollout."""
     collect_s: float = 0.0
@@ -211,12 +216,17 @@ class Collector:
         self.obs = None
         self.keys = None
         self.frames = None
+        self.oracle = None
         self.state = None
+        self.expert_prob = 0.0
+        """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
 
     def _remember(self, obs, info) -> None:
         n = self.num_envs
+        # copies, never views: with ``copy=False`` vector envs the next step overwrites the env's buffers
         self.obs, self.keys = obs, list(info.get("state_key", [""] * n))
-        self.frames = (list(info.get("frame_table", [""] * n)), np.asarray(info.get("frame_index", [-1] * n)))
+        self.frames = (list(info.get("frame_table", [""] * n)), np.array(info.get("frame_index", [-1] * n)))
+        self.oracle = np.array(info.get("oracle_action", [-1] * n), dtype=np.int64)
 
     def start(self, seed: int | None = None) -> None:
         obs, info = self.venv.reset(seed=seed)
@@ -257,6 +267,8 @@ class Collector:
         T, B = self.rollout_steps, self.num_envs
         parts_seq, rgb_seq, tgt_seq = [], [], []
         actions = torch.zeros(T, B, dtype=torch.long)
+        oracle = torch.full((T, B), -1, dtype=torch.long)
+        trunc_values = torch.zeros(T, B)
         rewards = torch.zeros(T, B)
         dones = torch.zeros(T, B, dtype=torch.bool)
         episodes: list[tuple[bool, int, float]] = []
@@ -265,7 +277,9 @@ class Collector:
         for t in range(T):
             rgb, target = split_observation(self.obs)
             parts = self.frozen(rgb, self.keys, self.frames)
-            target_t = None if target is None else torch.as_tensor(np.asarray(target), dtype=torch.long)
+            # a copy: ``target`` is a view of the vector env's observation buffer, which the next step overwrites
+            target_t = None if target is None else torch.tensor(np.array(target), dtype=torch.long)
+            oracle[t] = torch.from_numpy(self.oracle)
             with grad_ctx():
                 with torch.no_grad():
                     joint = model.embed(parts)
@@ -274,8 +288,14 @@ class Collector:
             if "interaction_loss" in stats:
                 inner.append(stats["interaction_loss"])
             action = torch.distributions.Categorical(logits=logits.detach()).sample()
+            if self.expert_prob > 0.0:  # DAgger's mixture: act as the oracle with probability beta
+                expert = (torch.rand(B, generator=self.generator) < self.expert_prob) & (oracle[t] >= 0)
+                action = torch.where(expert, oracle[t], action)
             obs, reward, _term, _trunc, info = self.venv.step(action.numpy())
             done = np.asarray(info["episode_done"], dtype=bool)
+            cut = np.flatnonzero(np.asarray(info.get("episode_truncated", np.zeros(B, bool)), dtype=bool))
+            if len(cut):
+                trunc_values[t, cut] = self._final_values(info, cut, target_t, state, action)
             if model.frozen_is_constant:
                 parts_seq.append(parts)
             else:
@@ -291,7 +311,7 @@ class Collector:
             self._remember(obs, info)
         rgb, target = split_observation(self.obs)
         parts = self.frozen(rgb, self.keys, self.frames)
-        target_t = None if target is None else torch.as_tensor(np.asarray(target), dtype=torch.long)
+        target_t = None if target is None else torch.tensor(np.array(target), dtype=torch.long)
         with torch.no_grad():
             _, bootstrap, _, _ = a3c.core_forward(model, model.embed(parts), model.target_vectors(target_t),
                                                   state, detach_theta=True)
@@ -310,7 +330,24 @@ class Collector:
             stats["cache_hit_rate"] = self.cache.hits / max(1, self.cache.hits + self.cache.misses)
             stats["cache_states"] = float(len(self.cache))
         return Rollout(stacked, torch.stack(rgb_seq) if rgb_seq else None, targets, actions, rewards, dones,
-                       init, bootstrap.detach(), T * B, episodes, time.perf_counter() - t0, stats)
+                       init, bootstrap.detach(), T * B, trunc_values, oracle, episodes, time.perf_counter() - t0,
+                       stats)
+
+    def _final_values(self, info, rows: np.ndarray, target_t, state, action) -> torch.Tensor:
+        """Values of the final observations of the episodes in ``rows`` that the step limit cut (before reset)."""
+        rgb = np.stack([np.asarray(info["final_obs"][i]) for i in rows])
+        keys = [str(info["final_state_key"][i] or "") for i in rows]
+        frames = None
+        if "final_frame_table" in info:
+            frames = ([str(info["final_frame_table"][i] or "") for i in rows],
+                      np.array([int(info["final_frame_index"][i]) for i in rows]))
+        sub = state.rows(torch.as_tensor(rows), action[rows])
+        tgt = None if target_t is None else target_t[rows]
+        with torch.no_grad():
+            parts = self.frozen(rgb, keys, frames)
+            _, value, _, _ = a3c.core_forward(self.model, self.model.embed(parts), self.model.target_vectors(tgt),
+                                              sub, detach_theta=True)
+        return value.detach().float()
 
 
 class RolloutDataset(torch.utils.data.IterableDataset):

@@ -58,7 +58,9 @@ def test_procroom_fixed_episode_training_beats_random():
     torch.manual_seed(0)
     cfg = load_config(None, [*TINY, "heads.names=[]", "rl.vector_env=sync", "rl.num_envs=8", "rl.rollout_steps=8",
                              "rl.lr=0.0025", "rl.meta=false", "env.name=tests.rl.fixed_episode_env:FixedEpisodeEnv",
-                             "env.max_steps=10", "env.offline_cache_dir=null"])
+                             "env.max_steps=10", "env.offline_cache_dir=null",
+                             # the 10-step limit is the task here: a time-out is a failure, not a cut to bootstrap
+                             "rl.bootstrap_truncation=false"])
     env_info = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()

@@ -25,7 +25,7 @@ class ToyRoomEnv(gymnasium.Env):
 
     def __init__(self, frame_size_px: int = 64, max_steps: int = 20, width: int = 1, length: int = 3,
                  step_penalty: float = -0.01, success_reward: float = 4.0, fixed_heading: bool = True,
-                 frame_table_dir: str | None = None) -> None:
+                 frame_table_dir: str | None = None, two_targets: bool = False) -> None:
         self.frame_size_px = frame_size_px
         self.max_steps = max_steps
         self.width, self.length = width, length
@@ -33,7 +33,12 @@ class ToyRoomEnv(gymnasium.Env):
         self.fixed_heading = fixed_heading
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.observation_space = observation_space(frame_size_px, frame_size_px, ("rgb",), len(CLASS_NAMES))
-        self.target_cell = (width - 1, length - 1)
+        # two_targets: a mug at the far end and a bowl at the near end of the corridor, one drawn per episode,
+        # the start between them: the right action depends on the target alone (frames do not show it)
+        self.two_targets = two_targets
+        self.cells = {1: (width - 1, length - 1), 2: (0, 0)} if two_targets else {1: (width - 1, length - 1)}
+        self.target_id = 1
+        self.target_cell = self.cells[1]
         self._frames: dict[tuple[int, int, int], np.ndarray] = {}
         self.frame_table = ""
         if frame_table_dir is not None:  # offline-graph style: every state's frame in one .npy
@@ -61,23 +66,37 @@ class ToyRoomEnv(gymnasium.Env):
             img[: s // 2, :, 0] = 40 + 200 * z // max(1, self.length - 1)
             img[s // 2:, :, 1] = 40 + 200 * x // max(1, self.width - 1)
             img[:, heading * s // 4:(heading + 1) * s // 4, 2] = 255
-            if (x, z) == self.target_cell:
+            if not self.two_targets and (x, z) == self.target_cell:
                 img[s // 4: 3 * s // 4, s // 4: 3 * s // 4] = (255, 255, 255)
             self._frames[key] = img
         return self._frames[key]
 
     def _obs(self):
-        return {"rgb": self._frame(self.x, self.z, self.heading).copy(), "target": np.int64(1)}
+        return {"rgb": self._frame(self.x, self.z, self.heading).copy(), "target": np.int64(self.target_id)}
 
     def _info(self, success=False):
         return {"success": success, "state_key": f"toy:{self.x},{self.z},{self.heading}", "steps": self.steps,
-                "target_name": "mug", "scene_id": "toy", "pose": {"x_m": float(self.x), "z_m": float(self.z),
+                "target_name": CLASS_NAMES[self.target_id], "scene_id": "toy", "pose": {"x_m": float(self.x), "z_m": float(self.z),
                                                                    "rotation_deg": 90.0 * self.heading,
                                                                    "horizon_deg": 0.0},
                 "frame_table": self.frame_table, "frame_index": self._index() if self.frame_table else -1}
 
+    def oracle_action(self) -> int:
+        """The shortest-path action (corridor tasks only: fixed heading, the start in the target's column)."""
+        if not self.fixed_heading or self.x != self.target_cell[0]:
+            raise NotImplementedError("the toy oracle knows fixed-heading corridors only")
+        if self.z == self.target_cell[1]:
+            return ACTIONS.index("Done")
+        return ACTIONS.index("MoveAhead" if self.target_cell[1] > self.z else "MoveBack")
+
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
+        if self.two_targets:
+            self.target_id = int(self.np_random.integers(1, 3))
+            self.target_cell = self.cells[self.target_id]
+            self.x, self.z = 0, self.length // 2
+            self.heading, self.steps = 0, 0
+            return self._obs(), self._info()
         while True:
             self.x = int(self.np_random.integers(self.width))
             self.z = int(self.np_random.integers(self.length))

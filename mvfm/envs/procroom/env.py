@@ -55,6 +55,9 @@ class ProcRoomConfig:
     """Extra reward of a successful Done (paper IV-B)."""
     success_distance_m: float = 1.0
     """A target instance must be this close (floor distance to its footprint) for Done to succeed."""
+    reward_shaping_scale: float = 0.0
+    """Add scale x (decrease of the geodesic distance to the nearest success state, metres) to every step's
+    reward (habitat-lab ObjectNav's shaping; potential-based). 0: the paper's sparse reward."""
     min_visible_pixels: int = 10
     """Unoccluded pixels of one target instance needed, at ``visibility_resolution_px``."""
     visibility_resolution_px: int = 128
@@ -94,6 +97,7 @@ class ProcRoomEnv(gym.Env):
         step_penalty: float = -0.005,
         success_reward: float = 4.0,
         success_distance_m: float = 1.0,
+        reward_shaping_scale: float = 0.0,
         min_visible_pixels: int = 10,
         visibility_resolution_px: int = 128,
         fov_deg: float = 90.0,
@@ -135,6 +139,7 @@ class ProcRoomEnv(gym.Env):
         self.step_penalty = float(step_penalty)
         self.success_reward = float(success_reward)
         self.success_distance_m = float(success_distance_m)
+        self.reward_shaping_scale = float(reward_shaping_scale)
         self.min_visible_pixels = int(min_visible_pixels)
         self.visibility_resolution_px = int(visibility_resolution_px)
         self.agent_radius_m = float(agent_radius_m)
@@ -274,6 +279,9 @@ class ProcRoomEnv(gym.Env):
                 moved = False
             else:
                 self._path_length_m += float(self.graph.move_length_m[self._state, action])
+                if self.reward_shaping_scale:  # potential -geodesic distance: the sum telescopes over an episode
+                    reward += self.reward_shaping_scale * float(
+                        self.paths.geodesic_m(self._state) - self.paths.geodesic_m(nxt))
                 self._state = nxt
         truncated = not terminated and self._steps >= self.max_steps
         self._done = terminated or truncated
