@@ -77,15 +77,10 @@ def checkpoint_step(path: str | os.PathLike) -> int:
     step = step_in_name(Path(path).name)
     if step is not None:
         return step
-    import torch
+    from mvfm.safe_load import load_checkpoint
 
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-    except Exception as exc:
-        raise ValueError(
-            f"cannot read the training step of checkpoint {str(path)!r}: its name has no 'step=N' and "
-            f"loading it failed ({exc})"
-        ) from exc
+    # mmap: only the small counters are read; a file that fails to load raises CheckpointLoadError naming it
+    state = load_checkpoint(path, mmap=True)
     if isinstance(state, dict):
         # `mvfm rl fit` keeps its counters under "mvfm"; Lightning's update count is "global_step".
         for where in (state.get("mvfm"), state):

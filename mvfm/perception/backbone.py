@@ -59,7 +59,9 @@ class Backbone(nn.Module):
         file = Path(path)
         if not file.is_file():
             raise FileNotFoundError(f"backbone weights file {path} does not exist (nothing is downloaded)")
-        state = torch.load(file, map_location="cpu", weights_only=True)
+        from mvfm.safe_load import load_checkpoint
+
+        state = load_checkpoint(file, what="backbone weights file")
         if isinstance(state, dict) and "state_dict" in state:
             state = state["state_dict"]
         missing, _unexpected = self.trunk.load_state_dict(state, strict=False)

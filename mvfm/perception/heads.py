@@ -141,7 +141,8 @@ def save_head_checkpoint(path: str | os.PathLike, head: Head, extra: dict[str, A
 
 
 def _check_plain(where: str, value: Any) -> None:
-    """Checkpoints are read with ``torch.load(weights_only=True)``: only plain values and tensors load back."""
+    """Checkpoints are read with ``mvfm.safe_load.load_checkpoint`` (``weights_only=True``): only plain values and
+    tensors load back."""
     if isinstance(value, (str, int, float, bool, type(None), torch.Tensor)):
         return
     if isinstance(value, (list, tuple)):
@@ -168,10 +169,9 @@ def load_head_checkpoint(path: str | os.PathLike, map_location: str = "cpu") -> 
             f"head checkpoint {file} does not exist; pretrain one with `mvfm pretrain <head>` (heads: "
             f"{', '.join(available_heads()) or 'none'})"
         )
-    try:
-        payload = torch.load(file, map_location=map_location, weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"{file} is not a head checkpoint (torch.load failed: {exc})") from exc
+    from mvfm.safe_load import load_checkpoint
+
+    payload = load_checkpoint(file, map_location=map_location, what="head checkpoint")  # one-line errors
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(
             f"{file} is not a head checkpoint (no 'format': {CHECKPOINT_FORMAT!r} entry); head checkpoints "

@@ -28,6 +28,7 @@ from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from torch import nn
 
 from mvfm.perception.backbone import FEATURE_CHANNELS, Backbone
+from mvfm.safe_load import load_checkpoint
 
 BACKBONE_FORMAT = "mvfm-backbone/1"
 
@@ -62,17 +63,26 @@ def claim_run_dir(parent: str | Path, name: str) -> Path:
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
-    """Lightning checkpoint IO that writes next to the target and renames.
+    """Lightning checkpoint IO that writes next to the target and renames, and loads only tensors and plain values.
 
     Lightning's default (fsspec transaction) stages the file in the system temp folder and then moves it,
     which is a copy, not an atomic rename, whenever ``$TMPDIR`` and the runs folder are on different
     filesystems; this plugin always renames within the checkpoint's own folder.
+
+    Loading (``trainer.fit(ckpt_path=...)``, i.e. every resume) goes through :func:`mvfm.safe_load.load_checkpoint`
+    whatever ``weights_only`` Lightning passes: Lightning forwards ``None`` by default, which a
+    ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` environment (or torch < 2.6) turns into a full, code-running unpickle.
     """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
         if storage_options is not None:
             raise TypeError("AtomicCheckpointIO takes no storage_options")
         atomic_torch_save(checkpoint, path)
+
+    def load_checkpoint(self, path, map_location: Any | None = None, weights_only: bool | None = None) -> dict[str, Any]:
+        """Lightning's resume load, always ``weights_only`` (a crafted file raises CheckpointLoadError)."""
+        del weights_only  # never False: a resumed file may come from anywhere
+        return load_checkpoint(path, map_location=map_location or "cpu", what="checkpoint to resume from")
 
 
 def backbone_fingerprint(backbone: nn.Module) -> str:
@@ -105,7 +115,7 @@ def load_backbone_checkpoint(path: str | Path) -> tuple[Backbone, str]:
     file = Path(path)
     if not file.is_file():
         raise FileNotFoundError(f"backbone checkpoint {file} does not exist; `mvfm pretrain all` writes one")
-    data = torch.load(file, map_location="cpu", weights_only=True)
+    data = load_checkpoint(file, what="backbone checkpoint")
     if not isinstance(data, dict) or data.get("format") != BACKBONE_FORMAT:
         raise ValueError(f"{file} is not an mvfm backbone checkpoint (format {BACKBONE_FORMAT})")
     backbone = Backbone(data["name"], out_channels=data["out_channels"])

@@ -490,15 +490,22 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 
     from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir, evaluate, export_artifacts
+    from mvfm.safe_load import load_checkpoint
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
     if recipe.trainer.num_threads:
         torch.set_num_threads(recipe.trainer.num_threads)
     ckpt_path: str | None = None
+    started_at = 0
     if options.resume:
         run_dir = find_resume_dir(runs_dir, target, options.resume)
         ckpt_path = str(run_dir / "checkpoints" / "last.ckpt")
+        # read safely (mapped, not copied) before anything is built or written: a crafted or broken file stops the
+        # run here with one line; Lightning loads it again later through AtomicCheckpointIO's equally safe loader
+        state = load_checkpoint(ckpt_path, mmap=True, what="pretraining checkpoint")
+        started_at = int(state.get("global_step", 0)) if isinstance(state, dict) else 0
+        del state  # unmap it: training rewrites last.ckpt
     elif options.run_name:
         run_dir = runs_dir / "pretrain" / options.run_name
         if (run_dir / "checkpoints" / "last.ckpt").exists():
@@ -530,9 +537,6 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         plugins=[AtomicCheckpointIO()], enable_progress_bar=t.progress_bar, enable_model_summary=False,
         num_sanity_val_steps=0, default_root_dir=str(run_dir),
     )
-    started_at = 0
-    if ckpt_path is not None:
-        started_at = int(torch.load(ckpt_path, map_location="cpu", weights_only=False).get("global_step", 0))
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     trainer.save_checkpoint(str(run_dir / "checkpoints" / "last.ckpt"))
 

@@ -88,11 +88,12 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed)."""
     from mvfm.rl.lightning import CHECKPOINT_FORMAT
     from mvfm.rl.model import MVFMModel  # noqa: F401  (imported for the error below to name it)
+    from mvfm.safe_load import load_checkpoint
 
     path = Path(checkpoint_path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist (`mvfm rl fit` writes <run>/checkpoints/*.ckpt)")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = load_checkpoint(path)  # tensors and plain values only: nothing in it runs
     info = ckpt.get("mvfm") if isinstance(ckpt, dict) else None
     if not info or info.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not an `mvfm rl fit` checkpoint (no 'mvfm' entry of format {CHECKPOINT_FORMAT})")

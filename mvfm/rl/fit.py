@@ -60,6 +60,11 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         ckpt_path = last_checkpoint(run_dir)
         if ckpt_path is None:
             raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} to resume from")
+        from mvfm.safe_load import load_checkpoint
+
+        # refuse a crafted or broken file now, before the env, the model and an MLflow run are set up (Lightning
+        # loads it again later, through AtomicCheckpointIO's equally safe loader); mmap: nothing is copied
+        load_checkpoint(ckpt_path, mmap=True, what="checkpoint to resume from")
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.rl.seed)
     if cfg.rl.torch_threads > 0:

@@ -1,0 +1,154 @@
+"""mvfm.safe_load: crafted checkpoints never run, broken ones get one clear line, every loader uses it."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import pytest
+import torch
+
+from mvfm import safe_load
+from mvfm.safe_load import CheckpointLoadError, load_checkpoint
+from tests.crafted import write_crafted, write_truncated
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
+def test_the_crafted_file_runs_its_payload_when_fully_unpickled(tmp_path, legacy):
+    # the exploit is live: without weights_only the payload runs (so the refusals below mean something)
+    marker = tmp_path / "pwned"
+    path = write_crafted(tmp_path / "evil.ckpt", marker, legacy=legacy)
+    torch.load(path, weights_only=False)
+    assert marker.exists()
+
+
+@pytest.mark.parametrize("mmap", [False, True])
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
+def test_a_crafted_file_is_refused_without_running(tmp_path, legacy, mmap):
+    marker = tmp_path / "pwned"
+    path = write_crafted(tmp_path / "evil.ckpt", marker, legacy=legacy)
+    with pytest.raises(CheckpointLoadError) as info:
+        load_checkpoint(path, mmap=mmap, what="rl fit checkpoint")
+    assert not marker.exists()
+    message = str(info.value)
+    assert str(path) in message and "\n" not in message
+    assert "contains objects other than tensors and plain values" in message
+    assert "Only load checkpoints you trust" in message
+    assert info.value.unsafe and info.value.path == str(path)
+    assert isinstance(info.value, ValueError)  # the CLI turns ValueError into one `mvfm: error:` line
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_a_raw_pickle_is_refused_without_running(tmp_path):
+    # a plain pickle.dump (protocol 5), not torch.save: refused as not a checkpoint, payload not run
+    from tests.crafted import TouchOnUnpickle
+
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.ckpt"
+    path.write_bytes(pickle.dumps({"payload": TouchOnUnpickle(marker)}, protocol=5))
+    with pytest.raises(CheckpointLoadError, match="is truncated or is not a checkpoint"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+def _garbage(tmp_path: Path) -> Path:
+    path = tmp_path / "garbage.ckpt"
+    path.write_bytes(b"not a torch file")
+    return path
+
+
+def _empty(tmp_path: Path) -> Path:
+    path = tmp_path / "empty.ckpt"
+    path.write_bytes(b"")
+    return path
+
+
+@pytest.mark.parametrize("mmap", [False, True])
+@pytest.mark.parametrize("make, reason", [
+    (lambda d: write_truncated(d / "cut.ckpt"), "ends early"),
+    (_empty, "the file is empty"),
+    (_garbage, "its pickle data is not what torch.save writes"),
+], ids=["truncated", "empty", "garbage"])
+def test_broken_files_say_truncated_or_not_a_checkpoint(tmp_path, make, reason, mmap):
+    path = make(tmp_path)
+    with pytest.raises(CheckpointLoadError) as info:
+        load_checkpoint(path, mmap=mmap, what="head checkpoint")
+    message = str(info.value)
+    assert message.startswith(f"{path} is truncated or is not a head checkpoint: ") and reason in message
+    assert "\n" not in message and "use another checkpoint" in message and not info.value.unsafe
+
+
+def test_missing_file_and_folder(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.ckpt")
+    with pytest.raises(FileNotFoundError, match="is a folder, not a file"):
+        load_checkpoint(tmp_path)
+
+
+def test_plain_values_and_tensors_load(tmp_path):
+    content = {"a": torch.ones(3), "b": [1, 2.5, "x", None, True], "c": (1, 2), "d": {"e": {3}}, "f": b"raw"}
+    torch.save(content, tmp_path / "ok.ckpt")
+    for mmap in (False, True):
+        loaded = load_checkpoint(tmp_path / "ok.ckpt", mmap=mmap)
+        assert torch.equal(loaded["a"], content["a"]) and loaded["b"] == content["b"] and loaded["d"] == content["d"]
+
+
+class _Allowed:
+    """Stands in for an object Lightning might store one day (only allowed through SAFE_GLOBALS)."""
+
+    def __init__(self, value: int) -> None:
+        self.value = value
+
+
+def test_the_allow_list_is_the_one_place_that_admits_an_object(tmp_path, monkeypatch):
+    torch.save({"x": _Allowed(7)}, tmp_path / "obj.ckpt")
+    with pytest.raises(CheckpointLoadError, match=r"it needs tests\.test_safe_load\._Allowed"):
+        load_checkpoint(tmp_path / "obj.ckpt")
+    monkeypatch.setattr(safe_load, "SAFE_GLOBALS", (_Allowed,))
+    assert load_checkpoint(tmp_path / "obj.ckpt")["x"].value == 7
+
+
+def _head_loader(path):
+    from mvfm.perception.heads import load_head_checkpoint
+
+    return load_head_checkpoint(path)
+
+
+def _backbone_loader(path):
+    from mvfm.perception.lightning import load_backbone_checkpoint
+
+    return load_backbone_checkpoint(path)
+
+
+def _trunk_weights_loader(path):
+    from mvfm.perception.backbone import Backbone
+
+    return Backbone("lcnet_050", out_channels=64).load_trunk_weights(str(path))
+
+
+def _lightning_io_loader(path):
+    from mvfm.perception.lightning import AtomicCheckpointIO
+
+    return AtomicCheckpointIO().load_checkpoint(path, weights_only=False)  # refused even when asked to unpickle
+
+
+@pytest.mark.parametrize("loader", [_head_loader, _backbone_loader, _trunk_weights_loader, _lightning_io_loader],
+                         ids=["head", "backbone", "trunk-weights", "lightning-io"])
+def test_the_other_loaders_refuse_crafted_and_broken_files(tmp_path, loader):
+    # rl eval --checkpoint/--sweep, rl fit --resume and pretrain --resume have their own end-to-end tests
+    marker = tmp_path / "pwned"
+    crafted = write_crafted(tmp_path / "evil.pt", marker)
+    with pytest.raises(CheckpointLoadError, match="contains objects other than tensors") as info:
+        loader(crafted)
+    assert str(crafted) in str(info.value) and not marker.exists()
+    truncated = write_truncated(tmp_path / "cut.pt")
+    with pytest.raises(CheckpointLoadError, match="is truncated or is not a"):
+        loader(truncated)
+
+
+def test_no_torch_load_outside_safe_load():
+    # every checkpoint read must go through load_checkpoint (weights_only=True, one error type)
+    root = Path(__file__).resolve().parents[1] / "mvfm"
+    offenders = [str(p.relative_to(root)) for p in root.rglob("*.py")
+                 if p.name != "safe_load.py" and "torch.load(" in p.read_text()]
+    assert offenders == [], f"torch.load outside mvfm/safe_load.py: {offenders}"
