@@ -28,8 +28,10 @@ Empty on purpose: every value in ``rl fit`` checkpoints (``mvfm`` entry: ``datac
 config, ``EnvInfo.to_dict()``, head hparams, episodes cast to bool/int/float) and ``pretrain`` checkpoints
 (``hyper_parameters`` from the ``OmegaConf.to_object`` recipe) is plain, and so is what Lightning 2.6 adds
 (loops, optimizer and LambdaLR states, the ModelCheckpoint and Timer callback states: str paths, floats,
-tensors). Checked with ``torch.serialization.get_unsafe_globals_in_checkpoint`` on checkpoints of the tiny
-test runs (``tests/test_safe_load.py`` keeps checking it). When a new writer needs a type, store a plain
+tensors). Checked with ``torch.serialization.get_unsafe_globals_in_checkpoint`` on checkpoints of tiny runs
+(rl fit on the toy env and on ProcRoom, with and without ``trainer.max_time``; pretrain with its LR schedule);
+the tests that train and then reload (tests/rl/test_fit.py, tests/evaluation/test_eval_checkpoint.py,
+tests/perception_train/test_pretrain.py) keep checking it. When a new writer needs a type, store a plain
 value instead; add an entry here only for an object Lightning itself stores, and say why next to it: every
 entry is code a crafted file may call.
 """
