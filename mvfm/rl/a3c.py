@@ -239,6 +239,7 @@ def unroll(
     init_state: RecurrentState,
     meta: MetaSettings | None,
     create_graph: bool,
+    detach_critic: bool = False,
 ) -> tuple[Tensor, Tensor, list[float]]:
     """The training-time recomputation of a (T, B) rollout: the same values as ``step`` applied T times.
 
@@ -246,7 +247,8 @@ def unroll(
     ends at an inner meta step or, with meta-SGD, at an episode end: within it each env's parameters are
     fixed), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then come from a few large
     matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
-    interaction losses of the inner steps.
+    interaction losses of the inner steps. ``detach_critic``: the values are computed on hidden states cut from
+    the graph, so the value loss trains the critic alone (the imitation stage: the trunk learns from the oracle).
     """
     T, B = actions.shape
     state = attach_to_theta(model, init_state, meta) if meta is not None else init_state
@@ -277,6 +279,8 @@ def unroll(
             h, c = h * keep, c * keep
         hidden = torch.stack(hs, 1)  # (B, S, H), before the episode-end resets
         logits, values = functional_call(model.core, params, (hidden,), {"part": "heads_out"})
+        if detach_critic:
+            values = functional_call(model.core, params, (hidden.detach(),), {"part": "heads_out"})[1]
         logits_out.append(logits.transpose(0, 1))
         values_out.append(values.transpose(0, 1))
         tick += S

@@ -95,15 +95,15 @@ class MVFMLightning(L.LightningModule):
         joint = model.embed(flat)
         joint = joint.reshape(T, B, *joint.shape[1:])
         targets = rollout.targets
+        imitating = self.imitation_beta(self._updates_done()) is not None and rollout.oracle_actions is not None
         logits, values, inner = a3c.unroll(model, joint, targets, rollout.actions, rollout.dones,
-                                           rollout.init_state, meta, create_graph=True)
+                                           rollout.init_state, meta, create_graph=True, detach_critic=imitating)
         out = a3c.a3c_loss(logits, values, rollout.actions, rollout.rewards, rollout.dones, rollout.bootstrap,
                            rl.gamma, rl.gae_tau, rl.value_coef, rl.entropy_coef,
                            rollout.truncated_values if rl.bootstrap_truncation else None)
-        imitating = self.imitation_beta(self._updates_done()) is not None
         if (imitating or rl.imitation_coef > 0) and rollout.oracle_actions is not None:
             out.update(a3c.imitation_loss(logits, rollout.oracle_actions))
-            if imitating:  # the imitation stage: clone the oracle, train the critic on the returns it gets
+            if imitating:  # the imitation stage: clone the oracle; the critic (alone) learns the returns it gets
                 out["loss"] = out["imitation_loss"] + rl.value_coef * out["value_loss_t"]
             else:
                 out["loss"] = out["loss"] + rl.imitation_coef * out["imitation_loss"]
@@ -170,6 +170,8 @@ class MVFMLightning(L.LightningModule):
             "head_hparams": heads,
             "target_shape": None if table is None else list(table.shape),
             "env_steps": self.env_steps,
+            "stage": "imitation" if self.imitation_beta(self._updates_done()) is not None else "rl",
+            "imitation_beta": self.imitation_beta(self._updates_done()),
             "episodes_total": self.episodes.total,
             "episodes_recent": list(self.episodes.episodes),
         }

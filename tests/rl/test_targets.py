@@ -56,11 +56,11 @@ def test_stored_targets_are_the_targets_acted_on(vector_env):
         collector.venv.close()
 
 
-def _go_to_target_rates(module, env_info, episodes=60):
+def _go_to_target_rates(module, env_info, episodes=60, greedy=False):
     env = ToyRoomEnv(frame_size_px=64, max_steps=12, length=LENGTH, two_targets=True, step_penalty=-0.05)
     wins = {1: [], 2: []}
     for ep in range(episodes):
-        agent = MVFMAgent(module.model, module.cfg, env_info, seed=ep)  # every episode starts alike: vary sampling
+        agent = MVFMAgent(module.model, module.cfg, env_info, seed=ep, greedy=greedy)  # every episode starts alike: vary sampling
         obs, info = env.reset(seed=5000 + ep)
         agent.reset(obs, info)
         for _ in range(env.max_steps):
