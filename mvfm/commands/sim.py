@@ -36,6 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--num", type=int, default=None, help="episodes (default: 1200 test, 400 val)")
     e.add_argument("--seed", type=int, default=None, help="default: 0 for test, 1 for val")
     e.add_argument("--out", default=None, help="file (default: the packaged episodes_<split>.json)")
+    e.add_argument("--rooms", default=None, help="comma-separated room ids instead of a split (e.g. the seen rooms "
+                   "of a run: kitchen_01,bathroom_01); needs --out")
+    e.add_argument("--arrangements", type=int, default=1,
+                   help="with --rooms: arrangements 0..N-1 (1 matches env.fixed_arrangement=true)")
     e.set_defaults(handler=_episodes)
 
 
@@ -94,6 +98,16 @@ def _episodes(args) -> int:
     num = args.num or DEFAULT_COUNTS[args.split]
     seed = args.seed if args.seed is not None else {"test": 0, "val": 1}[args.split]
     t = time.perf_counter()
+    if args.rooms:
+        from mvfm.envs.procroom.episodes import room_episodes
+
+        if not args.out:
+            raise ValueError("--rooms needs --out FILE (the packaged episode sets are not overwritten)")
+        rooms = [r for r in args.rooms.split(",") if r]
+        eps = room_episodes(rooms, args.num or 100, seed=seed, arrangements=args.arrangements)
+        path = write_episodes(eps, args.out, "rooms", seed)
+        print(f"wrote {len(eps)} episodes in {', '.join(rooms)} to {path} in {time.perf_counter() - t:.0f} s")
+        return 0
     eps = generate_episodes(args.split, num, seed=seed, progress=True)
     path = write_episodes(eps, args.out or episodes_path(args.split), args.split, seed)
     print(f"wrote {len(eps)} {args.split} episodes to {path} in {time.perf_counter() - t:.0f} s")

@@ -91,6 +91,21 @@ def generate_episodes(
     return out
 
 
+def room_episodes(rooms: list[str], num_episodes: int, seed: int = 0, arrangements: int = 1,
+                  frame_size_px: int = 64) -> list[Episode]:
+    """``num_episodes`` episodes in the given rooms (round robin), arrangements ``0 .. arrangements-1``, e.g. the
+    seen rooms of a training run (``arrangements=1`` matches ``fixed_arrangement``)."""
+    from mvfm.envs.procroom.env import ProcRoomEnv
+
+    if not rooms or arrangements < 1 or num_episodes < 1:
+        raise ValueError("room_episodes needs at least one room, one arrangement and one episode")
+    env = ProcRoomEnv(rooms=list(rooms), frame_size_px=frame_size_px, arrangements_per_room=arrangements)
+    rng = np.random.default_rng(seed)
+    out = [env.sample_episode(rooms[k % len(rooms)], int(rng.integers(arrangements)), rng) for k in range(num_episodes)]
+    env.close()
+    return out
+
+
 def write_episodes(episodes: list[Episode], path: str | os.PathLike, split: str, seed: int) -> Path:
     """Write an episode file atomically."""
     file = Path(path)
