@@ -5,6 +5,10 @@ Timings taken while steal is high are inflated, by far more than the stolen frac
 calls (measured on the development machine: the resnet50 224x224 fp32 stack took 423 ms at 30% steal, 175-195 ms
 at 0%), so every benchmark JSON records it and the CLI prints it beside the results. 0% steal is necessary, not
 sufficient, for a clean timing: neighbours also share caches and memory bandwidth, which /proc/stat cannot show.
+
+Every JSON also names the CPU (:func:`cpu_identity`: model, torch's CPU capability, native bf16), since the
+same command measures very differently on another processor (bf16 weights are 2x faster than fp32 with AMX and
+7x slower on an AVX2 EPYC).
 """
 
 from __future__ import annotations
@@ -41,6 +45,23 @@ def cpu_share(before: dict[str, int] | None, after: dict[str, int] | None) -> di
         "idle_fraction": (delta["idle"] + delta["iowait"]) / total,
         "steal_fraction": delta["steal"] / total,
     }
+
+
+def cpu_identity() -> dict[str, object]:
+    """The processor a benchmark ran on: ``cpu_model`` (/proc/cpuinfo), ``cpu_capability`` (torch's ATen kernel
+    level, e.g. AVX2 or AVX512), ``native_bf16`` (AMX-BF16 / AVX512-BF16) and ``cpu_count``."""
+    import os
+
+    from mvfm.perception.inference import cpu_capability, cpu_model_name, native_bf16
+
+    return {"cpu_model": cpu_model_name(), "cpu_capability": cpu_capability(), "native_bf16": native_bf16(),
+            "cpu_count": os.cpu_count()}
+
+
+def describe_cpu(identity: dict[str, object]) -> str:
+    """One line for the console."""
+    return (f"CPU: {identity['cpu_model']}, {identity['cpu_count']} cores, torch CPU capability "
+            f"{identity['cpu_capability']}, native bf16: {'yes' if identity['native_bf16'] else 'no'}")
 
 
 def describe(share: dict[str, float] | None) -> str:

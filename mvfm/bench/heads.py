@@ -10,8 +10,9 @@ For every backbone x frame size x batch size it times (median over ``--repeats``
 
 The frozen stack is prepared for inference first (``mvfm.perception.inference.prepare_frozen``): BatchNorm
 folded into the convolutions (``--no-fold`` keeps it), channels-last, and with ``--precision bf16`` the weights
-stored in bfloat16 (AMX / AVX-512-BF16 convolutions). With bf16 the table also gives each output's relative L2
-error against the fp32 stack on the same frames.
+stored in bfloat16 (AMX / AVX-512-BF16 convolutions; on a CPU without them bf16 is emulated and slower than fp32,
+so the run falls back to fp32 with a warning and the JSON keeps both ``precision`` and ``requested_precision``).
+With bf16 the table also gives each output's relative L2 error against the fp32 stack on the same frames.
 
 Each row also gives the GFLOP of one call (torch's FLOP counter: convolutions and matmuls; RoI pooling and
 NMS are not counted), a noise-free measure of the work next to the noisy wall-clock time.
@@ -148,8 +149,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from mvfm.perception.backbone import Backbone
     from mvfm.perception.heads import create_head
-    from mvfm.perception.inference import input_dtype
+    from mvfm.perception.inference import input_dtype, resolve_precision
 
+    requested = args.precision
+    args.precision = resolve_precision(args.precision, "cpu")  # bf16 only where the CPU computes it natively
     if args.quick:
         args.backbones, args.sizes, args.batches, args.repeats, args.warmup = ["resnet18"], [64], [1], 2, 1
     if args.repeats < 1 or args.warmup < 0 or args.threads < 1:
@@ -202,6 +205,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result = {
         "threads": args.threads,
         "precision": args.precision,
+        "requested_precision": requested,
         "batchnorm_folded": not args.no_fold,
         "torch": torch.__version__,
         "heads": list(args.heads),

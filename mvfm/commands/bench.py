@@ -32,14 +32,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _runner(name, module):
     def handler(args: argparse.Namespace) -> int:
-        from mvfm.bench._cpu import cpu_share, describe, read_cpu_times
+        from mvfm.bench._cpu import cpu_identity, cpu_share, describe, describe_cpu, read_cpu_times
 
         before = read_cpu_times()
         result = module.run(args)
         share = cpu_share(before, read_cpu_times())
+        identity = cpu_identity()
         if isinstance(result, dict):
             result["cpu_share"] = share
+            result.update(identity)  # cpu_model, cpu_capability, native_bf16, cpu_count
         print(describe(share))
+        print(describe_cpu(identity))
         os.makedirs(args.out, exist_ok=True)
         path = os.path.join(args.out, f"{name}.json")
         tmp = path + ".tmp"

@@ -13,7 +13,9 @@ filled), so they are prepared for inference:
   bfloat16, so oneDNN runs the convolutions on AMX / AVX-512-BF16 units where the CPU has them (about 2x faster
   than fp32 at 224x224 here). ``torch.autocast`` gives the same numerics but re-casts the weights on every call,
   which costs most of the gain at batch 1. Outputs differ from fp32 by about 0.5% (relative L2, measured by
-  ``mvfm bench heads``).
+  ``mvfm bench heads``). Without those units oneDNN emulates bf16 and is slower than fp32 (7x at 224x224 on an
+  AVX2 AMD EPYC), so :func:`resolve_precision` turns a bf16 request on such a CPU into fp32 with one warning
+  (:func:`native_bf16` is the test).
 - **channels-last** memory format for the convolutions.
 
 Trainable parameters are never touched: only modules whose parameters are all frozen are folded or cast.
@@ -22,7 +24,9 @@ Trainable parameters are never touched: only modules whose parameters are all fr
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -134,4 +138,85 @@ def input_dtype(module: nn.Module) -> torch.dtype:
     return torch.float32
 
 
-__all__ = ["PRECISIONS", "cast_frozen", "fold_batchnorm", "input_dtype", "prepare_frozen"]
+# --- where bf16 is fast -------------------------------------------------------------------------------
+
+BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+"""x86 /proc/cpuinfo flags of native bfloat16 arithmetic (``bf16`` in an aarch64 ``Features`` line counts too)."""
+
+
+def _cpuinfo(path: str | Path = "/proc/cpuinfo") -> str:
+    try:
+        return Path(path).read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def cpu_flags(path: str | Path = "/proc/cpuinfo") -> set[str]:
+    """The first CPU's feature flags (x86 ``flags``, aarch64 ``Features``) from /proc/cpuinfo; empty if unknown."""
+    for line in _cpuinfo(path).splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("flags", "Features"):
+            return set(value.split())
+    return set()
+
+
+def cpu_model_name(path: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU model as /proc/cpuinfo names it (``platform.processor()`` where there is none)."""
+    for line in _cpuinfo(path).splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("model name", "Model", "Hardware") and value.strip():
+            return value.strip()
+    import platform
+
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def cpu_capability() -> str:
+    """torch's CPU capability (the ATen kernel level: ``DEFAULT``, ``AVX2``, ``AVX512``, ...)."""
+    import torch
+
+    try:
+        return str(torch.backends.cpu.get_cpu_capability())
+    except Exception:  # older torch
+        return "unknown"
+
+
+def native_bf16(path: str | Path = "/proc/cpuinfo") -> bool:
+    """Whether this CPU computes bfloat16 natively (AMX-BF16 or AVX512-BF16; BF16 on aarch64).
+
+    From /proc/cpuinfo's flags; where that file does not exist, from torch's own probes
+    (``torch.cpu._is_avx512_bf16_supported`` / ``_is_amx_tile_supported``).
+    """
+    flags = cpu_flags(path)
+    if flags:
+        return bool(flags & set(BF16_FLAGS)) or "bf16" in flags
+    import torch
+
+    probes = [getattr(torch.cpu, n, None) for n in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    return any(bool(p()) for p in probes if p is not None)
+
+
+_warned_fallback = False
+
+
+def resolve_precision(precision: str, device: str | object = "cpu") -> str:
+    """The precision to run the frozen stack in: ``bf16`` only on CUDA or a CPU with native bf16, else fp32.
+
+    A bf16 request that falls back warns once per process, in one line naming the CPU.
+    """
+    global _warned_fallback
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    kind = getattr(device, "type", None) or str(device).split(":")[0]
+    if precision != "bf16" or kind != "cpu" or native_bf16():
+        return precision
+    if not _warned_fallback:
+        _warned_fallback = True
+        warnings.warn(f"bf16 requested, but this CPU ({cpu_model_name()}, torch CPU capability {cpu_capability()}) "
+                      f"has no native bf16 ({' / '.join(BF16_FLAGS)}), where it is slower than fp32: using fp32",
+                      stacklevel=2)
+    return "fp32"
+
+
+__all__ = ["BF16_FLAGS", "PRECISIONS", "cast_frozen", "cpu_capability", "cpu_flags", "cpu_model_name",
+           "fold_batchnorm", "input_dtype", "native_bf16", "prepare_frozen", "resolve_precision"]

@@ -133,6 +133,10 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         emb = TargetEmbedding(env.class_names, cfg.model.glove_path)
         target_table = emb.table if hasattr(emb, "table") else torch.as_tensor(emb)
     m = cfg.model
+    if m.frozen_precision != "fp32":  # bf16 only where it is fast; the stored config says what ran
+        from mvfm.perception.inference import resolve_precision
+
+        m.frozen_precision = resolve_precision(m.frozen_precision, _device_kind(cfg.trainer.accelerator))
     return MVFMModel(
         backbone, heads, env.frame_hw, env.num_actions, target_table if use_target else None,
         train_backbone=m.train_backbone, train_trunk=cfg.heads.train_trunk,
@@ -141,6 +145,15 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         fused_channels=m.fused_channels, target_channels=m.target_channels, action_channels=m.action_channels,
         joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size,
     )
+
+
+def _device_kind(accelerator: str) -> str:
+    """``cpu`` or ``cuda``: where a Lightning accelerator name runs the model."""
+    if accelerator in ("gpu", "cuda"):
+        return "cuda"
+    if accelerator == "auto" and torch.cuda.is_available():
+        return "cuda"
+    return "cpu"
 
 
 def _bare_backbone(cfg: FitConfig):

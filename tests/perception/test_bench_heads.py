@@ -33,6 +33,12 @@ def test_bench_heads_quick_reports_every_component_and_the_paper_reference(tmp_p
     share = result["cpu_share"]  # what the hypervisor left us during the run, beside the timings
     assert share is not None and "stolen by the hypervisor" in out
     assert sum(share.values()) == pytest.approx(1.0) and 0 <= share["steal_fraction"] <= 1
+    from mvfm.perception.inference import cpu_capability, cpu_model_name
+
+    # which processor the timings are from, beside the CPU share
+    assert result["cpu_model"] == cpu_model_name() and result["cpu_model"]
+    assert result["cpu_capability"] == cpu_capability() and isinstance(result["native_bf16"], bool)
+    assert f"CPU: {result['cpu_model']}" in out and f"torch CPU capability {result['cpu_capability']}" in out
 
 
 def test_cpu_share_from_two_proc_stat_readings(tmp_path):
@@ -51,7 +57,10 @@ def test_cpu_share_from_two_proc_stat_readings(tmp_path):
     assert "unknown" in describe(None)
 
 
-def test_bench_heads_bf16_folds_batchnorm_and_reports_the_error_against_fp32(tmp_path):
+def test_bench_heads_bf16_folds_batchnorm_and_reports_the_error_against_fp32(tmp_path, monkeypatch):
+    import mvfm.perception.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda *a: True)  # the bf16 path, on any CPU
     assert main(["bench", "heads", "--quick", "--threads", "1", "--precision", "bf16", "--no-forward",
                  "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "heads.json").read_text())
@@ -60,3 +69,30 @@ def test_bench_heads_bf16_folds_batchnorm_and_reports_the_error_against_fp32(tmp
     assert rows["stack"]["batchnorms_folded"] > 20
     for name in ("backbone", "seg/embed", "dep/embed", "det/embed", "stack"):
         assert 0 < rows[name]["rel_error_vs_fp32"] < 0.05, (name, rows[name]["rel_error_vs_fp32"])
+
+
+def test_bench_heads_bf16_without_native_support_runs_fp32_and_says_so(tmp_path, monkeypatch):
+    import mvfm.perception.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda *a: False)
+    monkeypatch.setattr(inference, "_warned_fallback", False)
+    with pytest.warns(UserWarning, match="no native bf16.*using fp32"):
+        assert main(["bench", "heads", "--quick", "--threads", "1", "--precision", "bf16", "--no-forward",
+                     "--heads", "seg", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "heads.json").read_text())
+    assert (result["precision"], result["requested_precision"]) == ("fp32", "bf16")
+    assert all(r["rel_error_vs_fp32"] is None for r in result["rows"])  # nothing ran in bf16
+    assert result["native_bf16"] is False and result["cpu_model"] and result["cpu_capability"]
+
+
+def test_every_bench_json_names_the_cpu(tmp_path, monkeypatch):
+    """The CLI runner adds the CPU fields to any benchmark's JSON (here a stand-in benchmark)."""
+    import argparse
+    import types
+
+    from mvfm.commands.bench import _runner
+
+    fake = types.SimpleNamespace(run=lambda args: {"rows": []})
+    assert _runner("fake", fake)(argparse.Namespace(out=str(tmp_path))) == 0
+    result = json.loads((tmp_path / "fake.json").read_text())
+    assert {"cpu_share", "cpu_model", "cpu_capability", "native_bf16", "cpu_count"} <= set(result)

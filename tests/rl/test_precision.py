@@ -16,7 +16,15 @@ def _model(precision):
     return build_model(cfg, probe_env(cfg.env), warn_random=False)
 
 
-def test_bf16_frozen_features_match_fp32_and_gradients_flow():
+@pytest.fixture
+def native_bf16(monkeypatch):
+    """Pretend this CPU computes bf16 natively (the bf16 path is tested on any CPU)."""
+    import mvfm.perception.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda *a: True)
+
+
+def test_bf16_frozen_features_match_fp32_and_gradients_flow(native_bf16):
     fp32, bf16 = _model("fp32"), _model("bf16")
     assert all(p.dtype == torch.float32 for p in bf16.parameters() if p.requires_grad)
     assert any(p.dtype == torch.bfloat16 for p in bf16.backbone.parameters())
@@ -39,12 +47,44 @@ def test_bf16_frozen_features_match_fp32_and_gradients_flow():
             assert torch.equal(a, b)
 
 
+def test_bf16_without_native_support_falls_back_to_fp32_with_one_warning(monkeypatch):
+    import mvfm.perception.inference as inference
+
+    monkeypatch.setattr(inference, "native_bf16", lambda *a: False)
+    monkeypatch.setattr(inference, "_warned_fallback", False)
+    with pytest.warns(UserWarning, match=r"bf16 requested, but this CPU .* has no native bf16.*using fp32") as rec:
+        model = _model("bf16")
+        _model("bf16")  # a second model in the same process: no second warning
+    assert sum("bf16 requested" in str(w.message) for w in rec) == 1
+    assert "\n" not in str(rec[0].message)
+    assert model.frozen_precision == "fp32"
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert inference.resolve_precision("bf16", "cuda") == "bf16"  # the fallback is for CPUs only
+    assert inference.resolve_precision("fp32", "cpu") == "fp32"
+    monkeypatch.setattr(inference, "native_bf16", lambda *a: True)
+    assert inference.resolve_precision("bf16", "cpu") == "bf16"
+
+
+def test_native_bf16_reads_the_cpu_flags(tmp_path):
+    from mvfm.perception.inference import cpu_flags, cpu_model_name, native_bf16
+
+    avx2 = tmp_path / "epyc"
+    avx2.write_text("processor\t: 0\nmodel name\t: AMD EPYC 7551 32-Core Processor\nflags\t\t: fpu sse avx avx2\n")
+    spr = tmp_path / "spr"
+    spr.write_text("model name\t: Intel(R) Xeon(R) Platinum 8480+\nflags\t\t: avx2 avx512f avx512_bf16 amx_bf16\n")
+    arm = tmp_path / "arm"
+    arm.write_text("processor\t: 0\nFeatures\t: fp asimd sve bf16\n")
+    assert cpu_model_name(avx2) == "AMD EPYC 7551 32-Core Processor" and not native_bf16(avx2)
+    assert cpu_flags(spr) >= {"avx512_bf16", "amx_bf16"} and native_bf16(spr)
+    assert native_bf16(arm)
+
+
 def test_unknown_precision_is_rejected():
     with pytest.raises(ValueError, match="model.frozen_precision must be fp32 or bf16"):
         load_config(None, [*TINY, "model.frozen_precision=fp16"])
 
 
-def test_bf16_with_a_trained_backbone_is_refused():
+def test_bf16_with_a_trained_backbone_is_refused(native_bf16):
     cfg = load_config(None, [*TINY, "heads.names=[]", "model.frozen_precision=bf16", "model.train_backbone=true"])
     with pytest.raises(ValueError, match="needs a frozen backbone and head trunks"):
         build_model(cfg, probe_env(cfg.env), warn_random=False)
