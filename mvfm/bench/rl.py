@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feature-table", default="on", choices=("on", "off"),
                    help="whole-scene feature tables in offline-graph mode (off: per-state LRU cache only)")
     p.add_argument("--cache-dir", default="runs/offline_cache", help="offline-graph frame cache of ProcRoom")
+    p.add_argument("--feature-table-dir", default=None,
+                   help="rl.feature_table_dir: load/persist the feature tables there (default: none, every run "
+                        "fills them, so table_fill_s is the fill time)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: 64 px, num_envs 2, 2 warm-up and 2 timed updates")
@@ -52,6 +55,7 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
         f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null", f"rl.overlap={str(overlap).lower()}",
         f"rl.feature_table={str(getattr(args, 'feature_table', 'on') == 'on').lower()}",
         f"model.frozen_precision={getattr(args, 'precision', 'fp32')}",
+        f"rl.feature_table_dir={getattr(args, 'feature_table_dir', None) or 'null'}",
     ]
     if args.env == "procroom" and args.rooms:
         overrides.append(f"env.rooms=[{args.rooms}]")
@@ -135,6 +139,7 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
         "table_states": len(table) if table else 0, "table_fill_s": table.fill_s if table else 0.0,
         "warmup_s": warmup_s, "cache_states": len(cache) if cache else 0,
         "inference_ms_per_step": float(np.median(times)), "fusion_in_channels": module.model.fusion_in_channels,
+        "frozen_precision": module.model.frozen_precision,
     }
 
 

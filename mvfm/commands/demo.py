@@ -99,7 +99,8 @@ def _demo(args) -> int:
                *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
                f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
-               f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}"]
+               f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}",
+               f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]
         _run(cmd, log)
     if "eval" in stages:
         print(f"\n== 4. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")

@@ -146,6 +146,12 @@ class RLConfig:
     ``feature_table_mb``, scenes that do not fit fall back to the per-state cache."""
     feature_table_mb: int = 4096
     """Memory bound of the whole-scene feature tables (least recently used scenes are dropped)."""
+    feature_table_dir: str | None = "runs/feature_tables"
+    """Keep every filled feature table on disk here (float16 ``.npy`` + a JSON sidecar with its sha256), keyed by
+    the frozen weights' fingerprint and the frame table's sha256: every later run, resume, seed and evaluation
+    with the same pretrained stack on the same scenes loads it instead of filling it (None: memory only)."""
+    feature_table_dir_mb: int = 8192
+    """Disk bound of ``feature_table_dir`` (the least recently used tables are deleted)."""
     seed: int = 0
     """Seed of envs, sampling and initialisation (each rank and env offsets it)."""
 
@@ -281,6 +287,8 @@ def validate(cfg: FitConfig) -> None:
         raise ValueError(f"rl.vector_env must be async or sync, got {rl.vector_env!r}")
     if rl.start_method not in ("spawn", "forkserver"):
         raise ValueError(f"rl.start_method must be spawn or forkserver, got {rl.start_method!r}")
+    if rl.feature_table_dir_mb < 0:
+        raise ValueError(f"rl.feature_table_dir_mb must be >= 0, got {rl.feature_table_dir_mb}")
     if rl.rollout_steps < 1 or rl.meta_every_steps < 1:
         raise ValueError("rl.rollout_steps and rl.meta_every_steps must be at least 1")
     from mvfm.rl.model import ADAPTABLE_MODULES

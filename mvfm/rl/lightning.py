@@ -64,7 +64,8 @@ class MVFMLightning(L.LightningModule):
         cache = FeatureCache(rl.feature_cache_mb) if use_cache else None
         table = None
         if rl.feature_table and self.model.frozen_is_constant:
-            table = FeatureTable(self.model, rl.feature_table_mb, device=self.device)
+            table = FeatureTable(self.model, rl.feature_table_mb, device=self.device, disk_dir=rl.feature_table_dir,
+                                 disk_megabytes=rl.feature_table_dir_mb)
         gen = torch.Generator().manual_seed(seed)
         collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
         collector.start(seed=seed)

@@ -1,0 +1,188 @@
+"""Whole-scene feature tables on disk (``rl.feature_table_dir``): reuse, keys, corruption, the size bound."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import re
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from mvfm.rl.build import build_model, probe_env
+from mvfm.rl.config import load_config, to_dict
+from mvfm.rl.model import MVFMModel
+from mvfm.rl.rollout import FeatureTable
+from tests.rl.conftest import TINY
+from tests.rl.toy_env import ToyRoomEnv
+
+
+@pytest.fixture(scope="module")
+def model():
+    """resnet18 (BatchNorm everywhere) + the seg head (BatchNorm in its frozen trunk), random weights."""
+    cfg = load_config(None, [*TINY, "heads.names=[seg]"])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return build_model(cfg, probe_env(cfg.env), warn_random=False)
+
+
+def _frames(tmp_path, width=2, length=3) -> str:
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    return ToyRoomEnv(frame_size_px=64, width=width, length=length, frame_table_dir=str(tmp_path)).frame_table
+
+
+class _Counter:
+    """Counts the frames that go through ``MVFMModel.frozen_features`` (any instance, the fill copy included)."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.frames = 0
+        original = MVFMModel.frozen_features
+
+        def counted(model_self, rgb):
+            self.frames += rgb.shape[0]
+            return original(model_self, rgb)
+
+        monkeypatch.setattr(MVFMModel, "frozen_features", counted)
+
+
+def test_a_filled_table_is_stored_and_reused_without_the_frozen_forward(model, tmp_path, monkeypatch, capfd):
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    counter = _Counter(monkeypatch)
+    first = FeatureTable(model, 64, disk_dir=str(store))
+    filled = first.table(frames)
+    assert first.computed == 1 and first.loaded == 0 and counter.frames == 24  # every state, once
+    err = capfd.readouterr().err
+    assert "24/24" in err or "24 states filled" in err
+    assert "states/s" in err and "saved to" in err
+    (side,) = store.glob("*.json")
+    meta = json.loads(side.read_text())
+    assert meta["batchnorms_folded"] > 20 and meta["key"]["frozen_fingerprint"]  # filled with BatchNorm folded
+    assert [p["dtype"] for p in meta["parts"]] == ["float16"] * len(filled)
+    for p, part in zip(meta["parts"], filled):
+        arr = np.load(store / p["file"], allow_pickle=False)
+        assert arr.dtype == np.float16 and list(arr.shape) == p["shape"] == list(part.shape)
+    # the folded fill matches the model's own (unfolded) frozen forward
+    with torch.no_grad():
+        direct = model.frozen_features(torch.from_numpy(np.load(frames)))
+    for got, ref in zip(filled, direct):
+        torch.testing.assert_close(got.float(), ref, rtol=2e-3, atol=2e-3)
+
+    counter.frames = 0
+    second = FeatureTable(copy.deepcopy(model), 64, disk_dir=str(store))  # another run, same frozen weights
+    loaded = second.table(frames)
+    assert counter.frames == 0 and second.loaded == 1 and second.computed == 0 and second.fills == 1
+    assert "loaded from" in capfd.readouterr().err
+    assert len(loaded) == len(filled)
+    for a, b in zip(loaded, filled):
+        assert a.dtype == torch.float16 and torch.equal(a, b)
+
+
+def test_other_frozen_weights_do_not_reuse_the_table(model, tmp_path, monkeypatch):
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    FeatureTable(model, 64, disk_dir=str(store), progress=False).table(frames)
+    other = copy.deepcopy(model)
+    with torch.no_grad():
+        other.backbone.reduce[0].weight.mul_(1.5)  # a frozen weight changed: another fingerprint
+    counter = _Counter(monkeypatch)
+    table = FeatureTable(other, 64, disk_dir=str(store), progress=False)
+    table.table(frames)
+    assert table.computed == 1 and table.loaded == 0 and counter.frames == 24
+    assert len(list(store.glob("*.json"))) == 2
+
+
+@pytest.mark.parametrize("damage", ["bit_flip", "sidecar_shape"])
+def test_a_damaged_table_is_named_deleted_and_recomputed(model, tmp_path, damage):
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    good = FeatureTable(model, 64, disk_dir=str(store), progress=False).table(frames)
+    (side,) = store.glob("*.json")
+    meta = json.loads(side.read_text())
+    part = store / meta["parts"][0]["file"]
+    if damage == "bit_flip":
+        data = bytearray(part.read_bytes())
+        data[len(data) // 2] ^= 0x10  # one bit in the middle of the float16 payload
+        part.write_bytes(bytes(data))
+        named = part.name
+    else:
+        meta["parts"][0]["shape"][0] += 1
+        side.write_text(json.dumps(meta))
+        named = side.name
+    table = FeatureTable(model, 64, disk_dir=str(store), progress=False)
+    named = re.escape(named)
+    with pytest.warns(UserWarning, match=f"feature table .*(damaged.*{named}|{named}.*damaged)"):
+        again = table.table(frames)
+    assert table.computed == 1 and table.loaded == 0
+    for a, b in zip(again, good):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-3)
+    fresh = FeatureTable(model, 64, disk_dir=str(store), progress=False)  # rewritten intact
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fresh.table(frames)
+    assert fresh.loaded == 1
+
+
+def test_the_disk_bound_deletes_the_least_recently_used_tables(model, tmp_path):
+    store = tmp_path / "tables"
+    a = _frames(tmp_path / "a", 2, 3)  # 24 states
+    b = _frames(tmp_path / "b", 1, 3)  # 12 states
+    c = _frames(tmp_path / "c", 2, 2)  # 16 states
+    per_state = FeatureTable(model, 64).entry_bytes()
+    bound_mb = per_state * 45 / 2**20  # room for a + c (40 states) or a + b (36), not for all three (52)
+    table = FeatureTable(model, 64, disk_dir=str(store), disk_megabytes=bound_mb, progress=False)
+    table.table(a)
+    table.table(b)
+    user = FeatureTable(model, 64, disk_dir=str(store), disk_megabytes=bound_mb, progress=False)
+    user.table(a)  # a is used again: b is now the least recently used
+    assert user.loaded == 1
+    table.table(c)
+    assert table.store.evicted == 1
+    kept = {json.loads(p.read_text())["key"]["frames_shape"][0] for p in store.glob("*.json")}
+    assert kept == {24, 16}
+    assert sum(p.stat().st_size for p in store.glob("*.npy")) <= bound_mb * 2**20
+    tiny = FeatureTable(model, 64, disk_dir=str(tmp_path / "small"), disk_megabytes=per_state * 10 / 2**20,
+                        progress=False)
+    tiny.table(a)  # larger than the whole bound: kept in memory, not written
+    assert tiny.computed == 1 and not list((tmp_path / "small").glob("*.json"))
+
+
+def test_rl_fit_modules_share_tables_through_the_folder(tmp_path):
+    from mvfm.rl.lightning import MVFMLightning
+
+    cfg = load_config(None, [*TINY, "rl.vector_env=sync", "rl.num_envs=2", "heads.names=[]", "rl.overlap=false",
+                             f"env.options={{width: 2, length: 3, fixed_heading: false, frame_table_dir: {tmp_path}}}",
+                             f"rl.feature_table_dir={tmp_path / 'tables'}"])
+    counts = []
+    for seed in (0, 1):  # two runs (seeds) on the same scene with the same frozen weights
+        cfg.rl.seed = seed
+        torch.manual_seed(0)
+        module = MVFMLightning(to_dict(cfg), probe_env(cfg.env).to_dict())
+        collector = module._collector()
+        try:
+            collector.collect()
+            counts.append((collector.table.computed, collector.table.loaded))
+        finally:
+            collector.venv.close()
+    assert counts == [(1, 0), (0, 1)]
+
+
+def test_frames_digest_is_cached_per_file_version(tmp_path):
+    from mvfm.rl import tables
+
+    frames = _frames(tmp_path)
+    digests = tmp_path / "digests"
+    first = tables.frames_sha256(frames, digests)
+    tables._DIGESTS.clear()
+    record = next(digests.glob("*.json"))
+    data = json.loads(record.read_text())
+    data["sha256"] = "f" * 64  # a cached digest is used as long as path, size, mtime and inode match
+    record.write_text(json.dumps(data))
+    assert tables.frames_sha256(frames, digests) == "f" * 64
+    tables._DIGESTS.clear()
+    arr = np.load(frames)
+    arr[0, 0, 0, 0] ^= 1
+    np.save(frames + ".new.npy", arr)
+    os.replace(frames + ".new.npy", frames)  # a frame table rendered again gets a new digest
+    assert tables.frames_sha256(frames, digests) not in (first, "f" * 64)
