@@ -2,8 +2,9 @@
 
 1. simulator: render a room sheet, walk the oracle (frames, mp4, top-down map), measure frames/s;
 2. pretraining of the three heads on one backbone (``pretrain/tiny.yaml``);
-3. ``mvfm rl fit --heads det,seg,dep`` on a tiny configuration (``configs/tiny.yaml``);
-4. ``mvfm rl eval`` of the trained agent, the random agent and the oracle on the same test episodes.
+3. ``mvfm rl fit --heads det,seg,dep`` on two rooms (``configs/demo.yaml``: an imitation stage, then RL);
+4. ``mvfm rl eval`` of the trained agent, the random agent and the oracle on the same episodes: new episodes in
+   the two rooms it trained in, and the fixed test episodes of unseen rooms.
 
 Each stage runs the real CLI in a subprocess, so what the demo does is exactly what a user types.
 """
@@ -24,6 +25,10 @@ FULL_SCALE = """Full scale (hours to days; a GPU helps):
   mvfm rl fit --heads det,seg,dep --pretrained latest --config configs/cpu_long.yaml  # or: the 1-2 h CPU run
   mvfm rl eval --checkpoint runs/rl/<run>/checkpoints/<last>.ckpt   # all 1200 test episodes, 5000-step limit
   mvfm rl eval --sweep runs/rl/<run>                  # SR/SPL vs training steps (paper Fig. 3)"""
+
+
+DEMO_ROOMS = ("kitchen_01", "bathroom_01")
+"""The rooms of configs/demo.yaml (the seen-room evaluation samples new episodes in them)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -94,8 +99,8 @@ def _demo(args) -> int:
         with open(latest) as f:
             pretrained = json.load(f)["run"]
     if "fit" in stages:
-        print("\n== 3. mvfm rl fit --heads det,seg,dep (tiny configuration)")
-        cmd = ["rl", "fit", "--heads", "det,seg,dep", "--config", "configs/tiny.yaml",
+        print("\n== 3. mvfm rl fit --heads det,seg,dep (configs/demo.yaml: imitation of the oracle, then RL)")
+        cmd = ["rl", "fit", "--heads", "det,seg,dep", "--config", "configs/demo.yaml",
                *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
                f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
@@ -103,24 +108,62 @@ def _demo(args) -> int:
                f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]
         _run(cmd, log)
     if "eval" in stages:
-        print(f"\n== 4. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")
         ckpt_dir = os.path.join(runs, "rl", "demo", "checkpoints")
         ckpts = sorted(f for f in os.listdir(ckpt_dir) if f.endswith(".ckpt")) if os.path.isdir(ckpt_dir) else []
-        reports = {}
-        common = ["--split", "test", "--episodes", str(args.episodes), "--max-steps", "200", "--tracking-uri", uri, "--quiet"]
         agents = [("oracle", ["--agent", "oracle"]), ("random", ["--agent", "random"])]
         if ckpts:
             last = "last.ckpt" if "last.ckpt" in ckpts else ckpts[-1]
             agents.append(("mvfm det+seg+dep", ["--checkpoint", os.path.join(ckpt_dir, last)]))
-        for name, agent_args in agents:
-            path = os.path.join(out, "eval", f"{name.split()[0]}.json")
-            _run(["rl", "eval", *agent_args, *common, "--out", path], log)
-            with open(path) as f:
-                reports[name] = json.load(f)
-        _print_table(reports)
+        seen_file = os.path.join(out, "eval", "seen_episodes.json")
+        print(f"\n== 4a. mvfm rl eval on {args.episodes} episodes in the rooms it trained in ({', '.join(DEMO_ROOMS)}; "
+              "new starts and targets)")
+        _run(["sim", "episodes", "--rooms", ",".join(DEMO_ROOMS), "--num", str(args.episodes), "--seed", "7",
+              "--out", seen_file], log)
+        seen = _evaluate(agents, ["--episodes-file", seen_file], "seen", out, uri, log)
+        print(f"\n== 4b. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")
+        unseen = _evaluate(agents, ["--split", "test", "--episodes", str(args.episodes)], "test", out, uri, log)
+        print(f"\nseen rooms ({', '.join(DEMO_ROOMS)}), {args.episodes} episodes:")
+        _print_table(seen)
+        print(f"\nunseen test rooms, {args.episodes} episodes:")
+        _print_table(unseen)
+        _verdict(seen, unseen)
     print(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min; outputs in {out}")
     print("\n" + FULL_SCALE)
     return 0
+
+
+def _evaluate(agents, episode_args, tag: str, out: str, uri: str, log: list[str]) -> dict:
+    reports = {}
+    common = [*episode_args, "--max-steps", "200", "--tracking-uri", uri, "--quiet", "--workers", "2"]
+    for name, agent_args in agents:
+        path = os.path.join(out, "eval", f"{tag}_{name.split()[0]}.json")
+        _run(["rl", "eval", *agent_args, *common, "--out", path], log)
+        with open(path) as f:
+            reports[name] = json.load(f)
+    return reports
+
+
+def _ci(summary: dict, key: str) -> tuple[float, float]:
+    ci = summary.get(f"{key}_ci95") or [float("nan"), float("nan")]
+    return float(ci[0]), float(ci[1])
+
+
+def _verdict(seen: dict, unseen: dict) -> None:
+    """Say plainly whether the trained agent beats the random one (non-overlapping 95% CIs of SR)."""
+    for label, reports in (("seen rooms", seen), ("unseen rooms", unseen)):
+        trained = next((r for n, r in reports.items() if n.startswith("mvfm")), None)
+        if trained is None or "random" not in reports:
+            continue
+        lo, _ = _ci(trained["overall"], "success_rate")
+        _, hi = _ci(reports["random"]["overall"], "success_rate")
+        sr, rnd = trained["overall"]["success_rate"], reports["random"]["overall"]["success_rate"]
+        if lo > hi:
+            word = "BEATS the random agent (95% CIs of SR do not overlap)"
+        elif sr > rnd:
+            word = "is above the random agent, but the 95% CIs of SR overlap"
+        else:
+            word = "does NOT beat the random agent"
+        print(f"{label}: the trained agent {word}: SR {100 * sr:.1f}% vs {100 * rnd:.1f}%")
 
 
 def _pct(summary: dict, key: str) -> str:
@@ -129,9 +172,11 @@ def _pct(summary: dict, key: str) -> str:
 
 
 def _print_table(reports: dict) -> None:
-    print("\n agent               SR (%)   SPL (%)   SR L>=5   SPL L>=5   ms/step")
+    print(" agent               SR (%)  [95% CI]        SPL (%)   SR L>=5   SPL L>=5   ms/step")
     for name, rep in reports.items():
         o, long = rep["overall"], rep["at_least_min_steps"]
-        print(f" {name:18s} {_pct(o, 'success_rate')}   {_pct(o, 'spl')}    {_pct(long, 'success_rate')}    "
-              f"{_pct(long, 'spl')}   {rep.get('inference_time_ms_per_step', float('nan')):7.2f}")
+        lo, hi = _ci(o, "success_rate")
+        print(f" {name:18s} {_pct(o, 'success_rate')}  [{100 * lo:5.1f}, {100 * hi:5.1f}]   {_pct(o, 'spl')}    "
+              f"{_pct(long, 'success_rate')}    {_pct(long, 'spl')}   "
+              f"{rep.get('inference_time_ms_per_step', float('nan')):7.2f}")
     print(" paper (AI2-THOR, Table I): A3C 30.04 / 11.68, SAVN 40.86 / 16.15, MVFM 43.21 / 18.25 (SR / SPL %)")

@@ -97,7 +97,8 @@ def _progress(quiet: bool):
     return show
 
 
-def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modalities, make_agent, agent=None):
+def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modalities, make_agent, agent=None,
+              env_options: dict | None = None):
     """Run one agent on the episodes: in this process, or in ``--workers`` processes.
 
     ``make_agent(env)`` builds the agent (in each worker when parallel); ``agent``, when given, is used
@@ -106,7 +107,7 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
     from mvfm.evaluation import runner
 
     make_env = runner.eval_env_factory(args.env, split=args.split, max_steps=args.max_steps,
-                                       frame_size_px=frame, modalities=modalities)
+                                       frame_size_px=frame, modalities=modalities, options=env_options)
     progress = _progress(args.quiet)
     if args.workers > 1:
         # CUDA cannot be used in forked children of a process that has initialised it.
@@ -149,7 +150,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         frame = args.frame_size or REFERENCE_FRAME_SIZE_PX
         modalities = None
         make_agent = functools.partial(make_reference_agent, args.agent, seed=args.seed)
-    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent)
+    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, getattr(agent, "env_options", None))
     metadata = {
         "agent": name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
@@ -180,7 +181,8 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
 
     def evaluate_checkpoint(path: str):
         make_agent = functools.partial(_checkpoint_agent, path, args.device)
-        return _evaluate(args, episodes, frame, modalities, make_agent, None if args.workers > 1 else load(path))
+        return _evaluate(args, episodes, frame, modalities, make_agent, None if args.workers > 1 else load(path),
+                         getattr(probe, "env_options", None))
 
     def on_point(point) -> None:
         meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,

@@ -179,10 +179,12 @@ def eval_env_factory(
     max_steps: int,
     frame_size_px: int | None,
     modalities: Sequence[str] | None,
+    options: dict[str, Any] | None = None,
 ) -> functools.partial:
     """A picklable ``() -> env`` for ``env_name``, passing only the options its factory declares.
 
-    The registry is read here, in the calling process, and the factory is carried by its ``"module:attr"``
+    ``options``: env keywords an agent needs (e.g. ``ground_truth_frames`` of a ground-truth-perception agent);
+    the factory must take them. The registry is read here, in the calling process, and the factory is carried by its ``"module:attr"``
     entry point, so workers started with ``spawn``/``forkserver`` can build envs registered at run time.
     """
     from mvfm.envs import ENVS
@@ -204,6 +206,10 @@ def eval_env_factory(
     kwargs: dict[str, Any] = {k: v for k, v in wanted.items() if v is not None and (takes_any or k in params)}
     if "modalities" in kwargs:
         kwargs["modalities"] = tuple(kwargs["modalities"])
+    for key, value in (options or {}).items():
+        if not (takes_any or key in params):
+            raise ValueError(f"the agent needs env option {key}={value!r}, which env {env_name!r} does not take")
+        kwargs[key] = value
     if arg is not None:
         kwargs[spec.metadata.get("argument_name", "env_id")] = arg
     return functools.partial(_build_env, spec.entry_point, kwargs)

@@ -19,6 +19,9 @@ from mvfm.rl import a3c
 from mvfm.rl.build import EnvInfo
 from mvfm.rl.config import FitConfig, from_dict
 
+AGENT_ENV_OPTIONS = ("ground_truth_frames",)
+"""Env options that change what the policy observes: evaluation builds its env with the agent's values."""
+
 
 class MVFMAgent:
     """Evaluation wrapper of a trained :class:`mvfm.rl.model.MVFMModel` (``name``, ``reset``, ``act``)."""
@@ -39,6 +42,8 @@ class MVFMAgent:
                                          first_order=True)
         self.frame_size_px = int(env.frame_hw[0])
         self.env_config = config.env
+        # env keywords the policy's inputs depend on (an evaluation env must be built with them)
+        self.env_options = {k: v for k, v in config.env.options.items() if k in AGENT_ENV_OPTIONS}
         self._generator = torch.Generator().manual_seed(seed)
         self._seed = seed
         self.state = None

@@ -120,7 +120,20 @@ def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] |
 def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | None = None,
                 target_table: torch.Tensor | None = None, warn_random: bool = True) -> MVFMModel:
     """The MVFM policy for ``env``. ``head_hparams``/``target_table`` rebuild a stored model without files."""
-    backbone = load_backbone(cfg) if head_hparams is None else _bare_backbone(cfg)
+    from mvfm.perception.ground_truth import GROUND_TRUTH_BACKBONE, GroundTruthBackbone
+
+    if cfg.model.backbone == GROUND_TRUTH_BACKBONE:  # the ground-truth-perception upper bound
+        if cfg.heads.names:
+            raise ValueError("model.backbone=ground_truth replaces the heads by the env's ground truth: use --heads "
+                             f"none (got {','.join(cfg.heads.names)})")
+        if not cfg.env.options.get("ground_truth_frames"):
+            raise ValueError("model.backbone=ground_truth needs frames that encode the ground truth: add "
+                             "env.options={ground_truth_frames: true} (ProcRoom)")
+        backbone = GroundTruthBackbone(len(env.class_names))
+        cfg.model.backbone_channels = backbone.out_channels
+        warn_random = False
+    else:
+        backbone = load_backbone(cfg) if head_hparams is None else _bare_backbone(cfg)
     heads = load_heads(cfg, backbone.out_channels, head_hparams)
     if warn_random and head_hparams is None and not cfg.heads.pretrained:
         warnings.warn("no --pretrained folder: the backbone and heads are random and frozen, so the policy learns "
@@ -141,7 +154,7 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         backbone, heads, env.frame_hw, env.num_actions, target_table if use_target else None,
         train_backbone=m.train_backbone, train_trunk=cfg.heads.train_trunk,
         interaction_hidden=cfg.rl.interaction_hidden if cfg.rl.meta else None,
-        frozen_precision=m.frozen_precision,
+        frozen_precision=m.frozen_precision, fuse_backbone=m.fuse_backbone,
         fused_channels=m.fused_channels, target_channels=m.target_channels, action_channels=m.action_channels,
         joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size,
     )

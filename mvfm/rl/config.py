@@ -64,6 +64,10 @@ class ModelConfig:
     frozen_precision: str = "fp32"
     """Storage precision of the frozen backbone and head trunks: fp32, or bf16 (AMX / AVX-512-BF16
     convolutions, about 2x faster per step on such CPUs, ~0.5% relative error in the features)."""
+    fuse_backbone: bool = False
+    """Concatenate f_im itself to the head embeddings before the fusion conv (a deviation from the paper's
+    Algorithm 1, which fuses the head embeddings only): the embeddings of heads pretrained briefly on a CPU keep
+    little of what tells states apart (measured in the learning issue's note)."""
     fused_channels: int = 64
     """Output channels of the pointwise fusion conv on Concat(head embeddings)."""
     target_embedding: bool = True

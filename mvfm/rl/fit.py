@@ -82,6 +82,10 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         if uri.startswith("sqlite:///"):
             Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
         loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name))
+    from lightning.pytorch.loggers import CSVLogger
+
+    # always a plain-text learning curve in the run folder (<run>/csv/metrics.csv), MLflow or not
+    loggers.append(CSVLogger(save_dir=run_dir, name="", version="csv"))
     checkpoint = ModelCheckpoint(
         dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
         every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,

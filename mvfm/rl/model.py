@@ -312,6 +312,7 @@ class MVFMModel(nn.Module):
         target_table: (num_classes, D) word vectors of the target classes, or None (env without targets).
         train_backbone / train_trunk: train the backbone / whole heads too (no feature caching then).
         interaction_hidden: channels of the interaction loss net (None: no meta-learning).
+        fuse_backbone: also concatenate f_im itself to the head embeddings (off in the paper's Algorithm 1).
         core_kwargs: PolicyCore widths (fused_channels, target_channels, action_channels, joint_channels,
             lstm_input_size, hidden_size).
     """
@@ -327,6 +328,7 @@ class MVFMModel(nn.Module):
         train_trunk: bool = False,
         interaction_hidden: int | None = 32,
         frozen_precision: str = "fp32",
+        fuse_backbone: bool = False,
         **core_kwargs: int,
     ) -> None:
         super().__init__()
@@ -367,8 +369,9 @@ class MVFMModel(nn.Module):
                 raise ValueError(f"head {name!r} declares embedding_channels={head.embedding_channels} but "
                                  f"returns {emb.shape[1]} channels")
             in_channels += head.embedding_channels
-        if not heads:
-            in_channels = f_im.shape[1]
+        self.fuse_backbone = bool(fuse_backbone and heads)
+        if not heads or self.fuse_backbone:
+            in_channels += f_im.shape[1]
         self.fusion_in_channels = in_channels
         target_dim = 0 if target_table is None else int(target_table.shape[1])
         self.core = PolicyCore(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
@@ -380,7 +383,7 @@ class MVFMModel(nn.Module):
         # deterministic function of the state and may be cached
         self.frozen_is_constant = not train_backbone
         # a head that could not be split keeps trainable layers after f_im: cache f_im for it
-        self._needs_f_im = not heads or any(not s.split_ok for s in self.splits.values())
+        self._needs_f_im = not heads or self.fuse_backbone or any(not s.split_ok for s in self.splits.values())
         self.frozen_precision = frozen_precision
         self._frozen_dtype = torch.float32
         if frozen_precision != "fp32":
@@ -430,6 +433,8 @@ class MVFMModel(nn.Module):
                 i += n
             else:
                 maps.append(split.tail(f_im))
+        if self.fuse_backbone:
+            maps.append(f_im)
         return torch.cat(maps, 1)
 
     def target_vectors(self, target: Tensor | None) -> Tensor | None:

@@ -238,3 +238,21 @@ def test_max_time_stops_cleanly_with_a_final_checkpoint(tmp_path, capsys):
     assert 0 < result["updates"] < 1000000
     last = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert last["global_step"] == result["updates"]
+
+
+def test_fuse_backbone_adds_f_im_to_the_head_embeddings():
+    from mvfm.perception.backbone import Backbone
+    from mvfm.rl.model import MVFMModel
+    from tests.rl.conftest import TinyHead
+
+    torch.manual_seed(0)
+    backbone = Backbone("resnet18", out_channels=32)
+    heads = {"a": TinyHead(in_channels=32, embedding_channels=5)}
+    model = MVFMModel(backbone, heads, (64, 64), 7, None, fuse_backbone=True, hidden_size=16, lstm_input_size=16)
+    assert model.fusion_in_channels == 5 + 32 and model.core.fusion.weight.shape[1] == 37
+    rgb = torch.randint(0, 255, (2, 64, 64, 3), dtype=torch.uint8)
+    joint = model.embed(model.frozen_features(rgb))
+    with torch.no_grad():
+        f_im = backbone(backbone.normalize(rgb))
+        direct = torch.cat([heads["a"].embed(f_im), f_im], 1)
+    torch.testing.assert_close(joint, direct, atol=1e-5, rtol=1e-5)

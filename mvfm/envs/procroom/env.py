@@ -70,6 +70,10 @@ class ProcRoomConfig:
     """Radius of the agent's footprint for collisions."""
     max_boxes: int = 32
     """Rows of the padded ``boxes`` observation."""
+    ground_truth_frames: bool = False
+    """Replace the observed ``rgb`` by the encoded ground truth (red: semantic class id, green: depth in 4 cm
+    steps; ``mvfm.perception.ground_truth``): the ground-truth-perception upper bound
+    (``model.backbone=ground_truth``)."""
     fixed_arrangement: bool = False
     """Always use arrangement 0 of each room (as SAVN's offline data has one arrangement per scene)."""
     arrangements_per_room: int = 0
@@ -104,6 +108,7 @@ class ProcRoomEnv(gym.Env):
         camera_height_m: float = 1.5,
         agent_radius_m: float = 0.2,
         max_boxes: int = 32,
+        ground_truth_frames: bool = False,
         fixed_arrangement: bool = False,
         arrangements_per_room: int = 0,
         offline_cache_dir: str | None = None,
@@ -145,6 +150,7 @@ class ProcRoomEnv(gym.Env):
         self.agent_radius_m = float(agent_radius_m)
         self.max_boxes = int(max_boxes)
         self.fixed_arrangement = bool(fixed_arrangement)
+        self.ground_truth_frames = bool(ground_truth_frames)
         self.arrangements_per_room = int(arrangements_per_room)
         self.offline_cache_dir = offline_cache_dir
         self.render_mode = render_mode
@@ -156,7 +162,8 @@ class ProcRoomEnv(gym.Env):
             self.frame_size_px, self.frame_size_px, self.modalities, len(CLASS_NAMES), self.max_boxes
         )
         # what the renderer must produce for the requested observation keys
-        outs = ["rgb"] + [m for m in ("depth", "semantic", "instance") if m in self.modalities]
+        outs = ["rgb"] + [m for m in ("depth", "semantic", "instance")
+                          if m in self.modalities or (self.ground_truth_frames and m in ("depth", "semantic"))]
         if "boxes" in self.modalities and "instance" not in outs:
             outs.append("instance")
         self._outputs = tuple(outs)
@@ -314,7 +321,12 @@ class ProcRoomEnv(gym.Env):
     def render_state(self, scene: Scene, graph: StateGraph, s: int, outputs: tuple[str, ...] | None = None) -> dict:
         x, z, rot, hor = graph.pose(s)
         size = (self.frame_size_px, self.frame_size_px)
-        return self.renderer.render(scene, x, z, rot, hor, size, outputs or self._outputs)
+        frame = self.renderer.render(scene, x, z, rot, hor, size, outputs or self._outputs)
+        if self.ground_truth_frames and "semantic" in frame and "depth" in frame:
+            from mvfm.perception.ground_truth import encode_ground_truth
+
+            frame["rgb"] = encode_ground_truth(frame["semantic"], frame["depth"])
+        return frame
 
     def _observe(self) -> dict[str, np.ndarray]:
         if self.offline_cache_dir is not None:
@@ -359,6 +371,8 @@ class ProcRoomEnv(gym.Env):
             "fov": self.renderer.fov_deg, "camera_height": self.renderer.camera_height_m,
             "agent_radius": self.agent_radius_m, "boxes": "boxes" in self.modalities, "max_boxes": self.max_boxes,
         }
+        if self.ground_truth_frames:  # only then, so that existing caches keep their names
+            params["ground_truth_frames"] = True
         digest = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
         return f"{scene.room_id}_{scene.arrangement_seed}_{self.frame_size_px}px_{digest}"
 

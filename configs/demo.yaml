@@ -1,0 +1,32 @@
+# `make demo`'s RL stage (minutes on 2 CPU cores): the paper's three heads on one small room, an imitation stage
+# (DAgger on the oracle's shortest-path actions) and then A3C on the shaped reward.
+#   mvfm rl fit --heads det,seg,dep --config configs/demo.yaml --pretrained DIR
+env:
+  name: procroom
+  rooms: [bathroom_01]
+  frame_size_px: 64
+  max_steps: 100
+  fixed_arrangement: true
+  reward_shaping_scale: 1.0
+  offline_cache_dir: runs/offline_cache
+model:
+  backbone: resnet18
+  fuse_backbone: true
+  fused_channels: 32
+  target_channels: 16
+  joint_channels: 32
+  lstm_input_size: 128
+  hidden_size: 128
+rl:
+  num_envs: 8
+  vector_env: sync
+  torch_threads: 1
+  rollout_steps: 20
+  meta: false
+  lr: 0.002
+  imitation_updates: 300
+  imitation_coef: 0.5
+trainer:
+  max_updates: 600
+  checkpoint_every_updates: 150
+  log_every_updates: 10

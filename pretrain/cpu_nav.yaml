@@ -1,0 +1,35 @@
+# Pretraining of configs/cpu_nav.yaml (CPU, ~15 min on 2 cores): backbone + seg/dep/det jointly at the RL frame
+# size (64x64), on all four room types, half of the frames near a visible target object.
+#   mvfm pretrain all --recipe pretrain/cpu_nav.yaml
+experiment: pretrain-cpu-nav
+data:
+  rooms_per_type: 6            # 24 training floor plans (6 per room type) ...
+  holdout_rooms_per_type: 1    # ... and 4 other train floor plans held out for validation
+  train_views_per_room: 30     # 720 training frames
+  holdout_views_per_room: 16   # 64 held-out frames
+  frame_size_px: 64
+  object_view_fraction: 0.5
+  batch_size: 8
+  shard_size: 128
+backbone:
+  name: resnet18
+  out_channels: 256
+heads:
+  seg: {aspp_channels: 64, class_weighting: median_frequency}
+  dep: {decoder_channels: [64, 32, 32, 16, 16]}
+  det:
+    anchor_sizes_px: [16, 32, 48]
+    hidden_channels: 128
+    rpn_channels: 128
+    rois_per_image: 64
+trainer:
+  max_steps: 500
+  learning_rate: 0.002
+  warmup_steps: 20
+  val_every_n_steps: 500
+  checkpoint_every_n_steps: 100
+  log_every_n_steps: 10
+  accelerator: cpu
+  num_threads: 2
+show:
+  num_frames: 4
