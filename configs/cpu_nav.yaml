@@ -24,11 +24,11 @@ rl:
   rollout_steps: 20
   meta: false
   lr: 0.001
-  imitation_updates: 2000
+  imitation_updates: 300
   imitation_coef: 0.2
   feature_table_mb: 8192
 trainer:
   max_updates: 200000
-  max_time: "00:00:45:00"
+  max_time: "00:00:30:00"
   checkpoint_every_updates: 500
   log_every_updates: 20

@@ -24,9 +24,9 @@ rl:
   rollout_steps: 20
   meta: false
   lr: 0.002
-  imitation_updates: 300
+  imitation_updates: 250
   imitation_coef: 0.5
 trainer:
-  max_updates: 600
-  checkpoint_every_updates: 150
+  max_updates: 500
+  checkpoint_every_updates: 125
   log_every_updates: 10

@@ -27,15 +27,18 @@ FULL_SCALE = """Full scale (hours to days; a GPU helps):
   mvfm rl eval --sweep runs/rl/<run>                  # SR/SPL vs training steps (paper Fig. 3)"""
 
 
-DEMO_ROOMS = ("kitchen_01", "bathroom_01")
+DEMO_ROOMS = ("bathroom_01",)
 """The rooms of configs/demo.yaml (the seen-room evaluation samples new episodes in them)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval")
     p.add_argument("--out", default=os.path.join("outputs", "demo"), help="output folder")
-    p.add_argument("--episodes", type=int, default=40, help="test episodes for the evaluation (balanced over room types)")
-    p.add_argument("--updates", type=int, default=150, help="optimizer updates of the tiny RL run")
+    p.add_argument("--episodes", type=int, default=40, help="evaluation episodes in the room the agent trained in")
+    p.add_argument("--unseen-episodes", type=int, default=20,
+                   help="fixed test episodes of unseen rooms (balanced over room types)")
+    p.add_argument("--updates", type=int, default=500,
+                   help="optimizer updates of the RL run (the first half imitates the oracle, see configs/demo.yaml)")
     p.add_argument("--stages", default="sim,pretrain,fit,eval", help="comma-separated subset of sim,pretrain,fit,eval")
     p.set_defaults(handler=_demo)
 
@@ -104,6 +107,7 @@ def _demo(args) -> int:
                *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
                f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
+               f"rl.imitation_updates={args.updates // 2}",
                f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}",
                f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]
         _run(cmd, log)
@@ -120,11 +124,12 @@ def _demo(args) -> int:
         _run(["sim", "episodes", "--rooms", ",".join(DEMO_ROOMS), "--num", str(args.episodes), "--seed", "7",
               "--out", seen_file], log)
         seen = _evaluate(agents, ["--episodes-file", seen_file], "seen", out, uri, log)
-        print(f"\n== 4b. mvfm rl eval on {args.episodes} test episodes (unseen rooms)")
-        unseen = _evaluate(agents, ["--split", "test", "--episodes", str(args.episodes)], "test", out, uri, log)
+        print(f"\n== 4b. mvfm rl eval on {args.unseen_episodes} test episodes (unseen rooms of all four types: the "
+              "demo trains on one bathroom, so expect little here)")
+        unseen = _evaluate(agents, ["--split", "test", "--episodes", str(args.unseen_episodes)], "test", out, uri, log)
         print(f"\nseen rooms ({', '.join(DEMO_ROOMS)}), {args.episodes} episodes:")
         _print_table(seen)
-        print(f"\nunseen test rooms, {args.episodes} episodes:")
+        print(f"\nunseen test rooms, {args.unseen_episodes} episodes:")
         _print_table(unseen)
         _verdict(seen, unseen)
     print(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min; outputs in {out}")

@@ -359,7 +359,7 @@ def fill_model(model) -> tuple[torch.nn.Module, int]:
     h, w = m.frame_hw
     gen = torch.Generator().manual_seed(0)
     rgb = torch.randint(0, 256, (1, h, w, 3), dtype=torch.uint8, generator=gen)
-    device = next(m.backbone.parameters()).device
+    device = next(iter(m.parameters()), torch.empty(0)).device  # a parameter-free backbone (ground truth) too
     x = m.backbone.normalize(rgb.to(device))
     backbone = m.backbone.float()
     folded, folds = fold_batchnorm(backbone, probe=lambda b: b(x))
