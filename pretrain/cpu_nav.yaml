@@ -1,4 +1,4 @@
-# Pretraining of configs/cpu_nav.yaml (CPU, ~15 min on 2 cores): backbone + seg/dep/det jointly at the RL frame
+# Pretraining of configs/cpu_nav.yaml (CPU, ~15 min on 2 cores, rendering included): backbone + seg/dep/det jointly at the RL frame
 # size (64x64), on all four room types, half of the frames near a visible target object.
 #   mvfm pretrain all --recipe pretrain/cpu_nav.yaml
 experiment: pretrain-cpu-nav
@@ -23,10 +23,10 @@ heads:
     rpn_channels: 128
     rois_per_image: 64
 trainer:
-  max_steps: 500
+  max_steps: 200
   learning_rate: 0.002
   warmup_steps: 20
-  val_every_n_steps: 500
+  val_every_n_steps: 200
   checkpoint_every_n_steps: 100
   log_every_n_steps: 10
   accelerator: cpu

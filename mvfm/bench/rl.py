@@ -40,11 +40,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rl.feature_table_dir: load/persist the feature tables there (default: none, every run "
                         "fills them, so table_fill_s is the fill time)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
+    p.add_argument("--imitation", default="off", help="the imitation stage (DAgger, beta 0.5, cross-entropy to the "
+                   "oracle): off, on or off,on")
     p.add_argument("--quick", action="store_true",
                    help="smoke test: 64 px, num_envs 2, 2 warm-up and 2 timed updates")
 
 
-def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool = True):
+def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool = True, imitation: bool = False):
     from mvfm.rl.config import load_config
 
     names = [] if heads == "none" else heads.split(",")
@@ -59,10 +61,13 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
     ]
     if args.env == "procroom" and args.rooms:
         overrides.append(f"env.rooms=[{args.rooms}]")
+    if imitation:  # a stage longer than the benchmark: every timed update imitates
+        overrides.append("rl.imitation_updates=1000000000")
     return load_config(None, overrides)
 
 
-def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, tables: dict) -> dict:
+def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, tables: dict,
+         imitation: bool = False) -> dict:
     import numpy as np
     import torch
 
@@ -72,13 +77,14 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
     from mvfm.rl.lightning import MVFMLightning
     from mvfm.rl.rollout import RolloutDataset, frozen_fingerprint
 
-    cfg = _config(args, heads, meta, size, num_envs, overlap)
+    cfg = _config(args, heads, meta, size, num_envs, overlap, imitation)
     env_info = probe_env(cfg.env)
     torch.manual_seed(0)  # the same frozen weights for every config of one heads set and size: tables are shared
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
+    collector.expert_prob = 0.5 if imitation else 0.0
     if collector.table is not None:
         key = frozen_fingerprint(module.model)
         if key in tables:
@@ -133,7 +139,7 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
         dataset.close()
     source = "table" if table_lookups else ("cache" if cache is not None else "none")
     return {
-        "heads": heads, "meta": meta, "frame_size_px": size, "num_envs": num_envs, "overlap": overlap,
+        "heads": heads, "meta": meta, "imitation": imitation, "frame_size_px": size, "num_envs": num_envs, "overlap": overlap,
         "env_steps_per_s": statistics.median(total), "learner_env_steps_per_s": statistics.median(learn),
         "features": source, "cache_hit_rate": hit_rate,
         "table_states": len(table) if table else 0, "table_fill_s": table.fill_s if table else 0.0,
@@ -154,18 +160,19 @@ def run(args: argparse.Namespace) -> dict:
     sizes = [int(s) for s in args.sizes.split(",")]
     envs = [int(n) for n in args.num_envs.split(",")]
     overlaps = [o.strip() == "on" for o in args.overlap.split(",")]
+    imitations = [o.strip() == "on" for o in getattr(args, "imitation", "off").split(",")]
     torch.set_flush_denormal(True)
     tables: dict = {}  # feature tables by frozen-weight fingerprint (``table_fill_s`` is the first config's)
     rows = []
-    print(f"{'heads':12} {'meta':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "
+    print(f"{'heads':12} {'meta':4} {'imit':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "
           f"{'features':>8} {'fill s':>6} {'ms/step':>8}")
-    for heads, meta, size, n, ovl in itertools.product(heads_sets, metas, sizes, envs, overlaps):
-        row = _one(args, heads, meta, size, n, ovl, tables)
+    for heads, meta, size, n, ovl, imit in itertools.product(heads_sets, metas, sizes, envs, overlaps, imitations):
+        row = _one(args, heads, meta, size, n, ovl, tables, imit)
         rows.append(row)
         feat = row["features"]
         if feat == "cache" and row["cache_hit_rate"] is not None:
             feat = f"hit {row['cache_hit_rate']:.2f}"
-        print(f"{heads:12} {'on' if meta else 'off':4} {size:>4} {n:>4} {'on' if ovl else 'off':>3} "
+        print(f"{heads:12} {'on' if meta else 'off':4} {'on' if imit else 'off':4} {size:>4} {n:>4} {'on' if ovl else 'off':>3} "
               f"{row['env_steps_per_s']:>9.0f} {row['learner_env_steps_per_s']:>9.0f} {feat:>8} "
               f"{row['table_fill_s']:>6.1f} {row['inference_ms_per_step']:>8.1f}", flush=True)
     return {"benchmark": "rl", "backbone": args.backbone, "env": args.env, "rooms": args.rooms,

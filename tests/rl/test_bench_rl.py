@@ -12,14 +12,17 @@ from mvfm.cli import main
 @pytest.mark.slow
 def test_bench_rl_fills_one_table_and_shares_it(tmp_path):
     rc = main(["bench", "rl", "--quick", "--heads", "det,seg,dep", "--meta", "off", "--overlap", "on,off",
-               "--rooms", "bathroom_02", "--vector-env", "sync", "--cache-dir", str(tmp_path / "cache"),
+               "--imitation", "off,on", "--rooms", "bathroom_02", "--vector-env", "sync", "--cache-dir", str(tmp_path / "cache"),
                "--out", str(tmp_path)])
     assert rc == 0
     result = json.loads((tmp_path / "rl.json").read_text())
-    first, second = result["rows"]
-    assert (first["overlap"], second["overlap"]) == (True, False)
-    for row in (first, second):
+    rows = result["rows"]
+    assert [(r["overlap"], r["imitation"]) for r in rows] == [(True, False), (True, True), (False, False),
+                                                             (False, True)]
+    first, second = rows[0], rows[2]
+    for row in rows:
         assert row["features"] == "table" and row["table_states"] == 3648  # every state of bathroom_02
         assert row["env_steps_per_s"] > 0 and row["learner_env_steps_per_s"] > 0
         assert row["fusion_in_channels"] == 192
     assert first["table_fill_s"] > 0 and second["table_fill_s"] == 0.0  # same frozen weights: shared table
+    assert all(r["table_fill_s"] == 0.0 for r in rows[1:])
