@@ -186,8 +186,9 @@ class TrainerConfig:
     max_env_steps: int | None = None
     """Stop after this many env steps on this rank (None: no limit)."""
     max_time: str | None = None
-    """Stop cleanly after this wall-clock time of this invocation, "DD:HH:MM:SS" (Lightning's max_time), and
-    store the final checkpoint (a kill or Ctrl-C keeps only the checkpoints already written)."""
+    """Stop cleanly after this wall-clock training time, "DD:HH:MM:SS" (Lightning's max_time), and store the final
+    checkpoint (a kill or Ctrl-C keeps only the checkpoints already written). The time of earlier invocations of a
+    resumed run counts (Lightning keeps it in the checkpoint): to train 15 more minutes, add 15 to it."""
     checkpoint_every_updates: int = 500
     """Keep a checkpoint every N updates (all are kept, for the evaluation sweep)."""
     run_dir: str = "runs/rl"

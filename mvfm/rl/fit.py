@@ -84,8 +84,13 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name))
     from lightning.pytorch.loggers import CSVLogger
 
-    # always a plain-text learning curve in the run folder (<run>/csv/metrics.csv), MLflow or not
-    loggers.append(CSVLogger(save_dir=run_dir, name="", version="csv"))
+    # always a plain-text learning curve in the run folder, MLflow or not: <run>/csv/metrics.csv, and csv-2, csv-3 ...
+    # for each resume (Lightning's CSV logger rewrites an existing metrics.csv from scratch)
+    version, n = "csv", 1
+    while (run_dir / version / "metrics.csv").exists():
+        n += 1
+        version = f"csv-{n}"
+    loggers.append(CSVLogger(save_dir=run_dir, name="", version=version))
     checkpoint = ModelCheckpoint(
         dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
         every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,

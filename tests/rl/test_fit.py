@@ -61,11 +61,11 @@ def test_fit_cli_writes_checkpoints_and_the_agent_loads(tmp_path, capsys):
 
 def test_resume_continues_counters_and_optimizer_state(tmp_path):
     args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync")
-    assert main([*args, "trainer.max_updates=3"]) == 0
+    assert main([*args, "trainer.max_updates=3", "trainer.log_every_updates=1"]) == 0
     first = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert first["global_step"] == 3 and first["mvfm"]["env_steps"] == 3 * 16
     assert main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "--resume", "rl.vector_env=sync",
-                          "trainer.max_updates=5")) == 0
+                          "trainer.max_updates=5", "trainer.log_every_updates=1")) == 0
     second = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert second["global_step"] == 5
     assert second["mvfm"]["env_steps"] == 5 * 16
@@ -76,6 +76,9 @@ def test_resume_continues_counters_and_optimizer_state(tmp_path):
     assert second["mvfm"]["episodes_total"] >= first["mvfm"]["episodes_total"]
     names = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("*.ckpt"))
     assert "env_steps=32-update=2.ckpt" in names and "env_steps=64-update=4.ckpt" in names
+    # the first invocation's learning curve survives the resume, which writes its own
+    first_csv, second_csv = (tmp_path / "run" / "csv" / "metrics.csv"), (tmp_path / "run" / "csv-2" / "metrics.csv")
+    assert first_csv.read_text().count("\n") >= 2 and second_csv.is_file()
 
 
 def test_resume_without_checkpoint_names_the_problem(tmp_path):
