@@ -202,8 +202,9 @@ def a3c_loss(logits: Tensor, values: Tensor, actions: Tensor, rewards: Tensor, d
     value_loss = 0.5 * (returns - values).pow(2).sum() / b
     entropy_sum = entropy.sum() / b
     loss = policy_loss + value_coef * value_loss - entropy_coef * entropy_sum
-    return {"loss": loss, "policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(),
-            "value_loss_t": value_loss, "entropy": entropy.mean().detach()}
+    # value_loss keeps its graph: the imitation stage trains the critic on it alone (logging detaches)
+    return {"loss": loss, "policy_loss": policy_loss.detach(), "value_loss": value_loss,
+            "entropy": entropy.mean().detach()}
 
 
 def imitation_loss(logits: Tensor, oracle_actions: Tensor) -> dict[str, Tensor]:

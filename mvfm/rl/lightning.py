@@ -105,10 +105,9 @@ class MVFMLightning(L.LightningModule):
         if (imitating or rl.imitation_coef > 0) and rollout.oracle_actions is not None:
             out.update(a3c.imitation_loss(logits, rollout.oracle_actions))
             if imitating:  # the imitation stage: clone the oracle; the critic (alone) learns the returns it gets
-                out["loss"] = out["imitation_loss"] + rl.value_coef * out["value_loss_t"]
+                out["loss"] = out["imitation_loss"] + rl.value_coef * out["value_loss"]
             else:
                 out["loss"] = out["loss"] + rl.imitation_coef * out["imitation_loss"]
-        out.pop("value_loss_t", None)
         if inner:
             out["interaction_loss"] = torch.tensor(sum(inner) / len(inner))
         return out

@@ -49,3 +49,17 @@ class TinyHead(Head):
 
     def update_metrics(self, metrics, predictions, batch) -> None:  # pragma: no cover
         raise NotImplementedError
+
+
+def train(module, collector, updates: int, max_grad_norm: float = 40.0) -> list[dict]:
+    """``updates`` A3C updates of ``module`` on rollouts of ``collector`` (the learner loop without a Trainer)."""
+    opt = module.configure_optimizers()
+    outs = []
+    for _ in range(updates):
+        out = module.rollout_loss(collector.collect())
+        opt.zero_grad()
+        out["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(module.model.parameters(), max_grad_norm)
+        opt.step()
+        outs.append({k: float(v.detach()) for k, v in out.items()})
+    return outs

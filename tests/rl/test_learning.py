@@ -9,7 +9,7 @@ from mvfm.rl.agent import MVFMAgent
 from mvfm.rl.build import probe_env
 from mvfm.rl.config import load_config, to_dict
 from mvfm.rl.lightning import MVFMLightning
-from tests.rl.conftest import TINY
+from tests.rl.conftest import TINY, train
 from tests.rl.toy_env import ToyRoomEnv
 
 
@@ -34,13 +34,7 @@ def test_short_training_beats_random(meta=False):
     env_info = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env_info.to_dict())
     collector = module._collector()
-    opt = module.configure_optimizers()
-    for _ in range(150):
-        out = module.rollout_loss(collector.collect())
-        opt.zero_grad()
-        out["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(module.model.parameters(), 40.0)
-        opt.step()
+    train(module, collector, 150)
     collector.venv.close()
     env = ToyRoomEnv(frame_size_px=64, max_steps=12, length=3, step_penalty=-0.05)
     rng = np.random.default_rng(0)

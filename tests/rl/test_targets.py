@@ -10,7 +10,7 @@ from mvfm.rl.agent import MVFMAgent
 from mvfm.rl.build import probe_env
 from mvfm.rl.config import load_config, to_dict
 from mvfm.rl.lightning import MVFMLightning
-from tests.rl.conftest import TINY
+from tests.rl.conftest import TINY, train
 from tests.rl.toy_env import ToyRoomEnv
 
 LENGTH = 3
@@ -79,14 +79,8 @@ def test_policy_learns_to_go_to_the_named_target():
                      "env.max_steps=12")
     env_info = probe_env(module.cfg.env)
     collector = module._collector()
-    opt = module.configure_optimizers()
     try:
-        for _ in range(300):
-            out = module.rollout_loss(collector.collect())
-            opt.zero_grad()
-            out["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(module.model.parameters(), 40.0)
-            opt.step()
+        train(module, collector, 300)
     finally:
         collector.venv.close()
     rates = _go_to_target_rates(module, env_info)
