@@ -13,18 +13,12 @@ switched on by the env's ``modalities`` option so that a consumer pays only for 
   (max_boxes,) int32 instance ids, padded with ``-1``. ``boxes`` switches on all three.
 - ``target``: int64 scalar, the target's class id (an index into ``env.class_names``).
 
-Info, after ``reset`` and every ``step``:
-
-- ``success`` (bool): the episode ended with a successful Done.
-- ``pose``: dict ``x_m, z_m, rotation_deg, horizon_deg``.
-- ``last_action``: name of the action just taken (``None`` after reset);
-  ``last_action_success`` (bool): False when a move was blocked (the pose is unchanged).
-- ``geodesic_distance_m``: shortest walkable distance (metres) from here to the nearest success state.
-- ``optimal_path_length_m``: that distance from the episode's start (the l_i of SPL, paper Eq. 4).
-- ``optimal_steps``: fewest actions from the episode's start to a success state, Done excluded.
-- ``path_length_m``: distance actually walked so far (the p_i of SPL).
-- ``steps``: actions taken so far in the episode.
-- ``target_name``, ``scene_id``.
+Info, after ``reset`` and every ``step``: the record :class:`mvfm.envs.task.NavigationInfo` (keys
+:data:`INFO_KEYS`): ``success``, ``pose``, ``last_action`` / ``last_action_success``, ``geodesic_distance_m``,
+``optimal_path_length_m`` (l_i of SPL), ``optimal_steps``, ``min_steps``, ``path_length_m`` (p_i),
+``steps``, ``spl``, ``target_name``, ``scene_id``, ``state_key``, ``frame_table`` / ``frame_index`` and
+``spl_defined``, each documented there. Reward, success at Done and SPL are defined once in
+:mod:`mvfm.envs.task`, which every simulator uses.
 """
 
 from __future__ import annotations
@@ -34,16 +28,14 @@ from collections.abc import Sequence
 import numpy as np
 from gymnasium import spaces
 
+from mvfm.envs.task import INFO_KEYS as INFO_KEYS  # re-exported: the contract's info keys
+
 ACTIONS: tuple[str, ...] = ("MoveAhead", "RotateLeft", "RotateRight", "LookDown", "LookUp", "MoveBack", "Done")
 """The paper's seven actions, in this order (the action index of every navigation env)."""
 DONE = ACTIONS.index("Done")
 
 MODALITIES: tuple[str, ...] = ("rgb", "depth", "semantic", "instance", "boxes")
 OPTIONAL_MODALITIES: tuple[str, ...] = MODALITIES[1:]
-INFO_KEYS: tuple[str, ...] = (
-    "success", "pose", "last_action", "last_action_success", "geodesic_distance_m", "optimal_path_length_m",
-    "optimal_steps", "path_length_m", "steps", "target_name", "scene_id",
-)
 
 
 def validate_action(action, num_actions: int = len(ACTIONS), names: Sequence[str] = ACTIONS) -> int:

@@ -34,6 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mvfm.envs.contract import observation_space, validate_frame_size, validate_modalities
+from mvfm.envs.task import NavigationInfo
 
 SUCCESS_SIGNALS = ("auto", "is_success", "survive")
 PRESETS: dict[str, dict[str, Any]] = {
@@ -188,21 +189,11 @@ class GymNavigationEnv(gymnasium.Env):
         if position is not None and self._position is not None:
             self._path_length_m += float(np.linalg.norm(position - self._position))
         self._position = position
-        return {
-            "success": success,
-            "pose": pose,
-            "last_action": last_action,
-            "last_action_success": True,
-            "geodesic_distance_m": 0.0,
-            "optimal_path_length_m": 0.0,
-            "optimal_steps": 0,
-            "path_length_m": self._path_length_m,
-            "steps": self._steps,
-            "target_name": "",
-            "scene_id": self.env_id,
-            "state_key": "",
-            "spl_defined": False,
-        }
+        return NavigationInfo(
+            success=success, pose=pose, last_action=last_action, last_action_success=True, geodesic_distance_m=0.0,
+            optimal_path_length_m=0.0, optimal_steps=0, min_steps=0, path_length_m=self._path_length_m,
+            steps=self._steps, spl=0.0, target_name="", scene_id=self.env_id, state_key="", spl_defined=False,
+        ).to_dict()
 
     # -- gymnasium API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

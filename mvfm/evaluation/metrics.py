@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from mvfm.envs.task import spl_term
+
 MIN_OPTIMAL_STEPS = 5
 """The paper's (and SAVN's) harder subset: episodes whose optimal path is at least 5 steps."""
 Z_95 = 1.959963984540054
@@ -54,21 +56,6 @@ class EpisodeResult:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "spl": self.spl}
-
-
-def spl_term(success: bool, optimal_path_length_m: float, path_length_m: float) -> float:
-    """One episode's term of Eq. 4, ``S_i * l_i / max(p_i, l_i)``.
-
-    ``max`` keeps the term at 1 when a report has p < l (impossible for a correct env, but it must not
-    score above 1). Negative or non-finite lengths raise.
-    """
-    for name, value in (("optimal_path_length_m", optimal_path_length_m), ("path_length_m", path_length_m)):
-        if not math.isfinite(value) or value < 0:
-            raise ValueError(f"{name} must be a finite distance >= 0 in metres, got {value!r}")
-    if not success:
-        return 0.0
-    longest = max(path_length_m, optimal_path_length_m)
-    return 1.0 if longest == 0.0 else optimal_path_length_m / longest
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:

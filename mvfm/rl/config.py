@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
+
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 GROUPS = ("env", "model", "heads", "rl", "trainer")
 
@@ -33,10 +35,10 @@ class EnvConfig:
     """Episode step limit while training (evaluation uses the paper's 5000)."""
     targets: list[str] | None = None
     """Restrict the target classes (None: every target of the room type)."""
-    step_penalty: float = -0.005
-    """Reward of every step (paper IV-B)."""
-    success_reward: float = 4.0
-    """Reward of a successful Done (paper IV-B)."""
+    step_penalty: float = STEP_PENALTY
+    """Reward of every step but a successful Done (paper IV-B; ``mvfm.envs.task``)."""
+    success_reward: float = SUCCESS_REWARD
+    """Reward of a successful Done, in place of the step penalty (paper IV-B: +4 on success)."""
     success_distance_m: float = 1.0
     """A Done within this distance of a visible target succeeds."""
     reward_shaping_scale: float = 0.0

@@ -302,7 +302,9 @@ def test_rewards_and_episode_end(env):
         total += r
         if term or trunc:
             break
-    assert info["success"] and total == pytest.approx(4.0 - 0.005 * info["steps"])
+    # the success step pays +4 in place of the step penalty (mvfm.envs.task); the oracle's path is optimal
+    assert info["success"] and total == pytest.approx(4.0 - 0.005 * (info["steps"] - 1))
+    assert info["spl"] == pytest.approx(1.0)
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)
     env.reset(seed=4)

@@ -23,6 +23,7 @@ from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, un
 from mvfm.envs.procroom.renderer import Renderer
 from mvfm.envs.procroom.scene import Scene
 from mvfm.envs.procroom.success import success_states
+from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
 
 CACHE_VERSION = 1
 
@@ -45,14 +46,14 @@ class ProcRoomConfig:
     """Height and width of the observed frames in pixels."""
     modalities: list[str] = field(default_factory=lambda: ["rgb"])
     """Observation keys to produce: rgb plus any of depth, semantic, instance, boxes."""
-    max_steps: int = 5000
+    max_steps: int = DEFAULT_MAX_STEPS
     """Episode length limit in actions (the paper evaluates with 5000)."""
     targets: list[str] | None = None
     """Restrict the sampled target classes to these names."""
-    step_penalty: float = -0.005
-    """Reward of every action (paper IV-B)."""
-    success_reward: float = 4.0
-    """Extra reward of a successful Done (paper IV-B)."""
+    step_penalty: float = STEP_PENALTY
+    """Reward of every action but a successful Done (paper IV-B; ``mvfm.envs.task``)."""
+    success_reward: float = SUCCESS_REWARD
+    """Reward of a successful Done, in place of the step penalty (paper IV-B: +4 on success)."""
     success_distance_m: float = 1.0
     """A target instance must be this close (floor distance to its footprint) for Done to succeed."""
     reward_shaping_scale: float = 0.0
@@ -96,10 +97,10 @@ class ProcRoomEnv(gym.Env):
         room_types: list[str] | None = None,
         frame_size_px: int = 300,
         modalities: list[str] | tuple[str, ...] = ("rgb",),
-        max_steps: int = 5000,
+        max_steps: int = DEFAULT_MAX_STEPS,
         targets: list[str] | None = None,
-        step_penalty: float = -0.005,
-        success_reward: float = 4.0,
+        step_penalty: float = STEP_PENALTY,
+        success_reward: float = SUCCESS_REWARD,
         success_distance_m: float = 1.0,
         reward_shaping_scale: float = 0.0,
         min_visible_pixels: int = 10,
@@ -140,11 +141,13 @@ class ProcRoomEnv(gym.Env):
                 "or arrangements_per_room > 0"
             )
         self.targets = list(targets) if targets is not None else None
-        self.max_steps = int(max_steps)
-        self.step_penalty = float(step_penalty)
-        self.success_reward = float(success_reward)
+        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
+                                   int(max_steps))
+        self.max_steps = self.task.max_steps
+        self.step_penalty = self.task.step_penalty
+        self.success_reward = self.task.success_reward
         self.success_distance_m = float(success_distance_m)
-        self.reward_shaping_scale = float(reward_shaping_scale)
+        self.reward_shaping_scale = self.task.reward_shaping_scale
         self.min_visible_pixels = int(min_visible_pixels)
         self.visibility_resolution_px = int(visibility_resolution_px)
         self.agent_radius_m = float(agent_radius_m)
@@ -175,7 +178,7 @@ class ProcRoomEnv(gym.Env):
         self.graph: StateGraph | None = None
         self.paths: ShortestPaths | None = None
         self._state = -1
-        self._done = True
+        self._measures: EpisodeMeasures | None = None
 
     # -- scenes and shortest paths (cached) --------------------------------------------------------
     def scene_graph(self, room_id: str, arrangement_seed: int) -> tuple[Scene, StateGraph]:
@@ -256,42 +259,30 @@ class ProcRoomEnv(gym.Env):
         if not self.paths.reachable(self._state):
             raise ValueError(f"episode start {episode} cannot reach a {episode.target!r}")
         self._target_id = CLASS_ID[episode.target]
-        self._steps = 0
-        self._path_length_m = 0.0
-        self._done = False
-        self._success = False
-        self._optimal_steps = int(self.paths.steps(self._state))
-        self._optimal_m = float(self.paths.walk(self._state)[1])
+        self._measures = self.task.start(float(self.paths.walk(self._state)[1]), int(self.paths.steps(self._state)))
         if self.offline_cache_dir is not None:
             self._ensure_offline_cache(self.scene, self.graph)
             self._frame_table = self._offline[self.scene.key]["rgb"].filename  # the memmap's absolute path
         return self._observe(), self._info(None, True)
 
     def step(self, action):
-        if self._done:
+        measures = self._measures
+        if measures is None or measures.over:
             raise RuntimeError("the episode is over: call reset() before step()")
         action = contract.validate_action(action)
-        self._steps += 1
-        reward = self.step_penalty
-        moved = True
-        terminated = False
-        if action == DONE:
-            terminated = True
-            self._success = bool(self.paths.goal[self._state])
-            if self._success:
-                reward += self.success_reward
-        else:
+        moved, moved_m, decrease_m = True, 0.0, 0.0
+        if action != DONE:
             nxt = int(self.graph.next_state[self._state, action])
             if nxt < 0:
                 moved = False
             else:
-                self._path_length_m += float(self.graph.move_length_m[self._state, action])
+                moved_m = float(self.graph.move_length_m[self._state, action])
                 if self.reward_shaping_scale:  # potential -geodesic distance: the sum telescopes over an episode
-                    reward += self.reward_shaping_scale * float(
-                        self.paths.geodesic_m(self._state) - self.paths.geodesic_m(nxt))
+                    decrease_m = float(self.paths.geodesic_m(self._state) - self.paths.geodesic_m(nxt))
                 self._state = nxt
-        truncated = not terminated and self._steps >= self.max_steps
-        self._done = terminated or truncated
+        reward, terminated, truncated = measures.step(
+            done=action == DONE, success=bool(self.paths.goal[self._state]), moved_m=moved_m,
+            geodesic_decrease_m=decrease_m)
         return self._observe(), reward, terminated, truncated, self._info(ACTIONS[action], moved)
 
     def render(self):
@@ -343,26 +334,18 @@ class ProcRoomEnv(gym.Env):
 
     def _info(self, action_name: str | None, moved: bool) -> dict[str, Any]:
         x, z, rot, hor = self.graph.pose(self._state)
-        return {
-            "success": self._success,
-            "pose": {"x_m": x, "z_m": z, "rotation_deg": rot, "horizon_deg": hor},
-            "last_action": action_name,
-            "last_action_success": moved,
-            "geodesic_distance_m": float(self.paths.geodesic_m(self._state)),
-            "optimal_path_length_m": self._optimal_m,
-            "optimal_steps": self._optimal_steps,
-            "min_steps": int(self.paths.min_steps[self._state]),
-            "path_length_m": self._path_length_m,
-            "steps": self._steps,
-            "target_name": self.episode.target,
-            "scene_id": self.episode.scene_id,
-            "arrangement_seed": self.episode.arrangement_seed,
-            "state_key": f"{self.scene.key}:{self._state}",
+        record = self._measures.info(
+            pose={"x_m": x, "z_m": z, "rotation_deg": rot, "horizon_deg": hor},
+            last_action=action_name, last_action_success=moved,
+            geodesic_distance_m=float(self.paths.geodesic_m(self._state)),
+            min_steps=int(self.paths.min_steps[self._state]),
+            target_name=self.episode.target, scene_id=self.episode.scene_id,
+            state_key=f"{self.scene.key}:{self._state}",
             # offline-graph mode: the frame of this observation is row ``frame_index`` of the .npy at
             # ``frame_table`` (the learner computes frozen features for a whole table at once)
-            "frame_table": self._frame_table,
-            "frame_index": self._state if self._frame_table else -1,
-        }
+            frame_table=self._frame_table, frame_index=self._state if self._frame_table else -1,
+        )
+        return record.to_dict(arrangement_seed=self.episode.arrangement_seed)
 
     # -- offline-graph mode --------------------------------------------------------------------------
     def _cache_key(self, scene: Scene) -> str:

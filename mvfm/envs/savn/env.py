@@ -31,6 +31,7 @@ from mvfm.envs.savn.format import (
     floor_plan_number,
 )
 from mvfm.envs.savn.graph import MOVE_ACTIONS
+from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
 from mvfm.envs.thor.classes import class_names_for, class_of_type, thor_class_names
 
 SUCCESS_MODES = ("paper", "savn")
@@ -78,8 +79,8 @@ class SavnOfflineEnv(gymnasium.Env):
         success_distance_m: the paper's success radius: floor-plane distance from the agent to the object's
             footprint (``bounds`` in ``mvfm_metadata.json``) or, without one, to its centre.
         max_steps: episode step limit (truncation).
-        step_penalty: reward of every step that is not a successful Done.
-        success_reward: reward of a successful Done.
+        step_penalty: reward of every step that is not a successful Done (``mvfm.envs.task``).
+        success_reward: reward of a successful Done, in place of the step penalty.
         class_vocabulary: ``thor`` (AI2-THOR object types) or ``procroom`` (ProcRoom's classes); None: the
             data's ``class_names`` when it has ``mvfm_metadata.json``, else ``thor``.
         max_boxes: rows of the ``boxes`` observation.
@@ -99,9 +100,9 @@ class SavnOfflineEnv(gymnasium.Env):
         targets: Sequence[str] | None = None,
         success_mode: str = "paper",
         success_distance_m: float = 1.0,
-        max_steps: int = 5000,
-        step_penalty: float = -0.005,
-        success_reward: float = 4.0,
+        max_steps: int = DEFAULT_MAX_STEPS,
+        step_penalty: float = STEP_PENALTY,
+        success_reward: float = SUCCESS_REWARD,
         class_vocabulary: str | None = None,
         max_boxes: int = 32,
         include_features: bool = False,
@@ -116,9 +117,12 @@ class SavnOfflineEnv(gymnasium.Env):
         self.modalities = validate_modalities(modalities)
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
-        self.max_steps = int(max_steps)
-        self.step_penalty = float(step_penalty)
-        self.success_reward = float(success_reward)
+        # SPL as SAVN's compute_spl counts it (in actions) in savn mode, in metres (Eq. 4) in paper mode
+        self.task = NavigationTask(float(step_penalty), float(success_reward), max_steps=int(max_steps),
+                                   spl_unit="steps" if success_mode == "savn" else "metres")
+        self.max_steps = self.task.max_steps
+        self.step_penalty = self.task.step_penalty
+        self.success_reward = self.task.success_reward
         self.max_boxes = int(max_boxes)
         self.include_features = bool(include_features)
         self.render_mode = render_mode
@@ -156,8 +160,7 @@ class SavnOfflineEnv(gymnasium.Env):
         self._target = 0
         self._state = 0
         self._start = 0
-        self._steps = 0
-        self._path_length_m = 0.0
+        self._measures: EpisodeMeasures = self.task.start(0.0, 0)
         self._last_obs: dict[str, np.ndarray] | None = None
 
     # -- construction helpers ------------------------------------------------------------------------
@@ -331,33 +334,27 @@ class SavnOfflineEnv(gymnasium.Env):
             candidates = candidates or [i for i in range(len(graph)) if goal.steps[i] >= 0]
             start = candidates[int(self.np_random.integers(len(candidates)))]
         self._state = self._start = start
-        self._steps = 0
-        self._path_length_m = 0.0
+        self._measures = self.task.start(float(goal.metres[start]), self._optimal_steps(goal))
         obs = self._observe()
-        return obs, self._info(last_action=None, last_action_success=True, success=False, done=False)
+        return obs, self._info(last_action=None, last_action_success=True)
 
     def step(self, action: int):
         action = validate_action(action)
         name = ACTIONS[action]
-        self._steps += 1
         goal = self._goal(self._scene, self._target)
-        success = False
-        moved = True
-        if name == "Done":
-            success = bool(np.any(goal.states == self._state))
-        else:
+        moved, moved_m = True, 0.0
+        if name != "Done":
             graph = self.scene.graph
             j = graph.step(self._state, name)
             moved = j >= 0
             if moved:
-                self._path_length_m += float(graph.step_lengths_m[self._state, MOVE_ACTIONS.index(name)])
+                moved_m = float(graph.step_lengths_m[self._state, MOVE_ACTIONS.index(name)])
                 self._state = j
-        terminated = name == "Done"
-        truncated = not terminated and self._steps >= self.max_steps
-        reward = self.success_reward if success else self.step_penalty
+        reward, terminated, truncated = self._measures.step(
+            done=name == "Done", success=bool(np.any(goal.states == self._state)), moved_m=moved_m)
         # A blocked move or Done leaves the frame as it was; copies, since callers may keep what they get.
         obs = self._observe() if name != "Done" and moved else {k: v.copy() for k, v in self._last_obs.items()}
-        info = self._info(last_action=name, last_action_success=moved, success=success, done=terminated or truncated)
+        info = self._info(last_action=name, last_action_success=moved)
         return obs, reward, terminated, truncated, info
 
     def render(self):
@@ -419,36 +416,12 @@ class SavnOfflineEnv(gymnasium.Env):
         # paper: actions along the metre-shortest path (as ProcRoom); savn: fewest actions along graph edges.
         return int(goal.path_steps[self._start] if self.success_mode == "paper" else goal.steps[self._start])
 
-    def _spl(self, success: bool) -> float:
-        if not success:
-            return 0.0
+    def _info(self, *, last_action: str | None, last_action_success: bool) -> dict[str, Any]:
         goal = self._goal(self._scene, self._target)
-        if self.success_mode == "savn":
-            # SAVN's compute_spl: len(shortest path in nodes) / episode length in actions (Done included).
-            best = int(goal.steps[self._start]) + 1
-            return best / max(self._steps, best)
-        optimal = float(goal.metres[self._start])
-        longest = max(self._path_length_m, optimal)
-        return optimal / longest if longest > 0 else 1.0
-
-    def _info(self, *, last_action: str | None, last_action_success: bool, success: bool, done: bool) -> dict[str, Any]:
-        goal = self._goal(self._scene, self._target)
-        pose = self.scene.graph.poses[self._state]
-        return {
-            "success": success,
-            "pose": pose.as_dict(),
-            "last_action": last_action,
-            "last_action_success": last_action_success,
-            "geodesic_distance_m": float(goal.metres[self._state]),
-            "optimal_path_length_m": float(goal.metres[self._start]),
-            "optimal_steps": int(self._optimal_steps(goal)),
-            "min_steps": int(goal.steps[self._state]),
-            "path_length_m": self._path_length_m,
-            "steps": self._steps,
-            "target_name": self.class_names[self._target],
-            "scene_id": self.scene.scene_id,
-            "state_key": f"{self.scene.scene_id}/{self.state_key}",
-            "savn_state": self.state_key,
-            "success_mode": self.success_mode,
-            "spl": self._spl(success) if done else 0.0,
-        }
+        record = self._measures.info(
+            pose=self.scene.graph.poses[self._state].as_dict(), last_action=last_action,
+            last_action_success=last_action_success, geodesic_distance_m=float(goal.metres[self._state]),
+            min_steps=int(goal.steps[self._state]), target_name=self.class_names[self._target],
+            scene_id=self.scene.scene_id, state_key=f"{self.scene.scene_id}/{self.state_key}",
+        )
+        return record.to_dict(savn_state=self.state_key, success_mode=self.success_mode)

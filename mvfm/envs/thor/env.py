@@ -54,6 +54,7 @@ from mvfm.envs.savn.graph import (
     StateGraph,
     grid_graph_edges,
 )
+from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
 from mvfm.envs.thor.classes import PAPER_TARGETS_THOR, VOCABULARIES, class_names_for, class_of_type
 
 INSTALL_HINT = (
@@ -140,8 +141,8 @@ class ThorEnv(gymnasium.Env):
         success_distance_m: the paper's success radius.
         horizons_deg: allowed camera horizons (SAVN: 0 and 30).
         max_steps: episode step limit.
-        step_penalty: reward of each step that is not a successful Done.
-        success_reward: reward of a successful Done.
+        step_penalty: reward of each step that is not a successful Done (``mvfm.envs.task``).
+        success_reward: reward of a successful Done, in place of the step penalty.
         class_vocabulary: ``thor`` (AI2-THOR types) or ``procroom``.
         max_boxes: rows of the ``boxes`` observation.
         headless: use ``CloudRendering``; None: when there is no ``DISPLAY``.
@@ -165,9 +166,9 @@ class ThorEnv(gymnasium.Env):
         success_mode: str = "paper",
         success_distance_m: float = 1.0,
         horizons_deg: Sequence[int] = SAVN_HORIZONS_DEG,
-        max_steps: int = 5000,
-        step_penalty: float = -0.005,
-        success_reward: float = 4.0,
+        max_steps: int = DEFAULT_MAX_STEPS,
+        step_penalty: float = STEP_PENALTY,
+        success_reward: float = SUCCESS_REWARD,
         class_vocabulary: str = "thor",
         max_boxes: int = 32,
         headless: bool | None = None,
@@ -193,9 +194,11 @@ class ThorEnv(gymnasium.Env):
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
         self.horizons_deg = tuple(int(h) for h in horizons_deg)
-        self.max_steps = int(max_steps)
-        self.step_penalty = float(step_penalty)
-        self.success_reward = float(success_reward)
+        self.task = NavigationTask(float(step_penalty), float(success_reward), max_steps=int(max_steps),
+                                   spl_unit="steps" if success_mode == "savn" else "metres")
+        self.max_steps = self.task.max_steps
+        self.step_penalty = self.task.step_penalty
+        self.success_reward = self.task.success_reward
         self.class_vocabulary = class_vocabulary
         self.class_names = class_names_for(class_vocabulary)
         self.max_boxes = int(max_boxes)
@@ -233,6 +236,7 @@ class ThorEnv(gymnasium.Env):
         self._current: _SceneData | None = None
         self._event: Any = None
         self._goals: dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._measures: EpisodeMeasures = self.task.start(0.0, 0)
 
     # -- targets and scenes --------------------------------------------------------------------------
     def _default_targets(self, targets: Sequence[str] | None, target_set: str) -> dict[str, list[int]]:
@@ -317,7 +321,7 @@ class ThorEnv(gymnasium.Env):
         else:
             raise RuntimeError(f"no reachable target in scenes {names}")
         self._target = candidates[int(rng.integers(len(candidates)))]
-        _, steps, _, _ = self._goal(scene, self._target)
+        _, steps, metres, path_steps = self._goal(scene, self._target)
         if "state_key" in options:
             start = scene.graph.index_of(options["state_key"])
             if start is None:
@@ -328,11 +332,11 @@ class ThorEnv(gymnasium.Env):
             start = starts[int(rng.integers(len(starts)))]
         self.teleport(scene, start)
         self._state = self._start = start
-        self._steps = 0
-        self._path_length_m = 0.0
+        optimal_steps = path_steps[start] if self.success_mode == "paper" else steps[start]
+        self._measures = self.task.start(float(metres[start]), int(optimal_steps))
         self._position = self._agent_xz()
         obs = self._observe()
-        return obs, self._info(None, True, False, False)
+        return obs, self._info(None, True)
 
     def teleport(self, scene: _SceneData, state: int) -> Any:
         """Teleport the agent to a state of the current scene's graph; returns the event."""
@@ -348,25 +352,23 @@ class ThorEnv(gymnasium.Env):
     def step(self, action: int):
         action = validate_action(action)
         name = ACTIONS[action]
-        self._steps += 1
-        success, moved = False, True
+        success, moved, moved_m = False, True, 0.0
         if name == "Done":
             success = self._target_visible()
         else:
-            moved = self._act(name)
-        terminated = name == "Done"
-        truncated = not terminated and self._steps >= self.max_steps
-        reward = self.success_reward if success else self.step_penalty
+            moved, moved_m = self._act(name)
+        reward, terminated, truncated = self._measures.step(done=name == "Done", success=success, moved_m=moved_m)
         obs = self._observe()
-        return obs, reward, terminated, truncated, self._info(name, moved, success, terminated or truncated)
+        return obs, reward, terminated, truncated, self._info(name, moved)
 
-    def _act(self, name: str) -> bool:
+    def _act(self, name: str) -> tuple[bool, float]:
+        """Run a move in AI2-THOR; returns whether it succeeded and how far the agent really moved (metres)."""
         scene = self._current
         pose = scene.graph.poses[self._state]
         if name in ("LookUp", "LookDown"):
             horizon = pose.horizon_deg + (30 if name == "LookDown" else -30)
             if horizon not in self.horizons_deg:
-                return False
+                return False, 0.0
             self._event = self.controller.step(action=name, degrees=30)
         elif name in ("RotateLeft", "RotateRight"):
             self._event = self.controller.step(action=name, degrees=45)
@@ -375,7 +377,7 @@ class ThorEnv(gymnasium.Env):
             self._event = self.controller.step(action=name, moveMagnitude=magnitude)
         ok = bool(self._event.metadata.get("lastActionSuccess", False))
         position = self._agent_xz()
-        self._path_length_m += float(np.linalg.norm(position - self._position))
+        moved_m = float(np.linalg.norm(position - self._position))
         self._position = position
         agent = self._event.metadata["agent"]
         snapped = scene.graph.index_of(Pose(round(position[0] / GRID_SIZE_M) * GRID_SIZE_M,
@@ -384,7 +386,7 @@ class ThorEnv(gymnasium.Env):
                                             int(round(agent["cameraHorizon"]))))
         if snapped is not None:
             self._state = snapped
-        return ok
+        return ok, moved_m
 
     def _agent_xz(self) -> np.ndarray:
         p = self._event.metadata["agent"]["position"]
@@ -461,42 +463,21 @@ class ThorEnv(gymnasium.Env):
                 obs.update(boxes=boxes, box_classes=classes, box_instances=instances)
         return obs
 
-    def _info(self, last_action: str | None, moved: bool, success: bool, done: bool) -> dict[str, Any]:
+    def _info(self, last_action: str | None, moved: bool) -> dict[str, Any]:
         scene = self._current
         states, steps, metres, path_steps = self._goal(scene, self._target)
         agent = self._event.metadata["agent"]
-        optimal_m = float(metres[self._start])
-        optimal_steps = int(path_steps[self._start] if self.success_mode == "paper" else steps[self._start])
-        if done and success:
-            if self.success_mode == "savn":
-                spl = (optimal_steps + 1) / max(self._steps, optimal_steps + 1)
-            else:
-                longest = max(self._path_length_m, optimal_m)
-                spl = optimal_m / longest if longest > 0 else 1.0
-        else:
-            spl = 0.0
         key = scene.graph.keys[self._state]
         on_grid = _on_pose(scene.graph.poses[self._state], agent)
-        return {
-            "success": success,
-            "pose": {"x_m": float(agent["position"]["x"]), "z_m": float(agent["position"]["z"]),
-                     "rotation_deg": float(agent["rotation"]["y"]), "horizon_deg": float(agent["cameraHorizon"])},
-            "last_action": last_action,
-            "last_action_success": moved,
-            "geodesic_distance_m": float(metres[self._state]),
-            "optimal_path_length_m": optimal_m,
-            "optimal_steps": optimal_steps,
-            "min_steps": int(steps[self._state]),
-            "path_length_m": self._path_length_m,
-            "steps": self._steps,
-            "target_name": self.class_names[self._target],
-            "scene_id": scene.name,
+        record = self._measures.info(
+            pose={"x_m": float(agent["position"]["x"]), "z_m": float(agent["position"]["z"]),
+                  "rotation_deg": float(agent["rotation"]["y"]), "horizon_deg": float(agent["cameraHorizon"])},
+            last_action=last_action, last_action_success=moved, geodesic_distance_m=float(metres[self._state]),
+            min_steps=int(steps[self._state]), target_name=self.class_names[self._target], scene_id=scene.name,
             # Navigation leaves the scene's objects alone, so an on-grid pose fixes the frame (SAVN relies on it).
-            "state_key": f"{scene.name}/{key}" if on_grid else "",  # "": not cacheable
-            "savn_state": key,
-            "success_mode": self.success_mode,
-            "spl": spl,
-        }
+            state_key=f"{scene.name}/{key}" if on_grid else "",  # "": not cacheable
+        )
+        return record.to_dict(savn_state=key, success_mode=self.success_mode)
 
 
 def _on_pose(pose: Pose, agent: dict[str, Any]) -> bool:

@@ -1,0 +1,196 @@
+"""What a navigation episode means, defined once for every simulator (habitat-lab's Task and Measures).
+
+A simulator only simulates: it supplies states, observations, whether Done was issued at a success state,
+how far a move went and the geodesic distances to the goal. Everything an episode *means* lives here:
+
+- the reward (paper IV-B): ``step_penalty`` (-0.005) for every action, **+4 on the success step** (a
+  successful Done pays ``success_reward`` in place of the step penalty, not on top of it), plus optional
+  potential-based shaping ``reward_shaping_scale x`` (decrease of the geodesic distance, metres);
+- termination at Done (successful or not) and truncation at ``max_steps``;
+- SPL (paper Eq. 4), in metres or, for SAVN's ``compute_spl``, in actions;
+- the info record every env returns after ``reset`` and ``step`` (:class:`NavigationInfo`, keys
+  :data:`INFO_KEYS`), of which the evaluator reads :data:`EVALUATED_INFO_KEYS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+STEP_PENALTY = -0.005
+"""Reward of every action that is not a successful Done (paper IV-B)."""
+SUCCESS_REWARD = 4.0
+"""Reward of the successful Done step (paper IV-B: +4 on success), in place of the step penalty."""
+DEFAULT_MAX_STEPS = 5000
+"""Paper IV-C: an episode without a valid Done within 5000 actions is a failure."""
+
+SplUnit = Literal["metres", "steps"]
+
+
+def spl_term(success: bool, optimal_path_length_m: float, path_length_m: float) -> float:
+    """One episode's term of Eq. 4, ``S_i * l_i / max(p_i, l_i)``.
+
+    ``max`` keeps the term at 1 when a report has p < l (impossible for a correct env, but it must not
+    score above 1); an episode with l = p = 0 scores S_i. Negative or non-finite lengths raise.
+    """
+    for name, value in (("optimal_path_length_m", optimal_path_length_m), ("path_length_m", path_length_m)):
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite distance >= 0 in metres, got {value!r}")
+    if not success:
+        return 0.0
+    longest = max(path_length_m, optimal_path_length_m)
+    return 1.0 if longest == 0.0 else optimal_path_length_m / longest
+
+
+@dataclass(frozen=True)
+class NavigationInfo:
+    """The info record of every navigation env after ``reset`` and each ``step`` (``to_dict()`` is the info)."""
+
+    success: bool
+    """The episode ended with a successful Done."""
+    pose: dict[str, float]
+    """``x_m, z_m, rotation_deg, horizon_deg``."""
+    last_action: str | None
+    """Name of the action just taken (None after reset)."""
+    last_action_success: bool
+    """False when a move was blocked (the pose is unchanged)."""
+    geodesic_distance_m: float
+    """Shortest walkable distance from here to the nearest success state."""
+    optimal_path_length_m: float
+    """That distance from the episode's start: the l_i of SPL."""
+    optimal_steps: int
+    """Actions along the optimal path from the start, Done excluded."""
+    min_steps: int
+    """Fewest actions from here to any success state."""
+    path_length_m: float
+    """Distance walked so far: the p_i of SPL."""
+    steps: int
+    """Actions taken so far in the episode."""
+    spl: float
+    """The episode's SPL term once it is over (0 before and for failures)."""
+    target_name: str
+    scene_id: str
+    state_key: str
+    """Equal keys, equal observations (a feature-cache key); "" when the state is not cacheable."""
+    frame_table: str = ""
+    """Offline-graph mode: the (N, H, W, 3) uint8 ``.npy`` holding this observation's frame ("" if none)."""
+    frame_index: int = -1
+    """The observation's row in ``frame_table`` (-1 without one)."""
+    spl_defined: bool = True
+    """False for envs without path lengths (gym:<id>): the evaluator reports SPL as undefined."""
+
+    def to_dict(self, **extra: Any) -> dict[str, Any]:
+        """The info dict: every field (``pose`` copied) plus env-specific ``extra`` keys."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out["pose"] = dict(self.pose)
+        clash = set(extra) & set(out)
+        if clash:
+            raise ValueError(f"extra info keys {sorted(clash)} would overwrite fields of NavigationInfo")
+        out.update(extra)
+        return out
+
+
+INFO_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(NavigationInfo))
+"""Keys every navigation env's info has (the fields of :class:`NavigationInfo`)."""
+EVALUATED_INFO_KEYS: tuple[str, ...] = ("success", "optimal_path_length_m", "path_length_m", "optimal_steps",
+                                        "scene_id")
+"""The keys of the record that ``mvfm.evaluation`` reads (a subset of :data:`INFO_KEYS`)."""
+assert set(EVALUATED_INFO_KEYS) <= set(INFO_KEYS)
+
+
+@dataclass(frozen=True)
+class NavigationTask:
+    """Reward, termination and SPL of object-goal navigation; ``start`` opens one episode's measures."""
+
+    step_penalty: float = STEP_PENALTY
+    """Reward of every action that is not a successful Done."""
+    success_reward: float = SUCCESS_REWARD
+    """Reward of a successful Done (in place of the step penalty)."""
+    reward_shaping_scale: float = 0.0
+    """Add scale x (decrease of the geodesic distance to the nearest success state, metres) to every step."""
+    max_steps: int = DEFAULT_MAX_STEPS
+    """Episodes are truncated after this many actions."""
+    spl_unit: SplUnit = "metres"
+    """``metres`` (Eq. 4) or ``steps`` (SAVN's ``compute_spl``: shortest path in nodes / actions taken)."""
+
+    def __post_init__(self) -> None:
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+        if self.spl_unit not in ("metres", "steps"):
+            raise ValueError(f"spl_unit must be 'metres' or 'steps', got {self.spl_unit!r}")
+
+    def reward(self, success: bool, geodesic_decrease_m: float = 0.0) -> float:
+        """One step's reward: ``success_reward`` on a successful Done, else the penalty plus shaping."""
+        if success:
+            return self.success_reward
+        return self.step_penalty + self.reward_shaping_scale * geodesic_decrease_m
+
+    def start(self, optimal_path_length_m: float, optimal_steps: int) -> EpisodeMeasures:
+        """The measures of a new episode whose optimal path is given (l_i and its length in actions)."""
+        return EpisodeMeasures(self, float(optimal_path_length_m), int(optimal_steps))
+
+
+@dataclass
+class EpisodeMeasures:
+    """One episode's running measures: steps, path length, success, SPL; ``step`` gives reward and Done."""
+
+    task: NavigationTask
+    optimal_path_length_m: float
+    optimal_steps: int
+    steps: int = 0
+    path_length_m: float = 0.0
+    success: bool = False
+    terminated: bool = False
+    truncated: bool = False
+
+    @property
+    def over(self) -> bool:
+        return self.terminated or self.truncated
+
+    def step(self, *, done: bool, success: bool = False, moved_m: float = 0.0,
+             geodesic_decrease_m: float = 0.0) -> tuple[float, bool, bool]:
+        """Record one action; returns ``(reward, terminated, truncated)``.
+
+        Args:
+            done: the action was Done (which ends the episode, successful or not).
+            success: Done was issued at a success state (ignored unless ``done``).
+            moved_m: distance the action moved the agent (0 for turns, Done and blocked moves).
+            geodesic_decrease_m: geodesic distance to the goal before minus after the action.
+        """
+        if self.over:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        self.steps += 1
+        self.path_length_m += float(moved_m)
+        self.success = bool(done and success)
+        self.terminated = bool(done)
+        self.truncated = not done and self.steps >= self.task.max_steps
+        return self.task.reward(self.success, geodesic_decrease_m), self.terminated, self.truncated
+
+    @property
+    def spl(self) -> float:
+        """This episode's SPL term (0 until it ends with a success)."""
+        if not self.success:
+            return 0.0
+        if self.task.spl_unit == "steps":  # SAVN: nodes of the shortest path / actions taken, Done included
+            return spl_term(True, self.optimal_steps + 1, self.steps)
+        return spl_term(True, self.optimal_path_length_m, self.path_length_m)
+
+    def info(self, *, pose: dict[str, float], last_action: str | None, last_action_success: bool,
+             geodesic_distance_m: float, min_steps: int, target_name: str, scene_id: str, state_key: str,
+             frame_table: str = "", frame_index: int = -1) -> NavigationInfo:
+        """The info record of the current state, from what the simulator supplies and these measures."""
+        return NavigationInfo(
+            success=self.success, pose=pose, last_action=last_action, last_action_success=last_action_success,
+            geodesic_distance_m=float(geodesic_distance_m), optimal_path_length_m=self.optimal_path_length_m,
+            optimal_steps=self.optimal_steps, min_steps=int(min_steps), path_length_m=self.path_length_m,
+            steps=self.steps, spl=self.spl, target_name=target_name, scene_id=scene_id, state_key=state_key,
+            frame_table=frame_table, frame_index=int(frame_index),
+        )
+
+
+__all__ = [
+    "DEFAULT_MAX_STEPS", "EVALUATED_INFO_KEYS", "INFO_KEYS", "STEP_PENALTY", "SUCCESS_REWARD", "EpisodeMeasures",
+    "NavigationInfo", "NavigationTask", "spl_term",
+]
