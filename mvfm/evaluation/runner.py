@@ -2,29 +2,27 @@
 
 from __future__ import annotations
 
-import functools
-import inspect
 import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from mvfm.envs.task import DEFAULT_MAX_STEPS, EVALUATED_INFO_KEYS
 from mvfm.evaluation.agents import Agent
 from mvfm.evaluation.episodes import EvalEpisode, room_type_of
 from mvfm.evaluation.metrics import MIN_OPTIMAL_STEPS, EpisodeResult, Evaluation, evaluate_results
 
-DEFAULT_MAX_STEPS = 5000
-"""Paper IV-C: an episode without a valid Done within 5000 steps is a failure."""
-REQUIRED_INFO = ("success", "optimal_path_length_m", "path_length_m", "optimal_steps", "scene_id")
+if TYPE_CHECKING:
+    from mvfm.envs.registry import EnvFactory
 
 
 def _check_info(info: dict[str, Any], when: str) -> None:
-    missing = [k for k in REQUIRED_INFO if k not in info]
+    missing = [k for k in EVALUATED_INFO_KEYS if k not in info]
     if missing:
         raise KeyError(
             f"env info after {when} lacks {', '.join(missing)}; evaluated envs must follow "
-            f"mvfm/envs/contract.py (info keys {', '.join(REQUIRED_INFO)})"
+            f"mvfm/envs/task.py NavigationInfo (info keys {', '.join(EVALUATED_INFO_KEYS)})"
         )
 
 
@@ -168,10 +166,6 @@ def run_evaluation_parallel(
     return evaluate_results(results, min_optimal_steps)
 
 
-ENV_OPTIONS = ("split", "frame_size_px", "max_steps", "modalities")
-"""Keywords the evaluator passes to an env factory, when the factory takes them."""
-
-
 def eval_env_factory(
     env_name: str,
     *,
@@ -180,45 +174,19 @@ def eval_env_factory(
     frame_size_px: int | None,
     modalities: Sequence[str] | None,
     options: dict[str, Any] | None = None,
-) -> functools.partial:
-    """A picklable ``() -> env`` for ``env_name``, passing only the options its factory declares.
+) -> EnvFactory:
+    """A picklable ``() -> env`` for ``env_name`` from the registry's :func:`~mvfm.envs.registry.env_factory`.
 
-    ``options``: env keywords an agent needs (e.g. ``ground_truth_frames`` of a ground-truth-perception agent);
-    the factory must take them. The registry is read here, in the calling process, and the factory is carried by its ``"module:attr"``
-    entry point, so workers started with ``spawn``/``forkserver`` can build envs registered at run time.
+    ``split``, ``max_steps``, ``frame_size_px`` and ``modalities`` are offered (passed where the env takes them,
+    ``None`` never); ``options`` are env keywords an agent needs (e.g. ``ground_truth_frames`` of a
+    ground-truth-perception agent): the env must take them, or :class:`~mvfm.envs.registry.EnvError` lists
+    the ones it takes.
     """
-    from mvfm.envs import ENVS
-    from mvfm.envs.registry import split_name
+    from mvfm.envs.registry import env_factory
 
-    base, arg = split_name(env_name)
-    spec = ENVS.spec(base)
-    if arg is not None and not spec.metadata.get("takes_argument"):
-        raise LookupError(f"env {base!r} takes no ':argument' (got {env_name!r}); use plain {base!r}")
-    if arg is None and spec.metadata.get("takes_argument"):
-        raise LookupError(f"env {base!r} needs an argument, e.g. '{base}:<id>'")
-    factory = ENVS.load(base)
-    wanted = {"split": split, "max_steps": max_steps, "frame_size_px": frame_size_px, "modalities": modalities}
-    try:
-        params = inspect.signature(factory).parameters
-    except (TypeError, ValueError):
-        params = {}
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    kwargs: dict[str, Any] = {k: v for k, v in wanted.items() if v is not None and (takes_any or k in params)}
-    if "modalities" in kwargs:
-        kwargs["modalities"] = tuple(kwargs["modalities"])
-    for key, value in (options or {}).items():
-        if not (takes_any or key in params):
-            raise ValueError(f"the agent needs env option {key}={value!r}, which env {env_name!r} does not take")
-        kwargs[key] = value
-    if arg is not None:
-        kwargs[spec.metadata.get("argument_name", "env_id")] = arg
-    return functools.partial(_build_env, spec.entry_point, kwargs)
-
-
-def _build_env(entry_point: str, kwargs: dict[str, Any]) -> Any:
-    from mvfm.registry import load_attr
-
-    return load_attr(entry_point)(**kwargs)
+    wanted = {"split": split, "max_steps": max_steps, "frame_size_px": frame_size_px,
+              "modalities": tuple(modalities) if modalities is not None else None}
+    return env_factory(env_name, options, offered={k: v for k, v in wanted.items() if v is not None})
 
 
 def make_eval_env(

@@ -10,21 +10,33 @@ from typing import Any
 
 import torch
 
+from mvfm.envs.registry import EnvFactory
 from mvfm.rl.config import EnvConfig, FitConfig
 from mvfm.rl.model import MVFMModel
 
 
 @dataclass
 class EnvInfo:
-    """What the learner needs to know about an env (probed once in the parent process; stored in checkpoints)."""
+    """What the learner needs to know about an env (probed once in the parent process; stored in checkpoints).
+
+    Checkpoints store the registry name and the options the env was built with, never a module path, so an env
+    module can move; older checkpoints (``entry_point`` + ``kwargs``) still load.
+    """
 
     name: str
-    entry_point: str
-    kwargs: dict[str, Any]
+    """Registered env name (``procroom``, ``gym:<id>``) or an import path ``package.module:Class``."""
+    options: dict[str, Any]
+    """The keywords the env is built with (its ``:argument`` is part of ``name``)."""
     num_actions: int
     frame_hw: tuple[int, int]
     class_names: tuple[str, ...] | None
     has_target: bool
+
+    def factory(self) -> EnvFactory:
+        """The registry's picklable ``() -> env`` for this env."""
+        from mvfm.envs.registry import env_factory
+
+        return env_factory(self.name, self.options)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -35,32 +47,32 @@ class EnvInfo:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EnvInfo:
         names = d.get("class_names")
-        return cls(d["name"], d["entry_point"], dict(d["kwargs"]), int(d["num_actions"]), tuple(d["frame_hw"]),
+        if "options" in d:
+            options = dict(d["options"])
+        else:  # written before the registry factory: kwargs held the ``:argument`` too
+            from mvfm.envs.registry import resolve
+
+            options = dict(d["kwargs"])
+            ref = resolve(d["name"])
+            if ref.argument is not None:
+                options.pop(str(ref.metadata.get("argument_name") or "env_id"), None)
+        return cls(d["name"], options, int(d["num_actions"]), tuple(d["frame_hw"]),
                    None if names is None else tuple(names), bool(d["has_target"]))
 
 
-def resolve_env(name: str) -> tuple[str, dict[str, Any]]:
-    """A registered env name (``procroom``, ``gym:<id>``) or an import path ``package.module:Class``."""
-    from mvfm.envs.registry import ENVS, split_name
-    from mvfm.rl.envs import env_spec
-
-    base, _ = split_name(name)
-    if base not in ENVS.names() and "." in base:
-        return name, {}
-    return env_spec(name)
-
-
 def probe_env(cfg: EnvConfig) -> EnvInfo:
-    """Build one env in this process to read its spaces and class names, then close it."""
+    """Build one env in this process (through the registry) to read its spaces and class names, then close it.
+
+    ``cfg.options`` must all be options of the env (an unknown one raises, listing the valid ones); the typed
+    EnvConfig fields are offered and passed where the env's constructor takes them.
+    """
     from gymnasium import spaces
 
-    from mvfm.registry import load_attr
-    from mvfm.rl.envs import env_kwargs
+    from mvfm.envs.registry import env_factory
 
-    entry_point, fixed = resolve_env(cfg.name)
     typed = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in ("name", "options")}
-    kwargs = env_kwargs(entry_point, typed, {**fixed, **cfg.options})
-    env = load_attr(entry_point)(**kwargs)
+    factory = env_factory(cfg.name, cfg.options, offered=typed)
+    env = factory()
     try:
         if not isinstance(env.action_space, spaces.Discrete):
             raise ValueError(f"env {cfg.name!r} has action space {env.action_space}; the policy needs Discrete actions")
@@ -72,7 +84,7 @@ def probe_env(cfg: EnvConfig) -> EnvInfo:
         names = getattr(env.unwrapped, "class_names", None) if has_target else None
         if has_target and names is None:
             raise ValueError(f"env {cfg.name!r} has a 'target' observation but no env.class_names to embed it")
-        return EnvInfo(cfg.name, entry_point, kwargs, int(env.action_space.n), tuple(rgb_space.shape[:2]),
+        return EnvInfo(cfg.name, factory.options, int(env.action_space.n), tuple(rgb_space.shape[:2]),
                        None if names is None else tuple(names), has_target)
     finally:
         env.close()

@@ -9,11 +9,12 @@ what every worker process imports.
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import gymnasium
 import numpy as np
+
+from mvfm.envs.registry import EnvFactory
 
 INFO_KEYS = ("state_key", "frame_table", "frame_index", "oracle_action", "episode_done", "episode_truncated",
              "episode_success", "episode_length", "episode_return")
@@ -93,55 +94,21 @@ class EpisodeEnv(gymnasium.Wrapper):
         return obs, reward, False, False, out
 
 
-def env_spec(name: str) -> tuple[str, dict[str, Any]]:
-    """The entry point and fixed keyword arguments (``gym:<id>`` argument) of a registered env name."""
-    from mvfm.envs.registry import ENVS, split_name
-
-    base, arg = split_name(name)
-    spec = ENVS.spec(base)
-    fixed: dict[str, Any] = {}
-    if arg is not None:
-        if not spec.metadata.get("takes_argument"):
-            raise ValueError(f"env {base!r} takes no ':argument' (got {name!r})")
-        fixed[spec.metadata.get("argument_name", "env_id")] = arg
-    return spec.entry_point, fixed
-
-
-def env_kwargs(entry_point: str, typed: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
-    """Keep the typed EnvConfig fields the env's constructor accepts; ``options`` pass through unchanged."""
-    from mvfm.registry import load_attr
-
-    factory = load_attr(entry_point)
-    target = factory.__init__ if isinstance(factory, type) else factory
-    params = inspect.signature(target).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        accepted = dict(typed)
-    else:
-        accepted = {k: v for k, v in typed.items() if k in params}
-    return {**accepted, **options}
-
-
-def build_env(entry_point: str, kwargs: dict[str, Any], seed: int) -> gymnasium.Env:
-    """Build one wrapped env (runs inside the worker process)."""
-    from mvfm.registry import load_attr
-
-    return EpisodeEnv(load_attr(entry_point)(**kwargs), seed)
-
-
 class _EnvFn:
-    """A picklable env factory for worker processes."""
+    """A picklable env factory for worker processes: the registry's factory plus this worker's seed."""
 
-    def __init__(self, entry_point: str, kwargs: dict[str, Any], seed: int) -> None:
-        self.entry_point, self.kwargs, self.seed = entry_point, kwargs, seed
+    def __init__(self, factory: EnvFactory, seed: int) -> None:
+        self.factory, self.seed = factory, seed
 
     def __call__(self) -> gymnasium.Env:
-        return build_env(self.entry_point, self.kwargs, self.seed)
+        return EpisodeEnv(self.factory(), self.seed)
 
 
-def make_vector_env(entry_point: str, kwargs: dict[str, Any], num_envs: int, seed: int, mode: str = "async",
+def make_vector_env(factory: EnvFactory, num_envs: int, seed: int, mode: str = "async",
                     start_method: str = "spawn") -> gymnasium.vector.VectorEnv:
-    """``num_envs`` wrapped envs, stepping in worker processes (``async``) or in this process (``sync``)."""
-    fns = [_EnvFn(entry_point, kwargs, seed + i) for i in range(num_envs)]
+    """``num_envs`` wrapped envs from the registry's ``factory``, stepping in worker processes (``async``) or
+    in this process (``sync``)."""
+    fns = [_EnvFn(factory, seed + i) for i in range(num_envs)]
     if mode == "sync":
         return gymnasium.vector.SyncVectorEnv(fns, copy=False)
     return gymnasium.vector.AsyncVectorEnv(fns, shared_memory=True, context=start_method, copy=False)

@@ -58,8 +58,7 @@ class MVFMLightning(L.LightningModule):
         rl = self.cfg.rl
         rank = self.global_rank if self._trainer is not None else 0
         seed = rl.seed + 1000 * rank
-        venv = make_vector_env(self.env_info.entry_point, self.env_info.kwargs, rl.num_envs, seed,
-                               rl.vector_env, rl.start_method)
+        venv = make_vector_env(self.env_info.factory(), rl.num_envs, seed, rl.vector_env, rl.start_method)
         use_cache = rl.feature_cache and self.model.frozen_is_constant
         cache = FeatureCache(rl.feature_cache_mb) if use_cache else None
         table = None
