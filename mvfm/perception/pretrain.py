@@ -14,22 +14,23 @@ loads), ``metrics.json`` (held-out metrics beside a trivial predictor's) and wit
 
 from __future__ import annotations
 
-import ast
-import inspect
 import json
-import os
 import sys
 import time
 import warnings
 from dataclasses import dataclass, field, fields, is_dataclass
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from mvfm.config_files import field_docs, packaged
+from mvfm.console import progress_bar, quiet_libraries
 from mvfm.envs.procroom.catalog import ROOM_TYPES
 
 ALL_HEADS = ("seg", "dep", "det")
 """What ``mvfm pretrain all`` trains jointly."""
-RECIPE_DIR = Path(__file__).resolve().parents[2] / "pretrain"
+RECIPE_DIR: Traversable = packaged("recipes")
+"""The packaged recipes (``mvfm/recipes/``; the checkout's ``pretrain/`` links to them)."""
 
 
 class RecipeError(ValueError):
@@ -153,7 +154,7 @@ class TrainerConfig:
     num_threads: int | None = None
     """torch CPU threads (None: torch's default)."""
     progress_bar: bool = True
-    """Show Lightning's progress bar."""
+    """Show Lightning's progress bar when stderr is a terminal (never in a log file; ``mvfm.console``)."""
 
 
 @dataclass
@@ -186,21 +187,6 @@ class Recipe:
     """The --show figure."""
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """The attribute docstrings of a dataclass (the string literal under each field)."""
-    try:
-        tree = ast.parse(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    body = tree.body[0].body
-    docs = {}
-    for node, following in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant):
-                docs[node.target.id] = " ".join(str(following.value.value).split())
-    return docs
-
-
 def describe_keys(cls: type, prefix: str = "") -> list[str]:
     """``key: doc`` lines for every field of a recipe section, nested sections flattened."""
     lines = []
@@ -220,51 +206,18 @@ def _dataclass_of(annotation: Any, owner: type) -> type | None:
     return annotation if isinstance(annotation, type) and is_dataclass(annotation) else None
 
 
-def _valid_keys_message(cls: type | None) -> str:
-    if cls is None or not is_dataclass(cls):
-        return ""
-    docs = field_docs(cls)
-    return "; valid keys here: " + ", ".join(f"{f.name} ({docs.get(f.name, '')})" for f in fields(cls))
+def load_recipe(path: str | Path | Traversable | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
+    """Read a recipe (a path, or a packaged name such as ``pretrain/tiny.yaml``; None: the defaults) plus
+    ``key=value`` overrides, validated against :class:`Recipe` by the one config loader."""
+    from mvfm.config_files import find_file, load_structured, read_yaml
 
-
-def _expected_type(cls: type | None, key: str) -> str:
-    if cls is None or not is_dataclass(cls):
-        return "?"
-    for f in fields(cls):
-        if f.name == key:
-            return str(f.type)
-    return "?"
-
-
-def load_recipe(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
-    """Read a recipe file (or the defaults) plus ``key=value`` overrides, validated against :class:`Recipe`."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
-
-    schema = OmegaConf.structured(Recipe)
-    source = str(path) if path else "the default recipe"
-    try:
-        if path is not None:
-            file = Path(path)
-            if not file.is_file():
-                raise RecipeError(f"recipe {file} does not exist; recipes live in {RECIPE_DIR}")
-            schema = OmegaConf.merge(schema, OmegaConf.load(file))
-        for item in overrides:
-            if "=" not in item:
-                raise RecipeError(f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)")
-            source = f"{source} with override {item!r}"
-            schema = OmegaConf.merge(schema, OmegaConf.from_dotlist([item]))
-    except ConfigKeyError as exc:
-        raise RecipeError(
-            f"{source}: unknown key {exc.full_key!r}{_valid_keys_message(exc.object_type)}"
-        ) from None
-    except ValidationError as exc:
-        expected = _expected_type(exc.object_type, str(exc.key))
-        raise RecipeError(f"{source}: key {exc.full_key!r} has the wrong type ({exc.msg.splitlines()[0]}); "
-                          f"expected {expected}") from None
-    except OmegaConfBaseException as exc:
-        raise RecipeError(f"{source}: {exc}") from None
-    recipe = OmegaConf.to_object(schema)
+    layers = []
+    if path is not None:
+        file = path if not isinstance(path, (str, Path)) else find_file("recipes", path, RecipeError)
+        if not file.is_file():
+            raise RecipeError(f"recipe {path} does not exist")
+        layers.append((str(path), read_yaml(file)))
+    recipe = load_structured(Recipe, layers, overrides, error=RecipeError, noun="key")
     validate_recipe(recipe)
     return recipe
 
@@ -312,8 +265,8 @@ def recipe_to_yaml(recipe: Recipe) -> str:
     return OmegaConf.to_yaml(OmegaConf.structured(recipe))
 
 
-def default_recipe_path(target: str) -> Path | None:
-    """``pretrain/<target>.yaml`` (current folder first, then the source checkout), or None."""
+def default_recipe_path(target: str) -> Path | Traversable | None:
+    """``pretrain/<target>.yaml`` (the current folder first, then the packaged recipes), or None."""
     for folder in (Path.cwd() / "pretrain", RECIPE_DIR):
         candidate = folder / f"{target}.yaml"
         if candidate.is_file():
@@ -347,10 +300,9 @@ class RunOptions:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from mvfm.files import atomic_write_text
+
+    atomic_write_text(path, text)
 
 
 def find_resume_dir(runs_dir: Path, target: str, resume: str) -> Path:
@@ -489,7 +441,8 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 
-    from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir, evaluate, export_artifacts
+    from mvfm.files import claim_run_dir
+    from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
     from mvfm.safe_load import load_checkpoint
 
     head_names = heads_of_target(target)
@@ -528,13 +481,14 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         every_n_train_steps=t.checkpoint_every_n_steps, save_last=True, save_top_k=1,
     )
     callbacks: list[Any] = [checkpoints]
-    if t.progress_bar:
+    if progress_bar(t.progress_bar):
         callbacks.append(TQDMProgressBar(refresh_rate=max(1, t.log_every_n_steps // 4)))
+    quiet_libraries()
     trainer = lightning.Trainer(
         max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
         val_check_interval=min(t.val_every_n_steps, t.max_steps), check_val_every_n_epoch=None,
         log_every_n_steps=t.log_every_n_steps, callbacks=callbacks, logger=logger,
-        plugins=[AtomicCheckpointIO()], enable_progress_bar=t.progress_bar, enable_model_summary=False,
+        plugins=[AtomicCheckpointIO()], enable_progress_bar=progress_bar(t.progress_bar), enable_model_summary=False,
         num_sanity_val_steps=0, default_root_dir=str(run_dir),
     )
     trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
@@ -718,9 +672,11 @@ def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_th
     for ax in axes.flat:
         ax.set_axis_off()
     fig.tight_layout()
+    from mvfm.files import atomic_save
+
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        atomic_save(path, lambda f: fig.savefig(f, format="png", dpi=100))
+    finally:
+        plt.close(fig)
     return path

@@ -2,20 +2,18 @@
 
 Every field has a docstring; ``load_config`` merges the dataclass defaults, an optional YAML file and
 ``key=value`` command-line overrides (``rl.num_envs=2 env.frame_size_px=64``), and rejects unknown keys with the
-valid ones listed. A group name on its own picks a file of that group: ``model=tiny`` loads
-``configs/model/tiny.yaml``.
+valid ones listed (one loader for configs and recipes: :mod:`mvfm.config_files`). A group name on its own picks
+a file of that group: ``model=tiny`` loads the packaged ``configs/model/tiny.yaml``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 GROUPS = ("env", "model", "heads", "rl", "trainer")
 
 
@@ -214,7 +212,8 @@ class TrainerConfig:
     rolling_episodes: int = 100
     """Window of the rolling success rate in the progress bar."""
     progress_bar: bool = True
-    """Show the progress bar (env steps/s and rolling success rate)."""
+    """Show the progress bar (env steps/s and rolling success rate) when stderr is a terminal (never in a log
+    file: its carriage-return redraws would be one endless line; ``mvfm.console``)."""
 
 
 @dataclass
@@ -228,72 +227,59 @@ class FitConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
-def _valid_keys(cls) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
+def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:
+    """``group=name``: the packaged ``configs/<group>/<name>.yaml`` as a layer of that section."""
+    from mvfm.config_files import packaged, packaged_names, read_yaml
+
+    file = packaged("configs") / group / f"{name}.yaml"
+    if not file.is_file():
+        choices = packaged_names("configs", group)
+        raise ValueError(f"no config {group}={name}: configs/{group}/{name}.yaml does not exist; choose from "
+                         f"{', '.join(choices) or '-'} (or set {group}.<key>=value: the defaults need no file)")
+    return f"configs/{group}/{name}.yaml", {group: read_yaml(file)}
 
 
-def _check_keys(node: Any, cls, prefix: str) -> None:
-    """Raise ValueError naming the first unknown key and the valid ones (before OmegaConf's own message)."""
-    if not isinstance(node, dict):
-        return
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    for key, value in node.items():
-        if key not in fields:
-            raise ValueError(
-                f"unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
-                f"{', '.join(fields)}"
-            )
-        sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
-        if sub is not None and dataclasses.is_dataclass(sub):
-            _check_keys(value, sub, f"{prefix}{key}.")
+def _file_layers(config_file: str) -> list[tuple[str, dict[str, Any]]]:
+    """A config file (a path, or a packaged name such as ``configs/demo.yaml``) and the groups it composes.
 
+    A top-level ``defaults: [{env: procroom_tiny}, {model: tiny}]`` list loads those group files first; the
+    file's own keys then override them.
+    """
+    from mvfm.config_files import find_file, read_yaml
 
-def _group_file(group: str, name: str) -> Path:
-    path = CONFIG_DIR / group / f"{name}.yaml"
-    if not path.is_file():
-        choices = sorted(p.stem for p in (CONFIG_DIR / group).glob("*.yaml")) if (CONFIG_DIR / group).is_dir() else []
-        raise ValueError(f"no config {group}={name}: {path} does not exist; choose from {', '.join(choices) or '-'}")
-    return path
+    file = find_file("configs", config_file)
+    data = read_yaml(file)
+    layers = []
+    for entry in data.pop("defaults", None) or []:
+        if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
+            raise ValueError(f"{config_file}: each 'defaults' entry must be one 'group: name' with a group among "
+                             f"{', '.join(GROUPS)}, got {entry!r}")
+        (group, name), = entry.items()
+        layers.append(_group_layer(group, str(name)))
+    layers.append((str(config_file), data))
+    return layers
 
 
 def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> FitConfig:
-    """Defaults <- YAML file <- ``key=value`` overrides; returns a validated FitConfig."""
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    """Defaults <- YAML file (its ``defaults`` groups first) <- ``key=value`` overrides, validated.
 
-    schema = OmegaConf.structured(FitConfig)
-    layers: list[Any] = []
-    if config_file is not None:
-        path = Path(config_file)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file {config_file} does not exist (see configs/ for examples)")
-        data = OmegaConf.to_container(OmegaConf.load(path), resolve=True) or {}
-        _check_keys(data, FitConfig, "")
-        layers.append(data)
+    ``config_file`` is a path or the name of a packaged config (``configs/demo.yaml``, ``demo``); an override
+    ``group=name`` (``model=tiny``) loads the packaged ``configs/<group>/<name>.yaml`` into that section.
+    Unknown keys and wrong types raise ValueError naming the key and the valid ones.
+    """
+    from mvfm.config_files import load_structured
+
+    layers = _file_layers(config_file) if config_file is not None else []
     dotted: list[str] = []
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} is not key=value (e.g. rl.num_envs=2)")
-        if key in GROUPS:
-            data = OmegaConf.to_container(OmegaConf.load(_group_file(key, value)), resolve=True) or {}
-            _check_keys({key: data}, FitConfig, "")
-            layers.append({key: data})
-            continue
-        parts = key.split(".")
-        node: dict[str, Any] = {}
-        cur = node
-        for p in parts[:-1]:
-            cur[p] = {}
-            cur = cur[p]
-        cur[parts[-1]] = None
-        _check_keys(node, FitConfig, "")
-        dotted.append(item)
-    try:
-        merged = OmegaConf.merge(schema, *layers, OmegaConf.from_dotlist(dotted))
-    except OmegaConfBaseException as exc:
-        raise ValueError(f"bad config value: {exc}".splitlines()[0] + " " + str(exc).splitlines()[-1]) from exc
-    cfg: FitConfig = OmegaConf.to_object(merged)
+        if key in GROUPS:  # group files first, then every key=value (whatever their order)
+            layers.append(_group_layer(key, value))
+        else:
+            dotted.append(item)
+    cfg = load_structured(FitConfig, layers, dotted, noun="config key")
     validate(cfg)
     return cfg
 

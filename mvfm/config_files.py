@@ -1,0 +1,140 @@
+"""Configs and recipes shipped with the package, and the one loader of structured YAML configs.
+
+The YAML files are package data: ``mvfm/configs`` (for ``mvfm rl fit``) and ``mvfm/recipes`` (for ``mvfm pretrain``)
+are links to the checkout's top-level ``configs/`` and ``pretrain/``, which the wheel build copies into the
+package (``package-data``). Both are found through :mod:`importlib.resources`, so an installed wheel has them
+exactly as a checkout does, and ``--config configs/demo.yaml`` is a path in a checkout and, anywhere else, the
+packaged config of that name.
+
+:func:`load_structured` is the loader both use: the dataclass schema's defaults, then YAML layers, then
+``key=value`` overrides, each merged with OmegaConf and validated as it arrives, so an unknown key or a wrong
+type names the key, the file or override it came from, and the valid keys with their field docs.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+from collections.abc import Sequence
+from importlib import resources
+from importlib.resources.abc import Traversable
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+Kind = Literal["configs", "recipes"]
+KINDS: dict[str, str] = {"configs": "configs", "recipes": "pretrain"}
+"""Packaged folder -> the top-level folder of the checkout that links to it (and users write in paths)."""
+
+T = TypeVar("T")
+
+
+def packaged(kind: Kind) -> Traversable:
+    """The packaged folder of ``configs`` or ``recipes`` (inside the installed ``mvfm``)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown config kind {kind!r}; choose from {', '.join(KINDS)}")
+    return resources.files("mvfm") / kind
+
+
+def packaged_names(kind: Kind, group: str | None = None) -> list[str]:
+    """Names (without ``.yaml``) of the packaged files of a kind, or of one group folder of it."""
+    folder = packaged(kind) if group is None else packaged(kind) / group
+    if not folder.is_dir():
+        return []
+    return sorted(p.name.removesuffix(".yaml") for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def find_file(kind: Kind, name: str | Path, error: type[Exception] = FileNotFoundError) -> Path | Traversable:
+    """A config file by path, else by packaged name.
+
+    ``name`` is tried as a path first; otherwise ``configs/demo.yaml``, ``demo.yaml`` and ``demo`` all name the
+    packaged ``mvfm/configs/demo.yaml`` (``pretrain/tiny.yaml``, ``tiny``: ``mvfm/recipes/tiny.yaml``).
+    """
+    path = Path(name)
+    if path.is_file():
+        return path
+    parts = list(path.parts)
+    if parts and parts[0] in (KINDS[kind], kind):
+        parts = parts[1:]
+    if parts:
+        parts[-1] = parts[-1] if parts[-1].endswith(".yaml") else f"{parts[-1]}.yaml"
+        candidate = packaged(kind).joinpath(*parts)
+        if candidate.is_file():
+            return candidate
+    raise error(f"{'config' if kind == 'configs' else 'recipe'} file {name} does not exist, as a path or as a "
+                f"packaged name; packaged: {', '.join(packaged_names(kind)) or '-'}")
+
+
+def read_yaml(file: Path | Traversable) -> dict[str, Any]:
+    """A YAML file as a plain dict (interpolations resolved; an empty file is ``{}``)."""
+    from omegaconf import OmegaConf
+
+    data = OmegaConf.to_container(OmegaConf.create(file.read_text(encoding="utf-8")), resolve=True) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{file} must hold a mapping of keys, not {type(data).__name__}")
+    return data
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a dataclass (the string literal under each field)."""
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant):
+                docs[node.target.id] = " ".join(str(following.value.value).split())
+    return docs
+
+
+def valid_keys_message(cls: type | None) -> str:
+    """``valid keys here: a (doc), b (doc)`` for a dataclass ('' for anything else; a key without a doc bare)."""
+    if cls is None or not dataclasses.is_dataclass(cls):
+        return ""
+    docs = field_docs(cls)
+    keys = [f"{f.name} ({docs[f.name]})" if docs.get(f.name) else f.name for f in dataclasses.fields(cls)]
+    return "; valid keys here: " + ", ".join(keys)
+
+
+def _expected_type(cls: type | None, key: str) -> str:
+    if cls is None or not dataclasses.is_dataclass(cls):
+        return "?"
+    for f in dataclasses.fields(cls):
+        if f.name == key:
+            return str(f.type)
+    return "?"
+
+
+def load_structured(schema: type[T], layers: Sequence[tuple[str, dict[str, Any]]] = (),
+                    overrides: Sequence[str] = (), *, error: type[Exception] = ValueError,
+                    noun: str = "key") -> T:
+    """The one loader: ``schema``'s defaults <- each ``(source, data)`` layer <- ``key=value`` overrides.
+
+    Every layer and override is merged and validated as it arrives; an unknown key raises ``error`` with
+    "unknown {noun} 'a.b'" and the valid keys of that section with their docs, a wrong type names the key and
+    the expected type, both with the file or override that brought them.
+    """
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
+
+    merged = OmegaConf.structured(schema)
+    steps: list[tuple[str, Any]] = list(layers)
+    for item in overrides:
+        if "=" not in item:
+            raise error(f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)")
+        steps.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+    for source, data in steps:
+        try:
+            merged = OmegaConf.merge(merged, data)
+        except ConfigKeyError as exc:
+            raise error(f"{source}: unknown {noun} {exc.full_key!r}{valid_keys_message(exc.object_type)}") from None
+        except ValidationError as exc:
+            expected = _expected_type(exc.object_type, str(exc.key))
+            raise error(f"{source}: key {exc.full_key!r} has the wrong type ({exc.msg.splitlines()[0]}); "
+                        f"expected {expected}") from None
+        except OmegaConfBaseException as exc:
+            raise error(f"{source}: {exc}") from None
+    return OmegaConf.to_object(merged)  # type: ignore[return-value]
