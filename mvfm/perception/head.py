@@ -19,53 +19,101 @@ normalised images, and the ground truth the head asked for: ``semantic`` (B, H, 
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+import abc
+import functools
+import inspect
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from torch import Tensor, nn
 
 from mvfm.registry import PluginRegistry
 
+if TYPE_CHECKING:
+    from torchmetrics import MetricCollection
+
 GROUND_TRUTH_KEYS = ("semantic", "depth", "boxes", "instance", "rgb_right")
 
 
-class Head(nn.Module):
-    """Base class of every perception head plugin."""
+def _plain(value: Any) -> Any:
+    """A constructor argument as stored in ``hparams`` (lists as tuples, as the heads always stored them)."""
+    return tuple(value) if isinstance(value, list) else value
+
+
+def _recording(init: Any) -> Any:
+    """Wrap a head's ``__init__`` so that the constructor arguments it was called with are its ``hparams``."""
+    signature = inspect.signature(init)
+    if any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in signature.parameters.values()):
+        raise TypeError(f"{init.__qualname__}: a head's constructor takes keyword arguments, not *args "
+                        "(they are stored by name in checkpoints)")
+
+    @functools.wraps(init)
+    def __init__(self: Head, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **kwargs)
+        if type(self).__init__ is not __init__:  # a subclass's constructor called this one: it records
+            return
+        bound = signature.bind(self, *args, **kwargs)
+        bound.apply_defaults()
+        recorded: dict[str, Any] = {}
+        for name, value in list(bound.arguments.items())[1:]:
+            if signature.parameters[name].kind is inspect.Parameter.VAR_KEYWORD:
+                recorded.update(value)
+            else:
+                recorded[name] = value
+        self._hparams = {k: _plain(v) for k, v in recorded.items()}
+
+    return __init__
+
+
+class Head(nn.Module, metaclass=abc.ABCMeta):
+    """Base class of every perception head plugin.
+
+    Subclasses implement the abstract methods (a class that misses one cannot be built, and the registry
+    refuses it by name). The arguments a head is constructed with are recorded automatically (every
+    ``__init__`` of a subclass is wrapped in ``__init_subclass__``): :meth:`hparams` is exactly what rebuilds the
+    head from a checkpoint, so no argument can be left out by hand.
+    """
 
     name: ClassVar[str] = ""
     ground_truth: ClassVar[tuple[str, ...]] = ()
     embedding_channels: int
+    _hparams: dict[str, Any]
 
-    def forward(self, features: Tensor) -> tuple[Tensor, Any]:  # pragma: no cover - abstract
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.__init__ = _recording(cls.__dict__["__init__"])  # type: ignore[method-assign]
+
+    @abc.abstractmethod
+    def forward(self, features: Tensor) -> tuple[Tensor, Any]:
         """f_im (B, C_in, h, w) -> (embedding (B, embedding_channels, h, w), task predictions)."""
-        raise NotImplementedError
 
     def embed(self, features: Tensor) -> Tensor:
         """Only the embedding; heads override this to skip prediction branches the policy does not use."""
         return self.forward(features)[0]
 
-    def loss(self, predictions: Any, batch: dict[str, Any]) -> dict[str, Tensor]:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def loss(self, predictions: Any, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """The pretraining loss: a dict with a scalar ``"loss"`` (and any named parts)."""
 
-    def make_metrics(self):  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def make_metrics(self) -> MetricCollection:
+        """Fresh held-out metrics of this head."""
 
-    def update_metrics(self, metrics, predictions: Any, batch: dict[str, Any]) -> None:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def update_metrics(self, metrics: MetricCollection, predictions: Any, batch: dict[str, Any]) -> None:
+        """Accumulate one batch into ``metrics`` (from :meth:`make_metrics`)."""
 
     def policy_parameters(self) -> list[nn.Parameter]:
         """Parameters trained with the policy (the pointwise embedding conv by default)."""
         return list(self.embedding.parameters())
 
     def hparams(self) -> dict[str, Any]:
-        """Constructor keyword arguments that rebuild this head (stored in checkpoints)."""
+        """Constructor keyword arguments that rebuild this head (recorded at construction; stored in checkpoints)."""
         return dict(getattr(self, "_hparams", {}))
 
 
-REQUIRED = ("forward", "embed", "loss", "make_metrics", "update_metrics", "policy_parameters")
-
-
 def validate_head_class(name: str, cls: Any) -> None:
-    """Check that an entry point loads to a Head subclass with the declared interface."""
+    """Check that an entry point loads to a complete Head subclass with the declared interface."""
     if not isinstance(cls, type) or not issubclass(cls, Head):
         raise TypeError(f"head {name!r} must point at a subclass of mvfm.perception.head.Head, got {cls!r}")
     if cls.name != name:
@@ -75,9 +123,9 @@ def validate_head_class(name: str, cls: Any) -> None:
         raise TypeError(
             f"head {name!r} must declare ground_truth as a non-empty subset of {GROUND_TRUTH_KEYS}, got {cls.ground_truth}"
         )
-    for method in REQUIRED:
-        if getattr(cls, method) is getattr(Head, method) and method not in ("embed", "policy_parameters"):
-            raise TypeError(f"head {name!r} does not implement {method}()")
+    if inspect.isabstract(cls):
+        missing = ", ".join(f"{m}()" for m in sorted(cls.__abstractmethods__))
+        raise TypeError(f"head {name!r} does not implement {missing}")
 
 
 HEADS = PluginRegistry("head", "mvfm.heads", "mvfm heads list", validate=validate_head_class)

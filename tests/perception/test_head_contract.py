@@ -154,3 +154,81 @@ def test_embed_and_forward_run_under_bf16_autocast(case):
             embedded = head.embed(features)
             head(features)
     assert (embedded.float() - reference).abs().max() <= 0.05 * reference.abs().max()
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_hparams_cover_every_constructor_argument_and_rebuild_the_head(case):
+    """hparams are recorded from the constructor call (Head.__init_subclass__), never typed by hand."""
+    import inspect
+
+    from mvfm.perception.heads import head_class
+
+    head = _build(case)
+    params = [n for n, p in inspect.signature(head_class(case[0]).__init__).parameters.items()
+              if n != "self" and p.kind is not p.VAR_KEYWORD]
+    assert params and set(params) <= set(head.hparams()), set(params) - set(head.hparams())
+    for key, value in case[1].items():
+        assert head.hparams()[key] == (tuple(value) if isinstance(value, list) else value)
+    assert create_head(case[0], **head.hparams()).hparams() == head.hparams()
+
+
+def test_a_head_missing_an_abstract_method_is_refused_by_name():
+    from mvfm.perception.head import validate_head_class
+
+    class Half(Head):
+        name = "half"
+        ground_truth = ("depth",)
+
+        def forward(self, features):
+            return features, {}
+
+    with pytest.raises(TypeError, match=r"does not implement loss\(\), make_metrics\(\), update_metrics\(\)"):
+        validate_head_class("half", Half)
+    with pytest.raises(TypeError, match="abstract"):
+        Half()
+
+
+def test_a_subclass_records_its_own_arguments_and_its_parents():
+    class Base(Head):
+        name = "base"
+        ground_truth = ("depth",)
+
+        def __init__(self, in_channels: int = 4, embedding_channels: int = 2) -> None:
+            super().__init__()
+            self.embedding_channels = embedding_channels
+            self.embedding = torch.nn.Conv2d(in_channels, embedding_channels, 1)
+
+        def forward(self, features):
+            return self.embedding(features), {}
+
+        def loss(self, predictions, batch):
+            return {"loss": torch.zeros(())}
+
+        def make_metrics(self):
+            from torchmetrics import MetricCollection
+
+            return MetricCollection({})
+
+        def update_metrics(self, metrics, predictions, batch):
+            pass
+
+    class Wider(Base):
+        def __init__(self, scale: float = 2.0, **kwargs) -> None:
+            super().__init__(**kwargs)
+            self.scale = scale
+
+    assert Base(in_channels=3).hparams() == {"in_channels": 3, "embedding_channels": 2}
+    assert Wider(embedding_channels=5).hparams() == {"scale": 2.0, "embedding_channels": 5}
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_checkpoints_written_with_hand_written_hparams_still_load(case, tmp_path):
+    """Checkpoints from before the automatic recording stored the same keys by hand (det: num_classes resolved)."""
+    head = _build(case)
+    path = save_head_checkpoint(tmp_path / "head.ckpt", head)
+    payload = torch.load(path, weights_only=True)
+    if case[0] == "det":
+        payload["hparams"]["num_classes"] = head.num_classes
+    torch.save(payload, path)
+    loaded, _ = load_head_checkpoint(path)
+    assert type(loaded) is type(head)

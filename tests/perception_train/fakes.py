@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -70,7 +70,6 @@ class TinySegHead(Head):
 
     def __init__(self, in_channels: int = 1024, embedding_channels: int = 8) -> None:
         super().__init__()
-        self._hparams: dict[str, Any] = {"in_channels": in_channels, "embedding_channels": embedding_channels}
         self.embedding_channels = embedding_channels
         self.num_classes = len(CLASS_NAMES) - 1
         self.classifier = nn.Conv2d(in_channels, len(CLASS_NAMES), 1)

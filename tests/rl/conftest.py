@@ -33,7 +33,6 @@ class TinyHead(Head):
 
     def __init__(self, in_channels: int = 1024, embedding_channels: int = 8) -> None:
         super().__init__()
-        self._hparams = {"in_channels": in_channels, "embedding_channels": embedding_channels}
         self.embedding_channels = embedding_channels
         self.trunk = nn.Sequential(nn.Conv2d(in_channels, 16, 1), nn.ReLU())
         self.embedding = nn.Conv2d(16, embedding_channels, 1)

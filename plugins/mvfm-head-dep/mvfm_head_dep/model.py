@@ -112,20 +112,6 @@ class DepthHead(Head):
             )
         if not 0 < min_depth_m < max_depth_m:
             raise ValueError(f"need 0 < min_depth_m < max_depth_m, got {min_depth_m}, {max_depth_m}")
-        self._hparams: dict[str, Any] = {
-            "in_channels": in_channels,
-            "embedding_channels": embedding_channels,
-            "mode": mode,
-            "decoder_channels": tuple(decoder_channels),
-            "min_depth_m": min_depth_m,
-            "max_depth_m": max_depth_m,
-            "max_disparity": max_disparity,
-            "ssim_weight": ssim_weight,
-            "smoothness_weight": smoothness_weight,
-            "lr_consistency_weight": lr_consistency_weight,
-            "stereo_baseline_m": stereo_baseline_m,
-            "fov_deg": fov_deg,
-        }
         self.mode = mode
         self.ground_truth = ("depth",) if mode == "supervised" else ("rgb_right",)
         self.metric_ground_truth = ("depth",)

@@ -109,27 +109,6 @@ class DetHead(Head):
         self.lookup: Tensor
         lookup = label_lookup(label_space, num_classes)
         num_classes = int(lookup.max()) if num_classes is None else int(num_classes)
-        self._hparams: dict[str, Any] = {
-            "in_channels": in_channels,
-            "embedding_channels": embedding_channels,
-            "num_classes": num_classes,
-            "label_space": label_space,
-            "hidden_channels": hidden_channels,
-            "rpn_channels": rpn_channels,
-            "position_sensitive_size": position_sensitive_size,
-            "anchor_sizes_px": tuple(anchor_sizes_px),
-            "aspect_ratios": tuple(aspect_ratios),
-            "feature_stride": feature_stride,
-            "proposals_per_image": proposals_per_image,
-            "train_proposals_per_image": train_proposals_per_image,
-            "pre_nms_proposals": pre_nms_proposals,
-            "rpn_nms_iou": rpn_nms_iou,
-            "rois_per_image": rois_per_image,
-            "roi_positive_fraction": roi_positive_fraction,
-            "score_threshold": score_threshold,
-            "nms_iou": nms_iou,
-            "detections_per_image": detections_per_image,
-        }
         self.num_classes = num_classes
         self.class_names = label_names(label_space, num_classes)
         """Name of each head label (index 0: background)."""

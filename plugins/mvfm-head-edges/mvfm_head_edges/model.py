@@ -62,13 +62,6 @@ class EdgesHead(Head):
             edge_threshold: log-depth jump between neighbouring pixels that makes an edge.
         """
         super().__init__()
-        self._hparams: dict[str, Any] = {
-            "in_channels": in_channels,
-            "embedding_channels": embedding_channels,
-            "hidden_channels": hidden_channels,
-            "feature_stride": feature_stride,
-            "edge_threshold": edge_threshold,
-        }
         self.embedding_channels = embedding_channels
         self.feature_stride = feature_stride
         self.edge_threshold = edge_threshold

@@ -64,16 +64,6 @@ class SegHead(Head):
         self.lookup: Tensor
         lookup = label_lookup(label_space, num_classes)
         num_classes = int(lookup.max()) if num_classes is None else int(num_classes)
-        self._hparams: dict[str, Any] = {
-            "in_channels": in_channels,
-            "embedding_channels": embedding_channels,
-            "num_classes": num_classes,
-            "aspp_channels": aspp_channels,
-            "atrous_rates": tuple(atrous_rates),
-            "label_space": label_space,
-            "class_weighting": class_weighting,
-            "max_class_weight": max_class_weight,
-        }
         if class_weighting not in ("none", "median_frequency"):
             raise ValueError(f"class_weighting must be 'none' or 'median_frequency', got {class_weighting!r}")
         if not max_class_weight >= 1.0:
