@@ -40,8 +40,8 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", *, fsync: bool = Tru
     try:
         with contextlib.suppress(OSError, AttributeError):
             os.fchmod(fd, 0o666 & ~_umask())
-        text = {"encoding": "utf-8", "newline": newline} if mode == "w" else {}
-        with os.fdopen(fd, mode, **text) as f:
+        f: IO[Any] = os.fdopen(fd, "w", encoding="utf-8", newline=newline) if mode == "w" else os.fdopen(fd, "wb")
+        with f:
             yield f
             f.flush()
             if fsync:

@@ -74,8 +74,9 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
     from mvfm.rl.agent import MVFMAgent
     from mvfm.rl.build import probe_env
     from mvfm.rl.config import to_dict
+    from mvfm.rl.features import frozen_fingerprint
     from mvfm.rl.lightning import MVFMLightning
-    from mvfm.rl.rollout import RolloutDataset, frozen_fingerprint
+    from mvfm.rl.rollout import RolloutDataset
 
     cfg = _config(args, heads, meta, size, num_envs, overlap, imitation)
     env_info = probe_env(cfg.env)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
 import pkgutil
 import warnings
@@ -45,10 +44,9 @@ def _runner(name, module):
         print(describe_cpu(identity))
         os.makedirs(args.out, exist_ok=True)
         path = os.path.join(args.out, f"{name}.json")
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(result, f, indent=2, default=float)
-        os.replace(tmp, path)
+        from mvfm.files import atomic_write_json
+
+        atomic_write_json(path, result, indent=2, default=float)
         print(f"wrote {path}")
         return 0
 

@@ -138,12 +138,19 @@ class EpisodeMeasures:
 
     task: NavigationTask
     optimal_path_length_m: float
+    """l_i: the shortest walkable distance from the start to a success state."""
     optimal_steps: int
+    """Actions along that path (Done excluded)."""
     steps: int = 0
+    """Actions taken so far (Done included)."""
     path_length_m: float = 0.0
+    """p_i: the distance walked so far."""
     success: bool = False
+    """The episode ended with a Done at a success state."""
     terminated: bool = False
+    """Done was issued."""
     truncated: bool = False
+    """``max_steps`` actions were taken without a Done."""
 
     @property
     def over(self) -> bool:

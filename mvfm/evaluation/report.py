@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -27,21 +25,11 @@ PAPER_TABLE_I: tuple[tuple[str, float, float, float], ...] = (
 
 
 def write_json(path: str | os.PathLike, data: Any) -> str:
-    """Write ``data`` as JSON to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_jsonable(data), f, indent=2, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``data`` as JSON to ``path`` atomically (:func:`mvfm.files.atomic_write`)."""
+    from mvfm.files import atomic_write_json
+
+    atomic_write_json(path, _jsonable(data), indent=2, allow_nan=False)
+    return os.fspath(path)
 
 
 def _jsonable(x: Any) -> Any:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import os
 import re
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,19 +161,13 @@ def checkpoint_evaluator(
 
 def write_csv(path: str, points: Sequence[SweepPoint]) -> str:
     """One row per checkpoint (columns ``CSV_COLUMNS``), written atomically."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".csv", dir=folder)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
-            writer.writeheader()
-            for p in points:
-                writer.writerow(p.row())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from mvfm.files import atomic_write
+
+    with atomic_write(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for p in points:
+            writer.writerow(p.row())
     return path
 
 
@@ -199,14 +192,10 @@ def plot_sweep(path: str, points: Sequence[SweepPoint], title: str | None = None
         ax.grid(alpha=0.3)
     fig.suptitle(title or "Test results through training (paper Fig. 3)")
     fig.tight_layout()
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=folder)
-    os.close(fd)
+    from mvfm.files import atomic_save
+
     try:
-        fig.savefig(tmp, format="png", dpi=100)
-        os.replace(tmp, path)
+        atomic_save(path, lambda f: fig.savefig(f, format="png", dpi=100))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path

@@ -22,6 +22,7 @@ from __future__ import annotations
 import abc
 import functools
 import inspect
+from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from torch import Tensor, nn
@@ -32,6 +33,10 @@ if TYPE_CHECKING:
     from torchmetrics import MetricCollection
 
 GROUND_TRUTH_KEYS = ("semantic", "depth", "boxes", "instance", "rgb_right")
+SHOW_KINDS = ("mask", "depth", "boxes")
+"""How a ``--show`` panel is drawn (:meth:`Head.show_panels`)."""
+ShowPanel = tuple[str, str, Any]
+"""``(title, kind, per-frame data)`` of one ``--show`` panel."""
 
 
 def _plain(value: Any) -> Any:
@@ -76,6 +81,8 @@ class Head(nn.Module, metaclass=abc.ABCMeta):
     name: ClassVar[str] = ""
     ground_truth: ClassVar[tuple[str, ...]] = ()
     embedding_channels: int
+    embedding: nn.Module
+    """The pointwise conv that produces the embedding (``policy_parameters`` by default)."""
     _hparams: dict[str, Any]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -102,6 +109,24 @@ class Head(nn.Module, metaclass=abc.ABCMeta):
     @abc.abstractmethod
     def update_metrics(self, metrics: MetricCollection, predictions: Any, batch: dict[str, Any]) -> None:
         """Accumulate one batch into ``metrics`` (from :meth:`make_metrics`)."""
+
+    def trivial_baseline(self, train: Mapping[str, Any], batches: Iterable[dict[str, Any]]) -> MetricCollection | None:
+        """Optional hook: this head's metrics for a trivial predictor, the bar pretraining must clear.
+
+        ``train`` holds the training frames' ground truth (numpy arrays keyed like the contract, e.g. ``semantic``,
+        ``depth``), to fit the predictor (a majority label, a mean depth); ``batches`` are the held-out batches
+        to score it on. ``None`` (the default): the head has no trivial predictor and ``metrics.json`` shows none.
+        """
+        return None
+
+    def show_panels(self, predictions: Any, batch: dict[str, Any], score_threshold: float = 0.3) -> list[ShowPanel]:
+        """Optional hook: panels of the ``mvfm pretrain --show`` figure for a batch (ground truth, prediction).
+
+        Each panel is ``(title, kind, per_frame)`` with ``kind`` one of ``mask`` (an (N, H, W) int array of
+        labels), ``depth`` ((N, H, W) metres) or ``boxes`` (per frame a pair of (K, 4) boxes and (K,) labels);
+        detections below ``score_threshold`` are left out. ``[]`` (the default): the head adds no panel.
+        """
+        return []
 
     def policy_parameters(self) -> list[nn.Parameter]:
         """Parameters trained with the policy (the pointwise embedding conv by default)."""

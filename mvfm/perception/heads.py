@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -125,18 +124,9 @@ def save_head_checkpoint(path: str | os.PathLike, head: Head, extra: dict[str, A
         "state_dict": {k: v.detach().cpu() for k, v in head.state_dict().items()},
         "extra": dict(extra or {}),
     }
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from mvfm.files import atomic_save
+
+    target = atomic_save(path, lambda f: torch.save(payload, f))
     return target
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,39 +27,23 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from torch import nn
 
+from mvfm.files import atomic_save
+from mvfm.files import claim_run_dir as claim_run_dir  # re-exported: it lived here before mvfm.files
 from mvfm.perception.backbone import FEATURE_CHANNELS, Backbone
 from mvfm.safe_load import load_checkpoint
+
+# Expected by design: a head pretrained on a frozen ``--backbone`` keeps that backbone in eval mode (its
+# BatchNorm statistics stay those it was trained with), which Lightning warns about at the start of fit.
+warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
 
 BACKBONE_FORMAT = "mvfm-backbone/1"
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` to a temporary file in the same folder, then ``os.replace`` into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    """``torch.save`` through :func:`mvfm.files.atomic_write` (temp file in the same folder, fsync, ``os.replace``)."""
+    return atomic_save(path, lambda f: torch.save(obj, f))
 
 
-def claim_run_dir(parent: str | Path, name: str) -> Path:
-    """Create and return ``parent/name``, or ``name-2``, ``name-3``, ... if taken: runs started in the same second
-    (their names are timestamps) get folders of their own instead of writing into one another's logs."""
-    parent = Path(parent)
-    parent.mkdir(parents=True, exist_ok=True)
-    for k in range(1, 10_000):
-        run_dir = parent / (name if k == 1 else f"{name}-{k}")
-        try:
-            run_dir.mkdir()  # atomic: exactly one process creates a folder
-            return run_dir
-        except FileExistsError:
-            continue
-    raise RuntimeError(f"no free run folder name for {parent / name} after 10000 tries")
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

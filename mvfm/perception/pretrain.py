@@ -548,66 +548,29 @@ def print_summary(summary: dict[str, Any], stream=None) -> None:
 
 # -- trivial baselines --------------------------------------------------------------------------------------
 def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
-    """Held-out metrics of the trivial predictor of each built-in head, computed with the head's own metrics.
+    """Held-out metrics of each head's trivial predictor (its optional ``Head.trivial_baseline`` hook).
 
-    seg: every pixel is the training frames' majority label; dep: every pixel is the training frames' mean
-    depth; det: no boxes at all (mAP 0 by definition, still computed). Heads without a defined trivial
-    predictor are left out.
+    The built-in heads define one (seg: the training frames' majority label; dep: their mean depth; det: no
+    boxes); heads without the hook are left out. Pretraining never looks inside a head for this.
     """
-    import numpy as np
-    import torch
-
     from mvfm.perception.data import load_part
+    from mvfm.perception.lightning import scalar_metrics
 
     train = load_part(datamodule.directory, "train", verify=False)
     results: dict[str, dict[str, float]] = {}
-    from mvfm.perception.lightning import scalar_metrics
-
     for name, head in module.heads.items():
-        kind = trivial_kind(head)
-        if kind is None:
-            continue
-        metrics = head.make_metrics()
-        if kind == "seg":
-            labels = head.labels(torch.from_numpy(train["semantic"].astype(np.int64)))
-            majority = int(torch.bincount(labels[labels >= 0].flatten()).argmax())
-        elif kind == "dep":
-            mean_depth = float(train["depth"][train["depth"] > 0].mean())
         try:
-            for batch in datamodule.val_dataloader():
-                if kind == "seg":
-                    target = head.labels(batch["semantic"])
-                    metrics.update(torch.full_like(target, majority), target)
-                elif kind == "dep":
-                    gt = batch["depth"].float()
-                    valid = torch.isfinite(gt) & (gt > 0)
-                    lo, hi = getattr(head, "min_depth_m", 0.0), getattr(head, "max_depth_m", float("inf"))
-                    metrics.update(torch.full_like(gt[valid], mean_depth).clamp(lo, hi), gt[valid])
-                else:
-                    empty = [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0),
-                              "labels": torch.zeros(0, dtype=torch.long)} for _ in batch["boxes"]]
-                    targets = [{k: v.cpu() for k, v in t.items()} for t in head.targets(batch, torch.device("cpu"))]
-                    metrics.update(empty, targets)
-            results[name] = scalar_metrics(metrics.compute())
+            metrics = head.trivial_baseline(train, datamodule.val_dataloader())
+            if metrics is not None:
+                results[name] = scalar_metrics(metrics.compute())
         except Exception as exc:  # a baseline is a report, never a reason to fail a finished run
             warnings.warn(f"no trivial baseline for head {name!r}: {type(exc).__name__}: {exc}", stacklevel=2)
     return results
 
 
-def trivial_kind(head) -> str | None:
-    """Which trivial predictor fits a head: by the interface of the built-in heads, else None."""
-    if "semantic" in head.ground_truth and hasattr(head, "labels") and hasattr(head, "num_classes"):
-        return "seg"
-    if hasattr(head, "predict_depth") and "depth" in (*head.ground_truth, *getattr(head, "metric_ground_truth", ())):
-        return "dep"
-    if "boxes" in head.ground_truth and hasattr(head, "targets") and hasattr(head, "detect"):
-        return "det"
-    return None
-
-
 # -- the --show figure --------------------------------------------------------------------------------------
 def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_threshold: float = 0.3) -> Path:
-    """A PNG with one row per held-out frame: the frame, then ground truth and prediction for every head."""
+    """A PNG with one row per held-out frame: the frame, then each head's panels (``Head.show_panels``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -625,27 +588,9 @@ def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_th
     module.eval()
     with torch.no_grad():
         predictions = module(batch["rgb"])
-    panels: list[tuple[str, str, Any]] = []  # (title, kind, per-frame arrays)
+    panels: list[tuple[str, str, Any]] = []  # (title, kind, per-frame arrays): each head's show_panels hook
     for name, head in module.heads.items():
-        preds = predictions[name]
-        if "semantic" in head.ground_truth and hasattr(head, "labels"):
-            logits = torch.nn.functional.interpolate(preds["logits"], size=batch["semantic"].shape[-2:],
-                                                     mode="bilinear", align_corners=False)
-            panels += [(f"{name}: ground truth", "mask", head.labels(batch["semantic"]).clamp_min(0).numpy()),
-                       (f"{name}: prediction", "mask", logits.argmax(1).numpy())]
-        elif hasattr(head, "predict_depth") and "depth" in batch:
-            depth = head.predict_depth(preds, batch)
-            panels += [(f"{name}: ground truth (m)", "depth", batch["depth"].numpy()),
-                       (f"{name}: prediction (m)", "depth", depth.numpy())]
-        elif hasattr(head, "detect") and "boxes" in batch:
-            detections = head.detect(preds)
-            if hasattr(head, "targets"):  # the head's own view of the ground truth (background boxes dropped)
-                gt = [(t["boxes"].numpy(), t["labels"].numpy()) for t in head.targets(batch, torch.device("cpu"))]
-            else:
-                gt = [(b.numpy(), lab.numpy()) for b, lab in zip(batch["boxes"], batch["box_labels"])]
-            pred = [(d["boxes"][d["scores"] >= score_threshold].numpy(), d["labels"][d["scores"] >= score_threshold].numpy())
-                    for d in detections]
-            panels += [(f"{name}: ground truth", "boxes", gt), (f"{name}: prediction", "boxes", pred)]
+        panels += head.show_panels(predictions[name], batch, score_threshold)
     rgb = batch["rgb_uint8"].numpy()
     cols = 1 + len(panels)
     fig, axes = plt.subplots(count, cols, figsize=(2.2 * cols, 2.2 * count), squeeze=False)

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mvfm.console import progress_bar, quiet_libraries
 from mvfm.rl.config import FitConfig, to_dict
 
 
@@ -42,7 +43,8 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir
+    from mvfm.files import claim_run_dir
+    from mvfm.perception.lightning import AtomicCheckpointIO
     from mvfm.rl.build import probe_env
     from mvfm.rl.lightning import MVFMLightning
 
@@ -96,10 +98,11 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,
         auto_insert_metric_name=False,
     )
+    quiet_libraries()
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
         strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1, max_time=cfg.trainer.max_time,
-        logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=cfg.trainer.progress_bar,
+        logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=progress_bar(cfg.trainer.progress_bar),
         enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_updates, default_root_dir=run_dir,
         use_distributed_sampler=False, plugins=[AtomicCheckpointIO()], num_sanity_val_steps=0,
     )

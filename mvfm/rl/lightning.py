@@ -9,6 +9,7 @@ checkpoint, so ``--resume`` continues them.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import lightning as L
@@ -17,7 +18,16 @@ import torch
 from mvfm.rl import a3c
 from mvfm.rl.build import EnvInfo, build_model, meta_settings
 from mvfm.rl.config import FitConfig, from_dict, to_dict
-from mvfm.rl.rollout import Collector, FeatureCache, FeatureTable, RollingEpisodes, Rollout, RolloutDataset
+from mvfm.rl.features import FeatureCache, FeatureTable
+from mvfm.rl.rollout import Collector, RollingEpisodes, Rollout, RolloutDataset
+
+# Expected by design, so filtered here where they arise: training_step takes ``dataloader_iter`` because one
+# "batch" is a whole rollout pulled from the collector (Lightning calls the flavour experimental, twice), and the
+# frozen backbone and head trunks stay in eval mode while the policy trains (Lightning warns about eval-mode
+# modules at the start of fit).
+warnings.filterwarnings("ignore", message="You are using the `dataloader_iter` step flavor")
+warnings.filterwarnings("ignore", message="Found `dataloader_iter` argument in the `training_step`")
+warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
 
 CHECKPOINT_FORMAT = "mvfm.rl.agent"
 

@@ -31,7 +31,6 @@ import json
 import os
 import re
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -84,21 +83,13 @@ class _HashingWriter:
 
 
 def _atomic_write(path: Path, write) -> tuple[int, str]:
-    """``write(fileobj)`` into a temp file beside ``path``, fsync, ``os.replace``; returns (bytes, sha256)."""
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
-    try:
-        with contextlib.suppress(OSError, AttributeError):  # mkstemp's 0600 would hide them from other users
-            os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            out = _HashingWriter(f)
-            write(out)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """``write(fileobj)`` through :func:`mvfm.files.atomic_write` (``.tmp-`` names: ``TableStore`` sweeps up
+    those of killed writers); returns (bytes, sha256)."""
+    from mvfm.files import atomic_write
+
+    with atomic_write(path, "wb", prefix=".tmp-") as f:
+        out = _HashingWriter(f)
+        write(out)
     return out.bytes, out.digest.hexdigest()
 
 

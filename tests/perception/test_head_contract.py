@@ -232,3 +232,32 @@ def test_checkpoints_written_with_hand_written_hparams_still_load(case, tmp_path
     torch.save(payload, path)
     loaded, _ = load_head_checkpoint(path)
     assert type(loaded) is type(head)
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_the_trivial_baseline_hook_scores_with_the_heads_own_metrics(case):
+    """``Head.trivial_baseline`` is optional (None); where a head defines it, its metrics are finite."""
+    head = _build(case).eval()
+    batch = make_batch(batch_size=2, size_px=64)
+    train = {k: batch[k].numpy() for k in ("semantic", "depth") if k in batch}
+    metrics = head.trivial_baseline(train, [batch])
+    if case[0] in ("seg", "dep", "det"):
+        assert metrics is not None
+    if metrics is not None:
+        values = {k: float(v) for k, v in metrics.compute().items()}
+        assert values and all(math.isfinite(v) for v in values.values()), values
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_the_show_panels_hook_gives_one_array_per_frame(case):
+    """``Head.show_panels`` is optional ([]); its panels are of a known kind with one entry per frame."""
+    from mvfm.perception.head import SHOW_KINDS
+
+    head = _build(case).eval()
+    batch = make_batch(batch_size=2, size_px=64)
+    with torch.no_grad():
+        panels = head.show_panels(head(make_features(batch_size=2, size_px=64))[1], batch)
+    if case[0] in ("seg", "det", "dep"):
+        assert panels
+    for title, kind, data in panels:
+        assert title.startswith(case[0]) and kind in SHOW_KINDS and len(data) == 2

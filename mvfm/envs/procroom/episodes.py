@@ -108,11 +108,10 @@ def room_episodes(rooms: list[str], num_episodes: int, seed: int = 0, arrangemen
 
 def write_episodes(episodes: list[Episode], path: str | os.PathLike, split: str, seed: int) -> Path:
     """Write an episode file atomically."""
+    from mvfm.files import atomic_write
+
     file = Path(path)
-    file.parent.mkdir(parents=True, exist_ok=True)
-    tmp = file.with_suffix(file.suffix + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_write(file, "w") as f:
         json.dump({"format_version": FORMAT_VERSION, "split": split, "seed": seed,
                    "episodes": [asdict(e) for e in episodes]}, f, indent=0)
-    os.replace(tmp, file)
     return file

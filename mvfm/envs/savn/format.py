@@ -352,16 +352,11 @@ def find_scenes(data_dir: str | os.PathLike) -> list[Path]:
 
 # -- writing ------------------------------------------------------------------------------------------
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON through a temp file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write JSON through :func:`mvfm.files.atomic_write` (a temp file in the same folder and ``os.replace``)."""
+    from mvfm.files import atomic_write
+
+    with atomic_write(path, "w") as f:
+        json.dump(data, f)
 
 
 class SceneWriter:

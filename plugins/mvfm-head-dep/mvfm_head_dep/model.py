@@ -271,6 +271,24 @@ class DepthHead(Head):
             }
         )
 
+    def show_panels(self, predictions, batch, score_threshold=0.3):
+        """Ground-truth and predicted depth (metres), when the batch has depth."""
+        if "depth" not in batch:
+            return []
+        return [(f"{self.name}: ground truth (m)", "depth", batch["depth"].numpy()),
+                (f"{self.name}: prediction (m)", "depth", self.predict_depth(predictions, batch).numpy())]
+
+    def trivial_baseline(self, train, batches):
+        """Every pixel gets the training frames' mean depth (clamped to the head's range)."""
+        depth = train["depth"]
+        mean_depth = float(depth[depth > 0].mean())
+        metrics = self.make_metrics()
+        for batch in batches:
+            gt = batch["depth"].float()
+            valid = torch.isfinite(gt) & (gt > 0)
+            metrics.update(torch.full_like(gt[valid], mean_depth).clamp(self.min_depth_m, self.max_depth_m), gt[valid])
+        return metrics
+
     def update_metrics(self, metrics, predictions: dict[str, Any], batch: dict[str, Any]) -> None:
         """Compare metric depth (clamped to the head's range) with ``batch["depth"]`` on the valid pixels."""
         if "depth" not in batch:

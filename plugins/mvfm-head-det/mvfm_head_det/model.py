@@ -294,6 +294,22 @@ class DetHead(Head):
 
         return MetricCollection({"map": DetectionMAP()})
 
+    def show_panels(self, predictions, batch, score_threshold=0.3):
+        """The head's own view of the ground-truth boxes (background dropped) and its detections above the threshold."""
+        gt = [(t["boxes"].numpy(), t["labels"].numpy()) for t in self.targets(batch, torch.device("cpu"))]
+        pred = [(d["boxes"][d["scores"] >= score_threshold].numpy(), d["labels"][d["scores"] >= score_threshold].numpy())
+                for d in self.detect(predictions)]
+        return [(f"{self.name}: ground truth", "boxes", gt), (f"{self.name}: prediction", "boxes", pred)]
+
+    def trivial_baseline(self, train, batches):
+        """No boxes at all (mAP 0 by definition, still computed with the head's metrics)."""
+        metrics = self.make_metrics()
+        for batch in batches:
+            empty = [{"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0, dtype=torch.long)}
+                     for _ in batch["boxes"]]
+            metrics.update(empty, [{k: v.cpu() for k, v in t.items()} for t in self.targets(batch, torch.device("cpu"))])
+        return metrics
+
     def update_metrics(self, metrics, predictions: dict[str, Any], batch: dict[str, Any]) -> None:
         """Update with the eval-mode detections (computed here if the predictions came from training mode)."""
         detections = predictions.get("detections") or self.detect(predictions)

@@ -148,6 +148,23 @@ class SegHead(Head):
             }
         )
 
+    def show_panels(self, predictions, batch, score_threshold=0.3):
+        """Ground-truth and predicted label masks at the frame's resolution."""
+        logits = F.interpolate(predictions["logits"], size=batch["semantic"].shape[-2:], mode="bilinear",
+                               align_corners=False)
+        return [(f"{self.name}: ground truth", "mask", self.labels(batch["semantic"]).clamp_min(0).numpy()),
+                (f"{self.name}: prediction", "mask", logits.argmax(1).numpy())]
+
+    def trivial_baseline(self, train, batches):
+        """Every pixel gets the training frames' majority label."""
+        labels = self.labels(torch.as_tensor(train["semantic"]).long())
+        majority = int(torch.bincount(labels[labels >= 0].flatten()).argmax())
+        metrics = self.make_metrics()
+        for batch in batches:
+            target = self.labels(batch["semantic"])
+            metrics.update(torch.full_like(target, majority), target)
+        return metrics
+
     def update_metrics(self, metrics, predictions: dict[str, Tensor], batch: dict[str, Any]) -> None:
         """Update the metrics with the arg-max of the full-resolution logits."""
         target = self.labels(_require(batch, "semantic"))

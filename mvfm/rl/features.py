@@ -1,0 +1,238 @@
+"""Frozen features for RL: the per-state LRU cache and the whole-scene feature tables (offline-graph envs).
+
+Moved out of :mod:`mvfm.rl.rollout` (which re-exports the names), so the collector and the feature stores
+can be read apart.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import OrderedDict
+
+import numpy as np
+import torch
+
+
+def _nbytes(parts) -> int:
+    return sum(p.numel() * p.element_size() for p in parts)
+
+
+class FeatureCache:
+    """LRU cache of frozen features per state key, bounded in bytes (stored in float16)."""
+
+    def __init__(self, max_megabytes: float) -> None:
+        self.max_bytes = int(max_megabytes * 2**20)
+        self.bytes = 0
+        self.hits = 0
+        self.misses = 0
+        self._data: OrderedDict[str, tuple] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def get(self, key: str):
+        entry = self._data.get(key)
+        if entry is None:
+            self.misses += 1
+            return None
+        self._data.move_to_end(key)
+        self.hits += 1
+        return entry
+
+    def put(self, key: str, parts: tuple) -> None:
+        if key in self._data:
+            return
+        size = _nbytes(parts)
+        if size > self.max_bytes:
+            return
+        self._data[key] = parts
+        self.bytes += size
+        while self.bytes > self.max_bytes:
+            _, old = self._data.popitem(last=False)
+            self.bytes -= _nbytes(old)
+
+
+class FeatureTable:
+    """Frozen features of every state of an offline-graph scene, computed in one batched pass per scene.
+
+    Offline-graph envs report in ``info`` that an observation's frame is row ``frame_index`` of the
+    ``(N, H, W, 3)`` uint8 ``.npy`` at ``frame_table``. The first time a table is seen, all N frames go through
+    the frozen part (``batch`` frames at a time, no autograd, BatchNorm folded: :func:`mvfm.rl.tables.fill_model`)
+    with a progress line on stderr, and the result is kept as float16 ``(N, ...)`` tensors; afterwards every
+    lookup is one ``index_select`` per part, with no per-state Python work and no misses. Whole tables are
+    dropped least-recently-used to stay under ``max_megabytes``.
+
+    With ``disk_dir``, every filled table is also stored there (:class:`mvfm.rl.tables.TableStore`, bounded by
+    ``disk_megabytes``), keyed by :func:`frozen_fingerprint` and the frame table's sha256, and loaded from there
+    instead of filled whenever the same frozen weights meet the same frames again (another run, resume, seed).
+    ``fills`` counts tables brought into memory, ``computed`` and ``loaded`` how; ``fill_s`` is their time.
+    """
+
+    def __init__(self, model, max_megabytes: float, batch: int = 64, device="cpu", disk_dir: str | None = None,
+                 disk_megabytes: float = 8192, progress: bool = True) -> None:
+        self.model = model
+        self.max_bytes = int(max_megabytes * 2**20)
+        self.batch = batch
+        self.device = torch.device(device)
+        self.bytes = 0
+        self.fills = 0
+        self.computed = 0
+        self.loaded = 0
+        self.fill_s = 0.0
+        self.lookups = 0
+        self.progress = progress
+        self._tables: OrderedDict[str, tuple[torch.Tensor, ...]] = OrderedDict()
+        self._fits: dict[str, bool] = {}
+        self.store = None
+        if disk_dir is not None:
+            from mvfm.rl.tables import TableStore
+
+            self.store = TableStore(disk_dir, disk_megabytes)
+        self._filler = None
+        self._folds = 0
+        self._fingerprint: str | None = None
+
+    def __len__(self) -> int:
+        return sum(t[0].shape[0] for t in self._tables.values())
+
+    def share(self, other: FeatureTable) -> None:
+        """Use ``other``'s tables (same frozen weights required: checked by :func:`frozen_fingerprint`)."""
+        if frozen_fingerprint(self.model) != frozen_fingerprint(other.model):
+            raise ValueError("feature tables can only be shared between models with identical frozen weights")
+        self._tables, self.bytes = other._tables, other.bytes
+
+    def fits(self, path: str) -> bool:
+        """Whether the table at ``path`` fits the memory bound at all (else per-state caching is used)."""
+        if path not in self._fits:
+            self._fits[path] = self.entry_bytes() * _table_rows(path) <= self.max_bytes
+        return self._fits[path]
+
+    def entry_bytes(self) -> int:
+        if not hasattr(self, "_entry_bytes"):
+            h, w = self.model.frame_hw
+            with torch.inference_mode():
+                parts = self.model.frozen_features(torch.zeros(1, h, w, 3, dtype=torch.uint8, device=self.device))
+            self._part_shapes = [tuple(p.shape[1:]) for p in parts]
+            self._entry_bytes = sum(p[0].numel() * 2 for p in parts)
+        return self._entry_bytes
+
+    def fingerprint(self) -> str:
+        if self._fingerprint is None:
+            self._fingerprint = frozen_fingerprint(self.model)
+        return self._fingerprint
+
+    def table(self, path: str) -> tuple[torch.Tensor, ...]:
+        entry = self._tables.get(path)
+        if entry is not None:
+            self._tables.move_to_end(path)
+            return entry
+        t0 = time.perf_counter()
+        frames = np.load(path, mmap_mode="r")
+        if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+            raise ValueError(f"frame table {path} holds {frames.dtype} {frames.shape}, expected (N, H, W, 3) uint8 "
+                             "frames; delete the offline cache folder so that the env renders it again")
+        if self.store is None:
+            entry = self._compute(path, frames)
+        else:
+            precision = getattr(self.model, "frozen_precision", "fp32")
+            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape)
+            with self.store.lock(stem):
+                entry = self.store.load(stem, key, getattr(self, "_part_shapes", None))
+                if entry is not None:
+                    import sys
+
+                    entry = tuple(p.to(self.device) for p in entry)
+                    self.loaded += 1
+                    if self.progress:
+                        print(f"feature table {os.path.basename(os.path.dirname(path))}: {frames.shape[0]} states "
+                              f"loaded from {self.store.sidecar(stem)} in {time.perf_counter() - t0:.1f} s",
+                              file=sys.stderr, flush=True)
+                else:
+                    entry = self._compute(path, frames, self.store, stem, key)
+        self._tables[path] = entry
+        self.bytes += _nbytes(entry)
+        while self.bytes > self.max_bytes and len(self._tables) > 1:
+            _, old = self._tables.popitem(last=False)
+            self.bytes -= _nbytes(old)
+        self.fills += 1
+        self.fill_s += time.perf_counter() - t0
+        return entry
+
+    def _compute(self, path: str, frames: np.ndarray, store=None, stem: str = "", key=None
+                 ) -> tuple[torch.Tensor, ...]:
+        """All frames through the frozen part with BatchNorm folded (a progress line on stderr), float16;
+        stored in ``store`` when given."""
+        from mvfm.rl.tables import FillProgress, fill_model
+
+        t0 = time.perf_counter()
+        if self._filler is None:
+            self._filler, self._folds = fill_model(self.model)
+        name = os.path.basename(os.path.dirname(path))
+        progress = FillProgress(name, int(frames.shape[0])) if self.progress else None
+        chunks: list[tuple[torch.Tensor, ...]] = []
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, os.cpu_count() or 1))  # the learner waits for the table anyway
+        try:
+            with torch.inference_mode():
+                for start in range(0, frames.shape[0], self.batch):
+                    rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
+                    chunks.append(tuple(p.to(torch.float16) for p in self._filler.frozen_features(rgb)))
+                    if progress is not None:
+                        progress.update(start + rgb.shape[0])
+        finally:
+            torch.set_num_threads(threads)
+        entry = tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
+        note = ""
+        if store is not None:
+            info = {"frames_path": os.path.abspath(path), "fill_s": time.perf_counter() - t0,
+                    "batchnorms_folded": self._folds}
+            saved = store.save(stem, key, tuple(p.cpu() for p in entry), info)
+            note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound, or the folder is not writable)"
+        if progress is not None:
+            progress.close(note)
+        self.computed += 1
+        return entry
+
+    def lookup(self, paths: list[str], indices: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """Features (float32) of the states ``indices[i]`` of tables ``paths[i]``."""
+        self.lookups += len(paths)
+        idx = torch.as_tensor(np.asarray(indices, dtype=np.int64))
+        first = paths[0]
+        if all(p == first for p in paths):
+            return tuple(t.index_select(0, idx).float() for t in self.table(first))
+        out = None
+        for path in dict.fromkeys(paths):
+            rows = torch.as_tensor([i for i, p in enumerate(paths) if p == path])
+            parts = tuple(t.index_select(0, idx[rows]).float() for t in self.table(path))
+            if out is None:
+                out = [torch.empty(len(paths), *p.shape[1:]) for p in parts]
+            for o, p in zip(out, parts):
+                o[rows] = p
+        return tuple(out)
+
+
+def _flushes_denormals() -> bool:
+    """Whether this thread flushes denormal floats to zero (``torch.set_flush_denormal``)."""
+    tiny = torch.tensor([1e-39], dtype=torch.float32)
+    return bool((tiny * 1.0).item() == 0.0)
+
+
+def frozen_fingerprint(model) -> str:
+    """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size."""
+    import hashlib
+
+    digest = hashlib.sha256(repr(tuple(model.frame_hw)).encode())
+    for name, t in [*model.named_parameters(), *model.named_buffers()]:
+        if isinstance(t, torch.nn.Parameter) and t.requires_grad:
+            continue
+        digest.update(name.encode())
+        digest.update(t.detach().float().cpu().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def _table_rows(path: str) -> int:
+    return int(np.load(path, mmap_mode="r").shape[0])
+
+
+__all__ = ["FeatureCache", "FeatureTable", "frozen_fingerprint"]
