@@ -7,7 +7,7 @@ PLUGINS := $(sort $(dir $(wildcard plugins/*/pyproject.toml)))
 STAMP := $(VENV)/.installed
 PYTEST_WORKERS ?= 2
 
-.PHONY: demo test lint install gl-check bench clean
+.PHONY: demo test lint typecheck install gl-check bench clean
 
 $(STAMP): pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,7 +24,10 @@ gl-check: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check mvfm plugins tests pretrain
 
-test: $(STAMP) gl-check lint
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
+
+test: $(STAMP) gl-check lint typecheck
 	$(VENV)/bin/pytest -n $(PYTEST_WORKERS) -q tests $(wildcard plugins/*/tests)
 
 demo: $(STAMP) gl-check
@@ -34,4 +37,4 @@ bench: $(STAMP) gl-check
 	$(VENV)/bin/mvfm bench sim --out outputs/bench
 
 clean:
-	rm -rf outputs runs .pytest_cache .ruff_cache
+	rm -rf outputs runs .pytest_cache .ruff_cache .mypy_cache

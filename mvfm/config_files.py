@@ -72,7 +72,7 @@ def read_yaml(file: Path | Traversable) -> dict[str, Any]:
     data = OmegaConf.to_container(OmegaConf.create(file.read_text(encoding="utf-8")), resolve=True) or {}
     if not isinstance(data, dict):
         raise ValueError(f"{file} must hold a mapping of keys, not {type(data).__name__}")
-    return data
+    return {str(k): v for k, v in data.items()}
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -133,7 +133,7 @@ def load_structured(schema: type[T], layers: Sequence[tuple[str, dict[str, Any]]
             raise error(f"{source}: unknown {noun} {exc.full_key!r}{valid_keys_message(exc.object_type)}") from None
         except ValidationError as exc:
             expected = _expected_type(exc.object_type, str(exc.key))
-            raise error(f"{source}: key {exc.full_key!r} has the wrong type ({exc.msg.splitlines()[0]}); "
+            raise error(f"{source}: key {exc.full_key!r} has the wrong type ({str(exc.msg).splitlines()[0]}); "
                         f"expected {expected}") from None
         except OmegaConfBaseException as exc:
             raise error(f"{source}: {exc}") from None

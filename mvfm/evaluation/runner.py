@@ -121,7 +121,7 @@ def _worker_chunk(make_agent: Callable[[Any], Agent], episodes: Sequence[EvalEpi
 
 def _safe_start_method() -> str:
     gl = sys.modules.get("mvfm.envs.procroom.gl")
-    return "forkserver" if gl.context_created() else "fork"
+    return "forkserver" if gl is not None and gl.context_created() else "fork"
 
 
 def run_evaluation_parallel(

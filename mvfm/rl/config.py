@@ -322,4 +322,6 @@ def from_dict(data: dict[str, Any]) -> FitConfig:
     """Inverse of ``to_dict`` (tolerates keys added by later versions being absent)."""
     from omegaconf import OmegaConf
 
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(FitConfig), data))
+    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(FitConfig), data))
+    assert isinstance(cfg, FitConfig)
+    return cfg
