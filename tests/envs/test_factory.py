@@ -11,7 +11,7 @@ from mvfm.envs.registry import ENVS, EnvError, env_factory, resolve
 from mvfm.registry import PluginError
 from mvfm.rl.build import EnvInfo
 
-DECLARED = "tests.envs_adapters.declared_env"
+DECLARED = "tests.envs.declared_env"
 
 
 @pytest.fixture

@@ -14,14 +14,14 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 
 def _savn(tmp_path):
-    from tests.envs_adapters.savn_fixture import write_fixture
+    from tests.envs.savn_fixture import write_fixture
 
     write_fixture(tmp_path)
     return {"data_dir": str(tmp_path)}
 
 
 def _thor(tmp_path):
-    from tests.envs_adapters.fake_thor import SCENE, FakeController
+    from tests.envs.fake_thor import SCENE, FakeController
 
     return {"scenes": [SCENE], "controller_factory": FakeController, "headless": True}
 

@@ -1,5 +1,4 @@
-"""Helpers of the perception tests: tiny head configs, a synthetic batch and f_im (module name kept unique
-because this test folder is not a package)."""
+"""Helpers of the perception tests: tiny head configs, a synthetic batch and f_im."""
 
 from __future__ import annotations
 

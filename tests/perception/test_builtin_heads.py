@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from heads_testing import SMALL_HEAD_KWARGS, make_batch, make_features
 
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, OBJECT_CLASSES
 from mvfm.perception.heads import IGNORE_LABEL, create_head
+from tests.perception.heads_testing import SMALL_HEAD_KWARGS, make_batch, make_features
 
 
 def small(name: str, **kwargs):

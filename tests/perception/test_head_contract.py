@@ -6,10 +6,10 @@ import math
 
 import pytest
 import torch
-from heads_testing import FEATURE_CHANNELS, case_id, head_cases, make_batch, make_features
 
 from mvfm.perception.head import GROUND_TRUTH_KEYS, Head
 from mvfm.perception.heads import available_heads, create_head, load_head_checkpoint, save_head_checkpoint
+from tests.perception.heads_testing import FEATURE_CHANNELS, case_id, head_cases, make_batch, make_features
 
 CASES = head_cases()
 

@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import mvfm.envs
 from mvfm.envs.contract import ACTIONS
 from mvfm.envs.thor.env import ThorEnv, ThorUnavailableError
-from tests.envs_adapters.fake_thor import SCENE, FakeController, event_metadata, frame_for
+from tests.envs.fake_thor import SCENE, FakeController, event_metadata, frame_for
 
 A = {name: i for i, name in enumerate(ACTIONS)}
 

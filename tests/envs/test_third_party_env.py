@@ -1,4 +1,4 @@
-"""A third-party env distribution (tests/envs_adapters/fixtures/mvfm_toy_env) installed into a temp site dir:
+"""A third-party env distribution (tests/envs/fixtures/mvfm_toy_env) installed into a temp site dir:
 listed by ``mvfm envs list``, made by name and trained on by ``mvfm rl fit``, with no change to mvfm."""
 
 from __future__ import annotations

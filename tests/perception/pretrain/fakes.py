@@ -104,7 +104,7 @@ class TinySegHead(Head):
 def register_tiny_head() -> None:
     from mvfm.perception.head import HEADS
 
-    HEADS.register("tinyseg", "tests.perception_train.fakes:TinySegHead", override=True)
+    HEADS.register("tinyseg", "tests.perception.pretrain.fakes:TinySegHead", override=True)
 
 
 def fixed_torch_threads() -> None:

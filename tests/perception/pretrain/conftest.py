@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from tests.perception_train.fakes import register_tiny_head
+from tests.perception.pretrain.fakes import register_tiny_head
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,7 @@ import torch
 
 from mvfm.perception.lightning import backbone_fingerprint, load_backbone_checkpoint
 from mvfm.perception.pretrain import RECIPE_DIR, RunOptions, load_recipe, run_pretraining
-from tests.perception_train import fakes
+from tests.perception.pretrain import fakes
 
 # A recipe small enough for a few steps in seconds (the heads only need to run, not to learn, here).
 QUICK = [

@@ -18,7 +18,7 @@ from mvfm.perception.data import (
     select_rooms,
     verify_dataset,
 )
-from tests.perception_train import fakes
+from tests.perception.pretrain import fakes
 
 
 def small_spec(**kw) -> RenderSpec:

@@ -14,7 +14,7 @@ from mvfm.envs.contract import ACTIONS
 from mvfm.envs.savn.env import SavnOfflineEnv
 from mvfm.envs.savn.format import SavnFormatError, savn_scene_name
 from mvfm.envs.savn.graph import grid_graph_edges, parse_state_key
-from tests.envs_adapters.savn_fixture import (
+from tests.envs.savn_fixture import (
     BOWL,
     MUG,
     POINTS,
@@ -50,7 +50,7 @@ def run(env, actions):
 def test_grid_graph_edges_matches_hand_written_graph():
     nodes, edges = fixture_edges()
     keys, generated = grid_graph_edges(POINTS)
-    from tests.envs_adapters.savn_fixture import WALL  # the only difference: the wall's two edges
+    from tests.envs.savn_fixture import WALL  # the only difference: the wall's two edges
 
     assert sorted(keys) == sorted(nodes)
     wall_edges = {(a, b) for a, b in generated if (parse_state_key(a).x_m, parse_state_key(a).z_m) != (
