@@ -20,6 +20,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     fit.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides")
     fit.add_argument("--config", default=None, help="a YAML file with env/model/heads/rl/trainer sections")
+    fit.add_argument("--model", default=None, metavar="NAME",
+                     help="a named model of the comparison: A, B, C, D (MVFM's ablations), a3c, savn, rpls, sp, "
+                          "tdrl (sets model.arch, the heads and meta-SGD; `mvfm models list`)")
     fit.add_argument("--heads", default=None,
                      help="comma-separated head plugins to fuse (e.g. det,seg,dep); 'none': plain A3C on f_im")
     fit.add_argument("--env", default=None, help="env name (mvfm envs list), e.g. procroom or gym:<id>")
@@ -41,8 +44,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def fit_overrides(args: argparse.Namespace) -> list[str]:
-    """Command-line flags as config overrides (applied after the key=value ones, so flags win)."""
-    out = list(args.overrides)
+    """Command-line flags as config overrides: ``--model`` first (a model's own settings, which key=value
+    overrides may then change), then the key=value ones, then the other flags (so flags win)."""
+    out = []
+    if getattr(args, "model", None):
+        from mvfm.rl.presets import get_preset
+
+        if args.heads is not None or args.meta is not None:
+            raise ValueError(f"--model {args.model} fixes the heads and meta-SGD: drop --heads/--meta, or drop "
+                             "--model and give model.arch, --heads and --meta yourself")
+        out.extend(get_preset(args.model).config_overrides())
+    out.extend(args.overrides)
     if args.heads is not None:
         names = [] if args.heads.strip().lower() in ("none", "") else [h.strip() for h in args.heads.split(",")]
         out.append(f"heads.names=[{','.join(names)}]")

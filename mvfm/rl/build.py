@@ -150,8 +150,11 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         from mvfm.perception.inference import resolve_precision
 
         m.frozen_precision = resolve_precision(m.frozen_precision, _device_kind(cfg.trainer.accelerator))
+    from mvfm.rl.baselines import core_class
+
     return MVFMModel(
         backbone, heads, env.frame_hw, env.num_actions, target_table if use_target else None,
+        core_factory=core_class(m.arch),
         train_backbone=m.train_backbone, train_trunk=cfg.heads.train_trunk,
         interaction_hidden=cfg.rl.interaction_hidden if cfg.rl.meta else None,
         frozen_precision=m.frozen_precision, fuse_backbone=m.fuse_backbone,

@@ -55,6 +55,9 @@ class EnvConfig:
 class ModelConfig:
     """The MVFM policy network (Algorithm 1) around the frozen backbone."""
 
+    arch: str = "mvfm"
+    """Policy architecture: mvfm (Algorithm 1; with no heads it is SAVN's model), or a baseline's own: a3c, rpls,
+    sp, tdrl (mvfm/rl/baselines). ``--model NAME`` sets it with the heads and meta-SGD (``mvfm models list``)."""
     backbone: str = "resnet50"
     """timm backbone name of M_ext (paper: resnet50; tests: resnet18)."""
     backbone_channels: int = 1024
@@ -299,6 +302,11 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
+    from mvfm.rl.presets import ARCHS
+
+    if cfg.model.arch not in ARCHS:
+        raise ValueError(f"model.arch: unknown architecture {cfg.model.arch!r}; choose from {', '.join(ARCHS)} "
+                         "(or pick a whole model with --model, see `mvfm models list`)")
     if cfg.model.frozen_precision not in ("fp32", "bf16"):
         raise ValueError(f"model.frozen_precision must be fp32 or bf16, got {cfg.model.frozen_precision!r}")
     if rl.torch_threads < 0:

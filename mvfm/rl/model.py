@@ -313,6 +313,8 @@ class MVFMModel(nn.Module):
         train_backbone / train_trunk: train the backbone / whole heads too (no feature caching then).
         interaction_hidden: channels of the interaction loss net (None: no meta-learning).
         fuse_backbone: also concatenate f_im itself to the head embeddings (off in the paper's Algorithm 1).
+        core_factory: the recurrent policy class (default :class:`PolicyCore`; the baselines' cores in
+            ``mvfm/rl/baselines`` take the same positional arguments and expose the same parts).
         core_kwargs: PolicyCore widths (fused_channels, target_channels, action_channels, joint_channels,
             lstm_input_size, hidden_size).
     """
@@ -329,6 +331,7 @@ class MVFMModel(nn.Module):
         interaction_hidden: int | None = 32,
         frozen_precision: str = "fp32",
         fuse_backbone: bool = False,
+        core_factory: type[nn.Module] | None = None,
         **core_kwargs: int,
     ) -> None:
         super().__init__()
@@ -374,7 +377,7 @@ class MVFMModel(nn.Module):
             in_channels += f_im.shape[1]
         self.fusion_in_channels = in_channels
         target_dim = 0 if target_table is None else int(target_table.shape[1])
-        self.core = PolicyCore(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
+        self.core = (core_factory or PolicyCore)(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
         self.hidden_size = self.core.hidden_size
         self.interaction = (
             InteractionLoss(self.hidden_size, num_actions, interaction_hidden) if interaction_hidden else None
