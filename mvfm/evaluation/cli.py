@@ -55,6 +55,13 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
     p.add_argument("--workers", type=int, default=1, help="evaluation processes, each with its own env (default 1)")
     p.add_argument("--device", default="cpu", help="device the checkpoint's policy runs on")
+    p.add_argument("--offline-cache-dir", default=None, metavar="DIR",
+                   help="offline-graph mode (ProcRoom): each episode's room is rendered once into DIR, and a "
+                        "checkpoint's frozen features come from whole-scene feature tables (--feature-table-dir) "
+                        "instead of the backbone at every step; the same episodes and success rules")
+    p.add_argument("--feature-table-dir", default="runs/feature_tables", metavar="DIR",
+                   help="with --offline-cache-dir: where feature tables are loaded from and kept (default "
+                        "runs/feature_tables, where `mvfm rl fit` keeps its own); 'none': in memory only")
     p.add_argument("--out", default=None, help="report JSON (default outputs/eval/<agent>.json; sweeps: a folder)")
     p.add_argument(
         "--tracking-uri", default=DEFAULT_TRACKING_URI, help=f"MLflow tracking URI ({DEFAULT_TRACKING_URI}); 'none' skips"
@@ -65,7 +72,7 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     return p
 
 
-def _agent_loader(device: str):
+def _agent_loader(device: str, feature_table_dir: str | None = None, feature_tables: bool = False):
     """``path -> Agent`` through the RL package's ``load_agent``."""
     try:
         from mvfm.rl.agent import load_agent
@@ -74,12 +81,28 @@ def _agent_loader(device: str):
             f"checkpoint evaluation needs mvfm.rl.agent.load_agent, which failed to import ({exc}); "
             f"use --agent random|oracle meanwhile"
         ) from exc
-    return functools.partial(load_agent, device=device)
+    return functools.partial(load_agent, device=device, feature_table_dir=feature_table_dir,
+                             feature_tables=feature_tables)
 
 
-def _checkpoint_agent(path: str, device: str, env: Any):
+def _table_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``_agent_loader`` keywords of the feature-table fast path (``--offline-cache-dir``)."""
+    if not getattr(args, "offline_cache_dir", None):
+        return {}
+    folder = args.feature_table_dir
+    return {"feature_tables": True, "feature_table_dir": None if str(folder).lower() == "none" else folder}
+
+
+def _offline_options(args: argparse.Namespace) -> dict[str, Any]:
+    """Env keywords of offline-graph mode (episodes name their arrangement; the pool size only allows the mode)."""
+    if not getattr(args, "offline_cache_dir", None):
+        return {}
+    return {"offline_cache_dir": args.offline_cache_dir, "arrangements_per_room": 1}
+
+
+def _checkpoint_agent(path: str, device: str, env: Any, tables: dict[str, Any] | None = None):
     """Worker-side agent factory for a checkpoint (module level, so it pickles)."""
-    return _agent_loader(device)(path)
+    return _agent_loader(device, **(tables or {}))(path)
 
 
 def _progress(quiet: bool):
@@ -140,23 +163,28 @@ def run_eval_command(args: argparse.Namespace) -> int:
     if args.checkpoint:
         if not os.path.exists(args.checkpoint):
             raise FileNotFoundError(f"checkpoint {args.checkpoint!r} does not exist")
-        agent = _agent_loader(args.device)(args.checkpoint)
+        agent = _agent_loader(args.device, **_table_options(args))(args.checkpoint)
         name = agent.name
         frame = args.frame_size or getattr(agent, "frame_size_px", None)
         modalities = getattr(agent, "modalities", None)
-        make_agent = functools.partial(_checkpoint_agent, args.checkpoint, args.device)
+        make_agent = functools.partial(_checkpoint_agent, args.checkpoint, args.device,
+                                       tables=_table_options(args))
     else:
         agent, name = None, args.agent
         frame = args.frame_size or REFERENCE_FRAME_SIZE_PX
         modalities = None
         make_agent = functools.partial(make_reference_agent, args.agent, seed=args.seed)
-    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, getattr(agent, "env_options", None))
+    env_options = {**_offline_options(args), **(getattr(agent, "env_options", None) or {})}
+    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, env_options or None)
+    table_steps = getattr(agent, "table_steps", None)
     metadata = {
         "agent": name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
-        "episodes_file": args.episodes_file or "",
+        "episodes_file": args.episodes_file or "", "offline_cache_dir": args.offline_cache_dir or "",
     }
+    if table_steps is not None and args.workers == 1:
+        metadata["feature_table_steps"] = table_steps
     out = args.out or os.path.join("outputs", "eval", f"{name}.json")
     write_json(out, report_dict(evaluation, metadata))
     print(format_table(evaluation, name))
@@ -172,7 +200,7 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
     from mvfm.evaluation.report import log_to_mlflow, report_dict, write_json
     from mvfm.evaluation.sweep import find_checkpoints, run_sweep
 
-    load = _agent_loader(args.device)
+    load = _agent_loader(args.device, **_table_options(args))
     out_dir = args.out or os.path.join(args.sweep, "eval")
     # Checkpoints of one run share their frame size and modalities: ask the first one.
     probe = load(find_checkpoints(args.sweep)[0][1])
@@ -180,9 +208,9 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
     modalities = getattr(probe, "modalities", None)
 
     def evaluate_checkpoint(path: str):
-        make_agent = functools.partial(_checkpoint_agent, path, args.device)
+        make_agent = functools.partial(_checkpoint_agent, path, args.device, tables=_table_options(args))
         return _evaluate(args, episodes, frame, modalities, make_agent, None if args.workers > 1 else load(path),
-                         getattr(probe, "env_options", None))
+                         {**_offline_options(args), **(getattr(probe, "env_options", None) or {})} or None)
 
     def on_point(point) -> None:
         meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,

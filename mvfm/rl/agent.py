@@ -47,6 +47,20 @@ class MVFMAgent:
         self._generator = torch.Generator().manual_seed(seed)
         self._seed = seed
         self.state = None
+        self.feature_table = None
+        self.table_steps = 0
+        """Steps whose frozen features came from a feature table (the rest were computed from the frame)."""
+
+    def use_feature_tables(self, disk_dir: str | None, max_megabytes: float = 4096) -> None:
+        """Offline-graph envs (``info["frame_table"]``): look the frozen features up in whole-scene tables, as in
+        training (filled once per scene, or loaded from ``disk_dir`` where a run already filled them), instead of
+        running the backbone and head trunks every step. The actions are those of the computed features up to
+        float16 rounding of the stored features (training saw the same rounding)."""
+        if not self.model.frozen_is_constant:
+            return
+        from mvfm.rl.rollout import FeatureTable
+
+        self.feature_table = FeatureTable(self.model, max_megabytes, device=self.device, disk_dir=disk_dir)
 
     def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
         """New episode: zero LSTM state, no previous action, adaptation back to theta.
@@ -71,7 +85,7 @@ class MVFMAgent:
         if isinstance(obs, dict) and "target" in obs and self.model.target_table is not None:
             target = torch.as_tensor(np.asarray(obs["target"]), dtype=torch.long, device=self.device).reshape(1)
         with torch.no_grad():
-            joint = self.model.embed(self.model.frozen_features(rgb_t))
+            joint = self.model.embed(self._frozen(rgb_t, info))
         ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         with ctx():
             logits, _, state, _ = a3c.step(self.model, joint, self.model.target_vectors(target), self.state,
@@ -89,8 +103,21 @@ class MVFMAgent:
         return action
 
 
-def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0) -> MVFMAgent:
-    """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed)."""
+    def _frozen(self, rgb: torch.Tensor, info: dict[str, Any]) -> tuple[torch.Tensor, ...]:
+        table = self.feature_table
+        path, index = (info or {}).get("frame_table"), int((info or {}).get("frame_index", -1))
+        if table is not None and path and index >= 0 and table.fits(path):
+            self.table_steps += 1
+            return tuple(p.to(self.device) for p in table.lookup([path], np.array([index])))
+        return self.model.frozen_features(rgb)
+
+
+def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0,
+               feature_table_dir: str | None = None, feature_tables: bool = False) -> MVFMAgent:
+    """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed).
+
+    ``feature_tables``: look frozen features up in whole-scene tables in offline-graph envs
+    (:meth:`MVFMAgent.use_feature_tables`, persisted in ``feature_table_dir``)."""
     from mvfm.rl.lightning import CHECKPOINT_FORMAT
     from mvfm.rl.model import MVFMModel  # noqa: F401  (imported for the error below to name it)
     from mvfm.safe_load import load_checkpoint
@@ -117,4 +144,6 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     agent = MVFMAgent(model, cfg, env, name=name, greedy=greedy, seed=seed, device=device)
     agent.env_steps = int(info.get("env_steps", 0))
     agent.global_step = int(ckpt.get("global_step", 0))
+    if feature_tables:
+        agent.use_feature_tables(feature_table_dir)
     return agent

@@ -186,3 +186,37 @@ def test_frames_digest_is_cached_per_file_version(tmp_path):
     np.save(frames + ".new.npy", arr)
     os.replace(frames + ".new.npy", frames)  # a frame table rendered again gets a new digest
     assert tables.frames_sha256(frames, digests) not in (first, "f" * 64)
+
+
+def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_features(model, tmp_path, monkeypatch):
+    """``mvfm rl eval --offline-cache-dir``: the agent's frozen features come from the table (no per-step
+    backbone) and its greedy actions equal those on the computed features."""
+    from mvfm.rl.agent import MVFMAgent
+
+    cfg = load_config(None, [*TINY, "heads.names=[seg]", "rl.meta=false"])
+    env_info = probe_env(cfg.env)
+    (tmp_path / "frames").mkdir()
+    env = ToyRoomEnv(frame_size_px=64, width=2, length=3, frame_table_dir=str(tmp_path / "frames"))
+
+    def play(agent, seed):
+        obs, info = env.reset(seed=seed)
+        agent.reset(obs, info)
+        actions = []
+        for _ in range(8):
+            actions.append(agent.act(obs, info))
+            obs, _, term, trunc, info = env.step(actions[-1])
+            if term or trunc:
+                break
+        return actions
+
+    computed = MVFMAgent(model, cfg, env_info, greedy=True)
+    looked_up = MVFMAgent(model, cfg, env_info, greedy=True)
+    looked_up.use_feature_tables(str(tmp_path / "tables"))
+    # fill first (and size an entry: one zero frame), then count the per-step frozen forwards
+    looked_up.feature_table.table(env.frame_table)
+    assert looked_up.feature_table.fits(env.frame_table)
+    expected = [play(computed, seed) for seed in range(4)]
+    counter = _Counter(monkeypatch)
+    assert [play(looked_up, seed) for seed in range(4)] == expected
+    assert counter.frames == 0
+    assert looked_up.table_steps == sum(map(len, expected)) and computed.table_steps == 0
