@@ -202,6 +202,9 @@ class TrainerConfig:
     """MLflow tracking URI (None: no MLflow logging)."""
     experiment: str = "mvfm-rl"
     """MLflow experiment name."""
+    mlflow_run_id: str | None = None
+    """Log into this existing MLflow run instead of a new one (``mvfm ablate`` creates each child run and passes
+    its id; the run's own experiment is used)."""
     accelerator: str = "cpu"
     """Lightning accelerator: cpu, gpu, auto."""
     devices: int = 1

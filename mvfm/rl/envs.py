@@ -16,7 +16,7 @@ import gymnasium
 import numpy as np
 
 INFO_KEYS = ("state_key", "frame_table", "frame_index", "oracle_action", "episode_done", "episode_truncated",
-             "episode_success", "episode_length", "episode_return")
+             "episode_success", "episode_length", "episode_return", "episode_spl")
 
 
 class EpisodeEnv(gymnasium.Wrapper):
@@ -35,6 +35,7 @@ class EpisodeEnv(gymnasium.Wrapper):
         self._first = True
         self._return = 0.0
         self._length = 0
+        self._optimal_m: float | None = None
         self._oracle = getattr(env.unwrapped, "oracle_action", None)
 
     def _oracle_action(self) -> int:
@@ -58,13 +59,24 @@ class EpisodeEnv(gymnasium.Wrapper):
             "episode_success": success,
             "episode_length": self._length if done else 0,
             "episode_return": self._return if done else 0.0,
+            # SPL of the finished episode (Eq. 4) where the env reports path lengths, else NaN
+            "episode_spl": self._spl(info, success) if done else float("nan"),
         }
+
+    def _spl(self, info: dict[str, Any], success: bool) -> float:
+        from mvfm.evaluation.metrics import spl_term
+
+        walked = info.get("path_length_m")
+        if self._optimal_m is None or walked is None:
+            return float("nan")
+        return spl_term(success, self._optimal_m, float(walked))
 
     def reset(self, *, seed=None, options=None):
         seed = self._seed if self._first and seed is None else seed
         self._first = False
         obs, info = self.env.reset(seed=seed, options=options)
         self._return, self._length = 0.0, 0
+        self._optimal_m = _optimal(info)
         out = self._info(info, False, False)
         out["oracle_action"] = self._oracle_action()
         return obs, out
@@ -82,6 +94,7 @@ class EpisodeEnv(gymnasium.Wrapper):
                 for key in ("state_key", "frame_table", "frame_index"):
                     out[f"final_{key}"] = out[key]
             obs, new_info = self.env.reset()
+            self._optimal_m = _optimal(new_info)
             fresh = self._info(new_info, False, False)
             for key in ("state_key", "frame_table", "frame_index"):
                 out[key] = fresh[key]
@@ -91,6 +104,11 @@ class EpisodeEnv(gymnasium.Wrapper):
         out = self._info(info, False, False)
         out["oracle_action"] = self._oracle_action()
         return obs, reward, False, False, out
+
+
+def _optimal(info: dict[str, Any]) -> float | None:
+    value = info.get("optimal_path_length_m")
+    return None if value is None else float(value)
 
 
 def env_spec(name: str) -> tuple[str, dict[str, Any]]:

@@ -81,7 +81,8 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         uri = cfg.trainer.mlflow_uri
         if uri.startswith("sqlite:///"):
             Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-        loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name))
+        loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name,
+                                    run_id=cfg.trainer.mlflow_run_id))
     from lightning.pytorch.loggers import CSVLogger
 
     # always a plain-text learning curve in the run folder, MLflow or not: <run>/csv/metrics.csv, and csv-2, csv-3 ...

@@ -150,6 +150,7 @@ class MVFMLightning(L.LightningModule):
         if self.trainer.global_step % every == 0:
             metrics = {f"train/{k}": float(v.detach()) for k, v in out.items()}
             metrics.update({"train/rolling_success_rate": self.episodes.success_rate(),
+                            "train/rolling_spl": self.episodes.spl(),
                             "train/rolling_episode_length": self.episodes.mean_length(),
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
                             "train/env_steps": float(self.env_steps)})

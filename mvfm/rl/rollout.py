@@ -372,7 +372,7 @@ class Collector:
             dones[t] = torch.as_tensor(done)
             for i in np.flatnonzero(done):
                 episodes.append((bool(info["episode_success"][i]), int(info["episode_length"][i]),
-                                 float(info["episode_return"][i])))
+                                 float(info["episode_return"][i]), float(info["episode_spl"][i])))
             state = a3c.reset_done(model, state, action, dones[t], self.meta, collecting=True)
             self._remember(obs, info)
         rgb, target = split_observation(self.obs)
@@ -538,3 +538,8 @@ class RollingEpisodes:
 
     def mean_length(self) -> float:
         return float(np.mean([e[1] for e in self.episodes])) if self.episodes else 0.0
+
+    def spl(self) -> float:
+        """Rolling SPL (episodes of envs without path lengths, and of checkpoints older than it, left out)."""
+        values = [e[3] for e in self.episodes if len(e) > 3 and not np.isnan(e[3])]
+        return float(np.mean(values)) if values else 0.0

@@ -1,0 +1,48 @@
+"""``mvfm ablate``: train and evaluate models x seeds with one recipe and budget, tracked in MLflow."""
+
+from __future__ import annotations
+
+import argparse
+
+from mvfm.evaluation.report import DEFAULT_TRACKING_URI
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "ablate",
+        help="compare models (ablations A-D, baselines) over seeds under one MLflow experiment",
+        description="Train every model of --models with every seed of --seeds, with the same --config, overrides "
+        "and env-step budget, evaluate each (and the random and oracle agents) on the same episodes, and track it "
+        "all in one MLflow experiment: a parent run with one child run per (model, seed). Started again with the "
+        "same arguments, a sweep continues: finished runs are skipped, an interrupted run resumes from its last "
+        "checkpoint. `mvfm report EXPERIMENT` then writes Table I and the figures.",
+        epilog="example: mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml "
+        "--pretrained runs/pretrain/latest.json --episodes-file configs/compare_episodes.json --name compare",
+    )
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides applied to every model")
+    p.add_argument("--models", required=True, help="comma-separated model names (`mvfm models list`)")
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (rl.seed of each run; default 0,1,2)")
+    p.add_argument("--name", required=True, help="sweep name: its folder <out>/<name> and its MLflow parent run")
+    p.add_argument("--config", default=None, help="the rl fit config YAML every model trains with")
+    p.add_argument("--pretrained", default=None, help="pretrained heads (as `mvfm rl fit --pretrained`)")
+    p.add_argument("--out", default="runs/ablate", help="parent folder of sweeps (default runs/ablate)")
+    p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI,
+                   help=f"MLflow tracking URI (default {DEFAULT_TRACKING_URI}; or http://127.0.0.1:PORT)")
+    p.add_argument("--experiment", default=None, help="MLflow experiment name (default ablate-<name>)")
+    p.add_argument("--episodes-file", default=None, help="evaluation episode file (default: the --split set)")
+    p.add_argument("--split", default="test", choices=("test", "val"), help="fixed episode set (default test)")
+    p.add_argument("--episodes", type=int, default=None, help="a balanced subset of that many episodes")
+    p.add_argument("--eval-max-steps", type=int, default=100, help="evaluation step limit per episode (100)")
+    p.add_argument("--offline-cache-dir", default=None,
+                   help="evaluate in offline-graph mode with feature tables (`mvfm rl eval --offline-cache-dir`)")
+    p.add_argument("--references", default="random,oracle",
+                   help="reference agents evaluated on the same episodes ('none' for none)")
+    p.set_defaults(handler=_ablate)
+
+
+def _ablate(args: argparse.Namespace) -> int:
+    from mvfm.experiments.ablate import Sweep, spec_from_args
+
+    spec = spec_from_args(args)
+    Sweep(spec, args.out, args.tracking_uri, args.experiment).run()
+    return 0

@@ -1,0 +1,373 @@
+"""``mvfm ablate``: models x seeds, one recipe and one env-step budget, under one MLflow experiment.
+
+A sweep lives in ``<out>/<name>/``: ``sweep.json`` (what it compares: models, seeds, the config and its overrides,
+the evaluation episodes; the MLflow parent run), and one folder per child ``<model>-s<seed>`` that is an ordinary
+``mvfm rl fit`` run folder (checkpoints, csv learning curve, ``fit.log``) plus ``eval.json`` (``mvfm rl eval``'s
+report) and ``status.json``. Each child is one MLflow run under the sweep's parent run (tag
+``mlflow.parentRunId``): ``rl fit`` logs its resolved config, seed and learning curve into it
+(``trainer.mlflow_run_id``), the sweep adds the git commit, the checkpoint list, the evaluation metrics and the
+evaluation JSON. The reference agents (``random``, ``oracle``) are evaluated on the same episodes as children too.
+
+Every stage runs the real CLI in a subprocess (what a user would type, and a crash stays in its child). Started
+again, a sweep skips finished children, resumes a child from its last checkpoint, and re-runs a missing
+evaluation; a sweep name that exists with other settings is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+SWEEP_FORMAT = 1
+REFERENCE_AGENTS = ("random", "oracle")
+INFERENCE_STEPS = 30
+"""Agent steps timed per child for Table I's inference time (the whole model: backbone, heads, policy)."""
+
+
+@dataclass
+class SweepSpec:
+    """What a sweep compares; stored in ``sweep.json`` and compared when a sweep is started again."""
+
+    name: str
+    models: list[str]
+    seeds: list[int]
+    config: str | None = None
+    config_sha256: str | None = None
+    pretrained: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    episodes_file: str | None = None
+    split: str = "test"
+    episodes: int | None = None
+    eval_max_steps: int = 100
+    offline_cache_dir: str | None = None
+    references: list[str] = field(default_factory=lambda: list(REFERENCE_AGENTS))
+
+    def children(self) -> list[tuple[str, int]]:
+        """(model, seed) of every child, seed by seed (an interrupted sweep has every model at its first seeds),
+        then the reference agents (oracle: one seed, it is deterministic)."""
+        out = [(m, s) for s in self.seeds for m in self.models]
+        for ref in self.references:
+            out.extend([(ref, s) for s in self.seeds] if ref == "random" else [(ref, self.seeds[0])])
+        return out
+
+    def comparable(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("name")
+        return d
+
+
+def child_name(model: str, seed: int) -> str:
+    return f"{model}-s{seed}"
+
+
+def _sha256(path: str | None) -> str | None:
+    if path is None:
+        return None
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _atomic_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() if out.returncode == 0 else ""
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+
+
+def validate_spec(spec: SweepSpec) -> None:
+    """Every model and reference named exists, seeds are unique, the files exist: before anything is started."""
+    from mvfm.rl.presets import get_preset
+
+    if not spec.models:
+        raise ValueError("--models is empty: name at least one model (`mvfm models list`)")
+    if len(set(spec.models)) != len(spec.models) or len(set(spec.seeds)) != len(spec.seeds):
+        raise ValueError(f"--models and --seeds must not repeat (got {spec.models}, {spec.seeds})")
+    if not spec.seeds:
+        raise ValueError("--seeds is empty: give at least one seed, e.g. --seeds 0,1,2")
+    for m in spec.models:
+        get_preset(m)
+    bad = [r for r in spec.references if r not in REFERENCE_AGENTS]
+    if bad:
+        raise ValueError(f"--references: unknown agent {bad[0]!r}; choose from {', '.join(REFERENCE_AGENTS)}")
+    for label, path in (("--config", spec.config), ("--episodes-file", spec.episodes_file)):
+        if path is not None and not os.path.isfile(path):
+            raise FileNotFoundError(f"{label} {path} does not exist")
+    if spec.eval_max_steps < 1:
+        raise ValueError(f"--eval-max-steps must be >= 1, got {spec.eval_max_steps}")
+    # the config and overrides must load for every model, or the sweep would fail hours in
+    from mvfm.rl.config import load_config
+
+    for m in spec.models:
+        load_config(spec.config, [*get_preset(m).config_overrides(), *spec.overrides])
+
+
+class Sweep:
+    """A sweep folder and its MLflow experiment (``run`` does the work; safe to call again after a kill)."""
+
+    def __init__(self, spec: SweepSpec, out_dir: str, tracking_uri: str, experiment: str | None = None,
+                 python: str = sys.executable, log=print) -> None:
+        self.spec = spec
+        self.dir = Path(out_dir) / spec.name
+        self.tracking_uri = tracking_uri
+        self.experiment = experiment or f"ablate-{spec.name}"
+        self.python = python
+        self.log = log
+        self._client = None
+
+    # -- MLflow ----------------------------------------------------------------------------------
+    @property
+    def client(self):
+        if self._client is None:
+            from mlflow.tracking import MlflowClient
+
+            from mvfm.evaluation.report import _ensure_sqlite_folder
+
+            _ensure_sqlite_folder(self.tracking_uri)
+            self._client = MlflowClient(tracking_uri=self.tracking_uri)
+        return self._client
+
+    def _experiment_id(self) -> str:
+        exp = self.client.get_experiment_by_name(self.experiment)
+        if exp is not None:
+            return exp.experiment_id
+        location = None
+        if self.tracking_uri.startswith(("sqlite:///", "file:")):  # artifacts inside the sweep folder
+            location = (self.dir.resolve() / "mlartifacts").as_uri()
+        return self.client.create_experiment(self.experiment, artifact_location=location)
+
+    # -- the sweep -------------------------------------------------------------------------------
+    def _state(self) -> dict[str, Any]:
+        path = self.dir / "sweep.json"
+        if path.is_file():
+            state = json.loads(path.read_text())
+            stored = state.get("spec", {})
+            mine = self.spec.comparable()
+            diff = [k for k in mine if stored.get(k) != mine[k]]
+            if diff:
+                raise ValueError(f"sweep {self.spec.name!r} in {self.dir} was started with other settings "
+                                 f"({', '.join(f'{k}: {stored.get(k)!r} there, {mine[k]!r} now' for k in diff[:3])}); "
+                                 "start it again with the same settings to continue it, or pick a new --name")
+            if state.get("tracking_uri") != self.tracking_uri:
+                raise ValueError(f"sweep {self.spec.name!r} logs to {state.get('tracking_uri')}, not "
+                                 f"{self.tracking_uri}: pass --tracking-uri {state.get('tracking_uri')}")
+            return state
+        self.dir.mkdir(parents=True, exist_ok=True)
+        exp_id = self._experiment_id()
+        parent = self.client.create_run(exp_id, run_name=self.spec.name, tags={
+            "mvfm.sweep": self.spec.name, "mvfm.role": "parent", "mvfm.git_commit": _git_commit()})
+        for key, value in {"models": ",".join(self.spec.models), "seeds": ",".join(map(str, self.spec.seeds)),
+                           "config": self.spec.config or "", "overrides": " ".join(self.spec.overrides)[:500],
+                           "pretrained": self.spec.pretrained or "",
+                           "episodes_file": self.spec.episodes_file or "",
+                           "eval_max_steps": self.spec.eval_max_steps}.items():
+            self.client.log_param(parent.info.run_id, key, str(value))
+        state = {"format": SWEEP_FORMAT, "spec": self.spec.comparable(), "name": self.spec.name,
+                 "experiment": self.experiment, "experiment_id": exp_id, "tracking_uri": self.tracking_uri,
+                 "parent_run_id": parent.info.run_id, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
+        _atomic_json(self.dir / "sweep.json", state)
+        return state
+
+    def run(self) -> dict[str, Any]:
+        """Run (or continue) every child; returns {child name: its status}."""
+        state = self._state()
+        parent = state["parent_run_id"]
+        self.client.update_run(parent, status="RUNNING")
+        statuses = {}
+        for model, seed in self.spec.children():
+            statuses[child_name(model, seed)] = self._child(state, model, seed)
+        self.client.set_terminated(parent, "FINISHED")
+        self.log(f"sweep {self.spec.name}: {len(statuses)} runs finished under MLflow experiment "
+                 f"{self.experiment!r} (parent run {parent}); `mvfm report {self.experiment} --tracking-uri "
+                 f"{self.tracking_uri}` writes Table I and the figures")
+        return statuses
+
+    def _child(self, state: dict[str, Any], model: str, seed: int) -> dict[str, Any]:
+        name = child_name(model, seed)
+        folder = self.dir / name
+        folder.mkdir(parents=True, exist_ok=True)
+        status_path = folder / "status.json"
+        status = json.loads(status_path.read_text()) if status_path.is_file() else {}
+        if status.get("stage") == "finished":
+            self.log(f"[{name}] finished before: skipped")
+            return status
+        reference = model in REFERENCE_AGENTS
+        if "run_id" not in status:
+            run = self.client.create_run(state["experiment_id"], run_name=name, tags={
+                "mlflow.parentRunId": state["parent_run_id"], "mvfm.sweep": self.spec.name, "mvfm.role": "child",
+                "mvfm.model": model, "mvfm.seed": str(seed), "mvfm.git_commit": _git_commit(),
+                "mvfm.run_dir": str(folder.resolve())})
+            status = {"run_id": run.info.run_id, "model": model, "seed": seed,
+                      "stage": "eval" if reference else "fit"}
+            _atomic_json(status_path, status)
+        run_id = status["run_id"]
+        if reference and status["stage"] == "fit":  # nothing to train
+            status["stage"] = "eval"
+        self.client.update_run(run_id, status="RUNNING")
+        if status["stage"] == "fit":
+            self._fit(name, model, seed, folder, run_id)
+            status["stage"] = "eval"
+            _atomic_json(status_path, status)
+        if status["stage"] == "eval":
+            report = self._eval(name, model, seed, folder)
+            self._log_eval(run_id, folder, report, reference)
+            status["stage"] = "finished"
+            status["eval"] = str(folder / "eval.json")
+            _atomic_json(status_path, status)
+        self.client.set_tag(run_id, "mvfm.status", "finished")
+        self.client.set_terminated(run_id, "FINISHED")
+        return status
+
+    def _command(self, args: list[str], log_path: Path, name: str, what: str) -> None:
+        line = "mvfm " + " ".join(shlex.quote(a) for a in args)
+        self.log(f"[{name}] {what}: {line}  (log: {log_path})")
+        t0 = time.perf_counter()
+        with open(log_path, "a") as logf:
+            logf.write(f"\n$ {line}\n")
+            logf.flush()
+            proc = subprocess.run([self.python, "-m", "mvfm.cli", *args], stdout=logf, stderr=subprocess.STDOUT,
+                                  env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        if proc.returncode != 0:
+            tail = "".join(open(log_path).readlines()[-5:]).strip()
+            raise RuntimeError(f"[{name}] {what} failed (exit {proc.returncode}); see {log_path}; its last lines:\n"
+                               f"{tail}\nstart the same `mvfm ablate` again to continue after fixing it")
+        self.log(f"[{name}] {what} done in {time.perf_counter() - t0:.0f} s")
+
+    def _fit(self, name: str, model: str, seed: int, folder: Path, run_id: str) -> None:
+        args = ["rl", "fit", "--model", model]
+        if self.spec.config:
+            args += ["--config", self.spec.config]
+        if self.spec.pretrained:
+            args += ["--pretrained", self.spec.pretrained]
+        args += [*self.spec.overrides, f"rl.seed={seed}", f"trainer.run_dir={self.dir}", f"trainer.run_name={name}",
+                 f"trainer.mlflow_uri={self.tracking_uri}", f"trainer.mlflow_run_id={run_id}",
+                 "trainer.progress_bar=false"]
+        if any((folder / "checkpoints").glob("*.ckpt")):
+            args += ["--resume", str(folder)]
+        self._command(args, folder / "fit.log", name, "fit")
+
+    def _eval(self, name: str, model: str, seed: int, folder: Path) -> dict[str, Any]:
+        spec = self.spec
+        args = ["rl", "eval"]
+        if model in REFERENCE_AGENTS:
+            args += ["--agent", model, "--seed", str(seed)]
+            frame = self._frame_size()
+            if frame:
+                args += ["--frame-size", str(frame)]
+        else:
+            args += ["--checkpoint", str(folder / "checkpoints" / "last.ckpt"), "--seed", str(seed)]
+        if spec.episodes_file:
+            args += ["--episodes-file", spec.episodes_file]
+        else:
+            args += ["--split", spec.split]
+        if spec.episodes:
+            args += ["--episodes", str(spec.episodes)]
+        if spec.offline_cache_dir:
+            args += ["--offline-cache-dir", spec.offline_cache_dir]
+        args += ["--max-steps", str(spec.eval_max_steps), "--tracking-uri", "none", "--quiet",
+                 "--out", str(folder / "eval.json")]
+        self._command(args, folder / "eval.log", name, "eval")
+        report = json.loads((folder / "eval.json").read_text())
+        if model not in REFERENCE_AGENTS:
+            report.setdefault("metadata", {})["inference_ms_per_step"] = self._inference_ms(folder)
+            _atomic_json(folder / "eval.json", report)
+        return report
+
+    def _frame_size(self) -> int | None:
+        from mvfm.rl.config import load_config
+        from mvfm.rl.presets import get_preset
+
+        cfg = load_config(self.spec.config, [*get_preset(self.spec.models[0]).config_overrides(),
+                                             *self.spec.overrides])
+        return cfg.env.frame_size_px
+
+    def _inference_ms(self, folder: Path) -> float:
+        """Median wall time of one ``act`` of the whole model (backbone, heads, policy, inner step) on real frames."""
+        import numpy as np
+
+        from mvfm.evaluation.episodes import evaluation_episodes
+        from mvfm.evaluation.runner import eval_env_factory
+        from mvfm.rl.agent import load_agent
+
+        agent = load_agent(str(folder / "checkpoints" / "last.ckpt"))
+        episodes = evaluation_episodes("procroom", self.spec.split, None, episodes_file=self.spec.episodes_file)
+        env = eval_env_factory("procroom", split=self.spec.split, max_steps=INFERENCE_STEPS,
+                               frame_size_px=agent.frame_size_px, modalities=None,
+                               options=agent.env_options or None)()
+        times = []
+        try:
+            obs, info = env.reset(seed=episodes[0].seed, options=episodes[0].options)
+            agent.reset(obs, info)
+            for _ in range(INFERENCE_STEPS):
+                t0 = time.perf_counter()
+                action = agent.act(obs, info)
+                times.append(1000 * (time.perf_counter() - t0))
+                obs, _, term, trunc, info = env.step(action)
+                if term or trunc:
+                    obs, info = env.reset(seed=episodes[0].seed, options=episodes[0].options)
+                    agent.reset(obs, info)
+        finally:
+            env.close()
+        return float(np.median(times[3:]))  # the first steps warm up allocators and caches
+
+    def _log_eval(self, run_id: str, folder: Path, report: dict[str, Any], reference: bool) -> None:
+        import math
+
+        metrics = {}
+        for group, key in (("overall", "all"), ("at_least_min_steps", "l5")):
+            summary = report.get(group) or {}
+            for name in ("success_rate", "spl"):
+                value = summary.get(name)
+                if isinstance(value, (int, float)) and math.isfinite(value):
+                    metrics[f"eval/{key}/{name}"] = float(value)
+        ms = report.get("metadata", {}).get("inference_ms_per_step")
+        if ms is not None:
+            metrics["eval/inference_ms_per_step"] = float(ms)
+        for key, value in metrics.items():
+            self.client.log_metric(run_id, key, value)
+        self.client.log_artifact(run_id, str(folder / "eval.json"), "eval")
+        if not reference:
+            ckpts = sorted(str(p) for p in (folder / "checkpoints").glob("*.ckpt"))
+            listing = folder / "checkpoints.json"
+            _atomic_json(listing, {"checkpoints": ckpts, "last": str(folder / "checkpoints" / "last.ckpt")})
+            self.client.log_artifact(run_id, str(listing))
+            self.client.set_tag(run_id, "mvfm.checkpoint", str((folder / "checkpoints" / "last.ckpt").resolve()))
+
+
+def spec_from_args(args) -> SweepSpec:
+    """The sweep of ``mvfm ablate``'s arguments (validated)."""
+    def names(value: str) -> list[str]:
+        return [v.strip() for v in value.split(",") if v.strip()]
+
+    try:
+        seeds = [int(s) for s in names(args.seeds)]
+    except ValueError:
+        raise ValueError(f"--seeds must be comma-separated integers, e.g. 0,1,2 (got {args.seeds!r})") from None
+    pretrained = None
+    if args.pretrained:
+        from mvfm.commands.rl import resolve_pretrained
+
+        pretrained = resolve_pretrained(args.pretrained)
+    spec = SweepSpec(
+        name=args.name, models=names(args.models), seeds=seeds, config=args.config,
+        config_sha256=_sha256(args.config) if args.config and os.path.isfile(args.config) else None,
+        pretrained=pretrained, overrides=list(args.overrides), episodes_file=args.episodes_file, split=args.split,
+        episodes=args.episodes, eval_max_steps=args.eval_max_steps, offline_cache_dir=args.offline_cache_dir,
+        references=names(args.references) if args.references.lower() != "none" else [],
+    )
+    validate_spec(spec)
+    return spec

@@ -1,0 +1,370 @@
+"""``mvfm report EXPERIMENT``: the paper's Table I, the ablation table and Fig. 3-5 of a sweep, from MLflow.
+
+Everything is read back from the tracking server: the sweep's parent run and its children (``mvfm ablate``), each
+child's evaluation JSON (an artifact: the per-episode results) and its learning curve (metric history). Nothing is
+taken from the sweep folder except, for Fig. 4 and 5, the checkpoints the children's tags point at.
+
+- ``table1.md`` / ``table1.csv``: SPL and SR (all episodes and L >= 5) and inference ms per step, mean +- std
+  over seeds (sample std; 0 with one seed), per model, and the reference agents;
+- ``ablation.md`` / ``ablation.csv``: models A-D (and any other model of the sweep) against A: the difference of
+  SR and SPL with a 95% confidence interval from a paired bootstrap over episodes (every model runs the same
+  episodes; each episode's score is averaged over the model's seeds first);
+- ``fig3_learning_curves.png``: rolling training SR and SPL vs env steps, mean over seeds, shaded min-max;
+- ``fig4_trajectories.png`` and ``fig5_frames.png`` (mvfm/experiments/figures.py) and ``index.html``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ABLATION_MODELS = ("A", "B", "C", "D")
+BOOTSTRAP_SAMPLES = 10_000
+
+
+@dataclass
+class ChildRun:
+    """One (model, seed) run of a sweep, as read back from MLflow."""
+
+    run_id: str
+    model: str
+    seed: int
+    report: dict[str, Any]
+    """The evaluation JSON (``mvfm rl eval``'s report, with its episodes)."""
+    checkpoint: str | None = None
+    curve: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    """metric -> [(env steps, value)] of the learning curve."""
+
+    def episode_scores(self) -> dict[int, tuple[float, float]]:
+        """episode index -> (success, SPL)."""
+        return {int(e["episode_index"]): (float(e["success"]), float(e["spl"])) for e in self.report["episodes"]}
+
+
+@dataclass
+class SweepResult:
+    experiment: str
+    parent_run_id: str
+    name: str
+    models: list[str]
+    children: list[ChildRun]
+
+    def by_model(self) -> dict[str, list[ChildRun]]:
+        out: dict[str, list[ChildRun]] = {}
+        for c in sorted(self.children, key=lambda c: (self._order(c.model), c.seed)):
+            out.setdefault(c.model, []).append(c)
+        return out
+
+    def _order(self, model: str) -> int:
+        return self.models.index(model) if model in self.models else len(self.models) + (model == "oracle")
+
+
+def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> SweepResult:
+    """The newest sweep (or the one named ``sweep``) of ``experiment``, with every finished child."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        names = [e.name for e in client.search_experiments()]
+        raise LookupError(f"no MLflow experiment {experiment!r} at {tracking_uri}; experiments there: "
+                          f"{', '.join(names) or '-'} (mvfm ablate names its experiment ablate-<name>)")
+    query = "tags.`mvfm.role` = 'parent'" + (f" and tags.`mvfm.sweep` = '{sweep}'" if sweep else "")
+    parents = client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"], max_results=1)
+    if not parents:
+        raise LookupError(f"experiment {experiment!r} has no `mvfm ablate` sweep"
+                          f"{' named ' + repr(sweep) if sweep else ''}")
+    parent = parents[0]
+    runs = client.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'",
+                              max_results=10_000)
+    children = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for run in runs:
+            tags = run.data.tags
+            if tags.get("mvfm.status") != "finished":
+                continue
+            path = client.download_artifacts(run.info.run_id, "eval/eval.json", tmp)
+            with open(path) as f:
+                report = json.load(f)
+            os.remove(path)
+            children.append(ChildRun(run.info.run_id, tags["mvfm.model"], int(tags["mvfm.seed"]), report,
+                                     tags.get("mvfm.checkpoint"), _curve(client, run.info.run_id)))
+    if not children:
+        raise LookupError(f"sweep {parent.data.tags.get('mvfm.sweep')!r} of {experiment!r} has no finished run yet")
+    models = parent.data.params.get("models", "").split(",")
+    return SweepResult(experiment, parent.info.run_id, parent.data.tags.get("mvfm.sweep", ""), models, children)
+
+
+def _curve(client, run_id: str) -> dict[str, list[tuple[float, float]]]:
+    """Learning-curve metrics against env steps (joined on the logging step)."""
+    steps = {m.step: m.value for m in client.get_metric_history(run_id, "train/env_steps")}
+    out = {}
+    for key in ("train/rolling_success_rate", "train/rolling_spl"):
+        points = [(steps[m.step], m.value) for m in client.get_metric_history(run_id, key) if m.step in steps]
+        if points:
+            out[key] = sorted(points)
+    return out
+
+
+# -- Table I ---------------------------------------------------------------------------------------
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return math.nan, math.nan
+    return float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+
+
+def table1_rows(result: SweepResult) -> list[dict[str, Any]]:
+    """One row per model: mean and std over seeds of SPL, SR (all, L >= 5), inference ms (percent for rates)."""
+    rows = []
+    for model, runs in result.by_model().items():
+        row: dict[str, Any] = {"model": model, "seeds": len(runs),
+                               "episodes": int(runs[0].report["overall"]["num_episodes"])}
+        for col, group, key in (("spl", "overall", "spl"), ("sr", "overall", "success_rate"),
+                                ("spl_l5", "at_least_min_steps", "spl"), ("sr_l5", "at_least_min_steps",
+                                                                            "success_rate")):
+            row[col], row[f"{col}_std"] = _mean_std([100 * r.report[group][key] for r in runs])
+        row["inference_ms"], row["inference_ms_std"] = _mean_std(
+            [r.report.get("metadata", {}).get("inference_ms_per_step", math.nan) for r in runs])
+        rows.append(row)
+    return rows
+
+
+def _pm(mean: float, std: float, digits: int = 2) -> str:
+    if not math.isfinite(mean):
+        return "-"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def table1_markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| Model | SPL (%) | SR (%) | SPL L≥5 (%) | SR L≥5 (%) | Inference (ms/step) | Seeds | Episodes |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['model']} | {_pm(r['spl'], r['spl_std'])} | {_pm(r['sr'], r['sr_std'])} | "
+                     f"{_pm(r['spl_l5'], r['spl_l5_std'])} | {_pm(r['sr_l5'], r['sr_l5_std'])} | "
+                     f"{_pm(r['inference_ms'], r['inference_ms_std'], 1)} | {r['seeds']} | {r['episodes']} |")
+    return "\n".join(lines) + "\n"
+
+
+# -- the ablation table: paired bootstrap over episodes -------------------------------------------
+
+
+def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0
+                     ) -> tuple[float, float, float]:
+    """Mean of ``b - a`` over paired episodes and its 95% percentile interval (resampling episodes)."""
+    if a.shape != b.shape or a.size == 0:
+        raise ValueError(f"paired scores need the same non-empty episodes (got {a.shape} and {b.shape})")
+    diff = b - a
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, diff.size, size=(samples, diff.size))
+    means = diff[idx].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(diff.mean()), float(low), float(high)
+
+
+def _per_episode(runs: list[ChildRun]) -> dict[int, tuple[float, float]]:
+    """Episode -> (success, SPL) averaged over the model's seeds (episodes every seed ran)."""
+    scores = [r.episode_scores() for r in runs]
+    common = set.intersection(*(set(s) for s in scores))
+    return {i: (float(np.mean([s[i][0] for s in scores])), float(np.mean([s[i][1] for s in scores])))
+            for i in common}
+
+
+def ablation_rows(result: SweepResult, baseline: str = "A") -> list[dict[str, Any]]:
+    """Every trained model against ``baseline`` on the same episodes: differences of SR and SPL with CIs."""
+    groups = result.by_model()
+    if baseline not in groups:
+        return []
+    base = _per_episode(groups[baseline])
+    rows = []
+    for model, runs in groups.items():
+        mine = _per_episode(runs)
+        common = sorted(set(base) & set(mine))
+        a = np.array([base[i] for i in common])
+        b = np.array([mine[i] for i in common])
+        row = {"model": model, "episodes": len(common), "sr": 100 * b[:, 0].mean(), "spl": 100 * b[:, 1].mean()}
+        for col, k in (("sr", 0), ("spl", 1)):
+            d, lo, hi = paired_bootstrap(a[:, k], b[:, k])
+            row[f"d_{col}"], row[f"d_{col}_low"], row[f"d_{col}_high"] = 100 * d, 100 * lo, 100 * hi
+        rows.append(row)
+    return rows
+
+
+def ablation_markdown(rows: list[dict[str, Any]], baseline: str = "A") -> str:
+    lines = [f"| Model | SR (%) | ΔSR vs {baseline} [95% CI] | SPL (%) | ΔSPL vs {baseline} [95% CI] | Episodes |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['sr']:.2f} | {r['d_sr']:+.2f} [{r['d_sr_low']:+.2f}, {r['d_sr_high']:+.2f}] | "
+                     f"{r['spl']:.2f} | {r['d_spl']:+.2f} [{r['d_spl_low']:+.2f}, {r['d_spl_high']:+.2f}] | "
+                     f"{r['episodes']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+# -- Fig. 3 ----------------------------------------------------------------------------------------
+
+
+def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) -> str:
+    """Rolling training SR and SPL vs env steps per model: mean over seeds, shaded between min and max."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for model, runs in result.by_model().items():
+        for ax, key, label in ((axes[0], "train/rolling_success_rate", "SR"), (axes[1], "train/rolling_spl", "SPL")):
+            curves = [np.array(r.curve[key]) for r in runs if r.curve.get(key)]
+            if not curves:
+                continue
+            end = min(c[-1, 0] for c in curves)
+            grid = np.linspace(0, end, points)
+            ys = np.stack([np.interp(grid, c[:, 0], 100 * c[:, 1]) for c in curves])
+            line, = ax.plot(grid, ys.mean(0), label=f"{model} ({len(curves)} seeds)")
+            ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+            ax.set_xlabel("training env steps")
+            ax.set_ylabel(f"rolling training {label} (%)")
+    for ax, title in zip(axes, ("Success rate", "SPL")):
+        ax.set_title(f"{title} while training (Fig. 3)")
+        ax.grid(alpha=0.3)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8)
+    else:
+        axes[0].text(0.5, 0.5, "no learning curves logged", ha="center", transform=axes[0].transAxes)
+    fig.tight_layout()
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+# -- the whole report ------------------------------------------------------------------------------
+
+
+def _write(path: Path, text: str) -> str:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return str(path)
+
+
+def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | None = None,
+                 figures: bool = True, log=print) -> dict[str, str]:
+    """Every output file of the report; returns {what: path}."""
+    result = load_sweep(experiment, tracking_uri, sweep)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = table1_rows(result)
+    files = {"table1.md": _write(out / "table1.md", table1_markdown(rows)),
+             "table1.csv": _write(out / "table1.csv", _csv(rows))}
+    abl = ablation_rows(result)
+    if abl:
+        files["ablation.md"] = _write(out / "ablation.md", ablation_markdown(abl))
+        files["ablation.csv"] = _write(out / "ablation.csv", _csv(abl))
+    files["fig3"] = learning_curves_png(result, str(out / "fig3_learning_curves.png"))
+    if figures:
+        files.update(_episode_figures(result, out, log))
+    files["index.html"] = _page(result, out, files)
+    log(f"report of sweep {result.name!r} ({len(result.children)} runs) in {out}:")
+    log(table1_markdown(rows))
+    if abl:
+        log(ablation_markdown(abl))
+    return files
+
+
+def _episode_figures(result: SweepResult, out: Path, log) -> dict[str, str]:
+    """Fig. 4 and 5 on one episode: the first episode where the two best trained models differ, else the first."""
+    try:
+        from mvfm.experiments import figures
+    except ImportError:
+        log("Fig. 4 and 5 skipped: mvfm.experiments.figures is not available")
+        return {}
+    groups = result.by_model()
+    trained = [m for m in groups if groups[m][0].checkpoint and m not in ("random", "oracle")]
+    if not trained:
+        return {}
+    rows = {r["model"]: r for r in table1_rows(result)}
+    best = sorted(trained, key=lambda m: -rows[m]["sr"])[:2]
+    runs = [groups[m][0] for m in best]
+    episodes = {int(e["episode_index"]): e for e in runs[0].report["episodes"]}
+    chosen = min(episodes)
+    if len(runs) == 2:
+        other = runs[1].episode_scores()
+        for i, e in sorted(episodes.items()):
+            if i in other and bool(e["success"]) != bool(other[i][0]):
+                chosen = i
+                break
+    episode = _eval_episode(runs[0].report, chosen)
+    files = {}
+    meta = runs[0].report.get("metadata", {})
+    max_steps = int(meta.get("max_steps", 100))
+    agents = [(f"{r.model} (seed {r.seed})", r.checkpoint) for r in runs] + [("oracle", None)]
+    figures.trajectories_png(agents, episode, str(out / "fig4_trajectories.png"), max_steps=max_steps)
+    files["fig4"] = str(out / "fig4_trajectories.png")
+    figures.frame_strip_png(runs[0].checkpoint, episode, str(out / "fig5_frames.png"), max_steps=max_steps)
+    files["fig5"] = str(out / "fig5_frames.png")
+    return files
+
+
+def _eval_episode(report: dict[str, Any], index: int):
+    """The EvalEpisode the report's episode ``index`` came from (same file or split as the evaluation)."""
+    from mvfm.evaluation.episodes import evaluation_episodes
+
+    meta = report.get("metadata", {})
+    episodes = evaluation_episodes(meta.get("env", "procroom"), meta.get("split", "test"), None,
+                                   episodes_file=meta.get("episodes_file") or None)
+    for ep in episodes:
+        if ep.index == index:
+            return ep
+    raise LookupError(f"episode {index} is not in the evaluation's episode set any more")
+
+
+def _page(result: SweepResult, out: Path, files: dict[str, str]) -> str:
+    sections: list[dict[str, Any]] = [
+        {"heading": "Table I", "markdown_table": (out / "table1.md").read_text(),
+         "text": "Mean ± std over seeds; SR and SPL in percent on the sweep's evaluation episodes."}]
+    if "ablation.md" in files:
+        sections.append({"heading": "Ablation: differences to A", "markdown_table": (out / "ablation.md").read_text(),
+                         "text": "Paired bootstrap over episodes (scores averaged over seeds), 95% intervals."})
+    for key, heading in (("fig3", "Fig. 3: learning curves"), ("fig4", "Fig. 4: trajectories"),
+                         ("fig5", "Fig. 5: egocentric frames and head predictions")):
+        if key in files:
+            sections.append({"heading": heading, "images": [os.path.basename(files[key])]})
+    try:
+        from mvfm.experiments.page import write_page
+    except ImportError:
+        return _plain_page(out, result, sections)
+    return write_page(str(out), f"mvfm report: {result.name} ({result.experiment})", sections)
+
+
+def _plain_page(out: Path, result: SweepResult, sections: list[dict[str, Any]]) -> str:
+    """A minimal page (until mvfm.experiments.page is available)."""
+    import html
+
+    body = [f"<h1>{html.escape(result.name)}</h1>"]
+    for s in sections:
+        body.append(f"<h2>{html.escape(s['heading'])}</h2>")
+        if s.get("markdown_table"):
+            body.append(f"<pre>{html.escape(s['markdown_table'])}</pre>")
+        for img in s.get("images", []):
+            body.append(f'<img src="{html.escape(img)}">')
+    return _write(out / "index.html", "<!doctype html><html><body>" + "\n".join(body) + "</body></html>\n")

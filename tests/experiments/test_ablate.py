@@ -1,0 +1,171 @@
+"""``mvfm ablate``: the MLflow layout of a sweep, skipping and resuming, refusing changed settings; and
+``mvfm report``'s tables against the runs' evaluation JSON. The stages (rl fit / rl eval subprocesses) are replaced
+by fakes that write what the real ones write, so these tests check the orchestration in seconds;
+tests/experiments/test_ablate_cli.py runs the real commands end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mvfm.experiments import ablate, report
+from mvfm.experiments.ablate import Sweep, SweepSpec
+
+
+def _fake_report(model: str, seed: int, n: int = 12) -> dict:
+    """An evaluation JSON whose episodes depend on the model and seed (deterministically)."""
+    rng = np.random.default_rng(abs(hash((model, seed))) % 2**32)
+    p = {"random": 0.1, "oracle": 1.0, "a3c": 0.3, "A": 0.5}.get(model, 0.6)
+    episodes = []
+    for i in range(n):
+        success = bool(rng.random() < p)
+        opt = 1.0 + i % 4
+        walked = opt * (1 + rng.random())
+        episodes.append({"episode_index": i, "scene_id": "kitchen_27", "room_type": "kitchen", "target_name": "mug",
+                         "success": success, "optimal_path_length_m": opt, "path_length_m": walked,
+                         "optimal_steps": 3 + i % 4, "steps": 10, "spl": opt / walked if success else 0.0})
+    from mvfm.evaluation.metrics import EpisodeResult, evaluate_results
+    from mvfm.evaluation.report import report_dict
+
+    results = [EpisodeResult(**{k: v for k, v in e.items() if k != "spl"}) for e in episodes]
+    return report_dict(evaluate_results(results), {"agent": model, "max_steps": 10})
+
+
+class FakeStages(Sweep):
+    """The sweep with its subprocess stages faked (and optionally failing once at one child)."""
+
+    fail_at: str | None = None
+    calls: list[tuple[str, list[str]]]
+
+    def _command(self, args, log_path, name, what):
+        self.calls.append((name, list(args)))
+        if self.fail_at == f"{name}:{what}":
+            type(self).fail_at = None
+            raise RuntimeError(f"[{name}] {what} failed (simulated)")
+        folder = Path(log_path).parent
+        if what == "fit":
+            (folder / "checkpoints").mkdir(exist_ok=True)
+            (folder / "checkpoints" / "last.ckpt").write_bytes(b"ckpt")
+        else:
+            model, seed = name.rsplit("-s", 1)
+            (folder / "eval.json").write_text(json.dumps(_fake_report(model, int(seed))))
+
+    def _inference_ms(self, folder):
+        return 12.5
+
+
+@pytest.fixture
+def spec():
+    return SweepSpec(name="t", models=["a3c", "A"], seeds=[0, 1], references=["random", "oracle"])
+
+
+def _sweep(spec, tmp_path, uri=None):
+    s = FakeStages(spec, str(tmp_path / "sweeps"), uri or f"sqlite:///{tmp_path}/mlflow.db", log=lambda *_: None)
+    s.calls = []
+    return s
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One finished fake sweep (an MLflow store is slow to create: the tests below share it)."""
+    tmp_path = tmp_path_factory.mktemp("sweep")
+    spec = SweepSpec(name="t", models=["a3c", "A"], seeds=[0, 1], references=["random", "oracle"])
+    sweep = _sweep(spec, tmp_path)
+    return spec, tmp_path, sweep, sweep.run()
+
+
+def test_a_sweep_logs_a_parent_and_one_child_per_model_and_seed(finished):
+    from mlflow.tracking import MlflowClient
+
+    spec, tmp_path, sweep, statuses = finished
+    assert list(statuses) == ["a3c-s0", "A-s0", "a3c-s1", "A-s1", "random-s0", "random-s1", "oracle-s0"]
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
+    exp = client.get_experiment_by_name("ablate-t")
+    assert exp.artifact_location.startswith((tmp_path / "sweeps" / "t").as_uri())  # inside the sweep folder
+    parent = client.search_runs([exp.experiment_id], "tags.`mvfm.role` = 'parent'")
+    assert len(parent) == 1 and parent[0].info.status == "FINISHED"
+    children = client.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent[0].info.run_id}'")
+    assert sorted(c.info.run_name for c in children) == sorted(statuses)
+    for c in children:
+        assert c.info.status == "FINISHED" and c.data.tags["mvfm.status"] == "finished"
+        evaluated = json.loads((tmp_path / "sweeps" / "t" / c.info.run_name / "eval.json").read_text())
+        assert math.isclose(c.data.metrics["eval/all/success_rate"], evaluated["overall"]["success_rate"])
+        assert [a.path for a in client.list_artifacts(c.info.run_id, "eval")] == ["eval/eval.json"]
+    # every training run got the same recipe, its own seed and its own MLflow run id
+    fits = [args for _, args in sweep.calls if args[:2] == ["rl", "fit"]]
+    assert len(fits) == 4 and all("trainer.mlflow_run_id=" in " ".join(a) for a in fits)
+    assert sorted(a[a.index("--model") + 1] + [x for x in a if x.startswith("rl.seed=")][0] for a in fits) == [
+        "Arl.seed=0", "Arl.seed=1", "a3crl.seed=0", "a3crl.seed=1"]
+
+
+def test_an_interrupted_sweep_continues_only_the_unfinished_runs(spec, tmp_path):
+    sweep = _sweep(spec, tmp_path)
+    FakeStages.fail_at = "A-s0:eval"
+    with pytest.raises(RuntimeError, match="simulated"):
+        sweep.run()
+    again = _sweep(spec, tmp_path)
+    again.run()
+    names = [name for name, _ in again.calls]
+    assert "a3c-s0" not in names  # finished before: skipped
+    assert [args[:2] for name, args in again.calls if name == "A-s0"] == [["rl", "eval"]]  # trained: only re-evaluated
+    # a child killed while training resumes from its checkpoints
+    status = tmp_path / "sweeps" / "t" / "A-s1" / "status.json"
+    data = json.loads(status.read_text())
+    data["stage"] = "fit"
+    status.write_text(json.dumps(data))
+    third = _sweep(spec, tmp_path)
+    third.run()
+    fit = [args for name, args in third.calls if name == "A-s1" and args[:2] == ["rl", "fit"]]
+    assert fit and fit[0][fit[0].index("--resume") + 1].endswith("A-s1")
+
+
+def test_a_sweep_name_with_other_settings_is_refused(finished):
+    tmp_path = finished[1]
+    other = SweepSpec(name="t", models=["a3c", "A"], seeds=[0, 1, 2])
+    with pytest.raises(ValueError, match="was started with other settings .*seeds"):
+        _sweep(other, tmp_path).run()
+
+
+def test_bad_sweeps_are_refused_before_anything_runs(tmp_path):
+    with pytest.raises(LookupError, match="no model named 'E'"):
+        ablate.validate_spec(SweepSpec(name="t", models=["A", "E"], seeds=[0]))
+    with pytest.raises(ValueError, match="must not repeat"):
+        ablate.validate_spec(SweepSpec(name="t", models=["A", "A"], seeds=[0]))
+    with pytest.raises(ValueError, match="unknown agent 'human'"):
+        ablate.validate_spec(SweepSpec(name="t", models=["A"], seeds=[0], references=["human"]))
+
+
+def test_report_tables_equal_the_runs_evaluation_json(finished):
+    tmp_path = finished[1]
+    out = tmp_path / "report"
+    files = report.write_report("ablate-t", f"sqlite:///{tmp_path}/mlflow.db", str(out), figures=False,
+                                log=lambda *_: None)
+    rows = {r["model"]: r for r in report.table1_rows(report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db"))}
+    for model, seeds in (("a3c", [0, 1]), ("A", [0, 1]), ("random", [0, 1]), ("oracle", [0])):
+        evals = [_fake_report(model, s) for s in seeds]
+        sr = [100 * e["overall"]["success_rate"] for e in evals]
+        spl_l5 = [100 * e["at_least_min_steps"]["spl"] for e in evals]
+        assert math.isclose(rows[model]["sr"], np.mean(sr)) and math.isclose(rows[model]["spl_l5"], np.mean(spl_l5))
+        assert math.isclose(rows[model]["sr_std"], np.std(sr, ddof=1) if len(sr) > 1 else 0.0)
+    assert rows["A"]["inference_ms"] == 12.5 and rows["A"]["seeds"] == 2
+    table = Path(files["table1.md"]).read_text()
+    assert f"| A | {rows['A']['spl']:.2f} ± {rows['A']['spl_std']:.2f} |" in table
+    assert Path(files["table1.csv"]).read_text().splitlines()[0].startswith("model,seeds,episodes,spl,spl_std")
+    assert Path(files["fig3"]).stat().st_size > 1000 and Path(files["index.html"]).is_file()
+    ablation = Path(files["ablation.md"]).read_text()
+    assert "| A | " in ablation and "+0.00 [+0.00, +0.00]" in ablation  # A against itself
+
+
+def test_paired_bootstrap_interval():
+    a = np.zeros(200)
+    b = (np.arange(200) % 4 == 0).astype(float)  # +25 points on the same episodes
+    d, lo, hi = report.paired_bootstrap(a, b)
+    assert d == pytest.approx(0.25) and lo < 0.25 < hi and hi - lo < 0.15 and lo > 0.15
+    same = report.paired_bootstrap(b, b)
+    assert same == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="same non-empty episodes"):
+        report.paired_bootstrap(a, b[:10])
