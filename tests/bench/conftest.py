@@ -1,14 +1,3 @@
-"""The benchmark tests run torch on one thread (the CPU is shared)."""
+"""The benchmark tests run torch on one thread (the CPU is shared), as the perception tests do."""
 
-from __future__ import annotations
-
-import pytest
-import torch
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+from tests.perception.conftest import _one_thread  # noqa: F401  (an autouse fixture, shared)
