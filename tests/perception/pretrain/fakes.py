@@ -96,6 +96,14 @@ class TinySegHead(Head):
 
         return MetricCollection({"miou": MulticlassJaccardIndex(len(CLASS_NAMES), average="macro")})
 
+    def trivial_baseline(self, train, batches):
+        """The majority label of the training frames (the Head hook pretraining reports beside the learned metrics)."""
+        majority = int(torch.bincount(torch.as_tensor(train["semantic"]).long().flatten()).argmax())
+        metrics = self.make_metrics()
+        for batch in batches:
+            metrics.update(torch.full_like(batch["semantic"], majority), batch["semantic"])
+        return metrics
+
     def update_metrics(self, metrics, predictions, batch):
         target = batch["semantic"]
         metrics.update(self._full(predictions["logits"].detach(), target.shape[-2:]).argmax(1), target)
