@@ -123,7 +123,11 @@ def _demo(args) -> int:
               "new starts and targets)")
         _run(["sim", "episodes", "--rooms", ",".join(DEMO_ROOMS), "--num", str(args.episodes), "--seed", "7",
               "--out", seen_file], log)
-        seen = _evaluate(agents, ["--episodes-file", seen_file], "seen", out, uri, log)
+        # the trained room is an offline graph whose feature tables training filled: the agent looks its frozen
+        # features up instead of running the backbone every step (same actions; ms/step is then the policy's)
+        seen = _evaluate(agents, ["--episodes-file", seen_file, "--offline-cache-dir",
+                                  os.path.join(runs, "offline_cache"), "--feature-table-dir",
+                                  os.path.join(runs, "feature_tables")], "seen", out, uri, log)
         print(f"\n== 4b. mvfm rl eval on {args.unseen_episodes} test episodes (unseen rooms of all four types: the "
               "demo trains on one bathroom, so expect little here)")
         unseen = _evaluate(agents, ["--split", "test", "--episodes", str(args.unseen_episodes)], "test", out, uri, log)

@@ -44,6 +44,7 @@ class SweepSpec:
     pretrained: str | None = None
     overrides: list[str] = field(default_factory=list)
     episodes_file: str | None = None
+    episodes_sha256: str | None = None
     split: str = "test"
     episodes: int | None = None
     eval_max_steps: int = 100
@@ -365,7 +366,9 @@ def spec_from_args(args) -> SweepSpec:
     spec = SweepSpec(
         name=args.name, models=names(args.models), seeds=seeds, config=args.config,
         config_sha256=_sha256(args.config) if args.config and os.path.isfile(args.config) else None,
-        pretrained=pretrained, overrides=list(args.overrides), episodes_file=args.episodes_file, split=args.split,
+        pretrained=pretrained, overrides=list(args.overrides), episodes_file=args.episodes_file,
+        episodes_sha256=_sha256(args.episodes_file) if args.episodes_file and os.path.isfile(args.episodes_file)
+        else None, split=args.split,
         episodes=args.episodes, eval_max_steps=args.eval_max_steps, offline_cache_dir=args.offline_cache_dir,
         references=names(args.references) if args.references.lower() != "none" else [],
     )
