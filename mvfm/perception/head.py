@@ -9,7 +9,8 @@ task outputs used by the head's own pretraining loss and metrics. A head declare
 - ``embedding_channels`` (an instance attribute; the fusion's input channels are summed from these),
 - ``loss(predictions, batch)`` -> dict with a scalar ``"loss"`` (and any named parts),
 - ``make_metrics()`` -> a ``torchmetrics.MetricCollection`` and ``update_metrics(metrics, predictions, batch)``,
-- ``policy_parameters()``: the parameters trainable at policy time (by default the embedding layer).
+- ``policy_parameters()``: the parameters trainable at policy time (by default the embedding layer),
+- optionally ``preview(features, frame)``: pictures of its predictions on one frame for figures (default None).
 
 A pretraining batch is a dict of tensors keyed like the observation contract: ``rgb`` (B, 3, H, W) float
 normalised images, and the ground truth the head asked for: ``semantic`` (B, H, W) int64, ``depth``
@@ -19,11 +20,14 @@ normalised images, and the ground truth the head asked for: ``semantic`` (B, H, 
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from torch import Tensor, nn
 
 from mvfm.registry import PluginRegistry
+
+if TYPE_CHECKING:
+    import numpy as np
 
 GROUND_TRUTH_KEYS = ("semantic", "depth", "boxes", "instance", "rgb_right")
 
@@ -55,6 +59,19 @@ class Head(nn.Module):
     def policy_parameters(self) -> list[nn.Parameter]:
         """Parameters trained with the policy (the pointwise embedding conv by default)."""
         return list(self.embedding.parameters())
+
+    def preview(self, features: Tensor, frame: np.ndarray) -> dict[str, np.ndarray] | None:
+        """Pictures of the predictions on one frame, for figures (``mvfm.experiments.figures``).
+
+        Args:
+            features: f_im of the frame, (1, C_in, h, w), in the head's parameter dtype.
+            frame: the frame itself, (H, W, 3) uint8.
+
+        Returns:
+            ``{title: (H', W', 3) uint8 image}`` (usually one picture), or None: this head shows nothing (the
+            default). Called under ``torch.no_grad()`` with the head in eval mode.
+        """
+        return None
 
     def hparams(self) -> dict[str, Any]:
         """Constructor keyword arguments that rebuild this head (stored in checkpoints)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from heads_testing import FEATURE_CHANNELS, case_id, head_cases, make_batch, make_features
@@ -154,3 +155,55 @@ def test_embed_and_forward_run_under_bf16_autocast(case):
             embedded = head.embed(features)
             head(features)
     assert (embedded.float() - reference).abs().max() <= 0.05 * reference.abs().max()
+
+
+PREVIEWING_HEADS = ("seg", "dep", "det")
+"""The built-in heads that show their predictions (``Head.preview``); other heads may return None."""
+
+
+@pytest.mark.parametrize("case", CASES, ids=case_id)
+def test_preview_gives_pictures_of_the_predictions_or_none(case):
+    head = _build(case).eval()
+    frame = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    with torch.no_grad():
+        pictures = head.preview(make_features(batch_size=1, size_px=64), frame)
+    if case[0] not in PREVIEWING_HEADS:
+        assert pictures is None or isinstance(pictures, dict)
+        return
+    assert isinstance(pictures, dict) and len(pictures) == 1, pictures
+    (title, picture), = pictures.items()
+    assert title.startswith(f"{case[0]}:")
+    assert picture.dtype == np.uint8 and picture.ndim == 3 and picture.shape[2] == 3
+    assert picture.shape[0] >= 64 and picture.shape[0] / picture.shape[1] == 1.0
+
+
+def test_seg_preview_colours_the_arg_max_class_of_every_pixel():
+    from mvfm.perception.preview import label_colors
+
+    head = _build(next(c for c in CASES if c[0] == "seg")).eval()
+    features = make_features(batch_size=1, size_px=64)
+    with torch.no_grad():
+        (picture,) = head.preview(features, np.zeros((64, 64, 3), np.uint8)).values()
+        logits = torch.nn.functional.interpolate(head(features)[1]["logits"], size=(64, 64), mode="bilinear")
+    expected = label_colors(head.class_names)[logits.argmax(1)[0].numpy()]
+    np.testing.assert_array_equal(picture, expected)
+
+
+def test_box_pictures_draw_each_box_where_it_is():
+    from mvfm.perception.preview import boxes_picture
+
+    frame = np.zeros((64, 64, 3), np.uint8)
+    picture = boxes_picture(frame, np.array([[8.0, 16.0, 40.0, 48.0]]), ["fridge"], boxes_image_hw=(64, 64))
+    assert picture.shape == (256, 256, 3)  # enlarged x4 so that names stay legible
+    assert (picture[16 * 4, 8 * 4 : 40 * 4] == (255, 255, 0)).all()  # top edge, scaled
+    assert not picture[100:180, 40:150].any()  # inside the box: the (black) frame
+
+
+def test_label_colors_follow_procroom_palette():
+    from mvfm.envs.procroom.catalog import CLASS_ID
+    from mvfm.envs.procroom.viz import class_palette
+    from mvfm.perception.preview import label_colors
+
+    colors = label_colors(("background", "fridge", "not_a_class"))
+    assert (colors[0] == 0).all() and (colors[1] == class_palette()[CLASS_ID["fridge"]]).all()
+    assert colors.shape == (3, 3)

@@ -179,6 +179,14 @@ class DepthHead(Head):
             predictions["depth"] = self.sigmoid_to_depth(disp1)[:, 0]
         return embedding, predictions
 
+    def preview(self, features: Tensor, frame: Any) -> dict[str, Any]:
+        """The predicted metric depth (:meth:`predict_depth`, a stereo head with its own rig) at the frame's size."""
+        from mvfm.perception.preview import depth_picture
+
+        _, predictions = self.forward(features)
+        depth = self.predict_depth(predictions, {"rgb": torch.as_tensor(frame)[None]})
+        return {"dep: depth": depth_picture(depth[0].float().cpu().numpy(), frame.shape[:2])}
+
     # -- depth conversions ----------------------------------------------------------------------------------
     def sigmoid_to_depth(self, s: Tensor) -> Tensor:
         """Supervised mode: sigmoid output -> metres (inverse depth linear in ``s``)."""

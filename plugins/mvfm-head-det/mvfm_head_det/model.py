@@ -34,6 +34,9 @@ from torchvision.ops import batched_nms, box_iou, clip_boxes_to_image, ps_roi_al
 from mvfm.perception.head import Head
 from mvfm.perception.heads import label_lookup, label_names
 
+PREVIEW_SCORE_THRESHOLD = 0.3
+"""Detections shown by :meth:`DetHead.preview` (the metrics keep everything above ``score_threshold``)."""
+
 
 class RPNConvHead(nn.Module):
     """RPN head with its own 3x3 conv width (torchvision's ``RPNHead`` keeps the input width, 1024)."""
@@ -235,6 +238,17 @@ class DetHead(Head):
             keep = batched_nms(boxes, scores, labels, self.nms_iou)[: self.detections_per_image]
             out.append({"boxes": boxes[keep], "scores": scores[keep], "labels": labels[keep]})
         return out
+
+    def preview(self, features: Tensor, frame: Any) -> dict[str, Any]:
+        """The frame with the detections scoring at least ``PREVIEW_SCORE_THRESHOLD``, boxed and named."""
+        from mvfm.perception.preview import boxes_picture
+
+        _, predictions = self.forward(features)
+        found = predictions.get("detections") or self.detect(predictions)
+        keep = found[0]["scores"] >= PREVIEW_SCORE_THRESHOLD
+        names = [self.class_names[int(label)] for label in found[0]["labels"][keep]]
+        return {"det: boxes": boxes_picture(frame, found[0]["boxes"][keep].float().cpu().numpy(), names,
+                                            predictions["image_size"])}
 
     # -- targets and loss -----------------------------------------------------------------------------------
     def labels(self, class_ids: Tensor) -> Tensor:

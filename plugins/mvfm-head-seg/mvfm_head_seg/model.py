@@ -101,6 +101,13 @@ class SegHead(Head):
         _check_batch(self, features)
         return self.embedding(self.classifier(self.aspp(features)))
 
+    def preview(self, features: Tensor, frame: Any) -> dict[str, Any]:
+        """The arg-max class of every pixel (logits upsampled to the frame), in each class's colour."""
+        from mvfm.perception.preview import label_colors
+
+        logits = self._full_resolution(self.classifier(self.aspp(features)).float(), frame.shape[:2])
+        return {"seg: classes": label_colors(self.class_names)[logits.argmax(1)[0].cpu().numpy()]}
+
     def policy_parameters(self) -> list[nn.Parameter]:
         """The paper's two learnable layers at policy time: the score-map conv and the embedding conv."""
         return [*self.classifier.parameters(), *self.embedding.parameters()]
