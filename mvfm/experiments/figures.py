@@ -227,20 +227,22 @@ def _strip_steps(steps: list[int] | None, episode_steps: int) -> list[int]:
     return [int(s) for s in steps]
 
 
-def head_previews(model: Any, frame: np.ndarray) -> dict[str, dict[str, np.ndarray] | None]:
+def head_previews(backbone: Any, heads: Any, frame: np.ndarray) -> dict[str, dict[str, np.ndarray] | None]:
     """Each head's :meth:`~mvfm.perception.head.Head.preview` of one (H, W, 3) uint8 frame, by head name.
 
-    ``model``: an :class:`~mvfm.rl.model.MVFMModel` (its ``backbone`` and ``heads``); a model without heads
-    gives ``{}``.
+    Args:
+        backbone: the feature extractor the heads were trained on (:class:`~mvfm.perception.backbone.Backbone`:
+            ``normalize`` and ``forward``), e.g. ``agent.model.backbone`` or a pretraining run's backbone.pt.
+        heads: name -> head (``agent.model.heads``); empty: ``{}``.
+        frame: the frame.
     """
     import torch
 
-    heads = getattr(model, "heads", None) or {}
-    if not len(heads):
+    if not len(heads or {}):
         return {}
-    backbone = model.backbone
-    dtype = next((p.dtype for p in backbone.parameters()), torch.float32)
-    device = next((p.device for p in model.parameters()), torch.device("cpu"))
+    params = list(backbone.parameters())
+    dtype = params[0].dtype if params else torch.float32
+    device = params[0].device if params else torch.device("cpu")
     rgb = torch.as_tensor(np.ascontiguousarray(frame), device=device)[None]
     out = {}
     with torch.no_grad():
@@ -284,7 +286,8 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
     model = getattr(play.agent, "model", None)
     head_names = list(getattr(model, "heads", None) or {})
     rows = ["rgb", *head_names]
-    previews = [head_previews(model, play.record.frames[s]) if head_names else {} for s in shown]
+    previews = [head_previews(model.backbone, model.heads, play.record.frames[s]) if head_names else {}
+                for s in shown]
 
     cols = len(shown)
     fig = Figure(figsize=(cols * STRIP_CELL_IN, len(rows) * STRIP_CELL_IN + STRIP_TITLE_IN))

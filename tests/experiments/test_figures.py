@@ -84,9 +84,10 @@ def test_head_previews_use_each_heads_own_preview(tiny_checkpoints):
 
     model = load_agent(tiny_checkpoints["det,seg,dep"]).model
     frame = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
-    previews = figures.head_previews(model, frame)
+    previews = figures.head_previews(model.backbone, model.heads, frame)
     assert list(previews) == ["det", "seg", "dep"]
     for name, pictures in previews.items():
         (title, picture), = pictures.items()
         assert title.startswith(f"{name}:") and picture.dtype == np.uint8 and picture.shape[2] == 3
-    assert figures.head_previews(load_agent(tiny_checkpoints["none"]).model, frame) == {}
+    plain = load_agent(tiny_checkpoints["none"]).model
+    assert figures.head_previews(plain.backbone, plain.heads, frame) == {}
