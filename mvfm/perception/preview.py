@@ -11,6 +11,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+DEPTH_PICTURE_MAX_M = 8.0
+"""Depth pictures use one fixed scale, 0 (bright) to this many metres (dark; ProcRoom's largest rooms are 8 x 6 m),
+so that pictures of different frames and heads compare (a per-frame scale turns a wall at any distance black)."""
 BOX_PICTURE_MIN_PX = 256
 """Box pictures are drawn on the frame enlarged to at least this width, so that class names stay legible."""
 
@@ -32,8 +35,8 @@ def label_colors(class_names: Sequence[str]) -> np.ndarray:
     return colors
 
 
-def depth_picture(depth_m: np.ndarray, frame_hw: tuple[int, int]) -> np.ndarray:
-    """A depth map in metres, resized to the frame, in ``colorize_depth``'s colours (near bright, far dark)."""
+def depth_picture(depth_m: np.ndarray, frame_hw: tuple[int, int], max_m: float = DEPTH_PICTURE_MAX_M) -> np.ndarray:
+    """A depth map in metres, resized to the frame, in ``colorize_depth``'s colours (near bright, ``max_m`` dark)."""
     import cv2
 
     from mvfm.envs.procroom.viz import colorize_depth
@@ -41,7 +44,7 @@ def depth_picture(depth_m: np.ndarray, frame_hw: tuple[int, int]) -> np.ndarray:
     depth_m = np.asarray(depth_m, np.float32)
     if depth_m.shape[:2] != tuple(frame_hw):
         depth_m = cv2.resize(depth_m, (frame_hw[1], frame_hw[0]), interpolation=cv2.INTER_LINEAR)
-    return colorize_depth(depth_m)
+    return colorize_depth(depth_m, max_m=max_m)
 
 
 def boxes_picture(frame: np.ndarray, boxes_xyxy: np.ndarray, names: Sequence[str],

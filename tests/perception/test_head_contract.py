@@ -207,3 +207,11 @@ def test_label_colors_follow_procroom_palette():
     colors = label_colors(("background", "fridge", "not_a_class"))
     assert (colors[0] == 0).all() and (colors[1] == class_palette()[CLASS_ID["fridge"]]).all()
     assert colors.shape == (3, 3)
+
+
+def test_depth_pictures_use_one_fixed_scale():
+    from mvfm.perception.preview import DEPTH_PICTURE_MAX_M, depth_picture
+
+    near, far = depth_picture(np.full((4, 4), 0.5), (8, 8)), depth_picture(np.full((4, 4), DEPTH_PICTURE_MAX_M), (8, 8))
+    assert near.shape == (8, 8, 3) and int(near.sum()) > int(far.sum())  # a uniform map keeps its own shade
+    assert (far == far[0, 0]).all()
