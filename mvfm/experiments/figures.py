@@ -240,16 +240,17 @@ def head_previews(backbone: Any, heads: Any, frame: np.ndarray) -> dict[str, dic
 
     if not len(heads or {}):
         return {}
-    params = list(backbone.parameters())
-    dtype = params[0].dtype if params else torch.float32
+    params = [*backbone.parameters(), *(p for h in heads.values() for p in h.parameters())]
     device = params[0].device if params else torch.device("cpu")
+    # a model with bf16 frozen weights (model.frozen_precision) keeps its trainable layers in fp32: autocast runs
+    # the mixed layers as the policy's bf16 path does
+    low = next((p.dtype for p in params if p.dtype in (torch.bfloat16, torch.float16)), None)
     rgb = torch.as_tensor(np.ascontiguousarray(frame), device=device)[None]
     out = {}
-    with torch.no_grad():
-        f_im = backbone(backbone.normalize(rgb).to(dtype))
+    with torch.no_grad(), torch.autocast(device.type, dtype=low or torch.bfloat16, enabled=low is not None):
+        f_im = backbone(backbone.normalize(rgb))
         for name, head in heads.items():
-            head_dtype = next((p.dtype for p in head.parameters()), f_im.dtype)
-            out[name] = head.eval().preview(f_im.to(head_dtype), frame)
+            out[name] = head.eval().preview(f_im, frame)
     return out
 
 

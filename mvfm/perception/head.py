@@ -64,7 +64,7 @@ class Head(nn.Module):
         """Pictures of the predictions on one frame, for figures (``mvfm.experiments.figures``).
 
         Args:
-            features: f_im of the frame, (1, C_in, h, w), in the head's parameter dtype.
+            features: f_im of the frame, (1, C_in, h, w) (under bf16 autocast for a model with bf16 frozen weights).
             frame: the frame itself, (H, W, 3) uint8.
 
         Returns:

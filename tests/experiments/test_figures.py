@@ -91,3 +91,21 @@ def test_head_previews_use_each_heads_own_preview(tiny_checkpoints):
         assert title.startswith(f"{name}:") and picture.dtype == np.uint8 and picture.shape[2] == 3
     plain = load_agent(tiny_checkpoints["none"]).model
     assert figures.head_previews(plain.backbone, plain.heads, frame) == {}
+
+
+def test_head_previews_of_a_model_with_bf16_frozen_weights(tiny_checkpoints):
+    import numpy as np
+    import torch
+
+    from mvfm.perception.inference import cast_frozen
+    from mvfm.rl.agent import load_agent
+
+    model = load_agent(tiny_checkpoints["det,seg,dep"]).model
+    frame = np.random.default_rng(1).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    fp32 = figures.head_previews(model.backbone, model.heads, frame)
+    for module in (model.backbone, *model.heads.values()):  # as model.frozen_precision=bf16 stores them
+        cast_frozen(module, torch.bfloat16)
+    bf16 = figures.head_previews(model.backbone, model.heads, frame)
+    for name, pictures in fp32.items():
+        (title, picture), = pictures.items()
+        assert bf16[name][title].shape == picture.shape and bf16[name][title].dtype == np.uint8
