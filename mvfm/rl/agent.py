@@ -108,7 +108,8 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     env = EnvInfo.from_dict(info["env"])
     shape = info.get("target_shape")
     table = torch.zeros(*shape) if shape else None
-    model = build_model(cfg, env, head_hparams=info["head_hparams"], target_table=table, warn_random=False)
+    model = build_model(cfg, env, head_hparams=info["head_hparams"], target_table=table, warn_random=False,
+                        scene_graph=info.get("scene_graph"))
     state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
     model.load_state_dict(state)
     model.to(device)

@@ -118,8 +118,10 @@ def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] |
 
 
 def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | None = None,
-                target_table: torch.Tensor | None = None, warn_random: bool = True) -> MVFMModel:
-    """The MVFM policy for ``env``. ``head_hparams``/``target_table`` rebuild a stored model without files."""
+                target_table: torch.Tensor | None = None, warn_random: bool = True,
+                scene_graph: dict | None = None) -> MVFMModel:
+    """The MVFM policy for ``env``. ``head_hparams``/``target_table``/``scene_graph`` (SP's graph, as stored in
+    a checkpoint) rebuild a stored model without files."""
     from mvfm.perception.ground_truth import GROUND_TRUTH_BACKBONE, GroundTruthBackbone
 
     if cfg.model.backbone == GROUND_TRUTH_BACKBONE:  # the ground-truth-perception upper bound
@@ -152,6 +154,14 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         m.frozen_precision = resolve_precision(m.frozen_precision, _device_kind(cfg.trainer.accelerator))
     from mvfm.rl.baselines import core_class
 
+    extra: dict[str, Any] = {}
+    if m.arch == "sp":  # the scene-prior graph: stored, the user's file, or ProcRoom's train-room co-occurrence
+        from mvfm.rl.baselines.scene_graph import SceneGraph, resolve_graph
+        from mvfm.rl.baselines.sp import sp_core_kwargs
+
+        graph = SceneGraph.from_json(scene_graph, "the checkpoint's scene graph") if scene_graph is not None \
+            else resolve_graph(m.graph_path, env.name, env.entry_point)
+        extra = sp_core_kwargs(graph, env.class_names, target_table if use_target else None, heads)
     return MVFMModel(
         backbone, heads, env.frame_hw, env.num_actions, target_table if use_target else None,
         core_factory=core_class(m.arch),
@@ -159,7 +169,7 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         interaction_hidden=cfg.rl.interaction_hidden if cfg.rl.meta else None,
         frozen_precision=m.frozen_precision, fuse_backbone=m.fuse_backbone,
         fused_channels=m.fused_channels, target_channels=m.target_channels, action_channels=m.action_channels,
-        joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size,
+        joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size, **extra,
     )
 
 

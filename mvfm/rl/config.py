@@ -87,6 +87,11 @@ class ModelConfig:
     """Width of the linear layer between the flattened joint map and the LSTM."""
     hidden_size: int = 512
     """LSTM hidden size (paper: 512)."""
+    graph_path: str | None = None
+    """SP (``model.arch=sp``): a JSON object-relation graph ``{"classes": [...], "adjacency": [[...]]}`` over the
+    env's classes (symmetric, non-negative; mvfm/rl/baselines/scene_graph.py). None: the co-occurrence of the
+    object classes in ProcRoom's train rooms (Visual Genome, the source's graph, is not available offline); other
+    envs must give a file. Every SP run writes the graph it used to ``<run>/scene_graph.json``."""
 
 
 @dataclass

@@ -74,6 +74,13 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     torch.set_flush_denormal(True)
     env = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env.to_dict())
+    from mvfm.rl.lightning import scene_graph_of
+
+    graph = scene_graph_of(module.model)
+    if graph is not None:  # SP: the object-relation graph this run uses (the default one: a file to edit)
+        from mvfm.rl.baselines.scene_graph import SceneGraph
+
+        SceneGraph.from_json(graph).save(run_dir / "scene_graph.json")
     loggers: list[Any] = []
     if cfg.trainer.mlflow_uri:
         from lightning.pytorch.loggers import MLFlowLogger

@@ -22,6 +22,12 @@ from mvfm.rl.rollout import Collector, FeatureCache, FeatureTable, RollingEpisod
 CHECKPOINT_FORMAT = "mvfm.rl.agent"
 
 
+def scene_graph_of(model) -> dict | None:
+    """SP's object-relation graph as JSON (stored in checkpoints and the run folder), None for other models."""
+    graph = getattr(model.core, "graph", None)
+    return None if graph is None else graph.to_json()
+
+
 def _identity(x):
     return x
 
@@ -34,16 +40,18 @@ class MVFMLightning(L.LightningModule):
         env: the probed env description (``EnvInfo.to_dict``).
         head_hparams: rebuild heads from these constructor kwargs instead of files (checkpoint reload).
         target_shape: with ``head_hparams``: the stored target table's shape (the table itself is in the weights).
+        scene_graph: SP's stored object-relation graph (checkpoint reload; else it is built or read).
     """
 
     def __init__(self, config: dict[str, Any], env: dict[str, Any], head_hparams: dict | None = None,
-                 target_shape: tuple[int, int] | None = None) -> None:
+                 target_shape: tuple[int, int] | None = None, scene_graph: dict | None = None) -> None:
         super().__init__()
         self.automatic_optimization = False
         self.cfg: FitConfig = from_dict(config)
         self.env_info = EnvInfo.from_dict(env)
         table = torch.zeros(*target_shape) if target_shape is not None else None
-        self.model = build_model(self.cfg, self.env_info, head_hparams, table, warn_random=head_hparams is None)
+        self.model = build_model(self.cfg, self.env_info, head_hparams, table, warn_random=head_hparams is None,
+                                 scene_graph=scene_graph)
         self.meta = meta_settings(self.cfg)
         self.env_steps = 0
         self.episodes = RollingEpisodes(self.cfg.trainer.rolling_episodes)
@@ -169,6 +177,7 @@ class MVFMLightning(L.LightningModule):
             "env": self.env_info.to_dict(),
             "head_hparams": heads,
             "target_shape": None if table is None else list(table.shape),
+            "scene_graph": scene_graph_of(self.model),
             "env_steps": self.env_steps,
             "stage": "imitation" if self.imitation_beta(self._updates_done()) is not None else "rl",
             "imitation_beta": self.imitation_beta(self._updates_done()),

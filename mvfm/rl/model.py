@@ -27,6 +27,11 @@ ADAPTABLE_MODULES: tuple[str, ...] = (
 )
 """Modules of :class:`PolicyCore` that meta-SGD may adapt (``rl.meta_adapt``)."""
 
+FROZEN_INPUTS: tuple[str, ...] = ("f_im", "det_scores")
+"""Frozen inputs a baseline core may declare (``inputs``): the backbone map f_im and the det head's per-class
+score maps (:func:`mvfm.rl.baselines.detection.det_score_maps`). Both are functions of the frame alone, so they
+are cached per state and filled into the feature tables like the head trunks' outputs."""
+
 
 def batched_linear(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
     """``x (B, ..., in)`` times a shared ``(out, in)`` or per-row ``(B, out, in)`` weight."""
@@ -87,6 +92,17 @@ class LSTMCell(nn.Module):
         return h, c
 
 
+def actor_critic(input_size: int, hidden_size: int, num_actions: int) -> tuple[LSTMCell, Linear, Linear]:
+    """The LSTM, actor and critic of an A3C policy, the actor initialised near-uniform (A3C's normalised-column
+    init, scale 0.01) and both output biases zero."""
+    lstm, actor, critic = LSTMCell(input_size, hidden_size), Linear(hidden_size, num_actions), Linear(hidden_size, 1)
+    with torch.no_grad():
+        actor.weight.mul_(0.01 / actor.weight.norm(dim=1, keepdim=True).clamp_min(1e-8))
+        actor.bias.zero_()
+        critic.bias.zero_()
+    return lstm, actor, critic
+
+
 class PolicyCore(nn.Module):
     """Fusion conv -> SAVN target/action tiling -> pointwise conv -> linear -> LSTM -> policy and value."""
 
@@ -113,13 +129,7 @@ class PolicyCore(nn.Module):
         joint_in = fused_channels + (target_channels if target_dim > 0 else 0) + action_channels
         self.joint = PointwiseConv(joint_in, joint_channels)
         self.lstm_input = Linear(joint_channels * self.map_hw[0] * self.map_hw[1], lstm_input_size)
-        self.lstm = LSTMCell(lstm_input_size, hidden_size)
-        self.actor = Linear(hidden_size, num_actions)
-        self.critic = Linear(hidden_size, 1)
-        with torch.no_grad():  # near-uniform initial policy (A3C's normalised-column init, scale 0.01)
-            self.actor.weight.mul_(0.01 / self.actor.weight.norm(dim=1, keepdim=True).clamp_min(1e-8))
-            self.actor.bias.zero_()
-            self.critic.bias.zero_()
+        self.lstm, self.actor, self.critic = actor_critic(lstm_input_size, hidden_size, num_actions)
 
     def forward(self, *args: Tensor | None, part: str = "step"):
         """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates``, ``cell``,
@@ -141,6 +151,10 @@ class PolicyCore(nn.Module):
 
         With per-env (batched) weights the N rows must be env-major (all steps of env 0, then env 1, ...).
         """
+        return batched_linear(self.features(joint_map, target_vec, prev_action), self.lstm.weight_ih, self.lstm.bias)
+
+    def features(self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor) -> Tensor:
+        """The LSTM's input vector ``relu(lstm_input(flatten(joint conv [fused map, target, action])))`` (N, L)."""
         x = F.relu(self.fusion(joint_map))
         hh, ww = x.shape[-2:]
         parts = [x]
@@ -150,8 +164,7 @@ class PolicyCore(nn.Module):
         a = F.relu(self.action_embed(prev_action))
         parts.append(a[:, :, None, None].expand(-1, -1, hh, ww))
         x = F.relu(self.joint(torch.cat(parts, 1)))
-        x = F.relu(self.lstm_input(x.flatten(1)))
-        return batched_linear(x, self.lstm.weight_ih, self.lstm.bias)
+        return F.relu(self.lstm_input(x.flatten(1)))
 
     def cell(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         """One recurrent step from precomputed input gates."""
@@ -316,7 +329,13 @@ class MVFMModel(nn.Module):
         core_factory: the recurrent policy class (default :class:`PolicyCore`; the baselines' cores in
             ``mvfm/rl/baselines`` take the same positional arguments and expose the same parts).
         core_kwargs: PolicyCore widths (fused_channels, target_channels, action_channels, joint_channels,
-            lstm_input_size, hidden_size).
+            lstm_input_size, hidden_size), and any further keyword a baseline's core takes (e.g. SP's graph).
+
+    A core class may declare ``inputs``, a tuple of frozen input names (:data:`FROZEN_INPUTS`): then the heads are
+    not embedded at all (every head parameter is frozen; the heads serve frozen outputs such as the detector's
+    score maps), ``frozen_features`` returns those inputs in that order (all cacheable per state), ``embed``
+    concatenates them along channels into the joint map, and the core is also given ``input_channels``, the
+    channels of each input (so that it can split the joint map back into its modalities).
     """
 
     def __init__(
@@ -335,6 +354,12 @@ class MVFMModel(nn.Module):
         **core_kwargs: int,
     ) -> None:
         super().__init__()
+        factory = core_factory or PolicyCore
+        self.core_inputs: tuple[str, ...] = tuple(getattr(factory, "inputs", None) or ())
+        unknown = [n for n in self.core_inputs if n not in FROZEN_INPUTS]
+        if unknown:
+            raise ValueError(f"core {factory.__name__} asks for unknown frozen input {unknown[0]!r}; "
+                             f"choose from {', '.join(FROZEN_INPUTS)}")
         self.backbone = backbone
         self.heads = nn.ModuleDict(heads)
         self.head_names = tuple(heads)
@@ -344,8 +369,8 @@ class MVFMModel(nn.Module):
             p.requires_grad_(train_backbone)
         for head in self.heads.values():
             policy = {id(p) for p in head.policy_parameters()}
-            for p in head.parameters():
-                p.requires_grad_(train_trunk or id(p) in policy)
+            for p in head.parameters():  # a core with declared inputs uses no head embedding: all frozen
+                p.requires_grad_(not self.core_inputs and (train_trunk or id(p) in policy))
         if target_table is not None:
             self.register_buffer("target_table", target_table.float().clone())
         else:
@@ -358,7 +383,7 @@ class MVFMModel(nn.Module):
         self.map_hw = tuple(f_im.shape[-2:])
         self.splits: dict[str, HeadSplit] = {}
         in_channels = 0
-        for name, head in self.heads.items():
+        for name, head in ({} if self.core_inputs else self.heads).items():
             split = HeadSplit(head, torch.randn_like(f_im))
             self.splits[name] = split
             with torch.no_grad():
@@ -372,12 +397,17 @@ class MVFMModel(nn.Module):
                 raise ValueError(f"head {name!r} declares embedding_channels={head.embedding_channels} but "
                                  f"returns {emb.shape[1]} channels")
             in_channels += head.embedding_channels
-        self.fuse_backbone = bool(fuse_backbone and heads)
-        if not heads or self.fuse_backbone:
+        self.fuse_backbone = bool(fuse_backbone and heads) and not self.core_inputs
+        if self.core_inputs:
+            with torch.no_grad():
+                channels = tuple(int(p.shape[1]) for p in self._frozen_inputs(f_im))
+            core_kwargs = {**core_kwargs, "input_channels": channels}
+            in_channels = sum(channels)
+        elif not heads or self.fuse_backbone:
             in_channels += f_im.shape[1]
         self.fusion_in_channels = in_channels
         target_dim = 0 if target_table is None else int(target_table.shape[1])
-        self.core = (core_factory or PolicyCore)(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
+        self.core = factory(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
         self.hidden_size = self.core.hidden_size
         self.interaction = (
             InteractionLoss(self.hidden_size, num_actions, interaction_hidden) if interaction_hidden else None
@@ -387,6 +417,8 @@ class MVFMModel(nn.Module):
         self.frozen_is_constant = not train_backbone
         # a head that could not be split keeps trainable layers after f_im: cache f_im for it
         self._needs_f_im = not heads or self.fuse_backbone or any(not s.split_ok for s in self.splits.values())
+        if self.core_inputs:
+            self._needs_f_im = "f_im" in self.core_inputs
         self.frozen_precision = frozen_precision
         self._frozen_dtype = torch.float32
         if frozen_precision != "fp32":
@@ -402,6 +434,9 @@ class MVFMModel(nn.Module):
             for name, split in self.splits.items():
                 if split.split_ok:
                     cast_frozen(self.heads[name], self._frozen_dtype)
+            if self.core_inputs:  # the heads are wholly frozen
+                for head in self.heads.values():
+                    cast_frozen(head, self._frozen_dtype)
 
     def train(self, mode: bool = True) -> MVFMModel:
         """Frozen parts (backbone, head trunks) stay in eval mode: their BatchNorm statistics are fixed."""
@@ -414,14 +449,34 @@ class MVFMModel(nn.Module):
     def frozen_features(self, rgb: Tensor) -> tuple[Tensor, ...]:
         """(B, H, W, 3) uint8 frames -> the tensors the trainable part starts from (cacheable per state)."""
         f_im = self.backbone(self.backbone.normalize(rgb).to(self._frozen_dtype))
+        if self.core_inputs:
+            return tuple(p.float().contiguous() for p in self._frozen_inputs(f_im))
         parts: list[Tensor] = [f_im] if self._needs_f_im else []
         for split in self.splits.values():
             if split.split_ok:
                 parts.extend(split.trunk(f_im))
         return tuple(p.float().contiguous() for p in parts)
 
+    def _frozen_inputs(self, f_im: Tensor) -> list[Tensor]:
+        """The core's declared frozen inputs computed from f_im (see :data:`FROZEN_INPUTS`)."""
+        out = []
+        for name in self.core_inputs:
+            if name == "f_im":
+                out.append(f_im)
+            elif name == "det_scores":
+                from mvfm.rl.baselines.detection import det_score_maps
+
+                if "det" not in self.heads:
+                    raise ValueError("this architecture reads the detector's score maps: it needs the det head "
+                                     "(heads.names=[det])")
+                out.append(det_score_maps(self.heads["det"], f_im))
+        return out
+
     def embed(self, parts: Sequence[Tensor]) -> Tensor:
-        """Frozen features -> the joint map ``Concat(head embeddings)`` (or f_im for the baseline)."""
+        """Frozen features -> the joint map ``Concat(head embeddings)`` (or f_im for the baseline; the declared
+        inputs concatenated along channels for a core with ``inputs``)."""
+        if self.core_inputs:
+            return parts[0] if len(parts) == 1 else torch.cat(list(parts), 1)
         i = 0
         f_im = None
         if self._needs_f_im:

@@ -73,13 +73,20 @@ PRESETS: dict[str, ModelPreset] = {p.name: p for p in (
         "rpls", "RPLS: policy on detection outputs and image features, no meta-SGD", "rpls", ("det",), False,
         "Mousavian et al. 2019, 'Visual representations for semantic target driven navigation'",
         ("the detector is this platform's R-FCN head (its per-class score maps), not Faster R-CNN/COCO",
-         "segmentation masks are not an input (the paper's best model uses detection + ResNet features)")),
+         "segmentation masks are not an input (the paper's best model uses detection + ResNet features)",
+         "each modality's encoder is two convolutions and a linear layer on f_im-resolution maps, with the widths "
+         "of model.* (shared by every model of the comparison), not the paper's encoder sizes")),
     ModelPreset(
         "sp", "SP: scene-prior graph convolutional network joined to the policy, no meta-SGD", "sp", ("det",), False,
         "Yang et al. 2019, 'Visual semantic navigation using scene priors' (github.com/allenai/savn, "
         "models/gcn.py)",
         ("the object-relation graph comes from object co-occurrence in the train rooms (Visual Genome is not "
-         "available offline); model.graph_path accepts a user's own graph file",)),
+         "available offline); model.graph_path accepts a user's own graph file",
+         "the frame's class scores (each node's image input) are the det head's per-class scores of the graph's "
+         "classes (its score maps max-pooled), not the 1000 ImageNet class probabilities of SAVN's ResNet-18; each "
+         "node also gets its own class's score",
+         "the visual path is the savn model's on this platform's f_im (widths from model.*); the adjacency is "
+         "renormalised with self loops (Kipf & Welling); no dropout")),
     ModelPreset(
         "tdrl", "TDRL: siamese backbone on the frame and a target image, fused, scene-specific layers", "tdrl", (),
         False, "Zhu et al. 2017, 'Target-driven visual navigation in indoor scenes using deep reinforcement "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
@@ -17,6 +18,10 @@ TINY = [
     "rl.num_envs=2", "rl.rollout_steps=8", "trainer.mlflow_uri=null", "trainer.progress_bar=false",
     "rl.feature_table_dir=null",
 ]
+
+TOY_GRAPH = str(Path(__file__).with_name("toy_scene_graph.json"))
+MODEL_OVERRIDES = {"sp": [f"model.graph_path={TOY_GRAPH}"]}
+"""What a named model needs beside its preset on the toy env (SP: an object-relation graph over its classes)."""
 
 
 @pytest.fixture(autouse=True)

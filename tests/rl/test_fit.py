@@ -259,3 +259,39 @@ def test_fuse_backbone_adds_f_im_to_the_head_embeddings():
         f_im = backbone(backbone.normalize(rgb))
         direct = torch.cat([heads["a"].embed(f_im), f_im], 1)
     torch.testing.assert_close(joint, direct, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", [n for n in ("rpls", "sp", "tdrl") if n in __import__("mvfm.rl.baselines",
+                                                                                         fromlist=["_CORES"])._CORES])
+def test_a_baseline_checkpoint_reloads_as_an_agent(tmp_path, name):
+    """`rl fit --model NAME` writes a checkpoint that load_agent (what `rl eval --checkpoint` runs) rebuilds exactly,
+    with no pretrained files or graph file, and the agent acts."""
+    import shutil
+
+    from mvfm.rl.agent import load_agent
+    from tests.rl.conftest import MODEL_OVERRIDES
+    from tests.rl.toy_env import ToyRoomEnv
+
+    overrides = []
+    for o in MODEL_OVERRIDES.get(name, []):  # a private copy of each file the model reads, deleted before reloading
+        key, _, path = o.partition("=")
+        overrides.append(f"{key}={shutil.copy(path, tmp_path / Path(path).name)}")
+    assert main(_fit_args(tmp_path, f"--model={name}", "rl.vector_env=sync", "trainer.max_updates=1",
+                          *overrides)) == 0
+    ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    for o in overrides:
+        Path(o.partition("=")[2]).unlink()
+    agent = load_agent(str(ckpt))
+    stored = torch.load(ckpt, weights_only=False)
+    assert agent.config.model.arch == name
+    state = agent.model.state_dict()
+    assert state.keys() == {k[len("model."):] for k in stored["state_dict"]}
+    assert all(torch.equal(v, stored["state_dict"][f"model.{k}"]) for k, v in state.items())
+    if name == "sp":
+        graph = json.loads((tmp_path / "run" / "scene_graph.json").read_text())
+        assert graph["classes"] == ["mug", "bowl"] and stored["mvfm"]["scene_graph"]["classes"] == graph["classes"]
+    env = ToyRoomEnv(frame_size_px=64)
+    obs, info = env.reset(seed=0)
+    agent.reset(obs, info)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(agent.act(obs, info))

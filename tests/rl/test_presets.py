@@ -10,7 +10,7 @@ from mvfm.rl.build import probe_env
 from mvfm.rl.config import load_config, to_dict
 from mvfm.rl.lightning import MVFMLightning
 from mvfm.rl.presets import PRESETS, get_preset
-from tests.rl.conftest import TINY, train
+from tests.rl.conftest import MODEL_OVERRIDES, TINY, train
 
 MODELS = [name for name, p in PRESETS.items() if p.arch in _CORES]
 """The models whose architecture is implemented."""
@@ -20,7 +20,8 @@ _BUILT: dict[str, MVFMLightning] = {}
 def _module(name: str) -> MVFMLightning:
     if name not in _BUILT:
         torch.manual_seed(0)
-        overrides = [*TINY, *get_preset(name).config_overrides(), "rl.vector_env=sync", "env.max_steps=10"]
+        overrides = [*TINY, *get_preset(name).config_overrides(), *MODEL_OVERRIDES.get(name, []), "rl.vector_env=sync",
+                     "env.max_steps=10"]
         cfg = load_config(None, overrides)
         _BUILT[name] = MVFMLightning(to_dict(cfg), probe_env(cfg.env).to_dict())
     return _BUILT[name]

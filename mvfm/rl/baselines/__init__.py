@@ -2,7 +2,9 @@
 
 Every core takes PolicyCore's constructor arguments ``(in_channels, map_hw, num_actions, target_dim, **widths)``
 and exposes the same parts (``input_gates``, ``cell``, ``heads_out``, an ``lstm`` :class:`LSTMCell`), so that the
-A3C loss, rollout collection, feature caching and evaluation run every model unchanged. ``core_class(arch)``
+A3C loss, rollout collection, feature caching and evaluation run every model unchanged. A core that reads frozen
+outputs other than the head embeddings (RPLS and SP: f_im and the detector's score maps) declares them as
+``inputs`` (see :class:`mvfm.rl.model.MVFMModel`); they are cached and tabled like any frozen output. ``core_class(arch)``
 returns it; the models that use them are named in :mod:`mvfm.rl.presets`.
 """
 
@@ -13,6 +15,8 @@ import importlib
 _CORES = {
     "mvfm": "mvfm.rl.model:PolicyCore",
     "a3c": "mvfm.rl.baselines.a3c:A3CCore",
+    "rpls": "mvfm.rl.baselines.rpls:RPLSCore",
+    "sp": "mvfm.rl.baselines.sp:SPCore",
 }
 
 
