@@ -12,6 +12,10 @@ switched on by the env's ``modalities`` option so that a consumer pays only for 
   instance, padded with ``-1``; ``box_classes`` (max_boxes,) int16 class ids and ``box_instances``
   (max_boxes,) int32 instance ids, padded with ``-1``. ``boxes`` switches on all three.
 - ``target``: int64 scalar, the target's class id (an index into ``env.class_names``).
+- ``target_rgb`` (optional, ProcRoom and the RL toy env; other envs refuse it as an unknown modality): (H, W, 3)
+  uint8, the target image of target-driven navigation (TDRL): the view from the episode's target-view state, a
+  success state facing the target (see ``target_state_key``); the same frame for the whole episode, rendered like
+  ``rgb``. Switched on by listing it in ``modalities`` (``EPISODE_MODALITIES``).
 
 Info, after ``reset`` and every ``step``:
 
@@ -25,6 +29,15 @@ Info, after ``reset`` and every ``step``:
 - ``path_length_m``: distance actually walked so far (the p_i of SPL).
 - ``steps``: actions taken so far in the episode.
 - ``target_name``, ``scene_id``.
+
+Optional info (not in ``INFO_KEYS``; consumers fall back when an env lacks them):
+
+- ``state_key``: a string naming the agent's state (features may be cached by it; "" or absent: do not cache).
+- ``frame_table``, ``frame_index``: offline-graph mode: the observed frame is row ``frame_index`` of the
+  ``(N, H, W, 3)`` uint8 ``.npy`` at ``frame_table`` ("" and -1 otherwise).
+- ``target_state_key``, ``target_frame_index`` (ProcRoom, the RL toy env): the state of the episode's target image
+  (a success state from which the target is seen most head-on) and its row of ``frame_table`` (-1 when there is
+  no frame table), so that a learner finds the target image's features where it finds every frame's.
 """
 
 from __future__ import annotations
@@ -40,6 +53,9 @@ DONE = ACTIONS.index("Done")
 
 MODALITIES: tuple[str, ...] = ("rgb", "depth", "semantic", "instance", "boxes")
 OPTIONAL_MODALITIES: tuple[str, ...] = MODALITIES[1:]
+EPISODE_MODALITIES: tuple[str, ...] = ("target_rgb",)
+"""Observation keys fixed for a whole episode, offered by the envs that can render them (``validate_modalities``
+with ``episode=True``): ProcRoom's target image."""
 INFO_KEYS: tuple[str, ...] = (
     "success", "pose", "last_action", "last_action_success", "geodesic_distance_m", "optimal_path_length_m",
     "optimal_steps", "path_length_m", "steps", "target_name", "scene_id",
@@ -56,12 +72,15 @@ def validate_action(action, num_actions: int = len(ACTIONS), names: Sequence[str
     return int(action)
 
 
-def validate_modalities(modalities: Sequence[str]) -> tuple[str, ...]:
-    """Return the modalities as a tuple that always includes ``rgb``; unknown names raise ValueError."""
-    unknown = [m for m in modalities if m not in MODALITIES]
+def validate_modalities(modalities: Sequence[str], episode: bool = False) -> tuple[str, ...]:
+    """Return the modalities as a tuple that always includes ``rgb``; unknown names raise ValueError.
+
+    ``episode``: the env also offers the ``EPISODE_MODALITIES`` (listed last when asked for)."""
+    known = (*MODALITIES, *EPISODE_MODALITIES) if episode else MODALITIES
+    unknown = [m for m in modalities if m not in known]
     if unknown:
-        raise ValueError(f"unknown modality {unknown[0]!r}; choose from {', '.join(MODALITIES)}")
-    return tuple(m for m in MODALITIES if m == "rgb" or m in modalities)
+        raise ValueError(f"unknown modality {unknown[0]!r}; choose from {', '.join(known)}")
+    return tuple(m for m in known if m == "rgb" or m in modalities)
 
 
 def validate_frame_size(frame_size_px: int) -> int:
@@ -76,7 +95,7 @@ def observation_space(
     height: int, width: int, modalities: Sequence[str], num_classes: int, max_boxes: int = 32
 ) -> spaces.Dict:
     """The observation space of the contract for the given frame size and modalities."""
-    mods = validate_modalities(modalities)
+    mods = validate_modalities(modalities, episode=True)
     items: dict[str, spaces.Space] = {"rgb": spaces.Box(0, 255, (height, width, 3), np.uint8)}
     if "depth" in mods:
         items["depth"] = spaces.Box(0.0, np.inf, (height, width), np.float32)
@@ -88,6 +107,8 @@ def observation_space(
         items["boxes"] = spaces.Box(-1.0, float(max(height, width)), (max_boxes, 4), np.float32)
         items["box_classes"] = spaces.Box(-1, num_classes - 1, (max_boxes,), np.int16)
         items["box_instances"] = spaces.Box(-1, np.iinfo(np.int32).max, (max_boxes,), np.int32)
+    if "target_rgb" in mods:
+        items["target_rgb"] = spaces.Box(0, 255, (height, width, 3), np.uint8)
     items["target"] = spaces.Box(0, num_classes - 1, (), np.int64)
     return spaces.Dict(items)
 

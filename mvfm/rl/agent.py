@@ -47,6 +47,9 @@ class MVFMAgent:
         self._generator = torch.Generator().manual_seed(seed)
         self._seed = seed
         self.state = None
+        self._episode_parts: tuple | None = None
+        if "target_f_im" in model.episode_inputs:  # TDRL: the evaluation env must render the target image
+            self.modalities = ("rgb", "target_rgb")
 
     def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
         """New episode: zero LSTM state, no previous action, adaptation back to theta.
@@ -58,6 +61,7 @@ class MVFMAgent:
         identity = repr((info.get("scene_id"), info.get("target_name"), sorted(pose.items())))
         self._generator = torch.Generator().manual_seed(self._seed * 1_000_003 + zlib.crc32(identity.encode("utf-8")))
         self.state = a3c.initial_state(self.model, 1, self.meta, self.device)
+        self._episode_parts = None
         if self.meta is not None:
             self.state = self.state.detached(requires_grad=True)
 
@@ -71,7 +75,10 @@ class MVFMAgent:
         if isinstance(obs, dict) and "target" in obs and self.model.target_table is not None:
             target = torch.as_tensor(np.asarray(obs["target"]), dtype=torch.long, device=self.device).reshape(1)
         with torch.no_grad():
-            joint = self.model.embed(self.model.frozen_features(rgb_t))
+            parts = self.model.frozen_features(rgb_t)
+            if self.model.episode_inputs:
+                parts = parts + self._episode(obs, info)
+            joint = self.model.embed(parts)
         ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         with ctx():
             logits, _, state, _ = a3c.step(self.model, joint, self.model.target_vectors(target), self.state,
@@ -87,6 +94,20 @@ class MVFMAgent:
             self.state = self.state.detached(requires_grad=True) if state.tick % self.meta.every_steps == 0 \
                 else self.state
         return action
+
+    def _episode(self, obs, info: dict[str, Any]) -> tuple:
+        """The episode inputs (the target image's features, the scene), computed once per episode."""
+        if self._episode_parts is None:
+            target_parts = None
+            if "target_f_im" in self.model.episode_inputs:
+                target = obs.get("target_rgb") if isinstance(obs, dict) else None
+                if target is None:
+                    raise ValueError(f"{self.name} reads the target image: the env must observe 'target_rgb' (the "
+                                     "evaluator asks for the agent's modalities)")
+                rgb = torch.as_tensor(np.ascontiguousarray(target), device=self.device)[None]
+                target_parts = self.model.frozen_features(rgb)
+            self._episode_parts = self.model.episode_features(target_parts, [str(info.get("scene_id") or "")])
+        return self._episode_parts
 
 
 def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0) -> MVFMAgent:

@@ -15,8 +15,12 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-INFO_KEYS = ("state_key", "frame_table", "frame_index", "oracle_action", "episode_done", "episode_truncated",
-             "episode_success", "episode_length", "episode_return")
+INFO_KEYS = ("state_key", "frame_table", "frame_index", "target_state_key", "target_frame_index", "scene_id",
+             "oracle_action", "episode_done", "episode_truncated", "episode_success", "episode_length",
+             "episode_return")
+OBSERVATION_INFO = ("state_key", "frame_table", "frame_index", "target_state_key", "target_frame_index", "scene_id")
+"""The info keys that describe the observation returned (after an episode end: the next episode's first one; the
+ended episode's final observation has them with a ``final_`` prefix)."""
 
 
 class EpisodeEnv(gymnasium.Wrapper):
@@ -25,7 +29,8 @@ class EpisodeEnv(gymnasium.Wrapper):
     The returned ``terminated``/``truncated`` are always False (the vector env must not auto-reset); the
     learner reads ``info["episode_done"]`` instead, and ``info["episode_truncated"]`` for an episode cut by the
     step limit (its value is bootstrapped from the final observation: ``info["final_obs"]`` (the final rgb
-    frame) and ``final_state_key`` / ``final_frame_table`` / ``final_frame_index``). ``info["oracle_action"]``
+    frame; ``final_target_rgb`` too when the env observes a target image) and ``final_<key>`` of every key of
+    ``OBSERVATION_INFO``). ``info["oracle_action"]``
     is the shortest-path action of the observation returned (-1 when the env has no ``oracle_action``).
     """
 
@@ -52,6 +57,10 @@ class EpisodeEnv(gymnasium.Wrapper):
             # optional: the observation's frame is row frame_index of the (N, H, W, 3) uint8 .npy frame_table
             "frame_table": str(info.get("frame_table") or ""),
             "frame_index": int(info.get("frame_index", -1)),
+            # optional: the episode's target image (TDRL), by state key and row of the frame table
+            "target_state_key": str(info.get("target_state_key") or ""),
+            "target_frame_index": int(info.get("target_frame_index", -1)),
+            "scene_id": str(info.get("scene_id") or ""),
             "oracle_action": -1,
             "episode_done": done,
             "episode_truncated": False,
@@ -79,11 +88,13 @@ class EpisodeEnv(gymnasium.Wrapper):
                 # the step limit cut the episode: the learner bootstraps from this final observation
                 out["episode_truncated"] = True
                 out["final_obs"] = np.array(obs["rgb"] if isinstance(obs, dict) else obs)
-                for key in ("state_key", "frame_table", "frame_index"):
+                if isinstance(obs, dict) and "target_rgb" in obs:
+                    out["final_target_rgb"] = np.array(obs["target_rgb"])
+                for key in OBSERVATION_INFO:
                     out[f"final_{key}"] = out[key]
             obs, new_info = self.env.reset()
             fresh = self._info(new_info, False, False)
-            for key in ("state_key", "frame_table", "frame_index"):
+            for key in OBSERVATION_INFO:
                 out[key] = fresh[key]
             out["oracle_action"] = self._oracle_action()
             self._return, self._length = 0.0, 0

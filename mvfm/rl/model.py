@@ -27,10 +27,16 @@ ADAPTABLE_MODULES: tuple[str, ...] = (
 )
 """Modules of :class:`PolicyCore` that meta-SGD may adapt (``rl.meta_adapt``)."""
 
-FROZEN_INPUTS: tuple[str, ...] = ("f_im", "det_scores")
-"""Frozen inputs a baseline core may declare (``inputs``): the backbone map f_im and the det head's per-class
-score maps (:func:`mvfm.rl.baselines.detection.det_score_maps`). Both are functions of the frame alone, so they
-are cached per state and filled into the feature tables like the head trunks' outputs."""
+FRAME_INPUTS: tuple[str, ...] = ("f_im", "det_scores")
+"""Frozen inputs of the frame a baseline core may declare (``inputs``): the backbone map f_im and the det head's
+per-class score maps (:func:`mvfm.rl.baselines.detection.det_score_maps`). Both are functions of the frame alone,
+so they are cached per state and filled into the feature tables like the head trunks' outputs."""
+EPISODE_INPUTS: tuple[str, ...] = ("target_f_im", "scene_index")
+"""Inputs fixed for an episode (after the frame inputs, in a core's ``inputs``): ``target_f_im``, f_im of the
+episode's target image (TDRL; looked up in the same feature table / cache as the frames, by the env's
+``target_frame_index`` / ``target_state_key``, else computed from the ``target_rgb`` observation), and
+``scene_index``, the core's index of the episode's scene (``core.scene_index(scene_id)``) as a one-channel map."""
+FROZEN_INPUTS: tuple[str, ...] = FRAME_INPUTS + EPISODE_INPUTS
 
 
 def batched_linear(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
@@ -335,7 +341,9 @@ class MVFMModel(nn.Module):
     not embedded at all (every head parameter is frozen; the heads serve frozen outputs such as the detector's
     score maps), ``frozen_features`` returns those inputs in that order (all cacheable per state), ``embed``
     concatenates them along channels into the joint map, and the core is also given ``input_channels``, the
-    channels of each input (so that it can split the joint map back into its modalities).
+    channels of each input (so that it can split the joint map back into its modalities). Episode inputs
+    (:data:`EPISODE_INPUTS`: the target image's f_im, the scene) follow the frame inputs; the collector and the
+    agent append them with :meth:`episode_features`.
     """
 
     def __init__(
@@ -360,6 +368,16 @@ class MVFMModel(nn.Module):
         if unknown:
             raise ValueError(f"core {factory.__name__} asks for unknown frozen input {unknown[0]!r}; "
                              f"choose from {', '.join(FROZEN_INPUTS)}")
+        self.frame_inputs = tuple(n for n in self.core_inputs if n in FRAME_INPUTS)
+        self.episode_inputs = tuple(n for n in self.core_inputs if n in EPISODE_INPUTS)
+        if self.core_inputs != self.frame_inputs + self.episode_inputs:
+            raise ValueError(f"core {factory.__name__}: the frame inputs {FRAME_INPUTS} come before the episode "
+                             f"inputs {EPISODE_INPUTS} (got {self.core_inputs})")
+        if "target_f_im" in self.episode_inputs and "f_im" not in self.frame_inputs:
+            raise ValueError(f"core {factory.__name__}: target_f_im needs f_im among the frame inputs")
+        if self.episode_inputs and (train_backbone or train_trunk):
+            raise ValueError("a model with a target image trains on cached features only: model.train_backbone and "
+                             "heads.train_trunk must be false")
         self.backbone = backbone
         self.heads = nn.ModuleDict(heads)
         self.head_names = tuple(heads)
@@ -401,6 +419,7 @@ class MVFMModel(nn.Module):
         if self.core_inputs:
             with torch.no_grad():
                 channels = tuple(int(p.shape[1]) for p in self._frozen_inputs(f_im))
+            channels += tuple({"target_f_im": int(f_im.shape[1]), "scene_index": 1}[n] for n in self.episode_inputs)
             core_kwargs = {**core_kwargs, "input_channels": channels}
             in_channels = sum(channels)
         elif not heads or self.fuse_backbone:
@@ -460,7 +479,7 @@ class MVFMModel(nn.Module):
     def _frozen_inputs(self, f_im: Tensor) -> list[Tensor]:
         """The core's declared frozen inputs computed from f_im (see :data:`FROZEN_INPUTS`)."""
         out = []
-        for name in self.core_inputs:
+        for name in self.frame_inputs:
             if name == "f_im":
                 out.append(f_im)
             elif name == "det_scores":
@@ -471,6 +490,25 @@ class MVFMModel(nn.Module):
                                      "(heads.names=[det])")
                 out.append(det_score_maps(self.heads["det"], f_im))
         return out
+
+    def episode_features(self, target_parts: Sequence[Tensor] | None, scene_ids: Sequence[str]) -> tuple[Tensor, ...]:
+        """The episode inputs of a batch (appended to its ``frozen_features``): ``target_parts``, the
+        ``frozen_features`` of the target images (None: the core reads none), and the episodes' scene ids."""
+        out: list[Tensor] = []
+        for name in self.episode_inputs:
+            if name == "target_f_im":
+                if target_parts is None:
+                    raise ValueError("this model reads the target image: the env must report target_frame_index "
+                                     "(offline-graph mode) or observe 'target_rgb' (add it to the env's modalities)")
+                out.append(target_parts[self.frame_inputs.index("f_im")])
+            elif name == "scene_index":
+                device = self.target_table.device if self.target_table is not None else self.backbone_device()
+                idx = torch.tensor([float(self.core.scene_index(s)) for s in scene_ids], device=device)
+                out.append(idx[:, None, None, None].expand(-1, 1, *self.map_hw).contiguous())
+        return tuple(out)
+
+    def backbone_device(self) -> torch.device:
+        return next(iter(self.parameters()), torch.empty(0)).device
 
     def embed(self, parts: Sequence[Tensor]) -> Tensor:
         """Frozen features -> the joint map ``Concat(head embeddings)`` (or f_im for the baseline; the declared

@@ -93,7 +93,9 @@ PRESETS: dict[str, ModelPreset] = {p.name: p for p in (
         "learning'",
         ("the target image is a rendered view of the goal object from a success state of the episode's room",
          "scene-specific layers are indexed by room type (unseen rooms share their type's layer), not one per "
-         "scene as in the paper, which needs fine-tuning for a new scene")),
+         "scene as in the paper, which needs fine-tuning for a new scene",
+         "one frame, not a history of 4: f_im of the current frame (this platform's frozen backbone map through a "
+         "shared 1x1 conv and linear layer), not ResNet-50's pooled 2048-d features of the last 4 frames")),
 )}
 """Trainable models by name (the reference agents ``random`` and ``oracle`` are in REFERENCE_MODELS)."""
 

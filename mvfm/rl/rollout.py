@@ -293,20 +293,27 @@ class Collector:
         self.obs, self.keys = obs, list(info.get("state_key", [""] * n))
         self.frames = (list(info.get("frame_table", [""] * n)), np.array(info.get("frame_index", [-1] * n)))
         self.oracle = np.array(info.get("oracle_action", [-1] * n), dtype=np.int64)
+        self.episode = episode_info(info, n) if self.model.episode_inputs else None
 
     def start(self, seed: int | None = None) -> None:
         obs, info = self.venv.reset(seed=seed)
         self._remember(obs, info)
         self.state = a3c.initial_state(self.model, self.num_envs, self.meta, self.device)
 
-    def frozen(self, rgb_np: np.ndarray, keys: list[str], frames=None) -> tuple:
+    def frozen(self, rgb_np: np.ndarray | None, keys: list[str], frames=None) -> tuple:
         """Frozen features of a batch: from the whole-scene table where the env names one, else from the
-        per-state cache by state key where possible, else computed."""
+        per-state cache by state key where possible, else computed (``rgb_np`` None: the frames must be found)."""
         model = self.model
         if self.table is not None and model.frozen_is_constant and frames is not None:
             paths, indices = frames
             if all(paths) and all(self.table.fits(p) for p in dict.fromkeys(paths)):
                 return self.table.lookup(paths, indices)
+        if rgb_np is None:
+            cached = [self.cache.get(k) if self.cache is not None and k else None for k in keys]
+            if all(e is not None for e in cached):
+                return tuple(torch.stack([e[n] for e in cached]).float() for n in range(len(cached[0])))
+            raise ValueError("this model reads the target image: the env must report target_frame_index "
+                             "(offline-graph mode) or observe 'target_rgb' (add it to the env's modalities)")
         rgb = torch.as_tensor(np.ascontiguousarray(rgb_np), device=self.device)
         if self.cache is None or not model.frozen_is_constant:
             with torch.no_grad():
@@ -322,6 +329,20 @@ class Collector:
                 if keys[i]:
                     self.cache.put(keys[i], entry)
         return tuple(torch.stack([e[n] for e in entries]).float() for n in range(len(entries[0])))
+
+    def observed(self, obs, keys: list[str], frames, episode) -> tuple:
+        """Everything the model reads of a batch of observations: the frozen features of the frames, then the
+        episode inputs (the target images' features, from the same table / cache, and the scene indices)."""
+        rgb, _ = split_observation(obs)
+        parts = self.frozen(rgb, keys, frames)
+        if episode is None:
+            return parts
+        target_keys, target_frames, scene_ids = episode
+        target_parts = None
+        if "target_f_im" in self.model.episode_inputs:
+            target_rgb = obs.get("target_rgb") if isinstance(obs, dict) else None
+            target_parts = self.frozen(target_rgb, target_keys, target_frames)
+        return parts + self.model.episode_features(target_parts, scene_ids)
 
     def collect(self) -> Rollout:
         model = self.model
@@ -342,7 +363,7 @@ class Collector:
         grad_ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         for t in range(T):
             rgb, target = split_observation(self.obs)
-            parts = self.frozen(rgb, self.keys, self.frames)
+            parts = self.observed(self.obs, self.keys, self.frames, self.episode)
             # a copy: ``target`` is a view of the vector env's observation buffer, which the next step overwrites
             target_t = None if target is None else torch.tensor(np.array(target), dtype=torch.long)
             oracle[t] = torch.from_numpy(self.oracle)
@@ -375,8 +396,8 @@ class Collector:
                                  float(info["episode_return"][i])))
             state = a3c.reset_done(model, state, action, dones[t], self.meta, collecting=True)
             self._remember(obs, info)
-        rgb, target = split_observation(self.obs)
-        parts = self.frozen(rgb, self.keys, self.frames)
+        _, target = split_observation(self.obs)
+        parts = self.observed(self.obs, self.keys, self.frames, self.episode)
         target_t = None if target is None else torch.tensor(np.array(target), dtype=torch.long)
         with torch.no_grad():
             _, bootstrap, _, _ = a3c.core_forward(model, model.embed(parts), model.target_vectors(target_t),
@@ -401,19 +422,34 @@ class Collector:
 
     def _final_values(self, info, rows: np.ndarray, target_t, state, action) -> torch.Tensor:
         """Values of the final observations of the episodes in ``rows`` that the step limit cut (before reset)."""
-        rgb = np.stack([np.asarray(info["final_obs"][i]) for i in rows])
+        obs = {"rgb": np.stack([np.asarray(info["final_obs"][i]) for i in rows])}
+        if "final_target_rgb" in info:
+            obs["target_rgb"] = np.stack([np.asarray(info["final_target_rgb"][i]) for i in rows])
         keys = [str(info["final_state_key"][i] or "") for i in rows]
         frames = None
         if "final_frame_table" in info:
             frames = ([str(info["final_frame_table"][i] or "") for i in rows],
                       np.array([int(info["final_frame_index"][i]) for i in rows]))
+        episode = None
+        if self.episode is not None:
+            final = {k[len("final_"):]: [info[k][i] for i in rows] for k in info if k.startswith("final_")}
+            episode = episode_info(final, len(rows))
         sub = state.rows(torch.as_tensor(rows), action[rows])
         tgt = None if target_t is None else target_t[rows]
         with torch.no_grad():
-            parts = self.frozen(rgb, keys, frames)
+            parts = self.observed(obs, keys, frames, episode)
             _, value, _, _ = a3c.core_forward(self.model, self.model.embed(parts), self.model.target_vectors(tgt),
                                               sub, detach_theta=True)
         return value.detach().float()
+
+
+def episode_info(info, n: int) -> tuple[list[str], tuple[list[str], np.ndarray], list[str]]:
+    """(target state keys, target frames (frame tables, target rows; "" where there is no row), scene ids) of a
+    batch's info: where an episode input (the target image, the scene) is found."""
+    keys = [str(k or "") for k in info.get("target_state_key", [""] * n)]
+    rows = np.array([int(i) for i in info.get("target_frame_index", [-1] * n)], dtype=np.int64)
+    tables = [str(p or "") if r >= 0 else "" for p, r in zip(info.get("frame_table", [""] * n), rows)]
+    return keys, (tables, rows), [str(s or "") for s in info.get("scene_id", [""] * n)]
 
 
 class RolloutDataset(torch.utils.data.IterableDataset):

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mvfm.envs
-from mvfm.envs.contract import ACTIONS, DONE
+from mvfm.envs.contract import ACTIONS, DONE, validate_modalities
 from mvfm.envs.procroom.catalog import CLASS_ID, TARGETS, room_ids
 from mvfm.envs.procroom.env import ProcRoomConfig, ProcRoomEnv
 from mvfm.envs.procroom.episodes import Episode
@@ -466,3 +466,20 @@ def test_an_env_made_in_one_thread_renders_in_another(tiny_procroom_kwargs):
     env.step(1)  # and back in this thread
     env.reset(seed=3)
     assert np.array_equal(env.step(1)[0]["rgb"], out["next"]["rgb"])
+
+
+def test_target_image_offline_is_its_frame_table_row(tmp_path):
+    """The optional target image (TDRL) in offline-graph mode: ``target_frame_index`` is the target-view state's row
+    of ``frame_table``, and the ``target_rgb`` observation is that row, the same all episode."""
+    env = ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=16, fixed_arrangement=True,
+                      modalities=["rgb", "target_rgb"], offline_cache_dir=str(tmp_path))
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=1)
+    table = np.load(info["frame_table"], mmap_mode="r")
+    row = info["target_frame_index"]
+    assert info["target_state_key"] == f"{env.scene.key}:{row}" and env.paths.goal[row]
+    assert np.array_equal(obs["target_rgb"], table[row])
+    obs2, _, _, _, info2 = env.step(ROTATE_LEFT)
+    assert info2["target_frame_index"] == row and np.array_equal(obs2["target_rgb"], obs["target_rgb"])
+    with pytest.raises(ValueError, match="unknown modality 'target_rgb'"):
+        validate_modalities(["rgb", "target_rgb"])  # only envs that render it accept it

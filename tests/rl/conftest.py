@@ -20,8 +20,9 @@ TINY = [
 ]
 
 TOY_GRAPH = str(Path(__file__).with_name("toy_scene_graph.json"))
-MODEL_OVERRIDES = {"sp": [f"model.graph_path={TOY_GRAPH}"]}
-"""What a named model needs beside its preset on the toy env (SP: an object-relation graph over its classes)."""
+MODEL_OVERRIDES = {"sp": [f"model.graph_path={TOY_GRAPH}"], "tdrl": ["env.options.modalities=[rgb,target_rgb]"]}
+"""What a named model needs beside its preset on the toy env (SP: an object-relation graph over its classes; TDRL:
+the target image, observed, since the toy env has no frame table by default)."""
 
 
 @pytest.fixture(autouse=True)

@@ -104,3 +104,69 @@ def test_sp_without_a_graph_on_another_env_names_the_key():
     cfg = load_config(None, [*TINY, "model.arch=sp", "heads.names=[det]", "rl.meta=false"])
     with pytest.raises(ValueError, match="needs its object-relation graph: set model.graph_path"):
         build_model(cfg, probe_env(cfg.env), warn_random=False)
+
+
+# --- TDRL: the target image ----------------------------------------------------------------------------
+
+
+def test_tdrl_target_image_is_the_frame_of_a_success_state_facing_the_target():
+    """ProcRoom's target image is the render of a state where Done succeeds, the one facing the target best."""
+    import numpy as np
+
+    from mvfm.envs.contract import DONE
+    from mvfm.envs.procroom.env import ProcRoomEnv, target_view_state
+    from mvfm.envs.procroom.graph import unpack_state
+
+    env = ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=32, fixed_arrangement=True,
+                      modalities=["rgb", "target_rgb"])
+    obs, info = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    scene_key, _, state = info["target_state_key"].rpartition(":")
+    state = int(state)
+    assert scene_key == env.scene.key and info["target_frame_index"] == -1  # online: no frame table
+    assert env.paths.goal[state]
+    assert np.array_equal(obs["target_rgb"], env.render_state(env.scene, env.graph, state)["rgb"])
+    nxt, _, _, _, info2 = env.step(0)
+    assert np.array_equal(nxt["target_rgb"], obs["target_rgb"]) and info2["target_state_key"] == info["target_state_key"]
+    # the chosen success state faces the target at least as well as every other one, by the same measure
+    goal = np.flatnonzero(env.paths.goal)
+    assert target_view_state(env.scene, env.graph, env.paths.goal, env.episode.target, 1.5) == state
+    assert len({unpack_state(s)[1] for s in goal}) > 1  # a real choice among headings
+    env._state = state  # Done at the target view succeeds
+    _, _, terminated, _, info3 = env.step(DONE)
+    assert terminated and info3["success"]
+
+
+def test_tdrl_target_features_come_from_the_feature_table(tmp_path):
+    """With a frame table the target image is never rendered into the observation: its features are the table's
+    row ``target_frame_index`` (the same table the frames use), and the scene picks the shared block."""
+    from mvfm.rl.build import probe_env
+    from mvfm.rl.config import load_config, to_dict
+    from mvfm.rl.lightning import MVFMLightning
+    from mvfm.rl.presets import get_preset
+    from tests.rl.conftest import TINY, train
+    from tests.rl.toy_env import ToyRoomEnv
+
+    torch.manual_seed(0)
+    cfg = load_config(None, [*TINY, *get_preset("tdrl").config_overrides(), "rl.vector_env=sync",
+                             f"env.options.frame_table_dir={tmp_path}", "env.options.length=4"])
+    module = MVFMLightning(to_dict(cfg), probe_env(cfg.env).to_dict())
+    collector = module._collector()
+    try:
+        assert collector.table is not None
+        rollout = collector.collect()
+        assert collector.table.lookups == 2 * (8 + 1) * 2  # frames and targets, every step and the bootstrap
+        env = ToyRoomEnv(frame_size_px=64, length=4)
+        target_frame = torch.as_tensor(env._frame(*env.target_cell, 0))[None]
+        with torch.no_grad():
+            expected = module.model.frozen_features(target_frame)[0][0]
+        frame_f, target_f, scene = rollout.parts
+        assert target_f.shape == frame_f.shape
+        assert torch.allclose(target_f[3, 1], expected, atol=2e-2 * expected.abs().max())  # float16 table
+        core = module.model.core
+        assert (scene == core.scene_index("toy")).all() and core.scene_index("toy") == len(core.types)
+        assert core.scene_index("living_room_29") == core.types.index("living_room")
+        out = train(module, collector, 1)[0]
+        assert all(torch.isfinite(torch.tensor(v)) for v in out.values())
+    finally:
+        collector.venv.close()

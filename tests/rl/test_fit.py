@@ -272,15 +272,18 @@ def test_a_baseline_checkpoint_reloads_as_an_agent(tmp_path, name):
     from tests.rl.conftest import MODEL_OVERRIDES
     from tests.rl.toy_env import ToyRoomEnv
 
-    overrides = []
+    overrides, files = [], []
     for o in MODEL_OVERRIDES.get(name, []):  # a private copy of each file the model reads, deleted before reloading
-        key, _, path = o.partition("=")
-        overrides.append(f"{key}={shutil.copy(path, tmp_path / Path(path).name)}")
+        key, _, value = o.partition("=")
+        if Path(value).is_file():
+            value = shutil.copy(value, tmp_path / Path(value).name)
+            files.append(Path(value))
+        overrides.append(f"{key}={value}")
     assert main(_fit_args(tmp_path, f"--model={name}", "rl.vector_env=sync", "trainer.max_updates=1",
                           *overrides)) == 0
     ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
-    for o in overrides:
-        Path(o.partition("=")[2]).unlink()
+    for path in files:
+        path.unlink()
     agent = load_agent(str(ckpt))
     stored = torch.load(ckpt, weights_only=False)
     assert agent.config.model.arch == name
@@ -290,7 +293,8 @@ def test_a_baseline_checkpoint_reloads_as_an_agent(tmp_path, name):
     if name == "sp":
         graph = json.loads((tmp_path / "run" / "scene_graph.json").read_text())
         assert graph["classes"] == ["mug", "bowl"] and stored["mvfm"]["scene_graph"]["classes"] == graph["classes"]
-    env = ToyRoomEnv(frame_size_px=64)
+    env = ToyRoomEnv(frame_size_px=64, modalities=agent.modalities)  # TDRL's agent asks for the target image
+    assert ("target_rgb" in agent.modalities) == (name == "tdrl")
     obs, info = env.reset(seed=0)
     agent.reset(obs, info)
     for _ in range(3):

@@ -11,7 +11,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from mvfm.envs.contract import ACTIONS, observation_space
+from mvfm.envs.contract import ACTIONS, observation_space, validate_modalities
 
 CLASS_NAMES = ("background", "mug", "bowl")
 _DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0))  # (dx, dz) for heading 0..3 (0 faces the target row)
@@ -25,14 +25,17 @@ class ToyRoomEnv(gymnasium.Env):
 
     def __init__(self, frame_size_px: int = 64, max_steps: int = 20, width: int = 1, length: int = 3,
                  step_penalty: float = -0.01, success_reward: float = 4.0, fixed_heading: bool = True,
-                 frame_table_dir: str | None = None, two_targets: bool = False) -> None:
+                 frame_table_dir: str | None = None, two_targets: bool = False,
+                 modalities: tuple[str, ...] = ("rgb",)) -> None:
         self.frame_size_px = frame_size_px
         self.max_steps = max_steps
         self.width, self.length = width, length
         self.step_penalty, self.success_reward = step_penalty, success_reward
         self.fixed_heading = fixed_heading
         self.action_space = spaces.Discrete(len(ACTIONS))
-        self.observation_space = observation_space(frame_size_px, frame_size_px, ("rgb",), len(CLASS_NAMES))
+        # modalities: rgb, and target_rgb (the target image: the frame of the target cell facing heading 0)
+        self.modalities = validate_modalities(modalities, episode=True)
+        self.observation_space = observation_space(frame_size_px, frame_size_px, self.modalities, len(CLASS_NAMES))
         # two_targets: a mug at the far end and a bowl at the near end of the corridor, one drawn per episode,
         # the start between them: the right action depends on the target alone (frames do not show it)
         self.two_targets = two_targets
@@ -52,8 +55,9 @@ class ToyRoomEnv(gymnasium.Env):
                 os.replace(tmp, path)
             self.frame_table = os.path.abspath(path)
 
-    def _index(self) -> int:
-        return (self.x * self.length + self.z) * 4 + self.heading
+    def _index(self, x: int | None = None, z: int | None = None, heading: int | None = None) -> int:
+        x, z = (self.x, self.z) if x is None else (x, z)
+        return (x * self.length + z) * 4 + (self.heading if heading is None else heading)
 
     def _unindex(self, i: int) -> tuple[int, int, int]:
         return i // 4 // self.length, i // 4 % self.length, i % 4
@@ -72,14 +76,19 @@ class ToyRoomEnv(gymnasium.Env):
         return self._frames[key]
 
     def _obs(self):
-        return {"rgb": self._frame(self.x, self.z, self.heading).copy(), "target": np.int64(self.target_id)}
+        obs = {"rgb": self._frame(self.x, self.z, self.heading).copy(), "target": np.int64(self.target_id)}
+        if "target_rgb" in self.modalities:
+            obs["target_rgb"] = self._frame(*self.target_cell, 0).copy()
+        return obs
 
     def _info(self, success=False):
         return {"success": success, "state_key": f"toy:{self.x},{self.z},{self.heading}", "steps": self.steps,
                 "target_name": CLASS_NAMES[self.target_id], "scene_id": "toy", "pose": {"x_m": float(self.x), "z_m": float(self.z),
                                                                    "rotation_deg": 90.0 * self.heading,
                                                                    "horizon_deg": 0.0},
-                "frame_table": self.frame_table, "frame_index": self._index() if self.frame_table else -1}
+                "frame_table": self.frame_table, "frame_index": self._index() if self.frame_table else -1,
+                "target_state_key": "toy:{},{},0".format(*self.target_cell),
+                "target_frame_index": self._index(*self.target_cell, 0) if self.frame_table else -1}
 
     def oracle_action(self) -> int:
         """The shortest-path action (corridor tasks only: fixed heading, the start in the target's column)."""

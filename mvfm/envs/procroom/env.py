@@ -44,7 +44,8 @@ class ProcRoomConfig:
     frame_size_px: int = 300
     """Height and width of the observed frames in pixels."""
     modalities: list[str] = field(default_factory=lambda: ["rgb"])
-    """Observation keys to produce: rgb plus any of depth, semantic, instance, boxes."""
+    """Observation keys to produce: rgb plus any of depth, semantic, instance, boxes, and target_rgb (the
+    episode's target image: the view from its target-view state, rendered once per episode)."""
     max_steps: int = 5000
     """Episode length limit in actions (the paper evaluates with 5000)."""
     targets: list[str] | None = None
@@ -116,7 +117,7 @@ class ProcRoomEnv(gym.Env):
     ) -> None:
         super().__init__()
         self.frame_size_px = contract.validate_frame_size(frame_size_px)
-        self.modalities = contract.validate_modalities(modalities)
+        self.modalities = contract.validate_modalities(modalities, episode=True)
         if rooms is None:
             rooms = room_ids(split, tuple(room_types) if room_types else ("kitchen", "living_room", "bedroom", "bathroom"))
         if not rooms:
@@ -171,6 +172,8 @@ class ProcRoomEnv(gym.Env):
         self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
         self._offline: dict[str, dict[str, np.ndarray]] = {}
         self._frame_table = ""
+        self._target_state = -1
+        self._target_rgb: np.ndarray | None = None
         self.scene: Scene | None = None
         self.graph: StateGraph | None = None
         self.paths: ShortestPaths | None = None
@@ -265,6 +268,14 @@ class ProcRoomEnv(gym.Env):
         if self.offline_cache_dir is not None:
             self._ensure_offline_cache(self.scene, self.graph)
             self._frame_table = self._offline[self.scene.key]["rgb"].filename  # the memmap's absolute path
+        self._target_state = target_view_state(self.scene, self.graph, self.paths.goal, episode.target,
+                                               self.renderer.camera_height_m)
+        self._target_rgb = None
+        if "target_rgb" in self.modalities:  # once per episode: from the frame table, else one render
+            if self.offline_cache_dir is not None:
+                self._target_rgb = np.array(self._offline[self.scene.key]["rgb"][self._target_state])
+            else:
+                self._target_rgb = self.render_state(self.scene, self.graph, self._target_state)["rgb"]
         return self._observe(), self._info(None, True)
 
     def step(self, action):
@@ -338,6 +349,8 @@ class ProcRoomEnv(gym.Env):
             if "boxes" in self.modalities:
                 b, c, i = contract.boxes_from_instances(frame["instance"], self.scene.instance_classes, self.max_boxes)
                 obs.update(boxes=b, box_classes=c, box_instances=i)
+        if self._target_rgb is not None:
+            obs["target_rgb"] = self._target_rgb.copy()
         obs["target"] = np.array(self._target_id, np.int64)
         return obs
 
@@ -362,6 +375,9 @@ class ProcRoomEnv(gym.Env):
             # ``frame_table`` (the learner computes frozen features for a whole table at once)
             "frame_table": self._frame_table,
             "frame_index": self._state if self._frame_table else -1,
+            # the target image (TDRL): the target-view state, and its row of the frame table
+            "target_state_key": f"{self.scene.key}:{self._target_state}",
+            "target_frame_index": self._target_state if self._frame_table else -1,
         }
 
     # -- offline-graph mode --------------------------------------------------------------------------
@@ -386,6 +402,27 @@ class ProcRoomEnv(gym.Env):
         if "boxes" in self.modalities:
             keys += ["boxes", "box_classes", "box_instances"]
         self._offline[scene.key] = {k: np.load(os.path.join(folder, f"{k}.npy"), mmap_mode="r") for k in keys}
+
+
+def target_view_state(scene: Scene, graph: StateGraph, goal: np.ndarray, target: str, camera_height_m: float) -> int:
+    """The success state whose view faces an instance of ``target`` most directly: the smallest angle between the
+    camera's forward axis and the direction from the eye to the centre of the nearest instance (ties: the lowest
+    state index). Its frame is the episode's target image (TDRL's "image of the target")."""
+    states = np.flatnonzero(goal)
+    if len(states) == 0:
+        raise ValueError(f"{scene.key} has no success state for {target!r}: no target image")
+    position, heading, horizon = unpack_state(states)
+    x, z = graph.positions_m[position, 0], graph.positions_m[position, 1]
+    instances = scene.instances_of(target)
+    centres = np.array([(i.lo + i.hi) / 2 for i in instances])  # (K, 3)
+    floor = np.stack([i.floor_distance_m(x, z) for i in instances])  # (K, S)
+    centre = centres[floor.argmin(0)]  # (S, 3): the nearest instance of each state
+    r = np.deg2rad(heading * 45.0)
+    h = np.deg2rad(np.asarray(HORIZONS_DEG, float)[horizon])
+    forward = np.stack([np.sin(r) * np.cos(h), -np.sin(h), np.cos(r) * np.cos(h)], 1)
+    d = centre - np.stack([x, np.full(len(x), camera_height_m), z], 1)
+    cos = (forward * d).sum(1) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+    return int(states[np.argmax(cos)])  # argmax takes the first (lowest state) of equal values
 
 
 def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, folder: str) -> None:

@@ -17,6 +17,7 @@ _CORES = {
     "a3c": "mvfm.rl.baselines.a3c:A3CCore",
     "rpls": "mvfm.rl.baselines.rpls:RPLSCore",
     "sp": "mvfm.rl.baselines.sp:SPCore",
+    "tdrl": "mvfm.rl.baselines.tdrl:TDRLCore",
 }
 
 
