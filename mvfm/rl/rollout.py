@@ -226,12 +226,15 @@ def _flushes_denormals() -> bool:
 
 
 def frozen_fingerprint(model) -> str:
-    """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size."""
+    """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size.
+
+    The policy core's buffers (SP's graph) never enter the frozen features, so they are left out: models that
+    differ only there (RPLS and SP on one pretrained stack) share their tables."""
     import hashlib
 
     digest = hashlib.sha256(repr(tuple(model.frame_hw)).encode())
     for name, t in [*model.named_parameters(), *model.named_buffers()]:
-        if isinstance(t, torch.nn.Parameter) and t.requires_grad:
+        if (isinstance(t, torch.nn.Parameter) and t.requires_grad) or name.startswith("core."):
             continue
         digest.update(name.encode())
         digest.update(t.detach().float().cpu().numpy().tobytes())

@@ -170,3 +170,13 @@ def test_tdrl_target_features_come_from_the_feature_table(tmp_path):
         assert all(torch.isfinite(torch.tensor(v)) for v in out.values())
     finally:
         collector.venv.close()
+
+
+def test_rpls_and_sp_on_one_frozen_stack_share_their_feature_tables():
+    """Both read (f_im, det score maps) of the same frozen weights: the same table fingerprint (SP's graph buffers
+    are not frozen features); TDRL reads f_im alone, as A3C, and shares A3C's."""
+    from mvfm.rl.rollout import frozen_fingerprint
+    from tests.rl.test_presets import _module
+
+    prints = {n: frozen_fingerprint(_module(n).model) for n in ("rpls", "sp", "tdrl", "a3c")}
+    assert prints["rpls"] == prints["sp"] and prints["tdrl"] == prints["a3c"] and prints["rpls"] != prints["a3c"]
