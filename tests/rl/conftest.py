@@ -69,3 +69,16 @@ def train(module, collector, updates: int, max_grad_norm: float = 40.0) -> list[
         opt.step()
         outs.append({k: float(v.detach()) for k, v in out.items()})
     return outs
+
+
+def play(agent, env, seed: int, steps: int) -> list[int]:
+    """The actions of ``agent`` in one episode of ``env`` from ``seed``, at most ``steps``."""
+    obs, info = env.reset(seed=seed)
+    agent.reset(obs, info)
+    actions: list[int] = []
+    for _ in range(steps):
+        actions.append(agent.act(obs, info))
+        obs, _, term, trunc, info = env.step(actions[-1])
+        if term or trunc:
+            break
+    return actions

@@ -180,3 +180,22 @@ def test_rpls_and_sp_on_one_frozen_stack_share_their_feature_tables():
 
     prints = {n: frozen_fingerprint(_module(n).model) for n in ("rpls", "sp", "tdrl", "a3c")}
     assert prints["rpls"] == prints["sp"] and prints["tdrl"] == prints["a3c"] and prints["rpls"] != prints["a3c"]
+
+
+def test_a_tdrl_agent_finds_the_target_image_in_the_feature_table(tmp_path):
+    """``rl eval --offline-cache-dir``: the agent takes the target image's features from the table row
+    ``target_frame_index`` (no ``target_rgb`` observed) and acts as with the image computed from the frame."""
+    from mvfm.rl.agent import MVFMAgent
+    from tests.rl.conftest import play
+    from tests.rl.test_presets import _module
+    from tests.rl.toy_env import ToyRoomEnv
+
+    module = _module("tdrl")
+    env = ToyRoomEnv(frame_size_px=64, length=4, frame_table_dir=str(tmp_path))
+    observed = ToyRoomEnv(frame_size_px=64, length=4, modalities=("rgb", "target_rgb"))
+
+    looked_up = MVFMAgent(module.model, module.cfg, module.env_info, greedy=True)
+    looked_up.use_feature_tables(None)
+    computed = MVFMAgent(module.model, module.cfg, module.env_info, greedy=True)
+    assert play(looked_up, env, 2, 5) == play(computed, observed, 2, 5)
+    assert looked_up.table_steps > 0
