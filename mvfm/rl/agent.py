@@ -50,6 +50,9 @@ class MVFMAgent:
         self.feature_table = None
         self.table_steps = 0
         """Steps whose frozen features came from a feature table (the rest were computed from the frame)."""
+        self._episode_parts: tuple | None = None
+        if "target_f_im" in model.episode_inputs:  # TDRL: the evaluation env must render the target image
+            self.modalities = ("rgb", "target_rgb")
 
     def use_feature_tables(self, disk_dir: str | None, max_megabytes: float = 4096) -> None:
         """Offline-graph envs (``info["frame_table"]``): look the frozen features up in whole-scene tables, as in
@@ -72,6 +75,7 @@ class MVFMAgent:
         identity = repr((info.get("scene_id"), info.get("target_name"), sorted(pose.items())))
         self._generator = torch.Generator().manual_seed(self._seed * 1_000_003 + zlib.crc32(identity.encode("utf-8")))
         self.state = a3c.initial_state(self.model, 1, self.meta, self.device)
+        self._episode_parts = None
         if self.meta is not None:
             self.state = self.state.detached(requires_grad=True)
 
@@ -85,7 +89,10 @@ class MVFMAgent:
         if isinstance(obs, dict) and "target" in obs and self.model.target_table is not None:
             target = torch.as_tensor(np.asarray(obs["target"]), dtype=torch.long, device=self.device).reshape(1)
         with torch.no_grad():
-            joint = self.model.embed(self._frozen(rgb_t, info))
+            parts = self._frozen(rgb_t, info)
+            if self.model.episode_inputs:
+                parts = parts + self._episode(obs, info)
+            joint = self.model.embed(parts)
         ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         with ctx():
             logits, _, state, _ = a3c.step(self.model, joint, self.model.target_vectors(target), self.state,
@@ -102,13 +109,30 @@ class MVFMAgent:
                 else self.state
         return action
 
+    def _episode(self, obs, info: dict[str, Any]) -> tuple:
+        """The episode inputs (the target image's features, the scene), computed once per episode."""
+        if self._episode_parts is None:
+            target_parts = None
+            if "target_f_im" in self.model.episode_inputs:
+                target = obs.get("target_rgb") if isinstance(obs, dict) else None
+                rows = {"frame_table": (info or {}).get("frame_table"),
+                        "frame_index": int((info or {}).get("target_frame_index", -1))}  # the same table as frames
+                rgb = None if target is None else torch.as_tensor(np.ascontiguousarray(target), device=self.device)[None]
+                target_parts = self._frozen(rgb, rows, step=False)
+            self._episode_parts = self.model.episode_features(target_parts, [str(info.get("scene_id") or "")])
+        return self._episode_parts
 
-    def _frozen(self, rgb: torch.Tensor, info: dict[str, Any]) -> tuple[torch.Tensor, ...]:
+    def _frozen(self, rgb: torch.Tensor | None, info: dict[str, Any], step: bool = True) -> tuple[torch.Tensor, ...]:
+        """Frozen features of a frame: from the feature table (row ``frame_index`` of ``frame_table``) when there
+        is one, else computed from ``rgb``; ``step``: it is the step's own frame (counted in ``table_steps``)."""
         table = self.feature_table
         path, index = (info or {}).get("frame_table"), int((info or {}).get("frame_index", -1))
         if table is not None and path and index >= 0 and table.fits(path):
-            self.table_steps += 1
+            self.table_steps += int(step)
             return tuple(p.to(self.device) for p in table.lookup([path], np.array([index])))
+        if rgb is None:
+            raise ValueError(f"{self.name} reads the target image: the env must observe 'target_rgb' (the evaluator "
+                             "asks for the agent's modalities) or report target_frame_index with feature tables")
         return self.model.frozen_features(rgb)
 
 
@@ -135,12 +159,13 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     env = EnvInfo.from_dict(info["env"])
     shape = info.get("target_shape")
     table = torch.zeros(*shape) if shape else None
-    model = build_model(cfg, env, head_hparams=info["head_hparams"], target_table=table, warn_random=False)
+    model = build_model(cfg, env, head_hparams=info["head_hparams"], target_table=table, warn_random=False,
+                        scene_graph=info.get("scene_graph"))
     state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
     model.load_state_dict(state)
     model.to(device)
     heads = "+".join(cfg.heads.names) or "none"
-    name = f"mvfm[{heads}{'+meta' if cfg.rl.meta else ''}]@{ckpt.get('global_step', 0)}"
+    name = f"{cfg.model.arch}[{heads}{'+meta' if cfg.rl.meta else ''}]@{ckpt.get('global_step', 0)}"  # mvfm[...]
     agent = MVFMAgent(model, cfg, env, name=name, greedy=greedy, seed=seed, device=device)
     agent.env_steps = int(info.get("env_steps", 0))
     agent.global_step = int(ckpt.get("global_step", 0))
