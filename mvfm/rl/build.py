@@ -32,6 +32,13 @@ class EnvInfo:
     class_names: tuple[str, ...] | None
     has_target: bool
 
+    @property
+    def entry_point(self) -> str:
+        """The ``module:attr`` the registry resolves ``name`` to now (derived, never stored in checkpoints)."""
+        from mvfm.envs.registry import resolve
+
+        return resolve(self.name).entry_point
+
     def factory(self) -> EnvFactory:
         """The registry's picklable ``() -> env`` for this env."""
         from mvfm.envs.registry import env_factory
