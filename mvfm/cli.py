@@ -20,6 +20,8 @@ import mvfm.commands
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mvfm", description="Multimodal Vision Fusion Model platform")
     parser.add_argument("--version", action="version", version=f"mvfm {mvfm.__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the full traceback on errors (also accepted after "
+                        "the command)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(mvfm.commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -47,19 +49,50 @@ def parse(parser, argv: list[str] | None = None):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Every failure a user can cause is one ``mvfm: error: ...`` line on stderr and exit code 1
+    (argparse's usage errors keep its code 2); ``--debug`` (anywhere on the line) shows the traceback instead."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parse(parser, argv)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
+    debug = debug or bool(getattr(args, "traceback", False))
     try:
         result = args.handler(args)
-    except (ValueError, LookupError, FileNotFoundError, RuntimeError) as exc:
-        if getattr(args, "traceback", False):
+    except KeyboardInterrupt:
+        if debug:
             raise
-        print(f"mvfm: error: {exc}", file=sys.stderr)
+        print("mvfm: error: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the one error boundary: a user sees one line, --debug the traceback
+        if debug:
+            raise
+        print(f"mvfm: error: {error_line(exc)}", file=sys.stderr)
         return 1
     return int(result or 0)
+
+
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, LookupError, OSError, RuntimeError, TypeError)
+"""Exceptions whose message is meant for the user (mvfm raises these with the problem and the fix); anything else
+is reported as an internal error with its type, and ``--debug`` shows where it came from."""
+
+
+def error_line(exc: BaseException) -> str:
+    """``exc`` as the one line the CLI prints (multi-line messages are joined; the fix stays in it)."""
+    import pickle
+
+    message = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, pickle.UnpicklingError):
+        return (f"a file could not be unpickled ({message}): it is truncated, corrupted or not written by mvfm; "
+                "copy it again or pass another file (--debug shows which load failed)")
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in message:
+        message = f"{exc.filename}: {message}"
+    if isinstance(exc, USER_ERRORS):
+        return message
+    return f"{type(exc).__name__}: {message} (an unexpected error; rerun with --debug for the traceback)"
 
 
 if __name__ == "__main__":

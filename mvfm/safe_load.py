@@ -4,8 +4,9 @@
 a file names: a shared ``.ckpt`` could run commands on the machine that opens it. Every checkpoint mvfm
 reads (``rl eval --checkpoint``/``--sweep``, ``rl fit --resume``, ``pretrain --resume``, head and backbone
 files) goes through :func:`load_checkpoint`, which only rebuilds tensors and plain values
-(``torch.load(weights_only=True)``) and turns every failure into one :class:`CheckpointLoadError` line that
-names the file. Lightning's own resume load goes through it too (``AtomicCheckpointIO.load_checkpoint``).
+(``torch.load(weights_only=True)``), first checks every entry of the zip archive against the CRC-32 that
+``torch.save`` stored with it (torch.load does not: a bit-flipped tensor would load), and turns every failure into
+one :class:`CheckpointLoadError` line that names the file. Lightning's own resume load goes through it too (``AtomicCheckpointIO.load_checkpoint``).
 
 This module imports torch only when called, so ``mvfm --help`` stays fast.
 """
@@ -70,6 +71,14 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu", mmap: bo
         raise FileNotFoundError(f"{what} {file} {kind}")
     allowed = list(SAFE_GLOBALS)
     is_zip = zipfile.is_zipfile(file)
+    damaged = _crc_failure(file) if is_zip else None
+    if damaged is not None:
+        raise CheckpointLoadError(
+            file,
+            f"{file} is corrupted: its entry {damaged} fails the CRC-32 check that torch.save stored with it (bytes "
+            f"changed on disk or in a copy). Copy it again, or use another checkpoint (a run keeps earlier ones in "
+            f"<run>/checkpoints)",
+        )
     try:
         if allowed:
             with torch.serialization.safe_globals(allowed):
@@ -100,6 +109,17 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu", mmap: bo
         else:
             reason = _first_sentence(str(exc)) or type(exc).__name__
         raise _not_a_checkpoint(file, what, reason) from exc
+
+
+def _crc_failure(file: Path) -> str | None:
+    """The first entry of a zip checkpoint whose bytes do not match the CRC-32 that torch.save stored in the archive,
+    or None. torch.load itself never checks them, so a bit-flipped tensor would load as if it were intact. Reading
+    the archive once costs about 3 ms per MB; a zip whose index is broken is left to torch.load's own checks."""
+    try:
+        with zipfile.ZipFile(file) as archive:
+            return archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return None
 
 
 def _not_a_checkpoint(file: Path, what: str, reason: str) -> CheckpointLoadError:

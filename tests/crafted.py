@@ -52,3 +52,14 @@ def one_line_error(stderr: str) -> str:
     errors = [line for line in stderr.splitlines() if line.startswith("mvfm: error: ")]
     assert len(errors) == 1 and "Traceback" not in stderr, stderr
     return errors[0]
+
+
+def flip_bytes(path: str | Path, count: int = 4096) -> Path:
+    """Invert ``count`` bytes in the middle of ``path`` (a disk or copy error; the file keeps its size)."""
+    path = Path(path)
+    data = bytearray(path.read_bytes())
+    start = max(0, len(data) // 2 - count // 2)
+    for i in range(start, min(len(data), start + count)):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+    return path

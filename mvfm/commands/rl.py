@@ -28,8 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "pretrain` writes (e.g. runs/pretrain/latest.json), or 'latest' for that file")
     fit.add_argument("--meta", action=argparse.BooleanOptionalAction, default=None,
                      help="meta-SGD with the learned interaction loss (default on)")
-    fit.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN_DIR",
-                     help="continue a run from its last checkpoint (RUN_DIR, or the run named by trainer.run_name)")
+    fit.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN_DIR|CKPT",
+                     help="continue a run: RUN_DIR (its newest checkpoint that reads back), a .ckpt of it, or the run "
+                          "named by trainer.run_name")
     fit.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
     fit.set_defaults(handler=_fit)
     try:
@@ -44,8 +45,7 @@ def fit_overrides(args: argparse.Namespace) -> list[str]:
     """Command-line flags as config overrides (applied after the key=value ones, so flags win)."""
     out = list(args.overrides)
     if args.heads is not None:
-        names = [] if args.heads.strip().lower() in ("none", "") else [h.strip() for h in args.heads.split(",")]
-        out.append(f"heads.names=[{','.join(names)}]")
+        out.append(f"heads.names=[{','.join(parse_heads(args.heads))}]")
     if args.env is not None:
         out.append(f"env.name={args.env}")
     if args.pretrained is not None:
@@ -53,6 +53,25 @@ def fit_overrides(args: argparse.Namespace) -> list[str]:
     if args.meta is not None:
         out.append(f"rl.meta={str(args.meta).lower()}")
     return out
+
+
+def parse_heads(value: str) -> list[str]:
+    """``--heads det,seg`` -> ["det", "seg"]; ``none`` -> [] (plain A3C). An empty list, an empty entry or a head named
+    twice is refused: each would train something other than what was asked for."""
+    if value.strip().lower() == "none":
+        return []
+    names = [h.strip() for h in value.split(",")]
+    if not value.strip():
+        raise ValueError("--heads '' names no head: list the heads to fuse (e.g. --heads det,seg,dep; `mvfm heads "
+                         "list`), or pass --heads none for plain A3C on f_im")
+    if "" in names:
+        raise ValueError(f"--heads {value!r} has an empty entry: separate head names by single commas, e.g. "
+                         "--heads det,seg,dep")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--heads {value!r} names {', '.join(twice)} more than once: each head is fused once, "
+                         f"e.g. --heads {','.join(dict.fromkeys(names))}")
+    return names
 
 
 def resolve_pretrained(value: str) -> str:
@@ -77,7 +96,8 @@ def _fit(args: argparse.Namespace) -> int:
     from mvfm.rl.fit import fit
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
-    if isinstance(args.resume, str) and "=" in args.resume and not os.path.isdir(args.resume):
+    if isinstance(args.resume, str) and "=" in args.resume and not os.path.exists(args.resume) \
+            and not args.resume.endswith(".ckpt"):
         # `--resume key=value`: argparse took the first override for the optional RUN_DIR
         args.overrides.insert(0, args.resume)
         args.resume = True

@@ -122,6 +122,25 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
         env.close()
 
 
+def checkpoint_in_folder(folder: str) -> str:
+    """``--checkpoint RUN_DIR`` (or its ``checkpoints/``): the run's newest checkpoint that reads back, announced on
+    stderr; a folder without checkpoints is one error line that says what to pass."""
+    from pathlib import Path
+
+    from mvfm.rl.fit import checkpoints_newest_first, intact_checkpoint
+
+    run_dir = Path(folder)
+    if run_dir.name == "checkpoints" and not (run_dir / "checkpoints").is_dir():
+        run_dir = run_dir.parent
+    if not checkpoints_newest_first(run_dir):
+        raise FileNotFoundError(f"--checkpoint {folder} is a folder without checkpoints/*.ckpt: pass a checkpoint file "
+                                "(<run>/checkpoints/<name>.ckpt) or the run folder `mvfm rl fit` wrote (--sweep RUN_DIR "
+                                "evaluates all of them)")
+    ckpt = str(intact_checkpoint(run_dir, "--checkpoint"))
+    print(f"--checkpoint {folder} is a run folder: evaluating its newest checkpoint {ckpt}", file=sys.stderr)
+    return ckpt
+
+
 def run_eval_command(args: argparse.Namespace) -> int:
     """Handler of ``mvfm rl eval``."""
     from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX, make_reference_agent
@@ -140,6 +159,8 @@ def run_eval_command(args: argparse.Namespace) -> int:
     if args.checkpoint:
         if not os.path.exists(args.checkpoint):
             raise FileNotFoundError(f"checkpoint {args.checkpoint!r} does not exist")
+        if os.path.isdir(args.checkpoint):
+            args.checkpoint = checkpoint_in_folder(args.checkpoint)
         agent = _agent_loader(args.device)(args.checkpoint)
         name = agent.name
         frame = args.frame_size or getattr(agent, "frame_size_px", None)

@@ -248,7 +248,9 @@ def load_recipe(path: str | Path | None = None, overrides: list[str] | tuple[str
             file = Path(path)
             if not file.is_file():
                 raise RecipeError(f"recipe {file} does not exist; recipes live in {RECIPE_DIR}")
-            schema = OmegaConf.merge(schema, OmegaConf.load(file))
+            from mvfm.config_files import load_yaml_mapping
+
+            schema = OmegaConf.merge(schema, load_yaml_mapping(file, "recipe", "trainer: {max_steps: 100}"))
         for item in overrides:
             if "=" not in item:
                 raise RecipeError(f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)")

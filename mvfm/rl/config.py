@@ -9,6 +9,7 @@ valid ones listed. A group name on its own picks a file of that group: ``model=t
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -230,20 +231,21 @@ def _valid_keys(cls) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-def _check_keys(node: Any, cls, prefix: str) -> None:
-    """Raise ValueError naming the first unknown key and the valid ones (before OmegaConf's own message)."""
+def _check_keys(node: Any, cls, prefix: str, source: str = "") -> None:
+    """Raise ValueError naming the first unknown key and the valid ones (before OmegaConf's own message);
+    ``source`` (e.g. ``"config file x.yaml: "``) starts the message."""
     if not isinstance(node, dict):
         return
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in node.items():
         if key not in fields:
             raise ValueError(
-                f"unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
+                f"{source}unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
                 f"{', '.join(fields)}"
             )
         sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
         if sub is not None and dataclasses.is_dataclass(sub):
-            _check_keys(value, sub, f"{prefix}{key}.")
+            _check_keys(value, sub, f"{prefix}{key}.", source)
 
 
 def _group_file(group: str, name: str) -> Path:
@@ -255,28 +257,35 @@ def _group_file(group: str, name: str) -> Path:
 
 
 def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> FitConfig:
-    """Defaults <- YAML file <- ``key=value`` overrides; returns a validated FitConfig."""
+    """Defaults <- YAML file <- ``key=value`` overrides; returns a validated FitConfig.
+
+    Every problem is one ValueError line naming the file or the key and the fix: a YAML syntax error, a top level
+    that is not a mapping, an unknown key (with the valid ones), a value of the wrong type (with the field's type
+    and default), a value out of range (:func:`validate`).
+    """
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    schema = OmegaConf.structured(FitConfig)
-    layers: list[Any] = []
+    from mvfm.config_files import load_yaml_mapping
+
+    layers: list[tuple[str, Any]] = []
     if config_file is not None:
         path = Path(config_file)
         if not path.is_file():
-            raise FileNotFoundError(f"config file {config_file} does not exist (see configs/ for examples)")
-        data = OmegaConf.to_container(OmegaConf.load(path), resolve=True) or {}
-        _check_keys(data, FitConfig, "")
-        layers.append(data)
-    dotted: list[str] = []
+            kind = "is a folder, not a YAML file" if path.is_dir() else "does not exist"
+            raise FileNotFoundError(f"config file {config_file} {kind} (see configs/ for examples)")
+        data = load_yaml_mapping(path, "config file", "rl: {num_envs: 2}")
+        _check_keys(data, FitConfig, "", f"config file {path}: ")
+        layers.append((f"config file {path}", data))
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} is not key=value (e.g. rl.num_envs=2)")
         if key in GROUPS:
-            data = OmegaConf.to_container(OmegaConf.load(_group_file(key, value)), resolve=True) or {}
-            _check_keys({key: data}, FitConfig, "")
-            layers.append({key: data})
+            group_file = _group_file(key, value)
+            data = load_yaml_mapping(group_file, f"config {key}={value}", "num_envs: 2")
+            _check_keys({key: data}, FitConfig, "", f"config {key}={value} ({group_file}): ")
+            layers.append((f"config {key}={value} ({group_file})", {key: data}))
             continue
         parts = key.split(".")
         node: dict[str, Any] = {}
@@ -286,14 +295,60 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
             cur = cur[p]
         cur[parts[-1]] = None
         _check_keys(node, FitConfig, "")
-        dotted.append(item)
+        layers.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+    merged = OmegaConf.structured(FitConfig)
+    for source, layer in layers:
+        try:
+            merged = OmegaConf.merge(merged, layer)
+        except OmegaConfBaseException as exc:
+            raise ValueError(_bad_value(source, exc)) from None
     try:
-        merged = OmegaConf.merge(schema, *layers, OmegaConf.from_dotlist(dotted))
+        cfg: FitConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:
-        raise ValueError(f"bad config value: {exc}".splitlines()[0] + " " + str(exc).splitlines()[-1]) from exc
-    cfg: FitConfig = OmegaConf.to_object(merged)
+        raise ValueError(_bad_value("the config", exc)) from None
     validate(cfg)
     return cfg
+
+
+def _field_of(dotted: str) -> dataclasses.Field | None:
+    """The dataclass field of a dotted key (``rl.num_envs``), or None."""
+    cls: Any = FitConfig
+    found = None
+    for part in dotted.split("."):
+        if not dataclasses.is_dataclass(cls):
+            return None
+        found = next((f for f in dataclasses.fields(cls) if f.name == part), None)
+        if found is None:
+            return None
+        cls = found.default_factory if found.default_factory is not dataclasses.MISSING else None
+    return found
+
+
+def _bad_value(source: str, exc: Exception) -> str:
+    """OmegaConf's type error as one line that names the key, the type it wants and an example."""
+    key = getattr(exc, "full_key", None) or ""
+    reason = (getattr(exc, "msg", None) or str(exc)).splitlines()[0].strip()
+    f = _field_of(str(key)) if key else None
+    if f is None:
+        return f"{source}: bad config value ({reason})"
+    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    default = f.default if f.default is not dataclasses.MISSING else (
+        f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+    return f"{source}: config key {key} must be {kind} ({reason}); e.g. {key}={_as_override(default)}"
+
+
+def _as_override(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(map(str, value)) + "]"
+    return str(value)
+
+
+MAX_TIME_FORMAT = re.compile(r"^\d+:\d{1,2}:\d{1,2}:\d{1,2}$")
+"""``trainer.max_time`` as Lightning's Trainer parses it: ``DD:HH:MM:SS``."""
 
 
 def validate(cfg: FitConfig) -> None:
@@ -321,6 +376,16 @@ def validate(cfg: FitConfig) -> None:
     bad = [m for m in rl.meta_adapt if m not in ADAPTABLE_MODULES]
     if bad:
         raise ValueError(f"rl.meta_adapt: unknown module {bad[0]!r}; choose from {', '.join(ADAPTABLE_MODULES)}")
+    twice = sorted({n for n in cfg.heads.names if cfg.heads.names.count(n) > 1})
+    if twice:
+        raise ValueError(f"heads.names names {', '.join(twice)} more than once: each head is fused once, e.g. "
+                         f"heads.names=[{','.join(dict.fromkeys(cfg.heads.names))}]")
+    if any(not n.strip() for n in cfg.heads.names):
+        raise ValueError(f"heads.names has an empty name ({cfg.heads.names}): list installed heads (`mvfm heads "
+                         "list`), or [] for plain A3C")
+    if cfg.trainer.max_time is not None and not MAX_TIME_FORMAT.match(str(cfg.trainer.max_time)):
+        raise ValueError(f"trainer.max_time={cfg.trainer.max_time!r} is not a duration: write DD:HH:MM:SS, e.g. "
+                         "trainer.max_time=00:01:30:00 for 90 minutes (null: no limit)")
     if cfg.trainer.strategy not in ("auto", "ddp"):
         raise ValueError(f"trainer.strategy must be auto or ddp, got {cfg.trainer.strategy!r}")
 

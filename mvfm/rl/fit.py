@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import re
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -15,14 +17,85 @@ def run_name(cfg: FitConfig) -> str:
     return f"{heads}-{'meta' if cfg.rl.meta else 'a3c'}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def checkpoints_newest_first(run_dir: Path) -> list[Path]:
+    """``last.ckpt``, then the stored checkpoints from the latest update back (by the update in their name, else by
+    modification time)."""
+    ckpt_dir = Path(run_dir) / "checkpoints"
+    stored = [p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"]
+
+    def update(p: Path) -> tuple[int, float]:
+        match = re.search(r"update=(\d+)", p.name)
+        return (int(match.group(1)) if match else -1, p.stat().st_mtime)
+
+    last = [ckpt_dir / "last.ckpt"] if (ckpt_dir / "last.ckpt").is_file() else []
+    return last + sorted(stored, key=update, reverse=True)
+
+
 def last_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint ``--resume`` continues from: ``last.ckpt``, else the newest stored one."""
-    ckpt_dir = run_dir / "checkpoints"
-    last = ckpt_dir / "last.ckpt"
-    if last.is_file():
-        return last
-    stored = sorted(ckpt_dir.glob("*.ckpt"), key=lambda p: p.stat().st_mtime)
-    return stored[-1] if stored else None
+    """The checkpoint ``--resume`` continues from: ``last.ckpt``, else the newest stored one (unchecked)."""
+    found = checkpoints_newest_first(run_dir)
+    return found[0] if found else None
+
+
+def check_resumable(ckpt: Path) -> None:
+    """Read ``ckpt`` safely (mapped, nothing copied) and check it is an ``rl fit`` checkpoint; Lightning loads it again
+    later through AtomicCheckpointIO's equally safe loader.
+
+    Raises:
+        CheckpointLoadError: crafted, truncated, corrupted, or a checkpoint of something else.
+    """
+    from mvfm.safe_load import CheckpointLoadError, load_checkpoint
+
+    state = load_checkpoint(ckpt, mmap=True, what="checkpoint to resume from")
+    if not (isinstance(state, dict) and isinstance(state.get("mvfm"), dict) and "pytorch-lightning_version" in state):
+        raise CheckpointLoadError(ckpt, f"{ckpt} is not an `mvfm rl fit` checkpoint (it has no 'mvfm' and Lightning "
+                                        "entries): pass a run folder of `mvfm rl fit` or a .ckpt from its checkpoints/")
+
+
+def intact_checkpoint(run_dir: Path, flag: str = "--resume") -> Path:
+    """The newest checkpoint of ``run_dir`` that reads back: a truncated or corrupted ``last.ckpt`` (a kill during a
+    copy, a full disk) falls back to the one before it, with a warning naming both. A file with objects other than
+    tensors and plain values (possibly crafted) stops the resume instead: it is never skipped silently. ``flag``
+    starts the messages (``--resume``, ``--checkpoint``)."""
+    from mvfm.safe_load import CheckpointLoadError
+
+    candidates = checkpoints_newest_first(run_dir)
+    if not candidates:
+        raise FileNotFoundError(f"{flag}: no checkpoint in {Path(run_dir) / 'checkpoints'} to resume from; start "
+                                "the run without --resume, or pass --resume RUN_DIR of a run that wrote checkpoints")
+    first_error: CheckpointLoadError | None = None
+    for ckpt in candidates:
+        try:
+            check_resumable(ckpt)
+        except CheckpointLoadError as exc:
+            if exc.unsafe:
+                raise
+            first_error = first_error or exc
+            continue
+        if first_error is not None:
+            warnings.warn(f"{flag}: {first_error} Using {ckpt} instead, the newest checkpoint that reads back",
+                          stacklevel=2)
+        return ckpt
+    assert first_error is not None
+    raise first_error
+
+
+def resume_target(cfg: FitConfig, resume: str | bool) -> tuple[Path, Path]:
+    """(run folder, checkpoint) of ``--resume``: True (the run named by ``trainer.run_name``), a run folder (its newest
+    intact checkpoint) or a ``.ckpt`` file (exactly that one; its run folder is the one above ``checkpoints/``)."""
+    if resume is True:
+        if not cfg.trainer.run_name:
+            raise ValueError("--resume needs the run: pass --resume RUN_DIR (or a .ckpt in it) or trainer.run_name=NAME")
+        resume = str(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
+    path = Path(resume)
+    if path.is_file() or path.suffix == ".ckpt":
+        check_resumable(path)  # refuse it now, before any set-up
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        return run_dir, path
+    if not path.is_dir():
+        raise FileNotFoundError(f"--resume {resume}: no such run folder; pass a folder under {cfg.trainer.run_dir} "
+                                "(ls it) or a checkpoint file in its checkpoints/")
+    return path, intact_checkpoint(path)
 
 
 def _ddp_strategy(cfg: FitConfig):
@@ -46,26 +119,13 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     from mvfm.rl.build import probe_env
     from mvfm.rl.lightning import MVFMLightning
 
-    if resume and resume is not True:
-        run_dir = Path(resume)
-    else:
-        if resume and not cfg.trainer.run_name:
-            raise ValueError("--resume needs the run: pass --resume RUN_DIR or trainer.run_name=NAME")
-        if cfg.trainer.run_name:
-            run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
-        else:
-            run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
     ckpt_path = None
     if resume:
-        ckpt_path = last_checkpoint(run_dir)
-        if ckpt_path is None:
-            raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} to resume from")
-        from mvfm.safe_load import load_checkpoint
-
-        # refuse a crafted or broken file now, before the env, the model and an MLflow run are set up (Lightning
-        # loads it again later, through AtomicCheckpointIO's equally safe loader); mmap: nothing is copied
-        load_checkpoint(ckpt_path, mmap=True, what="checkpoint to resume from")
-    run_dir.mkdir(parents=True, exist_ok=True)
+        run_dir, ckpt_path = resume_target(cfg, resume)  # crafted or broken files are refused before any set-up
+    elif cfg.trainer.run_name:
+        run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
+    else:
+        run_dir = None  # claimed once the env and the model are built: a failure leaves no empty run folder
     torch.manual_seed(cfg.rl.seed)
     if cfg.rl.torch_threads > 0:
         torch.set_num_threads(cfg.rl.torch_threads)
@@ -74,14 +134,15 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     torch.set_flush_denormal(True)
     env = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env.to_dict())
+    if run_dir is None:
+        run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
+    run_dir.mkdir(parents=True, exist_ok=True)
     loggers: list[Any] = []
     if cfg.trainer.mlflow_uri:
-        from lightning.pytorch.loggers import MLFlowLogger
+        from mvfm.tracking import mlflow_logger
 
-        uri = cfg.trainer.mlflow_uri
-        if uri.startswith("sqlite:///"):
-            Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-        loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name))
+        # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run
+        loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir))
     from lightning.pytorch.loggers import CSVLogger
 
     # always a plain-text learning curve in the run folder, MLflow or not: <run>/csv/metrics.csv, and csv-2, csv-3 ...

@@ -1,0 +1,141 @@
+"""MLflow runs that survive resumes and concurrent starts (``rl fit`` and ``pretrain`` share this).
+
+- **One run per run folder.** The MLflow run id is stored in ``<run>/mlflow_run_id``; a resume passes it to
+  Lightning's ``MLFlowLogger(run_id=...)``, so the learning curve continues in the same MLflow run and the run is
+  marked FINISHED when the resumed invocation ends (instead of a second run and the first left RUNNING).
+- **No duplicated steps.** A resume restarts from the checkpoint's step, which is often before the last step the
+  killed invocation logged; the steps it redoes are not logged again (MLflow keeps the first invocation's values up
+  to that step, then the curve continues), so every metric has one value per step.
+- **Params.** MLflow refuses to change a logged param ("Changing param values is not allowed"). A resume logs only
+  the params that are new; a changed one (e.g. a larger ``max_steps``) keeps its first value in MLflow, with a
+  warning naming it; the run folder's own config records what each invocation used.
+- **Concurrent starts.** Two runs started at once on a fresh sqlite store both create its tables ("table experiments
+  already exists") and the experiment; the store is opened under a file lock beside the database, so they simply
+  queue for the fraction of a second this takes.
+- **Artifacts** go to ``<folder of the sqlite file>/mlartifacts`` (new experiments only; MLflow's default is the
+  current directory).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+RUN_ID_FILE = "mlflow_run_id"
+"""The file in a run folder that holds its MLflow run id."""
+
+
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI, else None."""
+    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
+def store_lock(uri: str):
+    """A context manager that serialises MLflow store set-up between processes (a no-op except for sqlite)."""
+    import contextlib
+
+    db = sqlite_path(uri)
+    if db is None:
+        return contextlib.nullcontext()
+    from filelock import FileLock
+
+    db.parent.mkdir(parents=True, exist_ok=True)
+    return FileLock(str(db) + ".lock", timeout=120)
+
+
+def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_name: str | None = None):
+    """Lightning's MLFlowLogger for ``run_dir``: its stored MLflow run continued (or a new one, whose id is stored),
+    the store and the run opened under :func:`store_lock`."""
+    from lightning.pytorch.loggers import MLFlowLogger
+    from lightning.pytorch.utilities import rank_zero_only
+
+    class ResumingMLFlowLogger(MLFlowLogger):
+        """MLFlowLogger that skips the steps a resume redoes and logs only params that are new to the run."""
+
+        logged_until: dict[str, int] = {}
+
+        def log_hyperparams(self, params: Any) -> None:
+            if rank_zero_only.rank != 0:
+                return
+            if not self.logged_until and not _existing_params(self):
+                super().log_hyperparams(params)
+                return
+            from lightning.fabric.utilities.logger import _convert_params, _flatten_dict
+
+            flat = {k: str(v)[:250] for k, v in _flatten_dict(_convert_params(params)).items()}
+            old = _existing_params(self)
+            changed = sorted(k for k in flat if k in old and old[k] != flat[k])
+            if changed:
+                warnings.warn(
+                    f"MLflow run {self.run_id}: resumed with changed params ({', '.join(changed)}); MLflow keeps the "
+                    f"first values (it cannot change a param); this invocation's are in {run_dir}",
+                    stacklevel=2,
+                )
+            new = {k: v for k, v in flat.items() if k not in old}
+            if new:
+                super().log_hyperparams(new)
+
+        def log_metrics(self, metrics, step: int | None = None) -> None:
+            if rank_zero_only.rank != 0:
+                return
+            if self.logged_until and step is not None:
+                metrics = {k: v for k, v in metrics.items() if step > self.logged_until.get(k, -1)}
+                if not metrics:
+                    return
+            super().log_metrics(metrics, step)
+
+    run_dir = Path(run_dir)
+    id_file = run_dir / RUN_ID_FILE
+    run_id = id_file.read_text().strip() if id_file.is_file() else None
+    db = sqlite_path(uri)
+    artifacts = (db.parent.resolve() / "mlartifacts").as_uri() if db is not None else None
+    with store_lock(uri):
+        logger = ResumingMLFlowLogger(experiment_name=experiment, tracking_uri=uri, run_name=run_name or run_dir.name,
+                                      run_id=run_id, artifact_location=artifacts)
+        if rank_zero_only.rank == 0:
+            if run_id is not None and not _run_exists(logger, run_id):
+                warnings.warn(f"{id_file}: MLflow run {run_id} is not in {uri}; this invocation logs to a new run",
+                              stacklevel=2)
+                logger = ResumingMLFlowLogger(experiment_name=experiment, tracking_uri=uri,
+                                              run_name=run_name or run_dir.name, artifact_location=artifacts)
+                run_id = None
+            if run_id is not None:
+                logger.logged_until = _last_steps(logger)
+                client = logger.experiment
+                client.update_run(run_id, status="RUNNING")
+            _write_text(id_file, logger.run_id)
+    return logger
+
+
+def _run_exists(logger, run_id: str) -> bool:
+    from mlflow.exceptions import MlflowException
+
+    try:
+        logger._mlflow_client.get_run(run_id)
+    except MlflowException:
+        return False
+    return True
+
+
+def _existing_params(logger) -> dict[str, str]:
+    return dict(logger.experiment.get_run(logger.run_id).data.params)
+
+
+def _last_steps(logger) -> dict[str, int]:
+    """The last logged step of every metric of the logger's run."""
+    client = logger.experiment
+    out = {}
+    for key in client.get_run(logger.run_id).data.metrics:
+        history = client.get_metric_history(logger.run_id, key)
+        if history:
+            out[key] = max(m.step for m in history)
+    return out
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)

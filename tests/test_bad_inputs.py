@@ -1,0 +1,208 @@
+"""Bad inputs a new user makes, each answered by exactly one ``mvfm: error:`` line naming the file or key and the fix
+(issue 10): typos, wrong types, broken YAML, durations, head lists, folders passed for files, truncated, bit-flipped
+and crafted artefacts of every kind, a foreign backbone. No traceback, exit code 1, and no run folder left behind.
+
+Everything here fails before training starts, so the file runs in seconds; the behaviour that needs a run (resume
+fall-back, MLflow continuity, preemption) is in tests/rl/test_lifecycle.py.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+
+from mvfm.cli import main
+from tests.crafted import flip_bytes, one_line_error, write_crafted, write_truncated
+from tests.rl.conftest import TINY, TOY_ENV
+
+
+def _fail(capsys, *argv: str) -> str:
+    rc = main(list(argv))
+    captured = capsys.readouterr()
+    assert rc == 1, captured.err
+    return one_line_error(captured.err)
+
+
+def _fit(tmp_path, *extra: str) -> list[str]:
+    return ["rl", "fit", "--env", TOY_ENV, *TINY, f"trainer.run_dir={tmp_path / 'runs'}", "trainer.max_updates=1",
+            *extra]
+
+
+def _no_run_folders(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    assert not runs.exists() or not any(runs.iterdir()), sorted(p.name for p in runs.iterdir())
+
+
+# -- config files and values ------------------------------------------------------------------------------------
+# (id, the --config file's text or None, extra arguments, the exact line; {config} is the file's path)
+CONFIG_CASES = [
+    ("yaml-syntax", "rl: {num_envs: 2\ntrainer:\n  max_updates: 3\n", [],
+     "config file {config}: YAML syntax error at line 2, column 8: did not find expected ',' or '}}'; fix the file "
+     "there (YAML: `key: value`, one section per indented block, lists as [a, b], quotes around values with ':' or "
+     "'#')"),
+    ("yaml-list", "- rl\n- trainer\n", [],
+     "config file {config}: its top level is a list, not a mapping of sections; write `section:` lines with indented "
+     "`key: value` pairs under them (e.g. rl: {{num_envs: 2}})"),
+    ("yaml-typo", "rl:\n  num_env: 2\n", [],
+     "config file {config}: unknown config key 'rl.num_env'; valid keys of rl: num_envs, vector_env, overlap, "
+     "torch_threads, start_method, rollout_steps, gamma, gae_tau, lr, value_coef, entropy_coef, max_grad_norm, meta, "
+     "meta_every_steps, meta_lr, meta_first_order, meta_adapt, interaction_hidden, bootstrap_truncation, "
+     "imitation_updates, imitation_beta_start, imitation_coef, feature_cache, feature_cache_mb, feature_table, "
+     "feature_table_mb, feature_table_dir, feature_table_dir_mb, seed"),
+    ("yaml-type", "rl:\n  meta: maybe\n", [],
+     "config file {config}: config key rl.meta must be bool (Value 'maybe' is not a valid bool (type str)); e.g. "
+     "rl.meta=true"),
+    ("override-type", None, ["rl.num_envs=abc"],
+     "override 'rl.num_envs=abc': config key rl.num_envs must be int (Value 'abc' of type 'str' could not be "
+     "converted to Integer); e.g. rl.num_envs=10"),
+    ("max-time", None, ["--heads", "none", "trainer.max_time=soon"],
+     "trainer.max_time='soon' is not a duration: write DD:HH:MM:SS, e.g. trainer.max_time=00:01:30:00 for 90 minutes "
+     "(null: no limit)"),
+    ("config-folder", None, ["--config", "{tmp}"],
+     "config file {tmp} is a folder, not a YAML file (see configs/ for examples)"),
+]
+
+
+@pytest.mark.parametrize("text,extra,expected", [c[1:] for c in CONFIG_CASES], ids=[c[0] for c in CONFIG_CASES])
+def test_bad_config_is_one_line_before_any_run_folder(tmp_path, capsys, text, extra, expected):
+    config = tmp_path / "config.yaml"
+    args = [a.format(tmp=tmp_path) for a in extra]
+    if text is not None:
+        config.write_text(text)
+        args += ["--config", str(config)]
+    line = _fail(capsys, *_fit(tmp_path, *args))
+    assert line == "mvfm: error: " + expected.format(config=config, tmp=tmp_path)
+    _no_run_folders(tmp_path)
+
+
+def test_recipe_yaml_syntax_error(tmp_path, capsys):
+    bad = tmp_path / "recipe.yaml"
+    bad.write_text("trainer:\n  max_steps: [1\n")
+    line = _fail(capsys, "pretrain", "seg", "--recipe", str(bad), "--runs-dir", str(tmp_path / "runs"))
+    assert line.startswith(f"mvfm: error: recipe {bad}: YAML syntax error at line 3, column 1: ")
+    _no_run_folders(tmp_path)
+
+
+# -- head lists -------------------------------------------------------------------------------------------------
+def test_a_head_named_twice_is_refused(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det,det"))
+    assert line == "mvfm: error: --heads 'det,det' names det more than once: each head is fused once, e.g. --heads det"
+    _no_run_folders(tmp_path)
+
+
+def test_an_empty_head_list_is_refused_and_none_still_means_no_heads(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", ""))
+    assert line == ("mvfm: error: --heads '' names no head: list the heads to fuse (e.g. --heads det,seg,dep; `mvfm "
+                    "heads list`), or pass --heads none for plain A3C on f_im")
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det,,seg"))
+    assert line == ("mvfm: error: --heads 'det,,seg' has an empty entry: separate head names by single commas, e.g. "
+                    "--heads det,seg,dep")
+    from mvfm.commands.rl import parse_heads
+
+    assert parse_heads("none") == [] and parse_heads(" det , seg ") == ["det", "seg"]
+    _no_run_folders(tmp_path)
+
+
+def test_duplicate_heads_in_the_config_are_refused(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "heads.names=[seg,det,seg]"))
+    assert line == ("mvfm: error: heads.names names seg more than once: each head is fused once, e.g. "
+                    "heads.names=[seg,det]")
+
+
+def test_an_unknown_head_leaves_no_empty_run_folder(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "dett"))
+    assert "dett" in line
+    _no_run_folders(tmp_path)
+
+
+# -- rl eval --checkpoint with a folder ------------------------------------------------------------------------
+def test_eval_checkpoint_given_a_folder_without_checkpoints(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(tmp_path / "run"), "--tracking-uri", "none")
+    assert line == (f"mvfm: error: --checkpoint {tmp_path / 'run'} is a folder without checkpoints/*.ckpt: pass a "
+                    "checkpoint file (<run>/checkpoints/<name>.ckpt) or the run folder `mvfm rl fit` wrote (--sweep "
+                    "RUN_DIR evaluates all of them)")
+
+
+def test_eval_checkpoint_given_a_run_folder_picks_its_newest_intact_checkpoint(tmp_path, recwarn):
+    from mvfm.evaluation.cli import checkpoint_in_folder
+
+    ckpts = tmp_path / "run" / "checkpoints"
+    ckpts.mkdir(parents=True)
+    for update in (2, 4):
+        torch.save({"global_step": update, "mvfm": {}, "pytorch-lightning_version": "2.6.6"},
+                   ckpts / f"env_steps={update * 16}-update={update}.ckpt")
+    write_truncated(ckpts / "last.ckpt")
+    assert checkpoint_in_folder(str(tmp_path / "run")) == str(ckpts / "env_steps=64-update=4.ckpt")
+    assert checkpoint_in_folder(str(ckpts)) == str(ckpts / "env_steps=64-update=4.ckpt")
+    assert any("last.ckpt is truncated" in str(w.message) and "Using " in str(w.message) for w in recwarn)
+
+
+def test_eval_checkpoint_folder_with_a_crafted_last_ckpt_is_refused(tmp_path, capsys):
+    marker = tmp_path / "pwned"
+    ckpt = write_crafted(tmp_path / "run" / "checkpoints" / "last.ckpt", marker)
+    torch.save({"global_step": 2}, tmp_path / "run" / "checkpoints" / "env_steps=32-update=2.ckpt")
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(tmp_path / "run"), "--tracking-uri", "none")
+    assert f"{ckpt}: this file contains objects other than tensors and plain values" in line
+    assert not marker.exists()
+
+
+# -- resume targets -------------------------------------------------------------------------------------------------
+def test_resume_of_a_folder_that_does_not_exist(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(tmp_path / "nope")))
+    assert line == (f"mvfm: error: --resume {tmp_path / 'nope'}: no such run folder; pass a folder under "
+                    f"{tmp_path / 'runs'} (ls it) or a checkpoint file in its checkpoints/")
+
+
+def test_resume_of_a_named_checkpoint_that_is_bit_flipped(tmp_path, capsys):
+    ckpt = tmp_path / "run" / "checkpoints" / "env_steps=32-update=2.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"global_step": 2, "state_dict": {"w": torch.arange(4096.0)}}, ckpt)
+    flip_bytes(ckpt)
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(ckpt)))
+    assert line == (f"mvfm: error: {ckpt} is corrupted: its entry env_steps=32-update=2/data/0 fails the CRC-32 check "
+                    "that torch.save stored with it (bytes changed on disk or in a copy). Copy it again, or use another "
+                    "checkpoint (a run keeps earlier ones in <run>/checkpoints)")
+
+
+def test_resume_of_a_checkpoint_that_is_not_from_rl_fit(tmp_path, capsys):
+    ckpt = tmp_path / "run" / "checkpoints" / "head.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, ckpt)
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(ckpt)))
+    assert line == (f"mvfm: error: {ckpt} is not an `mvfm rl fit` checkpoint (it has no 'mvfm' and Lightning entries): "
+                    "pass a run folder of `mvfm rl fit` or a .ckpt from its checkpoints/")
+
+
+# -- the error boundary itself --------------------------------------------------------------------------------------
+def test_debug_shows_the_traceback(tmp_path):
+    with pytest.raises(ValueError, match="is not a duration"):
+        main(["--debug", *_fit(tmp_path, "trainer.max_time=soon")])
+    with pytest.raises(ValueError, match="is not a duration"):
+        main([*_fit(tmp_path, "trainer.max_time=soon"), "--debug"])
+
+
+def test_unpickling_and_unexpected_errors_are_one_line():
+    from mvfm.cli import error_line
+
+    assert error_line(pickle.UnpicklingError("invalid load key, 'x'.")) == (
+        "a file could not be unpickled (invalid load key, 'x'.): it is truncated, corrupted or not written by mvfm; "
+        "copy it again or pass another file (--debug shows which load failed)")
+    assert error_line(ZeroDivisionError("division by zero")) == (
+        "ZeroDivisionError: division by zero (an unexpected error; rerun with --debug for the traceback)")
+    assert error_line(ValueError("two\nlines")) == "two lines"
+
+
+def test_an_unexpected_exception_in_a_command_is_one_line(monkeypatch, capsys):
+    import mvfm.commands.rl as rl_command
+
+    def boom(args):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(rl_command, "_fit", boom)
+    # the parser binds the handler when it is built, so patch before main builds it
+    line = _fail(capsys, "rl", "fit", "--heads", "none")
+    assert line == ("mvfm: error: ZeroDivisionError: division by zero (an unexpected error; rerun with --debug for "
+                    "the traceback)")
