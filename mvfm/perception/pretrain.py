@@ -446,21 +446,17 @@ def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: P
 
 
 def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: Path):
-    from lightning.pytorch.loggers import CSVLogger, MLFlowLogger
+    from lightning.pytorch.loggers import CSVLogger
 
     uri = options.tracking_uri
     if uri is not None and uri.lower() == "none":
         return CSVLogger(str(run_dir), name="logs", version="")
     if uri is None:
         uri = f"sqlite:///{(runs_dir / 'mlflow.db').resolve()}"
-    run_id_file = run_dir / "mlflow_run_id"
-    run_id = run_id_file.read_text().strip() if run_id_file.is_file() else None
-    logger = MLFlowLogger(
-        experiment_name=recipe.experiment, tracking_uri=uri, run_name=run_dir.name, run_id=run_id,
-        artifact_location=(runs_dir / "mlartifacts").resolve().as_uri() if uri.startswith("sqlite") else None,
-    )
-    _atomic_write_text(run_id_file, logger.run_id)
-    return logger
+    from mvfm.tracking import mlflow_logger
+
+    # <run>/mlflow_run_id: a resume continues that MLflow run, without the steps it redoes and without changing params
+    return mlflow_logger(uri, recipe.experiment, run_dir)
 
 
 def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Path:

@@ -156,6 +156,9 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
         every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,
         auto_insert_metric_name=False,
+        # names are unique by update; a resume that redoes updates (from an older checkpoint) replaces their files and
+        # last.ckpt, where Lightning would write last-v1.ckpt beside a last.ckpt its restored state did not write
+        enable_version_counter=False,
     )
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,

@@ -57,6 +57,31 @@ def test_resume_continues_the_global_step(tmp_path):
         quick_run(tmp_path, run_name="tinyseg-a")
 
 
+def test_resume_keeps_its_mlflow_run_with_one_value_per_step_and_a_changed_param(tmp_path):
+    """A kill after step 4 whose last checkpoint holds step 3: the resume redoes step 4 and changes max_steps, which
+    MLflow used to refuse ("Changing param values is not allowed")."""
+    import shutil
+
+    import mlflow
+
+    first = quick_run(tmp_path, run_name="tracked", tracking_uri=None,
+                      extra=["trainer.max_steps=4", "trainer.val_every_n_steps=4"])
+    run = Path(first["run_dir"])
+    shutil.copy(run / "checkpoints" / "step000003.ckpt", run / "checkpoints" / "last.ckpt")
+    run_id = (run / "mlflow_run_id").read_text().strip()
+    with pytest.warns(UserWarning, match=r"resumed with changed params \(.*max_steps"):
+        resumed = quick_run(tmp_path, tracking_uri=None, resume=str(run),
+                            extra=["trainer.max_steps=6", "trainer.val_every_n_steps=4"])
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 6
+    assert (run / "mlflow_run_id").read_text().strip() == run_id
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'runs/mlflow.db'}")
+    experiment = client.get_experiment_by_name(load_recipe(RECIPE_DIR / "tiny.yaml").experiment)
+    assert [r.info.run_id for r in client.search_runs([experiment.experiment_id])] == [run_id]
+    steps = sorted(m.step for m in client.get_metric_history(run_id, "train/loss"))
+    assert steps == sorted(set(steps)) and max(steps) >= 5, steps
+    assert client.get_run(run_id).info.status == "FINISHED"
+
+
 def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
     import time
 

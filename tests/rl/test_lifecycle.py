@@ -1,0 +1,100 @@
+"""A run's life across resumes, corrupt checkpoints, concurrent starts and preemption (issue 10).
+
+Tiny fits on the toy env (tests/rl/toy_env.py): a few seconds each.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from pathlib import Path
+
+import pytest
+import torch
+
+from mvfm.cli import main
+from tests.crafted import write_truncated
+from tests.rl.conftest import TINY, TOY_ENV
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _fit(tmp_path, *extra: str) -> list[str]:
+    return ["rl", "fit", "--env", TOY_ENV, "--heads", "none", "--no-meta", *TINY, "rl.vector_env=sync",
+            f"trainer.run_dir={tmp_path}", "trainer.run_name=run", "trainer.checkpoint_every_updates=2", *extra]
+
+
+def _metric_steps(client, run_id: str) -> dict[str, list[int]]:
+    return {key: sorted(m.step for m in client.get_metric_history(run_id, key))
+            for key in client.get_run(run_id).data.metrics}
+
+
+def test_resume_falls_back_past_a_truncated_last_ckpt_and_continues_the_mlflow_run(tmp_path):
+    import mlflow
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    assert main(_fit(tmp_path, "trainer.max_updates=4", "trainer.log_every_updates=1", f"trainer.mlflow_uri={uri}")) == 0
+    run_dir = tmp_path / "run"
+    run_id = (run_dir / "mlflow_run_id").read_text().strip()
+    client = mlflow.MlflowClient(tracking_uri=uri)
+    before = _metric_steps(client, run_id)
+    assert before and client.get_run(run_id).info.status == "FINISHED"
+    # as if killed while a copy of the run was made: last.ckpt cut short, update 4's checkpoint lost
+    ckpts = run_dir / "checkpoints"
+    (ckpts / "env_steps=64-update=4.ckpt").unlink()
+    write_truncated(ckpts / "last.ckpt")
+    with pytest.warns(UserWarning, match=r"last\.ckpt is truncated .* Using .*env_steps=32-update=2\.ckpt instead"):
+        assert main(_fit(tmp_path, "--resume", "trainer.max_updates=6", "trainer.log_every_updates=1",
+                         f"trainer.mlflow_uri={uri}")) == 0
+    resumed = torch.load(ckpts / "last.ckpt", weights_only=True)
+    assert resumed["global_step"] == 6 and resumed["mvfm"]["env_steps"] == 6 * 16
+    # one MLflow run, continued and finished; every metric once per step (the redone updates 3-4 are not logged again)
+    experiment = client.get_experiment_by_name("mvfm-rl")
+    runs = client.search_runs([experiment.experiment_id])
+    assert [r.info.run_id for r in runs] == [run_id]
+    assert client.get_run(run_id).info.status == "FINISHED"
+    after = _metric_steps(client, run_id)
+    for key, steps in after.items():
+        assert len(steps) == len(set(steps)), (key, steps)
+    loss = next(k for k in after if "loss" in k)
+    assert max(after[loss]) > max(before[loss])
+    # the changed param (max_updates 4 -> 6) keeps its first value instead of crashing the resume
+    assert client.get_run(run_id).data.params["trainer.max_updates"] == "4"
+    # artifacts of the experiment live beside the store, not in the current directory
+    assert experiment.artifact_location == (tmp_path / "mlartifacts").resolve().as_uri()
+
+
+def test_resume_names_a_checkpoint(tmp_path):
+    assert main(_fit(tmp_path, "trainer.max_updates=4")) == 0
+    ckpts = tmp_path / "run" / "checkpoints"
+    assert main(_fit(tmp_path, "--resume", str(ckpts / "env_steps=32-update=2.ckpt"), "trainer.max_updates=3")) == 0
+    assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == 3
+
+
+def _open_store(uri: str, run_dir: str, barrier, results) -> None:
+    try:
+        from mvfm.tracking import mlflow_logger
+
+        barrier.wait()
+        results.put(("ok", mlflow_logger(uri, "mvfm-rl", run_dir).run_id))
+    except Exception as exc:  # noqa: BLE001 - the test reports what went wrong
+        results.put(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def test_runs_started_at_once_on_a_fresh_mlflow_store_both_start(tmp_path):
+    """Without the lock, three processes creating one sqlite store fail with `table experiments already exists`,
+    `duplicate column name` or a second experiment (reproduced 2 of 3 processes per try)."""
+    import mlflow  # noqa: F401 - imported before the fork, as rl fit has it by then
+
+    ctx = multiprocessing.get_context("fork")
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    barrier, results = ctx.Barrier(3), ctx.Queue()
+    procs = [ctx.Process(target=_open_store, args=(uri, str(tmp_path / f"run-{i}"), barrier, results))
+             for i in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=300)
+    outcomes = [results.get(timeout=5) for _ in procs]
+    assert all(kind == "ok" for kind, _ in outcomes), outcomes
+    assert len({run_id for _, run_id in outcomes}) == 3
+    assert {(tmp_path / f"run-{i}" / "mlflow_run_id").read_text() for i in range(3)} == {r for _, r in outcomes}
