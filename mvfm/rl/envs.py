@@ -135,6 +135,15 @@ class _EnvFn:
         self.entry_point, self.kwargs, self.seed = entry_point, kwargs, seed
 
     def __call__(self) -> gymnasium.Env:
+        import multiprocessing
+        import signal
+
+        if multiprocessing.parent_process() is not None:
+            # an env worker process: a preempted job's SIGTERM/SIGUSR1 goes to the whole process group, and the
+            # learner must outlive it to write its checkpoint (it closes the workers itself)
+            for name in ("SIGTERM", "SIGUSR1"):
+                if hasattr(signal, name):
+                    signal.signal(getattr(signal, name), signal.SIG_IGN)
         return build_env(self.entry_point, self.kwargs, self.seed)
 
 

@@ -50,6 +50,7 @@ class MVFMLightning(L.LightningModule):
         self._dataset: RolloutDataset | None = None
         self._t_last: float | None = None
         self._sps: float | None = None
+        self._stop_requested = False
 
     # -- data ----------------------------------------------------------------------------------------
     def _collector(self) -> Collector:
@@ -74,11 +75,23 @@ class MVFMLightning(L.LightningModule):
 
     def train_dataloader(self):
         self._dataset = RolloutDataset(self._collector, overlap=self.cfg.rl.overlap)
+        if self._stop_requested:
+            self._dataset.preempt()
         return torch.utils.data.DataLoader(self._dataset, batch_size=None, num_workers=0, collate_fn=_identity)
 
-    def on_train_end(self) -> None:
+    def request_stop(self) -> None:
+        """Stop collecting at the next env step or table-fill batch (called from a SIGTERM/SIGUSR1 handler)."""
+        self._stop_requested = True
+        if self._dataset is not None:
+            self._dataset.preempt()
+
+    def close_collection(self) -> None:
+        """Stop the collector thread and close the env workers."""
         if self._dataset is not None:
             self._dataset.close()
+
+    def on_train_end(self) -> None:
+        self.close_collection()
 
     # -- optimisation --------------------------------------------------------------------------------
     def configure_optimizers(self):

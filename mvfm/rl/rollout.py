@@ -99,6 +99,8 @@ class FeatureTable:
         self._filler = None
         self._folds = 0
         self._fingerprint: str | None = None
+        self.stop: threading.Event | None = None
+        """Set (by a SIGTERM/SIGUSR1 handler) to abandon a fill between two batches: :class:`Preempted` is raised."""
 
     def __len__(self) -> int:
         return sum(t[0].shape[0] for t in self._tables.values())
@@ -183,6 +185,10 @@ class FeatureTable:
         try:
             with torch.inference_mode():
                 for start in range(0, frames.shape[0], self.batch):
+                    if self.stop is not None and self.stop.is_set():
+                        if progress is not None:
+                            progress.abandon(start)
+                        raise Preempted(f"feature table {name}: fill abandoned at {start}/{frames.shape[0]} states")
                     rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
                     chunks.append(tuple(p.to(torch.float16) for p in self._filler.frozen_features(rgb)))
                     if progress is not None:
@@ -267,6 +273,11 @@ class Rollout:
     stats: dict[str, float] = field(default_factory=dict)
 
 
+class Preempted(Exception):
+    """Collection was stopped on request (SIGTERM/SIGUSR1: :meth:`RolloutDataset.preempt`); the partial rollout or
+    table is dropped, the learner ends the run at the last completed update."""
+
+
 class Collector:
     """Steps the vector env with the current policy and returns Rollouts (the agent side of A3C)."""
 
@@ -286,6 +297,8 @@ class Collector:
         self.state = None
         self.expert_prob = 0.0
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
+        self.stop: threading.Event | None = None
+        """Set to abandon the rollout in progress at the next env step (:class:`Preempted` is raised)."""
 
     def _remember(self, obs, info) -> None:
         n = self.num_envs
@@ -341,6 +354,8 @@ class Collector:
         inner = []
         grad_ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         for t in range(T):
+            if self.stop is not None and self.stop.is_set():
+                raise Preempted(f"rollout abandoned at step {t}/{T}")
             rgb, target = split_observation(self.obs)
             parts = self.frozen(rgb, self.keys, self.frames)
             # a copy: ``target`` is a view of the vector env's observation buffer, which the next step overwrites
@@ -442,22 +457,57 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         self._versions: dict[int, dict[str, torch.Tensor]] = {}
         self._published = 0
         self._stop = threading.Event()
+        self.preempted = threading.Event()
+        """Set by :meth:`preempt`: collection stops within one env step (or one table-fill batch), iteration ends."""
+
+    def preempt(self) -> None:
+        """Stop collecting as soon as possible (safe to call from a signal handler): the rollout or table fill in
+        progress is abandoned at its next env step or batch, and iterating ends (the learner's next ``next()`` raises
+        StopIteration, which ends Lightning's epoch)."""
+        self.preempted.set()
 
     def __iter__(self) -> Iterator[Rollout]:
+        if self.preempted.is_set():
+            return
         if self.collector is None:
-            self.collector = self.collector_factory()
+            try:
+                self.collector = self.collector_factory()
+            except Preempted:
+                return
+        self.collector.stop = self.preempted
+        if self.collector.table is not None:
+            self.collector.table.stop = self.preempted
         if not self.overlap:
-            while True:
-                rollout = self.collector.collect()
+            while not self.preempted.is_set():
+                try:
+                    rollout = self.collector.collect()
+                except Preempted:
+                    return
                 rollout.stats["policy_version"] = float(self._published)
                 yield rollout
+            return
         if self._thread is None:
             self._start_thread()
         while True:
-            item = self._queue.get()
+            item = self._wait_for_rollout()
+            if item is None:
+                return
             if isinstance(item, BaseException):
                 raise RuntimeError(f"the rollout collector thread failed: {type(item).__name__}: {item}") from item
             yield item
+
+    def _wait_for_rollout(self) -> Rollout | BaseException | None:
+        """The collector thread's next rollout (or its exception); None once preempted."""
+        while True:
+            if self.preempted.is_set():
+                return None
+            try:
+                item = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if isinstance(item, Preempted):
+                return None
+            return item
 
     def _start_thread(self) -> None:
         collector = self.collector
@@ -483,6 +533,8 @@ class RolloutDataset(torch.utils.data.IterableDataset):
                     with torch.no_grad():
                         for name, value in version.items():
                             params[name].copy_(value)
+                if self.preempted.is_set():
+                    return
                 rollout = self.collector.collect()
                 rollout.stats["policy_version"] = float(max(0, need))
                 while not self._stop.is_set():
@@ -493,6 +545,8 @@ class RolloutDataset(torch.utils.data.IterableDataset):
                         continue
                 if self._stop.is_set():
                     return
+        except Preempted:
+            return  # the learner stops waiting on its own (it watches the same event)
         except BaseException as exc:  # handed to the learner, which re-raises it
             self._queue.put(exc)
 

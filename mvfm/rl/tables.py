@@ -435,6 +435,11 @@ class FillProgress:
         self._write(f"feature table {self.name}: {self.done} states filled in {dt:.1f} s "
                     f"({self.done / dt:.0f} states/s){note}", final=True)
 
+    def abandon(self, done: int) -> None:
+        """The line of a fill stopped on request (a preempted run): nothing of it is kept."""
+        self._write(f"feature table {self.name}: fill abandoned at {done}/{self.total} states (nothing stored)",
+                    final=True)
+
     def _write(self, line: str, final: bool) -> None:
         with contextlib.suppress(Exception):
             if self.tty:

@@ -6,6 +6,11 @@ Tiny fits on the toy env (tests/rl/toy_env.py): a few seconds each.
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -98,3 +103,77 @@ def test_runs_started_at_once_on_a_fresh_mlflow_store_both_start(tmp_path):
     assert all(kind == "ok" for kind, _ in outcomes), outcomes
     assert len({run_id for _, run_id in outcomes}) == 3
     assert {(tmp_path / f"run-{i}" / "mlflow_run_id").read_text() for i in range(3)} == {r for _, r in outcomes}
+
+
+# -- preemption -----------------------------------------------------------------------------------------------------
+SLOW_ENV = "tests.rl.toy_env:SlowToyRoomEnv"
+
+
+def _start(tmp_path, *extra: str) -> subprocess.Popen:
+    """A real `mvfm rl fit` process in its own process group (a cluster signals the whole group)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    args = [a for a in _fit(tmp_path, "trainer.max_updates=100000", *extra)]
+    args[args.index(TOY_ENV)] = SLOW_ENV
+    return subprocess.Popen([sys.executable, "-m", "mvfm.cli", *args], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _wait_for(proc: subprocess.Popen, ready, what: str, timeout_s: float = 240) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not ready():
+        if proc.poll() is not None:
+            raise AssertionError(f"the run ended before {what}: {proc.communicate()[1][-3000:]}")
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError(f"no {what} after {timeout_s} s")
+        time.sleep(0.1)
+
+
+def _stop(proc: subprocess.Popen, signum: int) -> tuple[float, str]:
+    """Signal the run's process group; (seconds until it exited, stderr). It must exit 0."""
+    t0 = time.monotonic()
+    os.killpg(proc.pid, signum)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    assert proc.returncode == 0, err[-3000:]
+    return time.monotonic() - t0, err
+
+
+def test_sigterm_during_a_rollout_checkpoints_exits_0_and_resume_continues(tmp_path):
+    log = tmp_path / "steps.log"
+    # async workers (the default vector env) stepping at 0.3 s: a rollout of 8 steps takes 2.4 s
+    proc = _start(tmp_path, "rl.vector_env=async", "rl.overlap=true",
+                  f"env.options={{step_delay_s: 0.3, step_log: {log}}}")
+    ckpts = tmp_path / "run" / "checkpoints"
+    # two rollouts done (16 steps per env), the third in progress
+    _wait_for(proc, lambda: log.is_file() and log.read_text().count("\n") >= 2 * (2 * 8) + 6, "third rollout")
+    seconds, err = _stop(proc, signal.SIGTERM)
+    assert seconds < 20, f"took {seconds:.1f} s to stop"
+    assert "mvfm: SIGTERM received: stopping the collector, writing a checkpoint" in err
+    line = next(x for x in err.splitlines() if x.startswith("mvfm: preempted by SIGTERM at update "))
+    step = int(line.split("at update ")[1].split(":")[0])
+    assert step >= 1
+    state = torch.load(ckpts / "last.ckpt", weights_only=True)
+    assert state["global_step"] == step and state["mvfm"]["env_steps"] == step * 16
+    assert (ckpts / f"env_steps={step * 16}-update={step}.ckpt").is_file()
+    assert f"continue with `mvfm rl fit --resume {tmp_path / 'run'}`" in line
+    assert main(_fit(tmp_path, "--resume", "trainer.max_updates=" + str(step + 1))) == 0
+    assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == step + 1
+
+
+def test_sigusr1_during_a_feature_table_fill_checkpoints_and_exits_0(tmp_path):
+    # a 12 x 12 room: 576 states through the frozen resnet18 take tens of seconds, the run is stopped in the fill
+    proc = _start(tmp_path, "rl.feature_table=true", f"rl.feature_table_dir={tmp_path / 'tables'}",
+                  f"env.options={{width: 12, length: 12, frame_table_dir: {tmp_path}}}")
+    _wait_for(proc, lambda: (tmp_path / "run").is_dir() and any(tmp_path.glob("toy_*.npy")), "frame table")
+    time.sleep(3.0)  # the learner is in the fill now (it starts at the first rollout's first step)
+    seconds, err = _stop(proc, signal.SIGUSR1)
+    assert f"feature table {tmp_path.name}: fill abandoned at " in err, err[-2000:]  # stopped inside the fill
+    assert "states filled" not in err
+    assert seconds < 20, f"took {seconds:.1f} s to stop"
+    assert "mvfm: preempted by SIGUSR1 at update 0: wrote " in err
+    assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 0
+    assert not list((tmp_path / "tables").glob("*.json")), "an abandoned fill must not be stored"

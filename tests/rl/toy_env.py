@@ -123,3 +123,23 @@ class ToyRoomEnv(gymnasium.Env):
             self.heading = (self.heading + (1 if name == "RotateRight" else -1)) % 4
         truncated = self.steps >= self.max_steps
         return self._obs(), self.step_penalty, False, truncated, self._info()
+
+
+class SlowToyRoomEnv(ToyRoomEnv):
+    """The toy room with a slow step (a long rollout, for the preemption tests); each step appends a line to
+    ``step_log`` so a test can tell that a rollout is in progress."""
+
+    def __init__(self, frame_size_px: int = 64, max_steps: int = 20, width: int = 1, length: int = 3,
+                 frame_table_dir: str | None = None, step_delay_s: float = 0.0, step_log: str | None = None) -> None:
+        super().__init__(frame_size_px=frame_size_px, max_steps=max_steps, width=width, length=length,
+                         frame_table_dir=frame_table_dir)
+        self.step_delay_s, self.step_log = step_delay_s, step_log
+
+    def step(self, action):
+        import time
+
+        if self.step_log:
+            with open(self.step_log, "a") as f:
+                f.write("step\n")
+        time.sleep(self.step_delay_s)
+        return super().step(action)
