@@ -380,6 +380,13 @@ class ProcRoomEnv(gym.Env):
         if scene.key in self._offline:
             return
         folder = os.path.join(self.offline_cache_dir, self._cache_key(scene))
+        if os.path.isfile(os.path.join(folder, "complete.json")):
+            problem = verify_offline_cache(folder)
+            if problem is not None:
+                import warnings
+
+                warnings.warn(f"offline cache {problem}; rendering scene {scene.key} into {folder} again", stacklevel=2)
+                _discard(folder)
         if not os.path.isfile(os.path.join(folder, "complete.json")):
             render_offline_cache(self, scene, graph, folder)
         keys = [k for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities]
@@ -416,8 +423,9 @@ def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, fold
         for a in arrays.values():
             a.flush()
         del arrays
+        sums = {name: _sha256(os.path.join(tmp, name)) for name in sorted(os.listdir(tmp)) if name.endswith(".npy")}
         with open(os.path.join(tmp, "complete.json"), "w") as f:
-            json.dump({"scene": scene.key, "states": n, "horizons_deg": HORIZONS_DEG}, f)
+            json.dump({"scene": scene.key, "states": n, "horizons_deg": HORIZONS_DEG, "sha256": sums}, f)
         try:
             os.replace(tmp, folder)
         except OSError:  # another process finished the same cache first
@@ -425,6 +433,59 @@ def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, fold
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+_VERIFIED: set[tuple[str, int, int]] = set()
+"""(path, size, mtime) of cache files this process has checked already: each worker hashes a file once."""
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def verify_offline_cache(folder: str) -> str | None:
+    """Check every ``.npy`` of an offline cache against the sha256 that ``complete.json`` records; returns what is
+    wrong ("<folder>/rgb.npy fails its sha256 check ...") or None. About 2 ms per MB, once per file and process.
+    A cache written before checksums existed gets them recorded now (it cannot be checked against older ones)."""
+    meta_path = os.path.join(folder, "complete.json")
+    try:
+        with open(meta_path) as f:
+            meta = json.load(f)
+    except (OSError, ValueError) as exc:
+        return f"{meta_path} is unreadable ({exc})"
+    sums = meta.get("sha256") if isinstance(meta, dict) else None
+    if not isinstance(sums, dict):
+        meta = meta if isinstance(meta, dict) else {}
+        meta["sha256"] = {n: _sha256(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".npy")}
+        tmp = f"{meta_path}.tmp-{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(meta, f)
+        os.replace(tmp, meta_path)
+        return None
+    for name, digest in sums.items():
+        path = os.path.join(folder, name)
+        try:
+            st = os.stat(path)
+        except OSError:
+            return f"{path} is missing"
+        stamp = (path, st.st_size, st.st_mtime_ns)
+        if stamp in _VERIFIED:
+            continue
+        if _sha256(path) != digest:
+            return f"{path} fails its sha256 check (recorded in {meta_path}): its bytes changed on disk or in a copy"
+        _VERIFIED.add(stamp)
+    return None
+
+
+def _discard(folder: str) -> None:
+    """Move a damaged cache folder out of the way (atomic; another worker may have done it first) and delete it."""
+    aside = f"{folder}.damaged-{os.getpid()}"
+    try:
+        os.replace(folder, aside)
+    except OSError:
+        return
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 __all__ = ["ProcRoomEnv", "ProcRoomConfig", "NoReachableTargetError"]

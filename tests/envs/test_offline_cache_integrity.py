@@ -1,0 +1,49 @@
+"""The offline cache's sha256 checks (issue 10): a bit-flipped ``rgb.npy`` is never used, it is rendered again."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mvfm.envs.procroom.env import ProcRoomEnv, verify_offline_cache
+from tests.crafted import flip_bytes
+
+KWARGS = dict(rooms=["bathroom_02"], frame_size_px=16, fixed_arrangement=True, modalities=["rgb"])
+
+
+def test_a_bit_flipped_cache_file_is_detected_and_rendered_again(tmp_path):
+    env = ProcRoomEnv(**KWARGS, offline_cache_dir=str(tmp_path))
+    _, info = env.reset(seed=0)
+    rgb_path = info["frame_table"]
+    folder = rgb_path.rsplit("/", 1)[0]
+    meta = json.loads(open(f"{folder}/complete.json").read())
+    assert set(meta["sha256"]) == {"rgb.npy"}
+    intact = np.load(rgb_path).copy()
+    env.close()
+
+    flip_bytes(rgb_path, count=256)
+    assert verify_offline_cache(folder) == (f"{rgb_path} fails its sha256 check (recorded in {folder}/complete.json): "
+                                            "its bytes changed on disk or in a copy")
+    again = ProcRoomEnv(**KWARGS, offline_cache_dir=str(tmp_path))
+    with pytest.warns(UserWarning, match=rf"offline cache {rgb_path} fails its sha256 check .*; rendering scene "
+                                         rf".* into {folder} again"):
+        _, info = again.reset(seed=0)
+    assert info["frame_table"] == rgb_path
+    assert np.array_equal(np.load(rgb_path), intact)  # rendered again, bit for bit
+    assert verify_offline_cache(folder) is None
+    again.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [folder.rsplit("/", 1)[1]]  # nothing left aside
+
+
+def test_a_cache_from_before_checksums_gets_them_recorded(tmp_path):
+    env = ProcRoomEnv(**KWARGS, offline_cache_dir=str(tmp_path))
+    _, info = env.reset(seed=0)
+    env.close()
+    folder = info["frame_table"].rsplit("/", 1)[0]
+    meta = json.loads(open(f"{folder}/complete.json").read())
+    digest = meta.pop("sha256")
+    open(f"{folder}/complete.json", "w").write(json.dumps(meta))
+    assert verify_offline_cache(folder) is None
+    assert json.loads(open(f"{folder}/complete.json").read())["sha256"] == digest
