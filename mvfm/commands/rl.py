@@ -75,15 +75,24 @@ def parse_heads(value: str) -> list[str]:
 
 
 def resolve_pretrained(value: str) -> str:
-    """A pretraining run folder from a folder, a ``latest.json`` or ``latest`` (runs/pretrain/latest.json)."""
+    """``--pretrained``: a pretraining run folder, a ``latest.json`` or ``latest`` (runs/pretrain/latest.json). A
+    latest.json with a ``heads`` map stays as it is (each head is found through that map, :func:`mvfm.rl.build.
+    pretrained_files`); an older one that names only its ``run`` becomes that folder."""
     path = os.path.join("runs", "pretrain", "latest.json") if value == "latest" else value
     if os.path.isdir(path) or not path.endswith(".json"):
         return path
     if not os.path.isfile(path):
         raise FileNotFoundError(f"--pretrained {value}: {path} does not exist; run `mvfm pretrain all` first or pass "
                                 "the run folder (runs/pretrain/<run>)")
-    with open(path) as f:
-        run = json.load(f).get("run")
+    try:
+        with open(path) as f:
+            latest = json.load(f)
+    except ValueError as exc:
+        raise ValueError(f"--pretrained {value}: {path} is not valid JSON ({exc}); run `mvfm pretrain` again to "
+                         "rewrite it, or pass the run folder (runs/pretrain/<run>)") from None
+    if isinstance(latest, dict) and latest.get("heads") and latest.get("backbone"):
+        return path
+    run = latest.get("run") if isinstance(latest, dict) else None
     if not run:
         raise ValueError(f"--pretrained {value}: {path} names no 'run' folder; pass the run folder instead")
     return run

@@ -78,43 +78,121 @@ def probe_env(cfg: EnvConfig) -> EnvInfo:
         env.close()
 
 
-def load_backbone(cfg: FitConfig) -> torch.nn.Module:
-    """The pretrained backbone from ``heads.pretrained``/backbone.pt, else a random one (with a warning)."""
+@dataclass
+class PretrainedFiles:
+    """Where ``heads.pretrained`` points: the backbone checkpoint and a checkpoint per head name."""
+
+    source: str
+    """What the user passed (a run folder or a latest.json), for the messages."""
+    backbone: Path
+    heads: dict[str, Path]
+
+
+def pretrained_files(value: str) -> PretrainedFiles:
+    """The files of ``heads.pretrained``: a ``mvfm pretrain`` run folder (``backbone.pt``, ``<head>.pt``) or a
+    ``latest.json``, whose ``heads`` map names each head's file (heads pretrained in separate runs on one frozen
+    backbone, a third-party plugin's among them). A run folder also takes the heads its sibling ``latest.json`` maps
+    for the same backbone, so ``--pretrained runs/pretrain/<all-run>`` finds a head trained later on that backbone.
+    """
+    path = Path(value)
+    if path.suffix == ".json":
+        latest = _read_latest(path)
+        if latest is None or not latest.get("backbone"):
+            raise ValueError(f"heads.pretrained {value}: {path} names no 'backbone'; pass a run folder of `mvfm pretrain` "
+                             "(runs/pretrain/<run>) instead")
+        return PretrainedFiles(value, Path(latest["backbone"]),
+                               {k: Path(v) for k, v in (latest.get("heads") or {}).items()})
+    backbone = path / "backbone.pt"
+    if not backbone.is_file():
+        raise FileNotFoundError(f"{backbone} does not exist: --pretrained must be a folder written by `mvfm pretrain` "
+                                "(with backbone.pt and <head>.pt) or its latest.json")
+    heads = {p.stem: p for p in sorted(path.glob("*.pt")) if p.name != "backbone.pt"}
+    latest = _read_latest(path.parent / "latest.json")
+    if latest and latest.get("backbone") and Path(latest["backbone"]).resolve() == backbone.resolve():
+        for name, head in (latest.get("heads") or {}).items():
+            heads.setdefault(name, Path(head))
+    return PretrainedFiles(value, backbone, heads)
+
+
+def _read_latest(path: Path) -> dict[str, Any] | None:
+    import json
+
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc}); run `mvfm pretrain` again to rewrite it, or pass the run "
+                         "folder (runs/pretrain/<run>)") from None
+    return data if isinstance(data, dict) else None
+
+
+def load_backbone(cfg: FitConfig) -> tuple[torch.nn.Module, str | None]:
+    """The pretrained backbone from ``heads.pretrained``, else a random one (with a warning); and its fingerprint."""
     from mvfm.perception.backbone import Backbone
 
     if cfg.heads.pretrained:
-        path = Path(cfg.heads.pretrained) / "backbone.pt"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} does not exist: --pretrained must be a folder written by `mvfm pretrain` "
-                                    "(with backbone.pt and <head>.pt)")
         from mvfm.perception.lightning import load_backbone_checkpoint
 
-        backbone, _ = load_backbone_checkpoint(path)
+        backbone, fingerprint = load_backbone_checkpoint(pretrained_files(cfg.heads.pretrained).backbone)
         # the stored config must rebuild this architecture when a checkpoint is reloaded
         cfg.model.backbone, cfg.model.backbone_channels = backbone.name, backbone.out_channels
-        return backbone
-    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels)
+        return backbone, fingerprint
+    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels), None
 
 
-def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] | None = None) -> dict[str, Any]:
-    """Heads by name: from ``<pretrained>/<name>.pt``, from stored hparams (checkpoint reload) or fresh."""
+def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] | None = None,
+               backbone_fingerprint: str | None = None) -> dict[str, Any]:
+    """Heads by name: from their pretrained checkpoints (:func:`pretrained_files`), from stored hparams (checkpoint
+    reload) or fresh. A pretrained head must have been trained on the backbone it is paired with (its
+    ``backbone_fingerprint``), unless ``heads.allow_backbone_mismatch``."""
     from mvfm.perception.heads import create_head, load_head_checkpoint
 
+    files = pretrained_files(cfg.heads.pretrained) if cfg.heads.pretrained and head_hparams is None else None
     heads = {}
     for name in cfg.heads.names:
         if head_hparams is not None:
             heads[name] = create_head(name, **head_hparams[name])
-        elif cfg.heads.pretrained:
-            path = Path(cfg.heads.pretrained) / f"{name}.pt"
+        elif files is not None:
+            path = files.heads.get(name)
+            if path is None and files.source.endswith(".json"):
+                raise FileNotFoundError(
+                    f"{files.source} maps no head {name!r} (it maps {', '.join(sorted(files.heads)) or 'none'}): "
+                    f"pretrain it on that backbone with `mvfm pretrain {name} --backbone {files.backbone}`, or drop it "
+                    "from --heads")
+            path = path or Path(files.source) / f"{name}.pt"
             if not path.is_file():
                 raise FileNotFoundError(f"{path} does not exist: pretrain head {name!r} with `mvfm pretrain {name}` "
                                         f"or drop it from --heads")
-            heads[name], _ = load_head_checkpoint(path)
+            heads[name], extra = load_head_checkpoint(path)
+            check_backbone_pairing(name, path, extra, files.backbone, backbone_fingerprint,
+                                   cfg.heads.allow_backbone_mismatch)
         else:
             opts = dict(cfg.heads.options.get(name, {}))
             opts.setdefault("in_channels", in_channels)
             heads[name] = create_head(name, **opts)
     return heads
+
+
+def check_backbone_pairing(name: str, head_path: Path, extra: dict[str, Any], backbone_path: Path,
+                           fingerprint: str | None, allow_mismatch: bool) -> None:
+    """Refuse a head pretrained on another backbone than the one it is fused with (its embedding means nothing on
+    other features): one line naming both runs and the override."""
+    trained_on = extra.get("backbone_fingerprint")
+    if fingerprint is None or trained_on == fingerprint:
+        return
+    if trained_on is None:
+        warnings.warn(f"head checkpoint {head_path} records no backbone_fingerprint, so it cannot be checked against "
+                      f"{backbone_path}", stacklevel=3)
+        return
+    head_run = extra.get("run") or str(head_path.parent)
+    message = (f"head {name!r} ({head_path}) was pretrained on backbone {trained_on} (run {head_run}), not on "
+               f"{backbone_path} (backbone {fingerprint}, run {backbone_path.parent}): pretrain it on this backbone "
+               f"(`mvfm pretrain {name} --backbone {backbone_path}`), pass --pretrained of the run it came from, or set "
+               "heads.allow_backbone_mismatch=true to fuse it anyway")
+    if not allow_mismatch:
+        raise ValueError(message)
+    warnings.warn(f"heads.allow_backbone_mismatch: {message.split(': pretrain it')[0]}", stacklevel=3)
 
 
 def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | None = None,
@@ -131,10 +209,10 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
                              "env.options={ground_truth_frames: true} (ProcRoom)")
         backbone = GroundTruthBackbone(len(env.class_names))
         cfg.model.backbone_channels = backbone.out_channels
-        warn_random = False
+        warn_random, fingerprint = False, None
     else:
-        backbone = load_backbone(cfg) if head_hparams is None else _bare_backbone(cfg)
-    heads = load_heads(cfg, backbone.out_channels, head_hparams)
+        backbone, fingerprint = load_backbone(cfg) if head_hparams is None else (_bare_backbone(cfg), None)
+    heads = load_heads(cfg, backbone.out_channels, head_hparams, fingerprint)
     if warn_random and head_hparams is None and not cfg.heads.pretrained:
         warnings.warn("no --pretrained folder: the backbone and heads are random and frozen, so the policy learns "
                       "from random features; run `mvfm pretrain all` and pass --pretrained runs/pretrain/<run>",

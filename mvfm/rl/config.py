@@ -94,11 +94,16 @@ class HeadsConfig:
     names: list[str] = field(default_factory=lambda: ["det", "seg", "dep"])
     """Installed head plugins to fuse (``mvfm heads list``); empty: the plain A3C baseline on f_im."""
     pretrained: str | None = None
-    """Folder written by ``mvfm pretrain`` (backbone.pt and <head>.pt); None: random heads (a warning)."""
+    """Folder written by ``mvfm pretrain`` (backbone.pt and <head>.pt), or a ``latest.json`` it writes, whose ``heads``
+    map names each head's checkpoint (heads pretrained separately on one backbone); None: random heads (a warning)."""
     train_trunk: bool = False
     """Train the whole head, not only its pointwise embedding conv (switches feature caching off)."""
     options: dict[str, Any] = field(default_factory=dict)
     """Per-head constructor keywords for heads without a checkpoint, e.g. ``{seg: {embedding_channels: 32}}``."""
+    allow_backbone_mismatch: bool = False
+    """Fuse a pretrained head although it was trained on another backbone than ``pretrained``'s (its
+    ``backbone_fingerprint`` differs; a warning instead of the error). Its embedding is then of features it never
+    saw: for experiments only."""
 
 
 @dataclass
