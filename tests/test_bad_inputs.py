@@ -2,8 +2,13 @@
 (issue 10): typos, wrong types, broken YAML, durations, head lists, folders passed for files, truncated, bit-flipped
 and crafted artefacts of every kind, a foreign backbone. No traceback, exit code 1, and no run folder left behind.
 
-Everything here fails before training starts, so the file runs in seconds; the behaviour that needs a run (resume
-fall-back, MLflow continuity, preemption) is in tests/rl/test_lifecycle.py.
+Everything here fails before training starts, so the file runs in seconds. The bad inputs whose answer needs a run
+or a rendered scene are beside the code they exercise: a truncated last.ckpt that resume falls back past, two runs
+starting at once on a fresh MLflow store, SIGTERM/SIGUSR1 mid-rollout and mid-fill (tests/rl/test_lifecycle.py); a
+bit-flipped offline-cache rgb.npy (tests/envs/test_offline_cache_integrity.py); heads of separate runs and a head of a
+foreign backbone at the model level (tests/rl/test_pretrained_heads.py); crafted checkpoints in every loader
+(tests/test_safe_load.py, tests/evaluation/test_eval_safe_load.py, tests/rl/test_safe_resume.py,
+tests/perception_train/test_pretrain_safe_resume.py).
 """
 
 from __future__ import annotations
@@ -206,3 +211,100 @@ def test_an_unexpected_exception_in_a_command_is_one_line(monkeypatch, capsys):
     line = _fail(capsys, "rl", "fit", "--heads", "none")
     assert line == ("mvfm: error: ZeroDivisionError: division by zero (an unexpected error; rerun with --debug for "
                     "the traceback)")
+
+
+# -- artefacts of every kind: truncated, bit-flipped, crafted ---------------------------------------------------------
+def _damage(path, how: str, marker) -> None:
+    if how == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "bit-flipped":
+        flip_bytes(path)
+    else:
+        write_crafted(path, marker)
+
+
+DAMAGE_LINES = {
+    "truncated": "{path} is truncated or is not a {what}: the zip archive torch.save writes ends early (its central "
+                 "directory, at the end, is missing). Copy it again, or use another checkpoint (a run keeps earlier "
+                 "ones in <run>/checkpoints)",
+    "bit-flipped": "{path} is corrupted: its entry {entry} fails the CRC-32 check that torch.save stored with it (bytes "
+                   "changed on disk or in a copy). Copy it again, or use another checkpoint (a run keeps earlier ones "
+                   "in <run>/checkpoints)",
+    "crafted": "{what} {path}: this file contains objects other than tensors and plain values (it needs "
+               "getattr); mvfm loads checkpoints with torch.load(weights_only=True) and did not unpickle "
+               "it, since that can run code from the file. Only load checkpoints you trust; if you wrote it, store "
+               "plain values (dict, list, str, int, float, bool, tensors) instead",
+}
+
+
+@pytest.fixture(scope="module")
+def pristine_runs(tmp_path_factory):
+    from tests.rl.conftest import pretrained_runs
+
+    return pretrained_runs(tmp_path_factory.mktemp("pretrained"))[0]
+
+
+@pytest.mark.parametrize("how", list(DAMAGE_LINES))
+@pytest.mark.parametrize("artefact,what", [("backbone.pt", "backbone checkpoint"), ("det.pt", "head checkpoint")])
+def test_damaged_pretrained_checkpoints(tmp_path, capsys, pristine_runs, artefact, what, how):
+    import shutil
+
+    run = tmp_path / "all-1"
+    shutil.copytree(pristine_runs / "all-1", run)
+    marker = tmp_path / "pwned"
+    _damage(run / artefact, how, marker)
+    entry = None
+    if how == "bit-flipped":
+        import zipfile
+
+        entry = zipfile.ZipFile(run / artefact).testzip()
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det", "--pretrained", str(run)))
+    assert line == "mvfm: error: " + DAMAGE_LINES[how].format(path=run / artefact, what=what, entry=entry)
+    assert not marker.exists()
+    _no_run_folders(tmp_path)
+
+
+@pytest.mark.parametrize("how", list(DAMAGE_LINES))
+def test_damaged_rl_checkpoint_for_eval(tmp_path, capsys, how):
+    ckpt = tmp_path / "env_steps=32-update=2.ckpt"
+    torch.save({"global_step": 2, "state_dict": {"w": torch.arange(8192.0)}}, ckpt)
+    marker = tmp_path / "pwned"
+    _damage(ckpt, how, marker)
+    import zipfile
+
+    entry = zipfile.ZipFile(ckpt).testzip() if how == "bit-flipped" else None
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(ckpt), "--tracking-uri", "none")
+    assert line == "mvfm: error: " + DAMAGE_LINES[how].format(path=ckpt, what="checkpoint", entry=entry)
+    assert not marker.exists()
+
+
+def test_bit_flipped_pretraining_checkpoint_on_resume(tmp_path, capsys):
+    ckpt = tmp_path / "runs" / "pretrain" / "seg-1" / "checkpoints" / "last.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"global_step": 3, "state_dict": {"w": torch.arange(8192.0)}}, ckpt)
+    flip_bytes(ckpt)
+    line = _fail(capsys, "pretrain", "seg", "--resume", str(ckpt.parent.parent), "--runs-dir", str(tmp_path / "runs"),
+                 "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {ckpt} is corrupted: its entry last/data/0 fails the CRC-32 check")
+
+
+def test_latest_json_that_is_not_json(tmp_path, capsys):
+    latest = tmp_path / "latest.json"
+    latest.write_text('{"run": "runs/pretrain/all-1", ')
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det", "--pretrained", str(latest)))
+    assert line.startswith(f"mvfm: error: --pretrained {latest}: {latest} is not valid JSON (")
+    assert line.endswith("run `mvfm pretrain` again to rewrite it, or pass the run folder (runs/pretrain/<run>)")
+
+
+def test_a_head_of_a_foreign_backbone(tmp_path, capsys, pristine_runs):
+    import shutil
+
+    run = tmp_path / "all-1"
+    shutil.copytree(pristine_runs / "all-1", run)
+    shutil.copy(pristine_runs / "foreign" / "edges.pt", run / "edges.pt")
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "edges", "--pretrained", str(run)))
+    assert line.startswith(f"mvfm: error: head 'edges' ({run / 'edges.pt'}) was pretrained on backbone ")
+    assert f"(run {pristine_runs / 'foreign'}), not on {run / 'backbone.pt'} (backbone " in line
+    assert line.endswith("or set heads.allow_backbone_mismatch=true to fuse it anyway")
+    _no_run_folders(tmp_path)

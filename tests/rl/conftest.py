@@ -63,3 +63,29 @@ def train(module, collector, updates: int, max_grad_norm: float = 40.0) -> list[
         opt.step()
         outs.append({k: float(v.detach()) for k, v in out.items()})
     return outs
+
+
+def pretrained_runs(tmp_path):
+    """Run ``all-1`` (backbone + det), run ``edges-1`` (the third-party edges head on all-1's frozen backbone), the
+    latest.json `mvfm pretrain` leaves behind, and a ``foreign`` run with its own backbone."""
+    import json
+
+    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.heads import create_head, save_head_checkpoint
+    from mvfm.perception.lightning import save_backbone_checkpoint
+
+    root = tmp_path / "runs" / "pretrain"
+    torch.manual_seed(0)
+    fingerprint = save_backbone_checkpoint(Backbone("resnet18"), root / "all-1" / "backbone.pt")
+    heads = {"det": create_head("det", in_channels=1024), "edges": create_head("edges", in_channels=1024)}
+    for name, run in (("det", "all-1"), ("edges", "edges-1")):
+        save_head_checkpoint(root / run / f"{name}.pt", heads[name],
+                             extra={"backbone_fingerprint": fingerprint, "run": str(root / run)})
+    latest = {"run": str(root / "edges-1"), "backbone": str(root / "all-1" / "backbone.pt"),
+              "backbone_fingerprint": fingerprint,
+              "heads": {"det": str(root / "all-1" / "det.pt"), "edges": str(root / "edges-1" / "edges.pt")}}
+    (root / "latest.json").write_text(json.dumps(latest))
+    foreign = save_backbone_checkpoint(Backbone("resnet18"), root / "foreign" / "backbone.pt")
+    save_head_checkpoint(root / "foreign" / "edges.pt", heads["edges"],
+                         extra={"backbone_fingerprint": foreign, "run": str(root / "foreign")})
+    return root, heads, fingerprint, foreign

@@ -2,39 +2,13 @@
 
 from __future__ import annotations
 
-import json
-
 import pytest
 import torch
 
 from mvfm.cli import main
 from mvfm.rl.config import load_config
 from tests.crafted import flip_bytes, one_line_error
-from tests.rl.conftest import TINY, TOY_ENV
-
-
-def _pretrained(tmp_path):
-    """Run ``all-1`` (backbone + det), run ``edges-1`` (the third-party edges head on all-1's frozen backbone), the
-    latest.json `mvfm pretrain` leaves behind, and a ``foreign`` run with its own backbone."""
-    from mvfm.perception.backbone import Backbone
-    from mvfm.perception.heads import create_head, save_head_checkpoint
-    from mvfm.perception.lightning import save_backbone_checkpoint
-
-    root = tmp_path / "runs" / "pretrain"
-    torch.manual_seed(0)
-    fingerprint = save_backbone_checkpoint(Backbone("resnet18"), root / "all-1" / "backbone.pt")
-    heads = {"det": create_head("det", in_channels=1024), "edges": create_head("edges", in_channels=1024)}
-    for name, run in (("det", "all-1"), ("edges", "edges-1")):
-        save_head_checkpoint(root / run / f"{name}.pt", heads[name],
-                             extra={"backbone_fingerprint": fingerprint, "run": str(root / run)})
-    latest = {"run": str(root / "edges-1"), "backbone": str(root / "all-1" / "backbone.pt"),
-              "backbone_fingerprint": fingerprint,
-              "heads": {"det": str(root / "all-1" / "det.pt"), "edges": str(root / "edges-1" / "edges.pt")}}
-    (root / "latest.json").write_text(json.dumps(latest))
-    foreign = save_backbone_checkpoint(Backbone("resnet18"), root / "foreign" / "backbone.pt")
-    save_head_checkpoint(root / "foreign" / "edges.pt", heads["edges"],
-                         extra={"backbone_fingerprint": foreign, "run": str(root / "foreign")})
-    return root, heads, fingerprint, foreign
+from tests.rl.conftest import TINY, TOY_ENV, pretrained_runs
 
 
 def _build(pretrained, *extra):
@@ -48,7 +22,7 @@ def _build(pretrained, *extra):
 def test_heads_of_separate_runs_on_one_backbone_combine(tmp_path, where):
     from mvfm.commands.rl import resolve_pretrained
 
-    root, heads, _, _ = _pretrained(tmp_path)
+    root, heads, _, _ = pretrained_runs(tmp_path)
     model = _build(resolve_pretrained(str(root / where)))
     for name in ("det", "edges"):
         for p, q in zip(model.heads[name].state_dict().values(), heads[name].state_dict().values()):
@@ -56,7 +30,7 @@ def test_heads_of_separate_runs_on_one_backbone_combine(tmp_path, where):
 
 
 def test_latest_json_without_the_head_says_how_to_pretrain_it(tmp_path):
-    root, _, _, _ = _pretrained(tmp_path)
+    root, _, _, _ = pretrained_runs(tmp_path)
     with pytest.raises(FileNotFoundError, match=r"latest.json maps no head 'seg' \(it maps det, edges\): pretrain it "
                                                 r"on that backbone with `mvfm pretrain seg --backbone .*all-1/backbone.pt`"):
         _build(root / "latest.json", "heads.names=[det,seg]")
@@ -68,7 +42,7 @@ def _fit(tmp_path, pretrained, *extra):
 
 
 def test_a_head_of_a_foreign_backbone_is_one_line_naming_both_runs(tmp_path, capsys):
-    root, _, fingerprint, foreign = _pretrained(tmp_path)
+    root, _, fingerprint, foreign = pretrained_runs(tmp_path)
     (root / "all-1" / "edges.pt").symlink_to(root / "foreign" / "edges.pt")
     assert main(_fit(tmp_path, root / "all-1")) == 1
     line = one_line_error(capsys.readouterr().err)
@@ -84,7 +58,7 @@ def test_a_head_of_a_foreign_backbone_is_one_line_naming_both_runs(tmp_path, cap
 
 @pytest.mark.parametrize("artefact", ["backbone.pt", "det.pt"])
 def test_a_bit_flipped_pretrained_checkpoint_is_one_line(tmp_path, capsys, artefact):
-    root, _, _, _ = _pretrained(tmp_path)
+    root, _, _, _ = pretrained_runs(tmp_path)
     path = flip_bytes(root / "all-1" / artefact)
     assert main(_fit(tmp_path, root / "all-1", "--heads", "det")) == 1
     line = one_line_error(capsys.readouterr().err)
