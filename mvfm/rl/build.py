@@ -88,11 +88,12 @@ class PretrainedFiles:
     heads: dict[str, Path]
 
 
-def pretrained_files(value: str) -> PretrainedFiles:
+def pretrained_files(value: str, fingerprint: str | None = None) -> PretrainedFiles:
     """The files of ``heads.pretrained``: a ``mvfm pretrain`` run folder (``backbone.pt``, ``<head>.pt``) or a
     ``latest.json``, whose ``heads`` map names each head's file (heads pretrained in separate runs on one frozen
     backbone, a third-party plugin's among them). A run folder also takes the heads its sibling ``latest.json`` maps
-    for the same backbone, so ``--pretrained runs/pretrain/<all-run>`` finds a head trained later on that backbone.
+    for the same backbone (the same ``backbone.pt``, or the same ``fingerprint`` of the loaded backbone): so the folder
+    of either run, ``mvfm pretrain all``'s or that of a head trained later on its frozen backbone, finds both heads.
     """
     path = Path(value)
     if path.suffix == ".json":
@@ -108,7 +109,10 @@ def pretrained_files(value: str) -> PretrainedFiles:
                                 "(with backbone.pt and <head>.pt) or its latest.json")
     heads = {p.stem: p for p in sorted(path.glob("*.pt")) if p.name != "backbone.pt"}
     latest = _read_latest(path.parent / "latest.json")
-    if latest and latest.get("backbone") and Path(latest["backbone"]).resolve() == backbone.resolve():
+    same_backbone = latest and latest.get("backbone") and (
+        Path(latest["backbone"]).resolve() == backbone.resolve()
+        or (fingerprint is not None and latest.get("backbone_fingerprint") == fingerprint))
+    if same_backbone:
         for name, head in (latest.get("heads") or {}).items():
             heads.setdefault(name, Path(head))
     return PretrainedFiles(value, backbone, heads)
@@ -148,7 +152,9 @@ def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] |
     ``backbone_fingerprint``), unless ``heads.allow_backbone_mismatch``."""
     from mvfm.perception.heads import create_head, load_head_checkpoint
 
-    files = pretrained_files(cfg.heads.pretrained) if cfg.heads.pretrained and head_hparams is None else None
+    files = None
+    if cfg.heads.pretrained and head_hparams is None:
+        files = pretrained_files(cfg.heads.pretrained, backbone_fingerprint)
     heads = {}
     for name in cfg.heads.names:
         if head_hparams is not None:

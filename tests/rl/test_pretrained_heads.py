@@ -18,11 +18,15 @@ def _build(pretrained, *extra):
     return build_model(cfg, probe_env(cfg.env))
 
 
-@pytest.mark.parametrize("where", ["latest.json", "all-1"])
+@pytest.mark.parametrize("where", ["latest.json", "all-1", "edges-1"])
 def test_heads_of_separate_runs_on_one_backbone_combine(tmp_path, where):
     from mvfm.commands.rl import resolve_pretrained
+    from mvfm.perception.lightning import load_backbone_checkpoint, save_backbone_checkpoint
 
     root, heads, _, _ = pretrained_runs(tmp_path)
+    # `mvfm pretrain edges --backbone all-1/backbone.pt` exports the frozen backbone into its own run as well
+    frozen, _ = load_backbone_checkpoint(root / "all-1" / "backbone.pt")
+    save_backbone_checkpoint(frozen, root / "edges-1" / "backbone.pt")
     model = _build(resolve_pretrained(str(root / where)))
     for name in ("det", "edges"):
         for p, q in zip(model.heads[name].state_dict().values(), heads[name].state_dict().values()):
