@@ -106,9 +106,56 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu", mmap: bo
             # torch's own words for this vary with the size (OSError "Invalid argument", "failed finding central
             # directory"); Python's zipfile tells it plainly: the archive's index, stored at its end, is missing
             reason = "the zip archive torch.save writes ends early (its central directory, at the end, is missing)"
+        elif not is_zip and isinstance(exc, (KeyError, IndexError, AttributeError, TypeError)):
+            # torch's legacy reader trips over arbitrary bytes with a bare KeyError(101) and the like
+            reason = "its bytes are neither the zip archive torch.save writes nor its older pickle format"
         else:
             reason = _first_sentence(str(exc)) or type(exc).__name__
         raise _not_a_checkpoint(file, what, reason) from exc
+
+
+def checkpoints_newest_first(ckpt_dir: str | os.PathLike) -> list[Path]:
+    """The ``*.ckpt`` of a checkpoint folder: ``last.ckpt``, then the others from the latest step back (the
+    ``update=N`` or ``stepN`` in their name, else their modification time)."""
+    ckpt_dir = Path(ckpt_dir)
+    stored = [p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"]
+
+    def step(p: Path) -> tuple[int, float]:
+        match = re.search(r"update=(\d+)", p.name) or re.search(r"step=?(\d+)", p.name)
+        return (int(match.group(1)) if match else -1, p.stat().st_mtime)
+
+    last = [ckpt_dir / "last.ckpt"] if (ckpt_dir / "last.ckpt").is_file() else []
+    return last + sorted(stored, key=step, reverse=True)
+
+
+def newest_intact_checkpoint(ckpt_dir: str | os.PathLike, check: Callable[[Path], Any], flag: str = "--resume") \
+        -> Path:
+    """The newest checkpoint of ``ckpt_dir`` (:func:`checkpoints_newest_first`) for which ``check(path)`` (a safe
+    load, plus whatever the caller verifies) raises no :class:`CheckpointLoadError`. A truncated or corrupted
+    ``last.ckpt`` (a kill during a copy, a full disk) falls back to the one before it, with a warning naming both; a
+    file with objects other than tensors and plain values (possibly crafted) stops the search instead: it is never
+    skipped silently. ``flag`` starts the messages (``--resume``, ``--checkpoint``)."""
+    import warnings
+
+    candidates = checkpoints_newest_first(ckpt_dir)
+    if not candidates:
+        raise FileNotFoundError(f"{flag}: no checkpoint in {ckpt_dir} to resume from; start the run without "
+                                "--resume, or pass --resume RUN_DIR of a run that wrote checkpoints")
+    first_error: CheckpointLoadError | None = None
+    for ckpt in candidates:
+        try:
+            check(ckpt)
+        except CheckpointLoadError as exc:
+            if exc.unsafe:
+                raise
+            first_error = first_error or exc
+            continue
+        if first_error is not None:
+            warnings.warn(f"{flag}: {first_error} Using {ckpt} instead, the newest checkpoint that reads back",
+                          stacklevel=3)
+        return ckpt
+    assert first_error is not None
+    raise first_error
 
 
 def _crc_failure(file: Path) -> str | None:

@@ -279,6 +279,17 @@ def test_damaged_rl_checkpoint_for_eval(tmp_path, capsys, how):
     assert not marker.exists()
 
 
+@pytest.mark.parametrize("content", [b"hello world, not a checkpoint", bytes(range(256)) * 20], ids=["text", "binary"])
+def test_a_file_that_is_no_checkpoint_at_all(tmp_path, capsys, content):
+    ckpt = tmp_path / "notes.ckpt"
+    ckpt.write_bytes(content)
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(ckpt), "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {ckpt} is truncated or is not a checkpoint: ")
+    assert line.endswith(". Copy it again, or use another checkpoint (a run keeps earlier ones in <run>/checkpoints)")
+    reason = line.split("is not a checkpoint: ")[1]
+    assert reason.startswith(("its bytes are neither", "its pickle data is not what torch.save writes")), reason
+
+
 def test_bit_flipped_pretraining_checkpoint_on_resume(tmp_path, capsys):
     ckpt = tmp_path / "runs" / "pretrain" / "seg-1" / "checkpoints" / "last.ckpt"
     ckpt.parent.mkdir(parents=True)

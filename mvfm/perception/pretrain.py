@@ -488,7 +488,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 
     from mvfm.perception.lightning import AtomicCheckpointIO, claim_run_dir, evaluate, export_artifacts
-    from mvfm.safe_load import load_checkpoint
+    from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
@@ -498,9 +498,11 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     started_at = 0
     if options.resume:
         run_dir = find_resume_dir(runs_dir, target, options.resume)
-        ckpt_path = str(run_dir / "checkpoints" / "last.ckpt")
-        # read safely (mapped, not copied) before anything is built or written: a crafted or broken file stops the
-        # run here with one line; Lightning loads it again later through AtomicCheckpointIO's equally safe loader
+        # read safely (mapped, not copied) before anything is built or written: a crafted file stops the run here
+        # with one line, a truncated or corrupted last.ckpt falls back to the stored step checkpoint (a warning);
+        # Lightning loads it again later through AtomicCheckpointIO's equally safe loader
+        ckpt_path = str(newest_intact_checkpoint(
+            run_dir / "checkpoints", lambda p: load_checkpoint(p, mmap=True, what="pretraining checkpoint")))
         state = load_checkpoint(ckpt_path, mmap=True, what="pretraining checkpoint")
         started_at = int(state.get("global_step", 0)) if isinstance(state, dict) else 0
         del state  # unmap it: training rewrites last.ckpt
@@ -524,6 +526,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     checkpoints = ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="step{step:06d}", auto_insert_metric_name=False,
         every_n_train_steps=t.checkpoint_every_n_steps, save_last=True, save_top_k=1,
+        enable_version_counter=False,  # a resume from an older checkpoint rewrites last.ckpt, never last-v1.ckpt
     )
     callbacks: list[Any] = [checkpoints]
     if t.progress_bar:

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import os
-import re
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -19,23 +17,10 @@ def run_name(cfg: FitConfig) -> str:
 
 
 def checkpoints_newest_first(run_dir: Path) -> list[Path]:
-    """``last.ckpt``, then the stored checkpoints from the latest update back (by the update in their name, else by
-    modification time)."""
-    ckpt_dir = Path(run_dir) / "checkpoints"
-    stored = [p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"]
+    """``<run_dir>/checkpoints``: ``last.ckpt``, then the stored checkpoints from the latest update back."""
+    from mvfm.safe_load import checkpoints_newest_first as newest_first
 
-    def update(p: Path) -> tuple[int, float]:
-        match = re.search(r"update=(\d+)", p.name)
-        return (int(match.group(1)) if match else -1, p.stat().st_mtime)
-
-    last = [ckpt_dir / "last.ckpt"] if (ckpt_dir / "last.ckpt").is_file() else []
-    return last + sorted(stored, key=update, reverse=True)
-
-
-def last_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint ``--resume`` continues from: ``last.ckpt``, else the newest stored one (unchecked)."""
-    found = checkpoints_newest_first(run_dir)
-    return found[0] if found else None
+    return newest_first(Path(run_dir) / "checkpoints")
 
 
 def check_resumable(ckpt: Path) -> None:
@@ -54,31 +39,11 @@ def check_resumable(ckpt: Path) -> None:
 
 
 def intact_checkpoint(run_dir: Path, flag: str = "--resume") -> Path:
-    """The newest checkpoint of ``run_dir`` that reads back: a truncated or corrupted ``last.ckpt`` (a kill during a
-    copy, a full disk) falls back to the one before it, with a warning naming both. A file with objects other than
-    tensors and plain values (possibly crafted) stops the resume instead: it is never skipped silently. ``flag``
-    starts the messages (``--resume``, ``--checkpoint``)."""
-    from mvfm.safe_load import CheckpointLoadError
+    """The newest checkpoint of ``run_dir`` that reads back as an ``rl fit`` checkpoint
+    (:func:`mvfm.safe_load.newest_intact_checkpoint`); ``flag`` starts the messages (``--resume``, ``--checkpoint``)."""
+    from mvfm.safe_load import newest_intact_checkpoint
 
-    candidates = checkpoints_newest_first(run_dir)
-    if not candidates:
-        raise FileNotFoundError(f"{flag}: no checkpoint in {Path(run_dir) / 'checkpoints'} to resume from; start "
-                                "the run without --resume, or pass --resume RUN_DIR of a run that wrote checkpoints")
-    first_error: CheckpointLoadError | None = None
-    for ckpt in candidates:
-        try:
-            check_resumable(ckpt)
-        except CheckpointLoadError as exc:
-            if exc.unsafe:
-                raise
-            first_error = first_error or exc
-            continue
-        if first_error is not None:
-            warnings.warn(f"{flag}: {first_error} Using {ckpt} instead, the newest checkpoint that reads back",
-                          stacklevel=2)
-        return ckpt
-    assert first_error is not None
-    raise first_error
+    return newest_intact_checkpoint(Path(run_dir) / "checkpoints", check_resumable, flag)
 
 
 def resume_target(cfg: FitConfig, resume: str | bool) -> tuple[Path, Path]:

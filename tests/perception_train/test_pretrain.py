@@ -82,6 +82,18 @@ def test_resume_keeps_its_mlflow_run_with_one_value_per_step_and_a_changed_param
     assert client.get_run(run_id).info.status == "FINISHED"
 
 
+def test_resume_falls_back_past_a_truncated_last_ckpt(tmp_path):
+    from tests.crafted import write_truncated
+
+    first = quick_run(tmp_path, run_name="tinyseg-a", extra=["trainer.max_steps=4"])
+    run = Path(first["run_dir"])
+    write_truncated(run / "checkpoints" / "last.ckpt")
+    with pytest.warns(UserWarning, match=r"last\.ckpt is truncated .* Using .*step000003\.ckpt instead"):
+        resumed = quick_run(tmp_path, extra=["trainer.max_steps=5"], resume=str(run))
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 5
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 5
+
+
 def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
     import time
 
