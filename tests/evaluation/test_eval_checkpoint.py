@@ -50,3 +50,15 @@ def test_checkpoint_and_sweep(tiny_run, tmp_path):
         rows = list(csv.DictReader(f))
     assert [int(r["step"]) for r in rows] == [4, 8]  # env steps: 1 env x 4 rollout steps per update
     assert (sweep_out / "sweep.png").stat().st_size > 0
+
+
+def test_checkpoint_may_be_the_run_folder(tiny_run, tmp_path, capsys):
+    from tests.evaluation.test_eval_cli import run_cli
+
+    run_dir, episodes = tiny_run
+    out = tmp_path / "run.json"
+    assert run_cli(["rl", "eval", "--checkpoint", str(run_dir), "--episodes-file", str(episodes), "--max-steps", "3",
+                    "--out", str(out), "--tracking-uri", "none", "--quiet"]) == 0
+    last = run_dir / "checkpoints" / "last.ckpt"
+    assert f"--checkpoint {run_dir} is a run folder: evaluating its newest checkpoint {last}" in capsys.readouterr().err
+    assert json.loads(out.read_text())["metadata"]["checkpoint"] == str(last)
