@@ -300,6 +300,18 @@ def test_bit_flipped_pretraining_checkpoint_on_resume(tmp_path, capsys):
     assert line.startswith(f"mvfm: error: {ckpt} is corrupted: its entry last/data/0 fails the CRC-32 check")
 
 
+def test_pretrain_on_a_bit_flipped_backbone_leaves_no_run_folder(tmp_path, capsys, pristine_runs):
+    import shutil
+
+    backbone = tmp_path / "backbone.pt"
+    shutil.copy(pristine_runs / "all-1" / "backbone.pt", backbone)
+    flip_bytes(backbone)
+    line = _fail(capsys, "pretrain", "seg", "--backbone", str(backbone), "--runs-dir", str(tmp_path / "runs"),
+                 "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {backbone} is corrupted: its entry ")
+    assert not (tmp_path / "runs" / "pretrain").exists() or not any((tmp_path / "runs" / "pretrain").iterdir())
+
+
 def test_latest_json_that_is_not_json(tmp_path, capsys):
     latest = tmp_path / "latest.json"
     latest.write_text('{"run": "runs/pretrain/all-1", ')

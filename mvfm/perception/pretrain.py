@@ -511,9 +511,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         if (run_dir / "checkpoints" / "last.ckpt").exists():
             raise RuntimeError(f"run {run_dir} exists already; pass --resume to continue it")
     else:
-        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
+        run_dir = None  # claimed once the model and the data are ready: a failure leaves no empty run folder
 
     lightning.seed_everything(recipe.trainer.seed, workers=True, verbose=False)
     module = build_module(recipe, head_names)
@@ -521,6 +519,10 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     datamodule = build_datamodule(recipe, ground_truth_needed(module), cache_dir, options.rebuild, render)
     datamodule.prepare_data()
     datamodule.setup("fit")
+    if run_dir is None:
+        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
     logger = _make_logger(recipe, options, runs_dir, run_dir)
     t = recipe.trainer
     checkpoints = ModelCheckpoint(
