@@ -45,9 +45,11 @@ def store_lock(uri: str):
     return FileLock(str(db) + ".lock", timeout=120)
 
 
-def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_name: str | None = None):
-    """Lightning's MLFlowLogger for ``run_dir``: its stored MLflow run continued (or a new one, whose id is stored),
-    the store and the run opened under :func:`store_lock`."""
+def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_name: str | None = None,
+                  run_id: str | None = None):
+    """Lightning's MLFlowLogger for ``run_dir``: ``run_id`` (an existing run to log into, e.g. ``mvfm ablate``'s
+    child runs), else the run stored in the run folder continued, else a new one; the id is stored in the folder and
+    the store and the run are opened under :func:`store_lock`."""
     from lightning.pytorch.loggers import MLFlowLogger
     from lightning.pytorch.utilities import rank_zero_only
 
@@ -88,7 +90,8 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
 
     run_dir = Path(run_dir)
     id_file = run_dir / RUN_ID_FILE
-    run_id = id_file.read_text().strip() if id_file.is_file() else None
+    if run_id is None and id_file.is_file():
+        run_id = id_file.read_text().strip() or None
     db = sqlite_path(uri)
     artifacts = (db.parent.resolve() / "mlartifacts").as_uri() if db is not None else None
     with store_lock(uri):

@@ -56,6 +56,9 @@ class EnvConfig:
 class ModelConfig:
     """The MVFM policy network (Algorithm 1) around the frozen backbone."""
 
+    arch: str = "mvfm"
+    """Policy architecture: mvfm (Algorithm 1; with no heads it is SAVN's model), or a baseline's own: a3c, rpls,
+    sp, tdrl (mvfm/rl/baselines). ``--model NAME`` sets it with the heads and meta-SGD (``mvfm models list``)."""
     backbone: str = "resnet50"
     """timm backbone name of M_ext (paper: resnet50; tests: resnet18)."""
     backbone_channels: int = 1024
@@ -205,6 +208,9 @@ class TrainerConfig:
     """MLflow tracking URI (None: no MLflow logging)."""
     experiment: str = "mvfm-rl"
     """MLflow experiment name."""
+    mlflow_run_id: str | None = None
+    """Log into this existing MLflow run instead of a new one (``mvfm ablate`` creates each child run and passes
+    its id; the run's own experiment is used)."""
     accelerator: str = "cpu"
     """Lightning accelerator: cpu, gpu, auto."""
     devices: int = 1
@@ -359,6 +365,11 @@ MAX_TIME_FORMAT = re.compile(r"^\d+:\d{1,2}:\d{1,2}:\d{1,2}$")
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
+    from mvfm.rl.presets import ARCHS
+
+    if cfg.model.arch not in ARCHS:
+        raise ValueError(f"model.arch: unknown architecture {cfg.model.arch!r}; choose from {', '.join(ARCHS)} "
+                         "(or pick a whole model with --model, see `mvfm models list`)")
     if cfg.model.frozen_precision not in ("fp32", "bf16"):
         raise ValueError(f"model.frozen_precision must be fp32 or bf16, got {cfg.model.frozen_precision!r}")
     if rl.torch_threads < 0:

@@ -107,8 +107,10 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     if cfg.trainer.mlflow_uri:
         from mvfm.tracking import mlflow_logger
 
-        # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run
-        loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir))
+        # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run; trainer.mlflow_run_id
+        # (mvfm ablate's child runs) names the run to log into instead
+        loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir,
+                                     run_id=cfg.trainer.mlflow_run_id))
     from lightning.pytorch.loggers import CSVLogger
 
     # always a plain-text learning curve in the run folder, MLflow or not: <run>/csv/metrics.csv, and csv-2, csv-3 ...
