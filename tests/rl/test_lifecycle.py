@@ -142,6 +142,7 @@ def _stop(proc: subprocess.Popen, signum: int) -> tuple[float, str]:
     return time.monotonic() - t0, err
 
 
+@pytest.mark.slow
 def test_sigterm_during_a_rollout_checkpoints_exits_0_and_resume_continues(tmp_path):
     log = tmp_path / "steps.log"
     # async workers (the default vector env) stepping at 0.3 s: a rollout of 8 steps takes 2.4 s
@@ -164,6 +165,7 @@ def test_sigterm_during_a_rollout_checkpoints_exits_0_and_resume_continues(tmp_p
     assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == step + 1
 
 
+@pytest.mark.slow
 def test_sigusr1_during_a_feature_table_fill_checkpoints_and_exits_0(tmp_path):
     # a 12 x 12 room: 576 states through the frozen resnet18 take tens of seconds, the run is stopped in the fill
     proc = _start(tmp_path, "rl.feature_table=true", f"rl.feature_table_dir={tmp_path / 'tables'}",
