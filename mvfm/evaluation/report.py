@@ -76,10 +76,13 @@ def log_to_mlflow(
     _ensure_sqlite_folder(tracking_uri)
     client_uri = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(tracking_uri)
+    from mvfm.tracking import store_lock
+
     try:
-        if mlflow.get_experiment_by_name(experiment) is None:
-            mlflow.create_experiment(experiment, artifact_location=_artifact_location(tracking_uri, experiment))
-        mlflow.set_experiment(experiment)
+        with store_lock(tracking_uri):  # evaluations started at once on a fresh sqlite store create it one at a time
+            if mlflow.get_experiment_by_name(experiment) is None:
+                mlflow.create_experiment(experiment, artifact_location=_artifact_location(tracking_uri, experiment))
+            mlflow.set_experiment(experiment)
         with mlflow.start_run(run_name=run_name) as run:
             mlflow.log_params({k: str(v)[:500] for k, v in metadata.items()})
             metrics = {k: v for k, v in evaluation.flat_metrics().items() if math.isfinite(v)}
