@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
@@ -17,6 +18,11 @@ TINY = [
     "rl.num_envs=2", "rl.rollout_steps=8", "trainer.mlflow_uri=null", "trainer.progress_bar=false",
     "rl.feature_table_dir=null",
 ]
+
+TOY_GRAPH = str(Path(__file__).with_name("toy_scene_graph.json"))
+MODEL_OVERRIDES = {"sp": [f"model.graph_path={TOY_GRAPH}"], "tdrl": ["env.options.modalities=[rgb,target_rgb]"]}
+"""What a named model needs beside its preset on the toy env (SP: an object-relation graph over its classes; TDRL:
+the target image, observed, since the toy env has no frame table by default)."""
 
 
 @pytest.fixture(autouse=True)
@@ -63,6 +69,19 @@ def train(module, collector, updates: int, max_grad_norm: float = 40.0) -> list[
         opt.step()
         outs.append({k: float(v.detach()) for k, v in out.items()})
     return outs
+
+
+def play(agent, env, seed: int, steps: int) -> list[int]:
+    """The actions of ``agent`` in one episode of ``env`` from ``seed``, at most ``steps``."""
+    obs, info = env.reset(seed=seed)
+    agent.reset(obs, info)
+    actions: list[int] = []
+    for _ in range(steps):
+        actions.append(agent.act(obs, info))
+        obs, _, term, trunc, info = env.step(actions[-1])
+        if term or trunc:
+            break
+    return actions
 
 
 def pretrained_runs(tmp_path):

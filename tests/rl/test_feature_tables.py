@@ -16,6 +16,7 @@ from mvfm.rl.build import build_model, probe_env
 from mvfm.rl.config import load_config, to_dict
 from mvfm.rl.model import MVFMModel
 from mvfm.rl.rollout import FeatureTable
+from tests.rl import conftest
 from tests.rl.conftest import TINY
 from tests.rl.toy_env import ToyRoomEnv
 
@@ -199,15 +200,7 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
     env = ToyRoomEnv(frame_size_px=64, width=2, length=3, frame_table_dir=str(tmp_path / "frames"))
 
     def play(agent, seed):
-        obs, info = env.reset(seed=seed)
-        agent.reset(obs, info)
-        actions = []
-        for _ in range(8):
-            actions.append(agent.act(obs, info))
-            obs, _, term, trunc, info = env.step(actions[-1])
-            if term or trunc:
-                break
-        return actions
+        return conftest.play(agent, env, seed, 8)
 
     computed = MVFMAgent(model, cfg, env_info, greedy=True)
     looked_up = MVFMAgent(model, cfg, env_info, greedy=True)
