@@ -331,3 +331,15 @@ def test_a_head_of_a_foreign_backbone(tmp_path, capsys, pristine_runs):
     assert f"(run {pristine_runs / 'foreign'}), not on {run / 'backbone.pt'} (backbone " in line
     assert line.endswith("or set heads.allow_backbone_mismatch=true to fuse it anyway")
     _no_run_folders(tmp_path)
+
+
+@pytest.mark.parametrize("text,problem", [
+    ('{"episodes": [', "is not valid JSON (Expecting value: line 1 column 15 (char 14))"),
+    ("[1, 2]", "is not an mvfm episode file (a JSON object with 'format_version' and an 'episodes' list)"),
+], ids=["truncated", "a-list"])
+def test_a_broken_episode_file(tmp_path, capsys, text, problem):
+    episodes = tmp_path / "episodes.json"
+    episodes.write_text(text)
+    line = _fail(capsys, "rl", "eval", "--agent", "random", "--episodes-file", str(episodes), "--tracking-uri", "none")
+    assert line == (f"mvfm: error: episode file {episodes} {problem}; write it again with `mvfm sim episodes --split "
+                    f"test --out {episodes}`")

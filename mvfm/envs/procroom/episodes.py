@@ -52,11 +52,21 @@ def load_episodes(split: str = "test", path: str | os.PathLike | None = None) ->
         raise FileNotFoundError(
             f"episode file {file} does not exist; generate it with `mvfm sim episodes --split {split} --out {file}`"
         )
-    with open(file) as f:
-        data = json.load(f)
+    fix = f"write it again with `mvfm sim episodes --split {split} --out {file}`"
+    try:
+        with open(file) as f:
+            data = json.load(f)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"episode file {file} is not valid JSON ({exc}); {fix}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), list):
+        raise ValueError(f"episode file {file} is not an mvfm episode file (a JSON object with 'format_version' and an "
+                         f"'episodes' list); {fix}")
     if data.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{file} has format_version {data.get('format_version')}, expected {FORMAT_VERSION}")
-    return [Episode(**e) for e in data["episodes"]]
+    try:
+        return [Episode(**e) for e in data["episodes"]]
+    except TypeError as exc:
+        raise ValueError(f"episode file {file} holds an entry that is not an episode ({exc}); {fix}") from None
 
 
 def generate_episodes(
