@@ -477,8 +477,11 @@ _VERIFIED: set[tuple[str, int, int]] = set()
 
 
 def _sha256(path: str) -> str:
+    digest = hashlib.sha256()
     with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def verify_offline_cache(folder: str) -> str | None:
