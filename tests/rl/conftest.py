@@ -86,7 +86,8 @@ def play(agent, env, seed: int, steps: int) -> list[int]:
 
 def pretrained_runs(tmp_path):
     """Run ``all-1`` (backbone + det), run ``edges-1`` (the third-party edges head on all-1's frozen backbone), the
-    latest.json `mvfm pretrain` leaves behind, and a ``foreign`` run with its own backbone."""
+    latest.json `mvfm pretrain` leaves behind, and a ``foreign`` run with its own backbone. The backbone is timm's
+    small lcnet_050 with 64 channels (the pretraining tests' choice): a resnet18 file takes seconds to write."""
     import json
 
     from mvfm.perception.backbone import Backbone
@@ -95,8 +96,8 @@ def pretrained_runs(tmp_path):
 
     root = tmp_path / "runs" / "pretrain"
     torch.manual_seed(0)
-    fingerprint = save_backbone_checkpoint(Backbone("resnet18"), root / "all-1" / "backbone.pt")
-    heads = {"det": create_head("det", in_channels=1024), "edges": create_head("edges", in_channels=1024)}
+    fingerprint = save_backbone_checkpoint(Backbone("lcnet_050", out_channels=64), root / "all-1" / "backbone.pt")
+    heads = {"det": create_head("det", in_channels=64), "edges": create_head("edges", in_channels=64)}
     for name, run in (("det", "all-1"), ("edges", "edges-1")):
         save_head_checkpoint(root / run / f"{name}.pt", heads[name],
                              extra={"backbone_fingerprint": fingerprint, "run": str(root / run)})
@@ -104,7 +105,7 @@ def pretrained_runs(tmp_path):
               "backbone_fingerprint": fingerprint,
               "heads": {"det": str(root / "all-1" / "det.pt"), "edges": str(root / "edges-1" / "edges.pt")}}
     (root / "latest.json").write_text(json.dumps(latest))
-    foreign = save_backbone_checkpoint(Backbone("resnet18"), root / "foreign" / "backbone.pt")
+    foreign = save_backbone_checkpoint(Backbone("lcnet_050", out_channels=64), root / "foreign" / "backbone.pt")
     save_head_checkpoint(root / "foreign" / "edges.pt", heads["edges"],
                          extra={"backbone_fingerprint": foreign, "run": str(root / "foreign")})
     return root, heads, fingerprint, foreign

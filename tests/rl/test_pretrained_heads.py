@@ -1,4 +1,5 @@
-"""``rl fit --pretrained``: heads found through latest.json's ``heads`` map, and the head <-> backbone check."""
+"""``rl fit --pretrained``: heads found through latest.json's ``heads`` map, and the head <-> backbone check
+(bit-flipped, truncated and crafted backbone and head files: tests/test_bad_inputs.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,26 @@ import torch
 
 from mvfm.cli import main
 from mvfm.rl.config import load_config
-from tests.crafted import flip_bytes, one_line_error
+from tests.crafted import one_line_error
 from tests.rl.conftest import TINY, TOY_ENV, pretrained_runs
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """:func:`pretrained_runs` once for the module (tests that change a run copy it first)."""
+    from mvfm.perception.lightning import load_backbone_checkpoint, save_backbone_checkpoint
+
+    root, heads, fingerprint, foreign = pretrained_runs(tmp_path_factory.mktemp("pretrained"))
+    # `mvfm pretrain edges --backbone all-1/backbone.pt` exports the frozen backbone into its own run as well
+    frozen, _ = load_backbone_checkpoint(root / "all-1" / "backbone.pt")
+    save_backbone_checkpoint(frozen, root / "edges-1" / "backbone.pt")
+    return root, heads, fingerprint, foreign
+
+
+def _copy_of(root, run: str, tmp_path):
+    import shutil
+
+    return shutil.copytree(root / run, tmp_path / run)
 
 
 def _build(pretrained, *extra):
@@ -19,22 +38,18 @@ def _build(pretrained, *extra):
 
 
 @pytest.mark.parametrize("where", ["latest.json", "all-1", "edges-1"])
-def test_heads_of_separate_runs_on_one_backbone_combine(tmp_path, where):
+def test_heads_of_separate_runs_on_one_backbone_combine(runs, where):
     from mvfm.commands.rl import resolve_pretrained
-    from mvfm.perception.lightning import load_backbone_checkpoint, save_backbone_checkpoint
 
-    root, heads, _, _ = pretrained_runs(tmp_path)
-    # `mvfm pretrain edges --backbone all-1/backbone.pt` exports the frozen backbone into its own run as well
-    frozen, _ = load_backbone_checkpoint(root / "all-1" / "backbone.pt")
-    save_backbone_checkpoint(frozen, root / "edges-1" / "backbone.pt")
+    root, heads, _, _ = runs
     model = _build(resolve_pretrained(str(root / where)))
     for name in ("det", "edges"):
         for p, q in zip(model.heads[name].state_dict().values(), heads[name].state_dict().values()):
             assert torch.equal(p, q), name
 
 
-def test_latest_json_without_the_head_says_how_to_pretrain_it(tmp_path):
-    root, _, _, _ = pretrained_runs(tmp_path)
+def test_latest_json_without_the_head_says_how_to_pretrain_it(runs):
+    root, _, _, _ = runs
     with pytest.raises(FileNotFoundError, match=r"latest.json maps no head 'seg' \(it maps det, edges\): pretrain it "
                                                 r"on that backbone with `mvfm pretrain seg --backbone .*all-1/backbone.pt`"):
         _build(root / "latest.json", "heads.names=[det,seg]")
@@ -45,27 +60,17 @@ def _fit(tmp_path, pretrained, *extra):
             f"trainer.run_dir={tmp_path / 'rl'}", "trainer.max_updates=1", *extra]
 
 
-def test_a_head_of_a_foreign_backbone_is_one_line_naming_both_runs(tmp_path, capsys):
-    root, _, fingerprint, foreign = pretrained_runs(tmp_path)
-    (root / "all-1" / "edges.pt").symlink_to(root / "foreign" / "edges.pt")
-    assert main(_fit(tmp_path, root / "all-1")) == 1
+def test_a_head_of_a_foreign_backbone_is_one_line_naming_both_runs(runs, tmp_path, capsys):
+    root, _, fingerprint, foreign = runs
+    run = _copy_of(root, "all-1", tmp_path)
+    (run / "edges.pt").symlink_to(root / "foreign" / "edges.pt")
+    assert main(_fit(tmp_path, run)) == 1
     line = one_line_error(capsys.readouterr().err)
     assert line == (
-        f"mvfm: error: head 'edges' ({root / 'all-1' / 'edges.pt'}) was pretrained on backbone {foreign} (run "
-        f"{root / 'foreign'}), not on {root / 'all-1' / 'backbone.pt'} (backbone {fingerprint}, run {root / 'all-1'}): "
-        f"pretrain it on this backbone (`mvfm pretrain edges --backbone {root / 'all-1' / 'backbone.pt'}`), pass "
+        f"mvfm: error: head 'edges' ({run / 'edges.pt'}) was pretrained on backbone {foreign} (run "
+        f"{root / 'foreign'}), not on {run / 'backbone.pt'} (backbone {fingerprint}, run {run}): "
+        f"pretrain it on this backbone (`mvfm pretrain edges --backbone {run / 'backbone.pt'}`), pass "
         "--pretrained of the run it came from, or set heads.allow_backbone_mismatch=true to fuse it anyway")
     assert not (tmp_path / "rl").exists() or not any((tmp_path / "rl").iterdir())
     with pytest.warns(UserWarning, match="heads.allow_backbone_mismatch: head 'edges'"):
-        _build(root / "all-1", "heads.names=[edges]", "heads.allow_backbone_mismatch=true")
-
-
-@pytest.mark.parametrize("artefact", ["backbone.pt", "det.pt"])
-def test_a_bit_flipped_pretrained_checkpoint_is_one_line(tmp_path, capsys, artefact):
-    root, _, _, _ = pretrained_runs(tmp_path)
-    path = flip_bytes(root / "all-1" / artefact)
-    assert main(_fit(tmp_path, root / "all-1", "--heads", "det")) == 1
-    line = one_line_error(capsys.readouterr().err)
-    assert line.startswith(f"mvfm: error: {path} is corrupted: its entry ") and line.endswith(
-        "fails the CRC-32 check that torch.save stored with it (bytes changed on disk or in a copy). Copy it again, "
-        "or use another checkpoint (a run keeps earlier ones in <run>/checkpoints)")
+        _build(run, "heads.names=[edges]", "heads.allow_backbone_mismatch=true")
