@@ -53,11 +53,9 @@ class DatasetError(RuntimeError):
 
 
 def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    from mvfm.checksums import sha256_file
+
+    return sha256_file(path)
 
 
 def _param_key(params: dict[str, Any]) -> str:

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mvfm.checksums import sha256_file
 from mvfm.envs import contract
 from mvfm.envs.contract import ACTIONS, DONE
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
@@ -460,7 +461,7 @@ def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, fold
         for a in arrays.values():
             a.flush()
         del arrays
-        sums = {name: _sha256(os.path.join(tmp, name)) for name in sorted(os.listdir(tmp)) if name.endswith(".npy")}
+        sums = {name: sha256_file(os.path.join(tmp, name)) for name in sorted(os.listdir(tmp)) if name.endswith(".npy")}
         with open(os.path.join(tmp, "complete.json"), "w") as f:
             json.dump({"scene": scene.key, "states": n, "horizons_deg": HORIZONS_DEG, "sha256": sums}, f)
         try:
@@ -476,14 +477,6 @@ _VERIFIED: set[tuple[str, int, int]] = set()
 """(path, size, mtime) of cache files this process has checked already: each worker hashes a file once."""
 
 
-def _sha256(path: str) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def verify_offline_cache(folder: str) -> str | None:
     """Check every ``.npy`` of an offline cache against the sha256 that ``complete.json`` records; returns what is
     wrong ("<folder>/rgb.npy fails its sha256 check ...") or None. About 2 ms per MB, once per file and process.
@@ -497,7 +490,7 @@ def verify_offline_cache(folder: str) -> str | None:
     sums = meta.get("sha256") if isinstance(meta, dict) else None
     if not isinstance(sums, dict):
         meta = meta if isinstance(meta, dict) else {}
-        meta["sha256"] = {n: _sha256(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".npy")}
+        meta["sha256"] = {n: sha256_file(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".npy")}
         tmp = f"{meta_path}.tmp-{os.getpid()}"
         with open(tmp, "w") as f:
             json.dump(meta, f)
@@ -512,7 +505,7 @@ def verify_offline_cache(folder: str) -> str | None:
         stamp = (path, st.st_size, st.st_mtime_ns)
         if stamp in _VERIFIED:
             continue
-        if _sha256(path) != digest:
+        if sha256_file(path) != digest:
             return f"{path} fails its sha256 check (recorded in {meta_path}): its bytes changed on disk or in a copy"
         _VERIFIED.add(stamp)
     return None
