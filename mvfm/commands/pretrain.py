@@ -83,5 +83,6 @@ def _run(args: argparse.Namespace) -> int:
         rebuild=args.rebuild,
     )
     summary = pretrain.run_pretraining(args.target, recipe, options)
-    pretrain.print_summary(summary)
+    if not summary.get("preempted"):  # a preempted run has said how to resume it, and has nothing to summarise
+        pretrain.print_summary(summary)
     return 0

@@ -540,8 +540,22 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         plugins=[AtomicCheckpointIO()], enable_progress_bar=t.progress_bar, enable_model_summary=False,
         num_sanity_val_steps=0, default_root_dir=str(run_dir),
     )
-    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
-    trainer.save_checkpoint(str(run_dir / "checkpoints" / "last.ckpt"))
+    from mvfm.preemption import Preemption
+
+    last = run_dir / "checkpoints" / "last.ckpt"
+
+    def save_last() -> Path:
+        trainer.save_checkpoint(str(last), weights_only=False)
+        return last
+
+    # SIGTERM/SIGUSR1: stop after the current step, checkpoint it, exit 0 without the held-out evaluation and export
+    preemption = Preemption(trainer, save_last, stopping="pretraining")
+    preemption.fit(lambda: trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path))
+    if preemption.signal_name is not None:
+        preemption.finish(logger, f"mvfm pretrain {target} --resume {run_dir}", f"step {trainer.global_step}")
+        return {"target": target, "heads": head_names, "run_dir": str(run_dir), "resumed_from_step": started_at,
+                "global_step": int(trainer.global_step), "preempted": preemption.signal_name, "checkpoint": str(last)}
+    save_last()
 
     module.cpu()
     metrics = evaluate(module, datamodule.val_dataloader())

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -147,18 +146,16 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     if cfg.trainer.max_env_steps is not None:
         trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))
     ckpt_dir = run_dir / "checkpoints"
-    preemption = Preemption(module, trainer, ckpt_dir)
-    trainer.callbacks.append(preemption.callback())
-    from lightning.pytorch.utilities.exceptions import SIGTERMException
+    from mvfm.preemption import Preemption
 
-    with preemption:
-        try:
-            trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None)
-        except SIGTERMException:  # Lightning's own SIGTERM exit, after our checkpoint (Preemption's callback)
-            if preemption.signal_name is None:
-                raise
+    # SIGTERM/SIGUSR1: the collector stops at its next env step or table-fill batch, the last update is checkpointed
+    preemption = Preemption(trainer, lambda: save_checkpoints(trainer, module, ckpt_dir), module.request_stop,
+                            stopping="the collector")
+    preemption.fit(lambda: trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None))
     if preemption.signal_name is not None:
-        preemption.finish(loggers[0] if cfg.trainer.mlflow_uri else None)
+        module.close_collection()
+        preemption.finish(loggers[0] if cfg.trainer.mlflow_uri else None, f"mvfm rl fit --resume {run_dir}",
+                          f"update {trainer.global_step}")
     elif trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
         # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
         save_checkpoints(trainer, module, ckpt_dir)
@@ -175,80 +172,6 @@ def save_checkpoints(trainer, module, ckpt_dir: Path) -> Path:
     trainer.save_checkpoint(path, weights_only=False)
     trainer.save_checkpoint(ckpt_dir / "last.ckpt", weights_only=False)
     return path
-
-
-PREEMPTION_SIGNALS = ("SIGTERM", "SIGUSR1")
-"""What a cluster sends before it takes a node back: SIGTERM (Kubernetes, most schedulers; SLURM at the time limit)
-and SIGUSR1 (SLURM's ``--signal=USR1@<seconds>`` warning)."""
-
-
-class Preemption:
-    """SIGTERM or SIGUSR1 during ``rl fit``: stop collecting within one env step (or one feature-table fill batch),
-    checkpoint the last completed update, end the run with exit code 0; ``--resume`` continues from it.
-
-    Lightning's own SIGTERM handling only records the signal: the learner went on waiting for the collector's rollout
-    (a long rollout or a table fill kept a preempted job running until it was killed, without a checkpoint). The
-    handler, installed for the duration of ``trainer.fit`` (Lightning composes its SIGTERM handler with it), sets
-    ``trainer.should_stop`` and :meth:`RolloutDataset.preempt`; the abandoned rollout ends Lightning's epoch, and the
-    checkpoint is written in ``on_train_epoch_end``, before Lightning raises its SIGTERM exit.
-    """
-
-    def __init__(self, module, trainer, ckpt_dir: Path) -> None:
-        self.module, self.trainer, self.ckpt_dir = module, trainer, ckpt_dir
-        self.signal_name: str | None = None
-        self.checkpoint: Path | None = None
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> Preemption:
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
-            for name in PREEMPTION_SIGNALS:
-                if hasattr(signal, name):
-                    signum = getattr(signal, name)
-                    self._previous[signum] = signal.signal(signum, self._handle)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        import signal
-
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._previous = {}
-
-    def _handle(self, signum: int, frame) -> None:
-        import signal
-
-        if self.signal_name is None:
-            self.signal_name = signal.Signals(signum).name
-            print(f"mvfm: {self.signal_name} received: stopping the collector, writing a checkpoint", file=sys.stderr,
-                  flush=True)
-        self.trainer.should_stop = True
-        self.module.request_stop()
-
-    def callback(self):
-        from lightning.pytorch.callbacks import Callback
-
-        preemption = self
-
-        class _CheckpointOnPreemption(Callback):
-            def on_train_epoch_end(self, trainer, pl_module) -> None:
-                if preemption.signal_name is not None and preemption.checkpoint is None:
-                    preemption.checkpoint = save_checkpoints(trainer, pl_module, preemption.ckpt_dir)
-
-        return _CheckpointOnPreemption()
-
-    def finish(self, mlflow_logger) -> None:
-        """After a preempted fit: close the collector, mark the MLflow run KILLED, say how to continue."""
-        if self.checkpoint is None:  # the signal came after the last epoch end
-            self.checkpoint = save_checkpoints(self.trainer, self.module, self.ckpt_dir)
-        self.module.close_collection()
-        if mlflow_logger is not None and self.trainer.is_global_zero:
-            mlflow_logger.experiment.set_terminated(mlflow_logger.run_id, "KILLED")
-        run_dir = self.ckpt_dir.parent
-        print(f"mvfm: preempted by {self.signal_name} at update {self.trainer.global_step}: wrote {self.checkpoint}; "
-              f"continue with `mvfm rl fit --resume {run_dir}`", file=sys.stderr, flush=True)
 
 
 class StopAtEnvSteps:

@@ -94,6 +94,35 @@ def test_resume_falls_back_past_a_truncated_last_ckpt(tmp_path):
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 5
 
 
+def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_path, monkeypatch, capsys):
+    import os
+    import signal
+
+    from mvfm.perception.lightning import PretrainModule
+
+    step = PretrainModule.training_step
+
+    def signalled(self, batch, batch_idx):
+        if self.global_step == 2:  # a real signal to this process, as a scheduler sends it
+            os.kill(os.getpid(), signal.SIGUSR1)
+        return step(self, batch, batch_idx)
+
+    monkeypatch.setattr(PretrainModule, "training_step", signalled)
+    extra = ["trainer.max_steps=8", "trainer.val_every_n_steps=8", "trainer.checkpoint_every_n_steps=8"]
+    summary = quick_run(tmp_path, run_name="tinyseg-p", extra=extra)
+    run = Path(summary["run_dir"])
+    assert summary["preempted"] == "SIGUSR1" and summary["global_step"] == 3
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 3
+    assert not (run / "tinyseg.pt").exists()  # no export of a half-trained head
+    err = capsys.readouterr().err
+    assert f"mvfm: preempted by SIGUSR1 at step 3: wrote {run / 'checkpoints' / 'last.ckpt'}; continue with " \
+           f"`mvfm pretrain tinyseg --resume {run}`" in err
+    assert signal.getsignal(signal.SIGUSR1) == signal.SIG_DFL  # the handler is gone again
+    monkeypatch.setattr(PretrainModule, "training_step", step)
+    resumed = quick_run(tmp_path, extra=extra, resume=str(run))
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 8 and "preempted" not in resumed
+
+
 def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
     import time
 

@@ -1,0 +1,105 @@
+"""Preemption: SIGTERM or SIGUSR1 during training -> stop soon, checkpoint, exit 0; ``--resume`` continues.
+
+What a cluster sends before it takes a node back: SIGTERM (Kubernetes, most schedulers, SLURM at the time limit) and
+SIGUSR1 (SLURM's ``--signal=USR1@<seconds>`` warning). Lightning's own SIGTERM handling only records the signal and
+raises its exit at the end of an epoch, without a checkpoint; ``rl fit``'s single epoch never ends and its learner
+waits on the rollout collector. :class:`Preemption` installs a handler for both signals for the duration of
+``trainer.fit`` (Lightning composes its SIGTERM handler with it) that sets ``trainer.should_stop`` and calls the
+caller's ``on_signal`` (``rl fit``: stop the collector at its next env step or table-fill batch); the checkpoint is
+written in ``on_train_epoch_end``, before Lightning raises its SIGTERM exit, which :meth:`Preemption.fit` absorbs.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+SIGNALS = ("SIGTERM", "SIGUSR1")
+
+
+class Preemption:
+    """The signal handler, the checkpoint callback and the closing line of a preempted run.
+
+    Args:
+        trainer: the Lightning Trainer.
+        save: writes the checkpoint of the last completed step and returns its path.
+        on_signal: called from the handler (keep it short: set events and flags).
+        stopping: what the first line says is being stopped ("the collector", "pretraining").
+    """
+
+    def __init__(self, trainer, save: Callable[[], Path], on_signal: Callable[[], None] | None = None,
+                 stopping: str = "training") -> None:
+        self.trainer, self.save, self.on_signal, self.stopping = trainer, save, on_signal, stopping
+        self.signal_name: str | None = None
+        """SIGTERM or SIGUSR1 once one arrived, else None."""
+        self.checkpoint: Path | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> Preemption:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
+            for name in SIGNALS:
+                if hasattr(signal, name):
+                    signum = getattr(signal, name)
+                    self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        import signal
+
+        if self.signal_name is None:
+            self.signal_name = signal.Signals(signum).name
+            print(f"mvfm: {self.signal_name} received: stopping {self.stopping}, writing a checkpoint", file=sys.stderr,
+                  flush=True)
+        self.trainer.should_stop = True
+        if self.on_signal is not None:
+            self.on_signal()
+
+    def callback(self):
+        """The Lightning callback that writes the checkpoint at the end of the stopped epoch."""
+        from lightning.pytorch.callbacks import Callback
+
+        preemption = self
+
+        class _CheckpointOnPreemption(Callback):
+            def on_train_epoch_end(self, trainer, pl_module) -> None:
+                if preemption.signal_name is not None and preemption.checkpoint is None:
+                    preemption.checkpoint = preemption.save()
+
+        return _CheckpointOnPreemption()
+
+    def fit(self, fit: Callable[[], Any]) -> None:
+        """Run ``fit()`` (``trainer.fit(...)``) with the handler installed; Lightning's SIGTERM exit after a
+        preemption returns normally."""
+        from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+        self.trainer.callbacks.append(self.callback())
+        with self:
+            try:
+                fit()
+            except SIGTERMException:
+                if self.signal_name is None:
+                    raise
+
+    def finish(self, mlflow_logger, resume_command: str, at: str) -> None:
+        """After a preempted fit: the checkpoint (if the epoch end was missed), the MLflow run KILLED, one line."""
+        if self.checkpoint is None:
+            self.checkpoint = self.save()
+        if mlflow_logger is not None and self.trainer.is_global_zero:
+            from lightning.pytorch.loggers import MLFlowLogger
+
+            if isinstance(mlflow_logger, MLFlowLogger):
+                mlflow_logger.experiment.set_terminated(mlflow_logger.run_id, "KILLED")
+        print(f"mvfm: preempted by {self.signal_name} at {at}: wrote {self.checkpoint}; continue with "
+              f"`{resume_command}`", file=sys.stderr, flush=True)
