@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -169,3 +170,39 @@ def test_paired_bootstrap_interval():
     assert same == (0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="same non-empty episodes"):
         report.paired_bootstrap(a, b[:10])
+
+
+def test_report_writes_every_file_with_real_checkpoints(tiny_checkpoints, tmp_path):
+    """Fig. 4 and 5 re-run the children's checkpoints (tags read back from MLflow) on an evaluated episode."""
+    import shutil
+
+    source = {"A": tiny_checkpoints["det,seg,dep"], "a3c": tiny_checkpoints["none"]}
+    episodes_path = tmp_path / "episodes.json"
+    from mvfm.envs.procroom.episodes import room_episodes as make_episodes
+    from mvfm.envs.procroom.episodes import write_episodes
+
+    write_episodes(make_episodes(["bathroom_01"], 3, seed=0, arrangements=1), episodes_path, "rooms", 0)
+
+    class RealCheckpoints(FakeStages):
+        def _command(self, args, log_path, name, what):
+            self.calls.append((name, list(args)))
+            folder = Path(log_path).parent
+            model, seed = name.rsplit("-s", 1)
+            if what == "fit":
+                (folder / "checkpoints").mkdir(exist_ok=True)
+                shutil.copy(source[model], folder / "checkpoints" / "last.ckpt")
+                return
+            rep = _fake_report(model, int(seed), n=3)
+            rep["metadata"].update({"env": "procroom", "episodes_file": str(episodes_path), "max_steps": 5})
+            (folder / "eval.json").write_text(json.dumps(rep))
+
+    spec = SweepSpec(name="figs", models=["a3c", "A"], seeds=[0], references=["random"])
+    sweep = RealCheckpoints(spec, str(tmp_path / "sweeps"), f"sqlite:///{tmp_path}/mlflow.db", log=lambda *_: None)
+    sweep.calls = []
+    sweep.run()
+    files = report.write_report("ablate-figs", f"sqlite:///{tmp_path}/mlflow.db", str(tmp_path / "report"),
+                                log=lambda *_: None)
+    for key in ("table1.md", "table1.csv", "ablation.md", "ablation.csv", "fig3", "fig4", "fig5", "index.html"):
+        assert Path(files[key]).is_file() and Path(files[key]).stat().st_size > 200, key
+    page = Path(files["index.html"]).read_text()
+    assert all(os.path.basename(files[k]) in page for k in ("fig3", "fig4", "fig5")) and "<table" in page
