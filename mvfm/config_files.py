@@ -9,6 +9,10 @@ packaged config of that name.
 :func:`load_structured` is the loader both use: the dataclass schema's defaults, then YAML layers, then
 ``key=value`` overrides, each merged with OmegaConf and validated as it arrives, so an unknown key or a wrong
 type names the key, the file or override it came from, and the valid keys with their field docs.
+
+:func:`load_yaml_mapping` reads every YAML file users write with one-line errors: a syntax error, a top level that
+is not a mapping of sections, or a bad interpolation becomes one :class:`ConfigFileError` (a ``ValueError``, so the
+CLI prints it as one ``mvfm: error:`` line) naming the file, the line and column, and what to fix.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import os
+import re
 from collections.abc import Sequence
 from importlib import resources
 from importlib.resources.abc import Traversable
@@ -27,6 +33,56 @@ KINDS: dict[str, str] = {"configs": "configs", "recipes": "pretrain"}
 """Packaged folder -> the top-level folder of the checkout that links to it (and users write in paths)."""
 
 T = TypeVar("T")
+
+
+class ConfigFileError(ValueError):
+    """A YAML file mvfm could not use, with the file, the place and the fix in its message."""
+
+
+def load_yaml_mapping(path: str | os.PathLike, what: str = "config file", example: str = "rl: {num_envs: 2}") \
+        -> dict[str, Any]:
+    """The mapping at the top of the YAML file ``path`` as plain containers (interpolations resolved).
+
+    Args:
+        path: the file (it must exist; callers say how to find one).
+        what: what the file is, for the messages ("config file", "recipe").
+        example: a two-line example of the expected layout, for the message about a top level that is no mapping.
+
+    Raises:
+        ConfigFileError: a syntax error (with line and column), a top level that is a list or a scalar, or an
+            interpolation that does not resolve.
+    """
+    import yaml
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        node = OmegaConf.load(path)  # OmegaConf's loader (it reads 1e-4 as a float, as the configs expect)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigFileError(
+            f"{what} {path}: YAML syntax error{where}: {problem}; fix the file there (YAML: `key: value`, one "
+            f"section per indented block, lists as [a, b], quotes around values with ':' or '#')"
+        ) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigFileError(f"{what} {path} is not UTF-8 text ({exc.reason}); save it as a plain-text YAML file") \
+            from None
+    except OmegaConfBaseException:  # a scalar top level ("Invalid loaded object type")
+        raise ConfigFileError(f"{what} {path}: its top level is a single value, not a mapping of sections; write "
+                              f"`section:` lines with indented `key: value` pairs under them (e.g. {example})") from None
+    if not isinstance(node, DictConfig):
+        kind = "a list" if isinstance(node, ListConfig) else "not a mapping"
+        raise ConfigFileError(
+            f"{what} {path}: its top level is {kind}, not a mapping of sections; write `section:` lines with "
+            f"indented `key: value` pairs under them (e.g. {example})"
+        )
+    try:
+        return OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
+    except OmegaConfBaseException as exc:
+        message = re.sub(r"\s+", " ", str(exc)).strip()
+        raise ConfigFileError(f"{what} {path}: {message}; fix that entry of the file") from None
 
 
 def packaged(kind: Kind) -> Traversable:
@@ -65,13 +121,10 @@ def find_file(kind: Kind, name: str | Path, error: type[Exception] = FileNotFoun
                 f"packaged name; packaged: {', '.join(packaged_names(kind)) or '-'}")
 
 
-def read_yaml(file: Path | Traversable) -> dict[str, Any]:
-    """A YAML file as a plain dict (interpolations resolved; an empty file is ``{}``)."""
-    from omegaconf import OmegaConf
-
-    data = OmegaConf.to_container(OmegaConf.create(file.read_text(encoding="utf-8")), resolve=True) or {}
-    if not isinstance(data, dict):
-        raise ValueError(f"{file} must hold a mapping of keys, not {type(data).__name__}")
+def read_yaml(file: Path | Traversable, what: str = "config file", example: str = "rl: {num_envs: 2}") \
+        -> dict[str, Any]:
+    """A YAML file (a path or a packaged file) as a plain dict, through :func:`load_yaml_mapping`."""
+    data = load_yaml_mapping(file if isinstance(file, (str, os.PathLike)) else str(file), what, example)
     return {str(k): v for k, v in data.items()}
 
 

@@ -216,7 +216,7 @@ def load_recipe(path: str | Path | Traversable | None = None, overrides: list[st
         file = path if not isinstance(path, (str, Path)) else find_file("recipes", path, RecipeError)
         if not file.is_file():
             raise RecipeError(f"recipe {path} does not exist")
-        layers.append((str(path), read_yaml(file)))
+        layers.append((str(path), read_yaml(file, "recipe", "trainer: {max_steps: 100}")))
     recipe = load_structured(Recipe, layers, overrides, error=RecipeError, noun="key")
     validate_recipe(recipe)
     return recipe
@@ -396,21 +396,17 @@ def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: P
 
 
 def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: Path):
-    from lightning.pytorch.loggers import CSVLogger, MLFlowLogger
+    from lightning.pytorch.loggers import CSVLogger
 
     uri = options.tracking_uri
     if uri is not None and uri.lower() == "none":
         return CSVLogger(str(run_dir), name="logs", version="")
     if uri is None:
         uri = f"sqlite:///{(runs_dir / 'mlflow.db').resolve()}"
-    run_id_file = run_dir / "mlflow_run_id"
-    run_id = run_id_file.read_text().strip() if run_id_file.is_file() else None
-    logger = MLFlowLogger(
-        experiment_name=recipe.experiment, tracking_uri=uri, run_name=run_dir.name, run_id=run_id,
-        artifact_location=(runs_dir / "mlartifacts").resolve().as_uri() if uri.startswith("sqlite") else None,
-    )
-    _atomic_write_text(run_id_file, logger.run_id)
-    return logger
+    from mvfm.tracking import mlflow_logger
+
+    # <run>/mlflow_run_id: a resume continues that MLflow run, without the steps it redoes and without changing params
+    return mlflow_logger(uri, recipe.experiment, run_dir)
 
 
 def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Path:
@@ -443,7 +439,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
 
     from mvfm.files import claim_run_dir
     from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
-    from mvfm.safe_load import load_checkpoint
+    from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
@@ -453,9 +449,11 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     started_at = 0
     if options.resume:
         run_dir = find_resume_dir(runs_dir, target, options.resume)
-        ckpt_path = str(run_dir / "checkpoints" / "last.ckpt")
-        # read safely (mapped, not copied) before anything is built or written: a crafted or broken file stops the
-        # run here with one line; Lightning loads it again later through AtomicCheckpointIO's equally safe loader
+        # read safely (mapped, not copied) before anything is built or written: a crafted file stops the run here
+        # with one line, a truncated or corrupted last.ckpt falls back to the stored step checkpoint (a warning);
+        # Lightning loads it again later through AtomicCheckpointIO's equally safe loader
+        ckpt_path = str(newest_intact_checkpoint(
+            run_dir / "checkpoints", lambda p: load_checkpoint(p, mmap=True, what="pretraining checkpoint")))
         state = load_checkpoint(ckpt_path, mmap=True, what="pretraining checkpoint")
         started_at = int(state.get("global_step", 0)) if isinstance(state, dict) else 0
         del state  # unmap it: training rewrites last.ckpt
@@ -464,9 +462,7 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         if (run_dir / "checkpoints" / "last.ckpt").exists():
             raise RuntimeError(f"run {run_dir} exists already; pass --resume to continue it")
     else:
-        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
+        run_dir = None  # claimed once the model and the data are ready: a failure leaves no empty run folder
 
     lightning.seed_everything(recipe.trainer.seed, workers=True, verbose=False)
     module = build_module(recipe, head_names)
@@ -474,11 +470,16 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     datamodule = build_datamodule(recipe, ground_truth_needed(module), cache_dir, options.rebuild, render)
     datamodule.prepare_data()
     datamodule.setup("fit")
+    if run_dir is None:
+        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
     logger = _make_logger(recipe, options, runs_dir, run_dir)
     t = recipe.trainer
     checkpoints = ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="step{step:06d}", auto_insert_metric_name=False,
         every_n_train_steps=t.checkpoint_every_n_steps, save_last=True, save_top_k=1,
+        enable_version_counter=False,  # a resume from an older checkpoint rewrites last.ckpt, never last-v1.ckpt
     )
     callbacks: list[Any] = [checkpoints]
     if progress_bar(t.progress_bar):
@@ -491,8 +492,22 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         plugins=[AtomicCheckpointIO()], enable_progress_bar=progress_bar(t.progress_bar), enable_model_summary=False,
         num_sanity_val_steps=0, default_root_dir=str(run_dir),
     )
-    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
-    trainer.save_checkpoint(str(run_dir / "checkpoints" / "last.ckpt"))
+    from mvfm.preemption import Preemption
+
+    last = run_dir / "checkpoints" / "last.ckpt"
+
+    def save_last() -> Path:
+        trainer.save_checkpoint(str(last), weights_only=False)
+        return last
+
+    # SIGTERM/SIGUSR1: stop after the current step, checkpoint it, exit 0 without the held-out evaluation and export
+    preemption = Preemption(trainer, save_last, stopping="pretraining")
+    preemption.fit(lambda: trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path))
+    if preemption.signal_name is not None:
+        preemption.finish(logger, f"mvfm pretrain {target} --resume {run_dir}", f"step {trainer.global_step}")
+        return {"target": target, "heads": head_names, "run_dir": str(run_dir), "resumed_from_step": started_at,
+                "global_step": int(trainer.global_step), "preempted": preemption.signal_name, "checkpoint": str(last)}
+    save_last()
 
     module.cpu()
     metrics = evaluate(module, datamodule.val_dataloader())

@@ -9,7 +9,9 @@ a file of that group: ``model=tiny`` loads the packaged ``configs/model/tiny.yam
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
@@ -101,11 +103,16 @@ class HeadsConfig:
     names: list[str] = field(default_factory=lambda: ["det", "seg", "dep"])
     """Installed head plugins to fuse (``mvfm heads list``); empty: the plain A3C baseline on f_im."""
     pretrained: str | None = None
-    """Folder written by ``mvfm pretrain`` (backbone.pt and <head>.pt); None: random heads (a warning)."""
+    """Folder written by ``mvfm pretrain`` (backbone.pt and <head>.pt), or a ``latest.json`` it writes, whose ``heads``
+    map names each head's checkpoint (heads pretrained separately on one backbone); None: random heads (a warning)."""
     train_trunk: bool = False
     """Train the whole head, not only its pointwise embedding conv (switches feature caching off)."""
     options: dict[str, Any] = field(default_factory=dict)
     """Per-head constructor keywords for heads without a checkpoint, e.g. ``{seg: {embedding_channels: 32}}``."""
+    allow_backbone_mismatch: bool = False
+    """Fuse a pretrained head although it was trained on another backbone than ``pretrained``'s (its
+    ``backbone_fingerprint`` differs; a warning instead of the error). Its embedding is then of features it never
+    saw: for experiments only."""
 
 
 @dataclass
@@ -238,61 +245,142 @@ class FitConfig:
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
-def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:
-    """``group=name``: the packaged ``configs/<group>/<name>.yaml`` as a layer of that section."""
-    from mvfm.config_files import packaged, packaged_names, read_yaml
+def _group_file(group: str, name: str):
+    """``group=name``: the packaged ``configs/<group>/<name>.yaml`` (:mod:`mvfm.config_files`)."""
+    from mvfm.config_files import packaged, packaged_names
 
     file = packaged("configs") / group / f"{name}.yaml"
     if not file.is_file():
         choices = packaged_names("configs", group)
         raise ValueError(f"no config {group}={name}: configs/{group}/{name}.yaml does not exist; choose from "
                          f"{', '.join(choices) or '-'} (or set {group}.<key>=value: the defaults need no file)")
-    return f"configs/{group}/{name}.yaml", {group: read_yaml(file)}
+    return file
 
 
-def _file_layers(config_file: str) -> list[tuple[str, dict[str, Any]]]:
-    """A config file (a path, or a packaged name such as ``configs/demo.yaml``) and the groups it composes.
-
-    A top-level ``defaults: [{env: procroom_tiny}, {model: tiny}]`` list loads those group files first; the
-    file's own keys then override them.
-    """
-    from mvfm.config_files import find_file, read_yaml
-
-    file = find_file("configs", config_file)
-    data = read_yaml(file)
-    layers = []
-    for entry in data.pop("defaults", None) or []:
-        if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
-            raise ValueError(f"{config_file}: each 'defaults' entry must be one 'group: name' with a group among "
-                             f"{', '.join(GROUPS)}, got {entry!r}")
-        (group, name), = entry.items()
-        layers.append(_group_layer(group, str(name)))
-    layers.append((str(config_file), data))
-    return layers
+def _check_keys(node: Any, cls, prefix: str, source: str = "") -> None:
+    """Raise ValueError naming the first unknown key and the valid ones (before OmegaConf's own message);
+    ``source`` (e.g. ``"config file x.yaml: "``) starts the message."""
+    if not isinstance(node, dict):
+        return
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in node.items():
+        if key not in fields:
+            raise ValueError(
+                f"{source}unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
+                f"{', '.join(fields)}"
+            )
+        sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
+        if sub is not None and dataclasses.is_dataclass(sub):
+            _check_keys(value, sub, f"{prefix}{key}.", source)
 
 
 def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> FitConfig:
-    """Defaults <- YAML file (its ``defaults`` groups first) <- ``key=value`` overrides, validated.
+    """Defaults <- YAML file (its ``defaults`` groups first) <- ``key=value`` overrides; a validated FitConfig.
 
     ``config_file`` is a path or the name of a packaged config (``configs/demo.yaml``, ``demo``); an override
     ``group=name`` (``model=tiny``) loads the packaged ``configs/<group>/<name>.yaml`` into that section.
-    Unknown keys and wrong types raise ValueError naming the key and the valid ones.
-    """
-    from mvfm.config_files import load_structured
 
-    layers = _file_layers(config_file) if config_file is not None else []
-    dotted: list[str] = []
+    Every problem is one ValueError line naming the file or the key and the fix: a YAML syntax error, a top level
+    that is not a mapping, an unknown key (with the valid ones), a value of the wrong type (with the field's type
+    and default), a value out of range (:func:`validate`).
+    """
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from mvfm.config_files import find_file, load_yaml_mapping
+
+    layers: list[tuple[str, Any]] = []
+    if config_file is not None:
+        path = Path(config_file)
+        if path.is_dir():
+            raise FileNotFoundError(f"config file {config_file} is a folder, not a YAML file (see configs/ for examples)")
+        # a path, else the packaged config of that name (``configs/demo.yaml`` outside a checkout)
+        file = path if path.is_file() else find_file("configs", config_file)
+        data = load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
+        # ``defaults: [{env: procroom_tiny}, {model: tiny}]``: those group files first, the file's own keys over them
+        for entry in data.pop("defaults", None) or []:
+            if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
+                raise ValueError(f"config file {path}: each 'defaults' entry must be one 'group: name' with a group "
+                                 f"among {', '.join(GROUPS)}, got {entry!r}")
+            (group, name), = entry.items()
+            group_file = _group_file(group, str(name))
+            group_data = load_yaml_mapping(group_file, f"config {group}={name}", "num_envs: 2")
+            _check_keys({group: group_data}, FitConfig, "", f"config {group}={name} ({group_file}): ")
+            layers.append((f"config {group}={name} ({group_file})", {group: group_data}))
+        _check_keys(data, FitConfig, "", f"config file {path}: ")
+        layers.append((f"config file {path}", data))
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} is not key=value (e.g. rl.num_envs=2)")
-        if key in GROUPS:  # group files first, then every key=value (whatever their order)
-            layers.append(_group_layer(key, value))
-        else:
-            dotted.append(item)
-    cfg = load_structured(FitConfig, layers, dotted, noun="config key")
+        if key in GROUPS:
+            group_file = _group_file(key, value)
+            data = load_yaml_mapping(group_file, f"config {key}={value}", "num_envs: 2")
+            _check_keys({key: data}, FitConfig, "", f"config {key}={value} ({group_file}): ")
+            layers.append((f"config {key}={value} ({group_file})", {key: data}))
+            continue
+        parts = key.split(".")
+        node: dict[str, Any] = {}
+        cur = node
+        for p in parts[:-1]:
+            cur[p] = {}
+            cur = cur[p]
+        cur[parts[-1]] = None
+        _check_keys(node, FitConfig, "")
+        layers.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+    merged = OmegaConf.structured(FitConfig)
+    for source, layer in layers:
+        try:
+            merged = OmegaConf.merge(merged, layer)
+        except OmegaConfBaseException as exc:
+            raise ValueError(_bad_value(source, exc)) from None
+    try:
+        cfg: FitConfig = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        raise ValueError(_bad_value("the config", exc)) from None
     validate(cfg)
     return cfg
+
+
+def _field_of(dotted: str) -> dataclasses.Field | None:
+    """The dataclass field of a dotted key (``rl.num_envs``), or None."""
+    cls: Any = FitConfig
+    found = None
+    for part in dotted.split("."):
+        if not dataclasses.is_dataclass(cls):
+            return None
+        found = next((f for f in dataclasses.fields(cls) if f.name == part), None)
+        if found is None:
+            return None
+        cls = found.default_factory if found.default_factory is not dataclasses.MISSING else None
+    return found
+
+
+def _bad_value(source: str, exc: Exception) -> str:
+    """OmegaConf's type error as one line that names the key, the type it wants and an example."""
+    key = getattr(exc, "full_key", None) or ""
+    reason = (getattr(exc, "msg", None) or str(exc)).splitlines()[0].strip()
+    f = _field_of(str(key)) if key else None
+    if f is None:
+        return f"{source}: bad config value ({reason})"
+    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    default = f.default if f.default is not dataclasses.MISSING else (
+        f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+    return f"{source}: config key {key} must be {kind} ({reason}); e.g. {key}={_as_override(default)}"
+
+
+def _as_override(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(map(str, value)) + "]"
+    return str(value)
+
+
+MAX_TIME_FORMAT = re.compile(r"^\d+:\d{1,2}:\d{1,2}:\d{1,2}$")
+"""``trainer.max_time`` as Lightning's Trainer parses it: ``DD:HH:MM:SS``."""
 
 
 def validate(cfg: FitConfig) -> None:
@@ -325,6 +413,16 @@ def validate(cfg: FitConfig) -> None:
     bad = [m for m in rl.meta_adapt if m not in ADAPTABLE_MODULES]
     if bad:
         raise ValueError(f"rl.meta_adapt: unknown module {bad[0]!r}; choose from {', '.join(ADAPTABLE_MODULES)}")
+    twice = sorted({n for n in cfg.heads.names if cfg.heads.names.count(n) > 1})
+    if twice:
+        raise ValueError(f"heads.names names {', '.join(twice)} more than once: each head is fused once, e.g. "
+                         f"heads.names=[{','.join(dict.fromkeys(cfg.heads.names))}]")
+    if any(not n.strip() for n in cfg.heads.names):
+        raise ValueError(f"heads.names has an empty name ({cfg.heads.names}): list installed heads (`mvfm heads "
+                         "list`), or [] for plain A3C")
+    if cfg.trainer.max_time is not None and not MAX_TIME_FORMAT.match(str(cfg.trainer.max_time)):
+        raise ValueError(f"trainer.max_time={cfg.trainer.max_time!r} is not a duration: write DD:HH:MM:SS, e.g. "
+                         "trainer.max_time=00:01:30:00 for 90 minutes (null: no limit)")
     if cfg.trainer.strategy not in ("auto", "ddp"):
         raise ValueError(f"trainer.strategy must be auto or ddp, got {cfg.trainer.strategy!r}")
 

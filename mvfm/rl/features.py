@@ -7,11 +7,17 @@ can be read apart.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections import OrderedDict
 
 import numpy as np
 import torch
+
+
+class Preempted(Exception):
+    """Collection was stopped on request (SIGTERM/SIGUSR1: :meth:`RolloutDataset.preempt`); the partial rollout or
+    table is dropped, the learner ends the run at the last completed update."""
 
 
 def _nbytes(parts) -> int:
@@ -92,6 +98,8 @@ class FeatureTable:
         self._filler = None
         self._folds = 0
         self._fingerprint: str | None = None
+        self.stop: threading.Event | None = None
+        """Set (by a SIGTERM/SIGUSR1 handler) to abandon a fill between two batches: :class:`Preempted` is raised."""
 
     def __len__(self) -> int:
         return sum(t[0].shape[0] for t in self._tables.values())
@@ -176,6 +184,10 @@ class FeatureTable:
         try:
             with torch.inference_mode():
                 for start in range(0, frames.shape[0], self.batch):
+                    if self.stop is not None and self.stop.is_set():
+                        if progress is not None:
+                            progress.abandon(start)
+                        raise Preempted(f"feature table {name}: fill abandoned at {start}/{frames.shape[0]} states")
                     rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
                     chunks.append(tuple(p.to(torch.float16) for p in self._filler.frozen_features(rgb)))
                     if progress is not None:
@@ -238,4 +250,4 @@ def _table_rows(path: str) -> int:
     return int(np.load(path, mmap_mode="r").shape[0])
 
 
-__all__ = ["FeatureCache", "FeatureTable", "frozen_fingerprint"]
+__all__ = ["FeatureCache", "FeatureTable", "Preempted", "frozen_fingerprint"]

@@ -16,14 +16,52 @@ def run_name(cfg: FitConfig) -> str:
     return f"{heads}-{'meta' if cfg.rl.meta else 'a3c'}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def last_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint ``--resume`` continues from: ``last.ckpt``, else the newest stored one."""
-    ckpt_dir = run_dir / "checkpoints"
-    last = ckpt_dir / "last.ckpt"
-    if last.is_file():
-        return last
-    stored = sorted(ckpt_dir.glob("*.ckpt"), key=lambda p: p.stat().st_mtime)
-    return stored[-1] if stored else None
+def checkpoints_newest_first(run_dir: Path) -> list[Path]:
+    """``<run_dir>/checkpoints``: ``last.ckpt``, then the stored checkpoints from the latest update back."""
+    from mvfm.safe_load import checkpoints_newest_first as newest_first
+
+    return newest_first(Path(run_dir) / "checkpoints")
+
+
+def check_resumable(ckpt: Path) -> None:
+    """Read ``ckpt`` safely (mapped, nothing copied) and check it is an ``rl fit`` checkpoint; Lightning loads it again
+    later through AtomicCheckpointIO's equally safe loader.
+
+    Raises:
+        CheckpointLoadError: crafted, truncated, corrupted, or a checkpoint of something else.
+    """
+    from mvfm.safe_load import CheckpointLoadError, load_checkpoint
+
+    state = load_checkpoint(ckpt, mmap=True, what="checkpoint to resume from")
+    if not (isinstance(state, dict) and isinstance(state.get("mvfm"), dict) and "pytorch-lightning_version" in state):
+        raise CheckpointLoadError(ckpt, f"{ckpt} is not an `mvfm rl fit` checkpoint (it has no 'mvfm' and Lightning "
+                                        "entries): pass a run folder of `mvfm rl fit` or a .ckpt from its checkpoints/")
+
+
+def intact_checkpoint(run_dir: Path, flag: str = "--resume") -> Path:
+    """The newest checkpoint of ``run_dir`` that reads back as an ``rl fit`` checkpoint
+    (:func:`mvfm.safe_load.newest_intact_checkpoint`); ``flag`` starts the messages (``--resume``, ``--checkpoint``)."""
+    from mvfm.safe_load import newest_intact_checkpoint
+
+    return newest_intact_checkpoint(Path(run_dir) / "checkpoints", check_resumable, flag)
+
+
+def resume_target(cfg: FitConfig, resume: str | bool) -> tuple[Path, Path]:
+    """(run folder, checkpoint) of ``--resume``: True (the run named by ``trainer.run_name``), a run folder (its newest
+    intact checkpoint) or a ``.ckpt`` file (exactly that one; its run folder is the one above ``checkpoints/``)."""
+    if resume is True:
+        if not cfg.trainer.run_name:
+            raise ValueError("--resume needs the run: pass --resume RUN_DIR (or a .ckpt in it) or trainer.run_name=NAME")
+        resume = str(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
+    path = Path(resume)
+    if path.is_file() or path.suffix == ".ckpt":
+        check_resumable(path)  # refuse it now, before any set-up
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        return run_dir, path
+    if not path.is_dir():
+        raise FileNotFoundError(f"--resume {resume}: no such run folder; pass a folder under {cfg.trainer.run_dir} "
+                                "(ls it) or a checkpoint file in its checkpoints/")
+    return path, intact_checkpoint(path)
 
 
 def _ddp_strategy(cfg: FitConfig):
@@ -48,26 +86,13 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     from mvfm.rl.build import probe_env
     from mvfm.rl.lightning import MVFMLightning
 
-    if resume and resume is not True:
-        run_dir = Path(resume)
-    else:
-        if resume and not cfg.trainer.run_name:
-            raise ValueError("--resume needs the run: pass --resume RUN_DIR or trainer.run_name=NAME")
-        if cfg.trainer.run_name:
-            run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
-        else:
-            run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
     ckpt_path = None
     if resume:
-        ckpt_path = last_checkpoint(run_dir)
-        if ckpt_path is None:
-            raise FileNotFoundError(f"--resume: no checkpoint in {run_dir / 'checkpoints'} to resume from")
-        from mvfm.safe_load import load_checkpoint
-
-        # refuse a crafted or broken file now, before the env, the model and an MLflow run are set up (Lightning
-        # loads it again later, through AtomicCheckpointIO's equally safe loader); mmap: nothing is copied
-        load_checkpoint(ckpt_path, mmap=True, what="checkpoint to resume from")
-    run_dir.mkdir(parents=True, exist_ok=True)
+        run_dir, ckpt_path = resume_target(cfg, resume)  # crafted or broken files are refused before any set-up
+    elif cfg.trainer.run_name:
+        run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
+    else:
+        run_dir = None  # claimed once the env and the model are built: a failure leaves no empty run folder
     torch.manual_seed(cfg.rl.seed)
     if cfg.rl.torch_threads > 0:
         torch.set_num_threads(cfg.rl.torch_threads)
@@ -76,6 +101,9 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     torch.set_flush_denormal(True)
     env = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env.to_dict())
+    if run_dir is None:
+        run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
+    run_dir.mkdir(parents=True, exist_ok=True)
     from mvfm.rl.lightning import scene_graph_of
 
     graph = scene_graph_of(module.model)
@@ -85,13 +113,12 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         SceneGraph.from_json(graph).save(run_dir / "scene_graph.json")
     loggers: list[Any] = []
     if cfg.trainer.mlflow_uri:
-        from lightning.pytorch.loggers import MLFlowLogger
+        from mvfm.tracking import mlflow_logger
 
-        uri = cfg.trainer.mlflow_uri
-        if uri.startswith("sqlite:///"):
-            Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-        loggers.append(MLFlowLogger(experiment_name=cfg.trainer.experiment, tracking_uri=uri, run_name=run_dir.name,
-                                    run_id=cfg.trainer.mlflow_run_id))
+        # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run; trainer.mlflow_run_id
+        # (mvfm ablate's child runs) names the run to log into instead
+        loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir,
+                                     run_id=cfg.trainer.mlflow_run_id))
     from lightning.pytorch.loggers import CSVLogger
 
     # always a plain-text learning curve in the run folder, MLflow or not: <run>/csv/metrics.csv, and csv-2, csv-3 ...
@@ -105,6 +132,9 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
         every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,
         auto_insert_metric_name=False,
+        # names are unique by update; a resume that redoes updates (from an older checkpoint) replaces their files and
+        # last.ckpt, where Lightning would write last-v1.ckpt beside a last.ckpt its restored state did not write
+        enable_version_counter=False,
     )
     quiet_libraries()
     trainer = L.Trainer(
@@ -118,16 +148,33 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         loggers[0].log_hyperparams(_flatten(to_dict(cfg)))
     if cfg.trainer.max_env_steps is not None:
         trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))
-    trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None)
-    # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
     ckpt_dir = run_dir / "checkpoints"
-    if trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
-        trainer.save_checkpoint(ckpt_dir / f"env_steps={module.env_steps}-update={trainer.global_step}.ckpt")
-        trainer.save_checkpoint(ckpt_dir / "last.ckpt")
+    from mvfm.preemption import Preemption
+
+    # SIGTERM/SIGUSR1: the collector stops at its next env step or table-fill batch, the last update is checkpointed
+    preemption = Preemption(trainer, lambda: save_checkpoints(trainer, module, ckpt_dir), module.request_stop,
+                            stopping="the collector")
+    preemption.fit(lambda: trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None))
+    if preemption.signal_name is not None:
+        module.close_collection()
+        preemption.finish(loggers[0] if cfg.trainer.mlflow_uri else None, f"mvfm rl fit --resume {run_dir}",
+                          f"update {trainer.global_step}")
+    elif trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
+        # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
+        save_checkpoints(trainer, module, ckpt_dir)
     return {"run_dir": str(run_dir), "updates": trainer.global_step, "env_steps": module.env_steps,
             "episodes": module.episodes.total, "rolling_success_rate": module.episodes.success_rate(),
             "checkpoints": sorted(str(p) for p in (run_dir / "checkpoints").glob("*.ckpt")),
+            "preempted": preemption.signal_name,
             "rank": trainer.global_rank, "world_size": trainer.world_size, "pid": os.getpid()}
+
+
+def save_checkpoints(trainer, module, ckpt_dir: Path) -> Path:
+    """The current state as ``env_steps=N-update=U.ckpt`` and ``last.ckpt``; returns the first."""
+    path = ckpt_dir / f"env_steps={module.env_steps}-update={trainer.global_step}.ckpt"
+    trainer.save_checkpoint(path, weights_only=False)
+    trainer.save_checkpoint(ckpt_dir / "last.ckpt", weights_only=False)
+    return path
 
 
 class StopAtEnvSteps:

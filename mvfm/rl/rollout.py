@@ -22,6 +22,7 @@ from mvfm.rl.envs import split_observation
 # the feature stores lived here before rl/features.py: re-exported for older imports
 from mvfm.rl.features import FeatureCache as FeatureCache
 from mvfm.rl.features import FeatureTable as FeatureTable
+from mvfm.rl.features import Preempted as Preempted
 from mvfm.rl.features import _flushes_denormals as _flushes_denormals
 from mvfm.rl.features import frozen_fingerprint as frozen_fingerprint
 
@@ -70,6 +71,8 @@ class Collector:
         self.state = None
         self.expert_prob = 0.0
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
+        self.stop: threading.Event | None = None
+        """Set to abandon the rollout in progress at the next env step (:class:`Preempted` is raised)."""
 
     def _remember(self, obs, info) -> None:
         n = self.num_envs
@@ -146,6 +149,8 @@ class Collector:
         inner = []
         grad_ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         for t in range(T):
+            if self.stop is not None and self.stop.is_set():
+                raise Preempted(f"rollout abandoned at step {t}/{T}")
             rgb, target = split_observation(self.obs)
             parts = self.observed(self.obs, self.keys, self.frames, self.episode)
             # a copy: ``target`` is a view of the vector env's observation buffer, which the next step overwrites
@@ -262,22 +267,57 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         self._versions: dict[int, dict[str, torch.Tensor]] = {}
         self._published = 0
         self._stop = threading.Event()
+        self.preempted = threading.Event()
+        """Set by :meth:`preempt`: collection stops within one env step (or one table-fill batch), iteration ends."""
+
+    def preempt(self) -> None:
+        """Stop collecting as soon as possible (safe to call from a signal handler): the rollout or table fill in
+        progress is abandoned at its next env step or batch, and iterating ends (the learner's next ``next()`` raises
+        StopIteration, which ends Lightning's epoch)."""
+        self.preempted.set()
 
     def __iter__(self) -> Iterator[Rollout]:
+        if self.preempted.is_set():
+            return
         if self.collector is None:
-            self.collector = self.collector_factory()
+            try:
+                self.collector = self.collector_factory()
+            except Preempted:
+                return
+        self.collector.stop = self.preempted
+        if self.collector.table is not None:
+            self.collector.table.stop = self.preempted
         if not self.overlap:
-            while True:
-                rollout = self.collector.collect()
+            while not self.preempted.is_set():
+                try:
+                    rollout = self.collector.collect()
+                except Preempted:
+                    return
                 rollout.stats["policy_version"] = float(self._published)
                 yield rollout
+            return
         if self._thread is None:
             self._start_thread()
         while True:
-            item = self._queue.get()
+            item = self._wait_for_rollout()
+            if item is None:
+                return
             if isinstance(item, BaseException):
                 raise RuntimeError(f"the rollout collector thread failed: {type(item).__name__}: {item}") from item
             yield item
+
+    def _wait_for_rollout(self) -> Rollout | BaseException | None:
+        """The collector thread's next rollout (or its exception); None once preempted."""
+        while True:
+            if self.preempted.is_set():
+                return None
+            try:
+                item = self._queue.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if isinstance(item, Preempted):
+                return None
+            return item
 
     def _start_thread(self) -> None:
         collector = self.collector
@@ -303,6 +343,8 @@ class RolloutDataset(torch.utils.data.IterableDataset):
                     with torch.no_grad():
                         for name, value in version.items():
                             params[name].copy_(value)
+                if self.preempted.is_set():
+                    return
                 rollout = self.collector.collect()
                 rollout.stats["policy_version"] = float(max(0, need))
                 while not self._stop.is_set():
@@ -313,6 +355,8 @@ class RolloutDataset(torch.utils.data.IterableDataset):
                         continue
                 if self._stop.is_set():
                     return
+        except Preempted:
+            return  # the learner stops waiting on its own (it watches the same event)
         except BaseException as exc:  # handed to the learner, which re-raises it
             self._queue.put(exc)
 

@@ -57,6 +57,72 @@ def test_resume_continues_the_global_step(tmp_path):
         quick_run(tmp_path, run_name="tinyseg-a")
 
 
+def test_resume_keeps_its_mlflow_run_with_one_value_per_step_and_a_changed_param(tmp_path):
+    """A kill after step 4 whose last checkpoint holds step 3: the resume redoes step 4 and changes max_steps, which
+    MLflow used to refuse ("Changing param values is not allowed")."""
+    import shutil
+
+    import mlflow
+
+    first = quick_run(tmp_path, run_name="tracked", tracking_uri=None,
+                      extra=["trainer.max_steps=4", "trainer.val_every_n_steps=4"])
+    run = Path(first["run_dir"])
+    shutil.copy(run / "checkpoints" / "step000003.ckpt", run / "checkpoints" / "last.ckpt")
+    run_id = (run / "mlflow_run_id").read_text().strip()
+    with pytest.warns(UserWarning, match=r"resumed with changed params \(.*max_steps"):
+        resumed = quick_run(tmp_path, tracking_uri=None, resume=str(run),
+                            extra=["trainer.max_steps=6", "trainer.val_every_n_steps=4"])
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 6
+    assert (run / "mlflow_run_id").read_text().strip() == run_id
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'runs/mlflow.db'}")
+    experiment = client.get_experiment_by_name(load_recipe(RECIPE_DIR / "tiny.yaml").experiment)
+    assert [r.info.run_id for r in client.search_runs([experiment.experiment_id])] == [run_id]
+    steps = sorted(m.step for m in client.get_metric_history(run_id, "train/loss"))
+    assert steps == sorted(set(steps)) and max(steps) >= 5, steps
+    assert client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_resume_falls_back_past_a_truncated_last_ckpt(tmp_path):
+    from tests.crafted import write_truncated
+
+    first = quick_run(tmp_path, run_name="tinyseg-a", extra=["trainer.max_steps=4"])
+    run = Path(first["run_dir"])
+    write_truncated(run / "checkpoints" / "last.ckpt")
+    with pytest.warns(UserWarning, match=r"last\.ckpt is truncated .* Using .*step000003\.ckpt instead"):
+        resumed = quick_run(tmp_path, extra=["trainer.max_steps=5"], resume=str(run))
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 5
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 5
+
+
+def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_path, monkeypatch, capsys):
+    import os
+    import signal
+
+    from mvfm.perception.lightning import PretrainModule
+
+    step = PretrainModule.training_step
+
+    def signalled(self, batch, batch_idx):
+        if self.global_step == 2:  # a real signal to this process, as a scheduler sends it
+            os.kill(os.getpid(), signal.SIGUSR1)
+        return step(self, batch, batch_idx)
+
+    monkeypatch.setattr(PretrainModule, "training_step", signalled)
+    extra = ["trainer.max_steps=8", "trainer.val_every_n_steps=8", "trainer.checkpoint_every_n_steps=8"]
+    summary = quick_run(tmp_path, run_name="tinyseg-p", extra=extra)
+    run = Path(summary["run_dir"])
+    assert summary["preempted"] == "SIGUSR1" and summary["global_step"] == 3
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 3
+    assert not (run / "tinyseg.pt").exists()  # no export of a half-trained head
+    err = capsys.readouterr().err
+    assert f"mvfm: preempted by SIGUSR1 at step 3: wrote {run / 'checkpoints' / 'last.ckpt'}; continue with " \
+           f"`mvfm pretrain tinyseg --resume {run}`" in err
+    assert signal.getsignal(signal.SIGUSR1) == signal.SIG_DFL  # the handler is gone again
+    monkeypatch.setattr(PretrainModule, "training_step", step)
+    resumed = quick_run(tmp_path, extra=extra, resume=str(run))
+    assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 8 and "preempted" not in resumed
+
+
 def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
     import time
 

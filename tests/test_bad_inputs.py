@@ -1,0 +1,345 @@
+"""Bad inputs a new user makes, each answered by exactly one ``mvfm: error:`` line naming the file or key and the fix
+(issue 10): typos, wrong types, broken YAML, durations, head lists, folders passed for files, truncated, bit-flipped
+and crafted artefacts of every kind, a foreign backbone. No traceback, exit code 1, and no run folder left behind.
+
+Everything here fails before training starts, so the file runs in seconds. The bad inputs whose answer needs a run
+or a rendered scene are beside the code they exercise: a truncated last.ckpt that resume falls back past, two runs
+starting at once on a fresh MLflow store, SIGTERM/SIGUSR1 mid-rollout and mid-fill (tests/rl/test_lifecycle.py); a
+bit-flipped offline-cache rgb.npy (tests/envs/test_offline_cache_integrity.py); heads of separate runs and a head of a
+foreign backbone at the model level (tests/rl/test_pretrained_heads.py); crafted checkpoints in every loader
+(tests/test_safe_load.py, tests/evaluation/test_eval_safe_load.py, tests/rl/test_safe_resume.py,
+tests/perception_train/test_pretrain_safe_resume.py).
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+
+from mvfm.cli import main
+from tests.crafted import flip_bytes, one_line_error, write_crafted, write_truncated
+from tests.rl.conftest import TINY, TOY_ENV
+
+
+def _fail(capsys, *argv: str) -> str:
+    rc = main(list(argv))
+    captured = capsys.readouterr()
+    assert rc == 1, captured.err
+    return one_line_error(captured.err)
+
+
+def _fit(tmp_path, *extra: str) -> list[str]:
+    return ["rl", "fit", "--env", TOY_ENV, *TINY, f"trainer.run_dir={tmp_path / 'runs'}", "trainer.max_updates=1",
+            *extra]
+
+
+def _no_run_folders(tmp_path) -> None:
+    runs = tmp_path / "runs"
+    assert not runs.exists() or not any(runs.iterdir()), sorted(p.name for p in runs.iterdir())
+
+
+# -- config files and values ------------------------------------------------------------------------------------
+# (id, the --config file's text or None, extra arguments, the exact line; {config} is the file's path)
+CONFIG_CASES = [
+    ("yaml-syntax", "rl: {num_envs: 2\ntrainer:\n  max_updates: 3\n", [],
+     "config file {config}: YAML syntax error at line 2, column 8: did not find expected ',' or '}}'; fix the file "
+     "there (YAML: `key: value`, one section per indented block, lists as [a, b], quotes around values with ':' or "
+     "'#')"),
+    ("yaml-list", "- rl\n- trainer\n", [],
+     "config file {config}: its top level is a list, not a mapping of sections; write `section:` lines with indented "
+     "`key: value` pairs under them (e.g. rl: {{num_envs: 2}})"),
+    ("yaml-typo", "rl:\n  num_env: 2\n", [],
+     "config file {config}: unknown config key 'rl.num_env'; valid keys of rl: num_envs, vector_env, overlap, "
+     "torch_threads, start_method, rollout_steps, gamma, gae_tau, lr, value_coef, entropy_coef, max_grad_norm, meta, "
+     "meta_every_steps, meta_lr, meta_first_order, meta_adapt, interaction_hidden, bootstrap_truncation, "
+     "imitation_updates, imitation_beta_start, imitation_coef, feature_cache, feature_cache_mb, feature_table, "
+     "feature_table_mb, feature_table_dir, feature_table_dir_mb, seed"),
+    ("yaml-type", "rl:\n  meta: maybe\n", [],
+     "config file {config}: config key rl.meta must be bool (Value 'maybe' is not a valid bool (type str)); e.g. "
+     "rl.meta=true"),
+    ("override-type", None, ["rl.num_envs=abc"],
+     "override 'rl.num_envs=abc': config key rl.num_envs must be int (Value 'abc' of type 'str' could not be "
+     "converted to Integer); e.g. rl.num_envs=10"),
+    ("max-time", None, ["--heads", "none", "trainer.max_time=soon"],
+     "trainer.max_time='soon' is not a duration: write DD:HH:MM:SS, e.g. trainer.max_time=00:01:30:00 for 90 minutes "
+     "(null: no limit)"),
+    ("config-folder", None, ["--config", "{tmp}"],
+     "config file {tmp} is a folder, not a YAML file (see configs/ for examples)"),
+]
+
+
+@pytest.mark.parametrize("text,extra,expected", [c[1:] for c in CONFIG_CASES], ids=[c[0] for c in CONFIG_CASES])
+def test_bad_config_is_one_line_before_any_run_folder(tmp_path, capsys, text, extra, expected):
+    config = tmp_path / "config.yaml"
+    args = [a.format(tmp=tmp_path) for a in extra]
+    if text is not None:
+        config.write_text(text)
+        args += ["--config", str(config)]
+    line = _fail(capsys, *_fit(tmp_path, *args))
+    assert line == "mvfm: error: " + expected.format(config=config, tmp=tmp_path)
+    _no_run_folders(tmp_path)
+
+
+def test_recipe_yaml_syntax_error(tmp_path, capsys):
+    bad = tmp_path / "recipe.yaml"
+    bad.write_text("trainer:\n  max_steps: [1\n")
+    line = _fail(capsys, "pretrain", "seg", "--recipe", str(bad), "--runs-dir", str(tmp_path / "runs"))
+    assert line.startswith(f"mvfm: error: recipe {bad}: YAML syntax error at line 3, column 1: ")
+    _no_run_folders(tmp_path)
+
+
+# -- head lists -------------------------------------------------------------------------------------------------
+def test_a_head_named_twice_is_refused(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det,det"))
+    assert line == "mvfm: error: --heads 'det,det' names det more than once: each head is fused once, e.g. --heads det"
+    _no_run_folders(tmp_path)
+
+
+def test_an_empty_head_list_is_refused_and_none_still_means_no_heads(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", ""))
+    assert line == ("mvfm: error: --heads '' names no head: list the heads to fuse (e.g. --heads det,seg,dep; `mvfm "
+                    "heads list`), or pass --heads none for plain A3C on f_im")
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det,,seg"))
+    assert line == ("mvfm: error: --heads 'det,,seg' has an empty entry: separate head names by single commas, e.g. "
+                    "--heads det,seg,dep")
+    from mvfm.commands.rl import parse_heads
+
+    assert parse_heads("none") == [] and parse_heads(" det , seg ") == ["det", "seg"]
+    _no_run_folders(tmp_path)
+
+
+def test_duplicate_heads_in_the_config_are_refused(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "heads.names=[seg,det,seg]"))
+    assert line == ("mvfm: error: heads.names names seg more than once: each head is fused once, e.g. "
+                    "heads.names=[seg,det]")
+
+
+def test_an_unknown_head_leaves_no_empty_run_folder(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "dett"))
+    assert "dett" in line
+    _no_run_folders(tmp_path)
+
+
+# -- rl eval --checkpoint with a folder ------------------------------------------------------------------------
+def test_eval_checkpoint_given_a_folder_without_checkpoints(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(tmp_path / "run"), "--tracking-uri", "none")
+    assert line == (f"mvfm: error: --checkpoint {tmp_path / 'run'} is a folder without checkpoints/*.ckpt: pass a "
+                    "checkpoint file (<run>/checkpoints/<name>.ckpt) or the run folder `mvfm rl fit` wrote (--sweep "
+                    "RUN_DIR evaluates all of them)")
+
+
+def test_eval_checkpoint_given_a_run_folder_picks_its_newest_intact_checkpoint(tmp_path, recwarn):
+    from mvfm.evaluation.cli import checkpoint_in_folder
+
+    ckpts = tmp_path / "run" / "checkpoints"
+    ckpts.mkdir(parents=True)
+    for update in (2, 4):
+        torch.save({"global_step": update, "mvfm": {}, "pytorch-lightning_version": "2.6.6"},
+                   ckpts / f"env_steps={update * 16}-update={update}.ckpt")
+    write_truncated(ckpts / "last.ckpt")
+    assert checkpoint_in_folder(str(tmp_path / "run")) == str(ckpts / "env_steps=64-update=4.ckpt")
+    assert checkpoint_in_folder(str(ckpts)) == str(ckpts / "env_steps=64-update=4.ckpt")
+    assert any("last.ckpt is truncated" in str(w.message) and "Using " in str(w.message) for w in recwarn)
+
+
+def test_eval_checkpoint_folder_with_a_crafted_last_ckpt_is_refused(tmp_path, capsys):
+    marker = tmp_path / "pwned"
+    ckpt = write_crafted(tmp_path / "run" / "checkpoints" / "last.ckpt", marker)
+    torch.save({"global_step": 2}, tmp_path / "run" / "checkpoints" / "env_steps=32-update=2.ckpt")
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(tmp_path / "run"), "--tracking-uri", "none")
+    assert f"{ckpt}: this file contains objects other than tensors and plain values" in line
+    assert not marker.exists()
+
+
+# -- resume targets -------------------------------------------------------------------------------------------------
+def test_resume_of_a_folder_that_does_not_exist(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(tmp_path / "nope")))
+    assert line == (f"mvfm: error: --resume {tmp_path / 'nope'}: no such run folder; pass a folder under "
+                    f"{tmp_path / 'runs'} (ls it) or a checkpoint file in its checkpoints/")
+
+
+def test_resume_of_a_named_checkpoint_that_is_bit_flipped(tmp_path, capsys):
+    ckpt = tmp_path / "run" / "checkpoints" / "env_steps=32-update=2.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"global_step": 2, "state_dict": {"w": torch.arange(4096.0)}}, ckpt)
+    flip_bytes(ckpt)
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(ckpt)))
+    assert line == (f"mvfm: error: {ckpt} is corrupted: its entry env_steps=32-update=2/data/0 fails the CRC-32 check "
+                    "that torch.save stored with it (bytes changed on disk or in a copy). Copy it again, or use another "
+                    "checkpoint (a run keeps earlier ones in <run>/checkpoints)")
+
+
+def test_resume_of_a_checkpoint_that_is_not_from_rl_fit(tmp_path, capsys):
+    ckpt = tmp_path / "run" / "checkpoints" / "head.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, ckpt)
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "none", "--resume", str(ckpt)))
+    assert line == (f"mvfm: error: {ckpt} is not an `mvfm rl fit` checkpoint (it has no 'mvfm' and Lightning entries): "
+                    "pass a run folder of `mvfm rl fit` or a .ckpt from its checkpoints/")
+
+
+# -- the error boundary itself --------------------------------------------------------------------------------------
+def test_debug_shows_the_traceback(tmp_path):
+    with pytest.raises(ValueError, match="is not a duration"):
+        main(["--debug", *_fit(tmp_path, "trainer.max_time=soon")])
+    with pytest.raises(ValueError, match="is not a duration"):
+        main([*_fit(tmp_path, "trainer.max_time=soon"), "--debug"])
+
+
+def test_unpickling_and_unexpected_errors_are_one_line():
+    from mvfm.cli import error_line
+
+    assert error_line(pickle.UnpicklingError("invalid load key, 'x'.")) == (
+        "a file could not be unpickled (invalid load key, 'x'.): it is truncated, corrupted or not written by mvfm; "
+        "copy it again or pass another file (--debug shows which load failed)")
+    assert error_line(ZeroDivisionError("division by zero")) == (
+        "ZeroDivisionError: division by zero (an unexpected error; rerun with --debug for the traceback)")
+    assert error_line(ValueError("two\nlines")) == "two lines"
+
+
+def test_an_unexpected_exception_in_a_command_is_one_line(monkeypatch, capsys):
+    import mvfm.commands.rl as rl_command
+
+    def boom(args):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(rl_command, "_fit", boom)
+    # the parser binds the handler when it is built, so patch before main builds it
+    line = _fail(capsys, "rl", "fit", "--heads", "none")
+    assert line == ("mvfm: error: ZeroDivisionError: division by zero (an unexpected error; rerun with --debug for "
+                    "the traceback)")
+
+
+# -- artefacts of every kind: truncated, bit-flipped, crafted ---------------------------------------------------------
+def _damage(path, how: str, marker) -> None:
+    if how == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "bit-flipped":
+        flip_bytes(path)
+    else:
+        write_crafted(path, marker)
+
+
+DAMAGE_LINES = {
+    "truncated": "{path} is truncated or is not a {what}: the zip archive torch.save writes ends early (its central "
+                 "directory, at the end, is missing). Copy it again, or use another checkpoint (a run keeps earlier "
+                 "ones in <run>/checkpoints)",
+    "bit-flipped": "{path} is corrupted: its entry {entry} fails the CRC-32 check that torch.save stored with it (bytes "
+                   "changed on disk or in a copy). Copy it again, or use another checkpoint (a run keeps earlier ones "
+                   "in <run>/checkpoints)",
+    "crafted": "{what} {path}: this file contains objects other than tensors and plain values (it needs "
+               "getattr); mvfm loads checkpoints with torch.load(weights_only=True) and did not unpickle "
+               "it, since that can run code from the file. Only load checkpoints you trust; if you wrote it, store "
+               "plain values (dict, list, str, int, float, bool, tensors) instead",
+}
+
+
+@pytest.fixture(scope="module")
+def pristine_runs(tmp_path_factory):
+    from tests.rl.conftest import pretrained_runs
+
+    return pretrained_runs(tmp_path_factory.mktemp("pretrained"))[0]
+
+
+@pytest.mark.parametrize("how", list(DAMAGE_LINES))
+@pytest.mark.parametrize("artefact,what", [("backbone.pt", "backbone checkpoint"), ("det.pt", "head checkpoint")])
+def test_damaged_pretrained_checkpoints(tmp_path, capsys, pristine_runs, artefact, what, how):
+    import shutil
+
+    run = tmp_path / "all-1"
+    shutil.copytree(pristine_runs / "all-1", run)
+    marker = tmp_path / "pwned"
+    _damage(run / artefact, how, marker)
+    entry = None
+    if how == "bit-flipped":
+        import zipfile
+
+        entry = zipfile.ZipFile(run / artefact).testzip()
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det", "--pretrained", str(run)))
+    assert line == "mvfm: error: " + DAMAGE_LINES[how].format(path=run / artefact, what=what, entry=entry)
+    assert not marker.exists()
+    _no_run_folders(tmp_path)
+
+
+@pytest.mark.parametrize("how", list(DAMAGE_LINES))
+def test_damaged_rl_checkpoint_for_eval(tmp_path, capsys, how):
+    ckpt = tmp_path / "env_steps=32-update=2.ckpt"
+    torch.save({"global_step": 2, "state_dict": {"w": torch.arange(8192.0)}}, ckpt)
+    marker = tmp_path / "pwned"
+    _damage(ckpt, how, marker)
+    import zipfile
+
+    entry = zipfile.ZipFile(ckpt).testzip() if how == "bit-flipped" else None
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(ckpt), "--tracking-uri", "none")
+    assert line == "mvfm: error: " + DAMAGE_LINES[how].format(path=ckpt, what="checkpoint", entry=entry)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("content", [b"hello world, not a checkpoint", bytes(range(256)) * 20], ids=["text", "binary"])
+def test_a_file_that_is_no_checkpoint_at_all(tmp_path, capsys, content):
+    ckpt = tmp_path / "notes.ckpt"
+    ckpt.write_bytes(content)
+    line = _fail(capsys, "rl", "eval", "--checkpoint", str(ckpt), "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {ckpt} is truncated or is not a checkpoint: ")
+    assert line.endswith(". Copy it again, or use another checkpoint (a run keeps earlier ones in <run>/checkpoints)")
+    reason = line.split("is not a checkpoint: ")[1]
+    assert reason.startswith(("its bytes are neither", "its pickle data is not what torch.save writes")), reason
+
+
+def test_bit_flipped_pretraining_checkpoint_on_resume(tmp_path, capsys):
+    ckpt = tmp_path / "runs" / "pretrain" / "seg-1" / "checkpoints" / "last.ckpt"
+    ckpt.parent.mkdir(parents=True)
+    torch.save({"global_step": 3, "state_dict": {"w": torch.arange(8192.0)}}, ckpt)
+    flip_bytes(ckpt)
+    line = _fail(capsys, "pretrain", "seg", "--resume", str(ckpt.parent.parent), "--runs-dir", str(tmp_path / "runs"),
+                 "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {ckpt} is corrupted: its entry last/data/0 fails the CRC-32 check")
+
+
+def test_pretrain_on_a_bit_flipped_backbone_leaves_no_run_folder(tmp_path, capsys, pristine_runs):
+    import shutil
+
+    backbone = tmp_path / "backbone.pt"
+    shutil.copy(pristine_runs / "all-1" / "backbone.pt", backbone)
+    flip_bytes(backbone)
+    line = _fail(capsys, "pretrain", "seg", "--backbone", str(backbone), "--runs-dir", str(tmp_path / "runs"),
+                 "--tracking-uri", "none")
+    assert line.startswith(f"mvfm: error: {backbone} is corrupted: its entry ")
+    assert not (tmp_path / "runs" / "pretrain").exists() or not any((tmp_path / "runs" / "pretrain").iterdir())
+
+
+def test_latest_json_that_is_not_json(tmp_path, capsys):
+    latest = tmp_path / "latest.json"
+    latest.write_text('{"run": "runs/pretrain/all-1", ')
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "det", "--pretrained", str(latest)))
+    assert line.startswith(f"mvfm: error: --pretrained {latest}: {latest} is not valid JSON (")
+    assert line.endswith("run `mvfm pretrain` again to rewrite it, or pass the run folder (runs/pretrain/<run>)")
+
+
+def test_a_head_of_a_foreign_backbone(tmp_path, capsys, pristine_runs):
+    import shutil
+
+    run = tmp_path / "all-1"
+    shutil.copytree(pristine_runs / "all-1", run)
+    shutil.copy(pristine_runs / "foreign" / "edges.pt", run / "edges.pt")
+    line = _fail(capsys, *_fit(tmp_path, "--heads", "edges", "--pretrained", str(run)))
+    assert line.startswith(f"mvfm: error: head 'edges' ({run / 'edges.pt'}) was pretrained on backbone ")
+    assert f"(run {pristine_runs / 'foreign'}), not on {run / 'backbone.pt'} (backbone " in line
+    assert line.endswith("or set heads.allow_backbone_mismatch=true to fuse it anyway")
+    _no_run_folders(tmp_path)
+
+
+@pytest.mark.parametrize("text,problem", [
+    ('{"episodes": [', "is not valid JSON (Expecting value: line 1 column 15 (char 14))"),
+    ("[1, 2]", "is not an mvfm episode file (a JSON object with 'format_version' and an 'episodes' list)"),
+], ids=["truncated", "a-list"])
+def test_a_broken_episode_file(tmp_path, capsys, text, problem):
+    episodes = tmp_path / "episodes.json"
+    episodes.write_text(text)
+    line = _fail(capsys, "rl", "eval", "--agent", "random", "--episodes-file", str(episodes), "--tracking-uri", "none")
+    assert line == (f"mvfm: error: episode file {episodes} {problem}; write it again with `mvfm sim episodes --split "
+                    f"test --out {episodes}`")
