@@ -57,7 +57,7 @@ def load_yaml_mapping(path: str | os.PathLike, what: str = "config file", exampl
     from omegaconf.errors import OmegaConfBaseException
 
     try:
-        node = OmegaConf.load(path)  # OmegaConf's loader (it reads 1e-4 as a float, as the configs expect)
+        node = OmegaConf.load(os.fspath(path))  # OmegaConf's loader (it reads 1e-4 as a float, as the configs expect)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

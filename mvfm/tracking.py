@@ -138,7 +138,6 @@ def _last_steps(logger) -> dict[str, int]:
 
 
 def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from mvfm.files import atomic_write_text
+
+    atomic_write_text(path, text)

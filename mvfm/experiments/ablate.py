@@ -76,9 +76,9 @@ def _sha256(path: str | None) -> str | None:
 
 
 def _atomic_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    from mvfm.files import atomic_write_json
+
+    atomic_write_json(path, data, indent=2)
 
 
 def _git_commit() -> str:

@@ -14,7 +14,6 @@ Figures are drawn on a plain ``matplotlib.figure.Figure`` (no pyplot state), wit
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,11 +124,9 @@ def _play(checkpoint: str | None, label: str, episode: EvalEpisode, env_name: st
 
 def _save(fig, out_path: str) -> tuple[int, int]:
     """Write atomically; the PNG's (width, height) in pixels."""
-    folder = os.path.dirname(os.path.abspath(out_path))
-    os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f".{os.path.basename(out_path)}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=FIGURE_DPI)
-    os.replace(tmp, out_path)
+    from mvfm.files import atomic_save
+
+    atomic_save(out_path, lambda f: fig.savefig(f, format="png", dpi=FIGURE_DPI))
     width, height = fig.get_size_inches() * FIGURE_DPI
     return int(round(width)), int(round(height))
 

@@ -129,10 +129,8 @@ def write_page(out_dir: str, title: str, sections: list[dict]) -> str:
         f"<title>{html.escape(title)}</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
         f"<h1>{html.escape(title)}</h1>\n{body}\n<script>{_SCRIPT}</script>\n</body>\n</html>\n"
     )
-    os.makedirs(out_dir, exist_ok=True)
+    from mvfm.files import atomic_write_text
+
     path = os.path.join(out_dir, "index.html")
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(page)
-    os.replace(tmp, path)
+    atomic_write_text(path, page)
     return path

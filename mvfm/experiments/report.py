@@ -261,10 +261,9 @@ def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) ->
 
 
 def _write(path: Path, text: str) -> str:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return str(path)
+    from mvfm.files import atomic_write_text
+
+    return str(atomic_write_text(path, text))
 
 
 def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | None = None,

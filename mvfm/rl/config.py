@@ -295,7 +295,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         if path.is_dir():
             raise FileNotFoundError(f"config file {config_file} is a folder, not a YAML file (see configs/ for examples)")
         # a path, else the packaged config of that name (``configs/demo.yaml`` outside a checkout)
-        file = path if path.is_file() else find_file("configs", config_file)
+        file = path if path.is_file() else Path(str(find_file("configs", config_file)))
         data = load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
         # ``defaults: [{env: procroom_tiny}, {model: tiny}]``: those group files first, the file's own keys over them
         for entry in data.pop("defaults", None) or []:
@@ -303,7 +303,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
                 raise ValueError(f"config file {path}: each 'defaults' entry must be one 'group: name' with a group "
                                  f"among {', '.join(GROUPS)}, got {entry!r}")
             (group, name), = entry.items()
-            group_file = _group_file(group, str(name))
+            group_file = Path(str(_group_file(group, str(name))))
             group_data = load_yaml_mapping(group_file, f"config {group}={name}", "num_envs: 2")
             _check_keys({group: group_data}, FitConfig, "", f"config {group}={name} ({group_file}): ")
             layers.append((f"config {group}={name} ({group_file})", {group: group_data}))
@@ -314,7 +314,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         if not sep:
             raise ValueError(f"override {item!r} is not key=value (e.g. rl.num_envs=2)")
         if key in GROUPS:
-            group_file = _group_file(key, value)
+            group_file = Path(str(_group_file(key, value)))
             data = load_yaml_mapping(group_file, f"config {key}={value}", "num_envs: 2")
             _check_keys({key: data}, FitConfig, "", f"config {key}={value} ({group_file}): ")
             layers.append((f"config {key}={value} ({group_file})", {key: data}))
@@ -335,7 +335,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         except OmegaConfBaseException as exc:
             raise ValueError(_bad_value(source, exc)) from None
     try:
-        cfg: FitConfig = OmegaConf.to_object(merged)
+        cfg: FitConfig = OmegaConf.to_object(merged)  # type: ignore[assignment]
     except OmegaConfBaseException as exc:
         raise ValueError(_bad_value("the config", exc)) from None
     validate(cfg)
