@@ -52,11 +52,13 @@ class SweepSpec:
     references: list[str] = field(default_factory=lambda: list(REFERENCE_AGENTS))
 
     def children(self) -> list[tuple[str, int]]:
-        """(model, seed) of every child, seed by seed (an interrupted sweep has every model at its first seeds),
-        then the reference agents (oracle: one seed, it is deterministic)."""
-        out = [(m, s) for s in self.seeds for m in self.models]
-        for ref in self.references:
-            out.extend([(ref, s) for s in self.seeds] if ref == "random" else [(ref, self.seeds[0])])
+        """(model, seed) of every child, seed by seed (an interrupted sweep has every model at its first seeds);
+        the reference agents right after the first seed (cheap, and the chance level is known early; the
+        oracle once, it is deterministic)."""
+        out = []
+        for i, seed in enumerate(self.seeds):
+            out.extend((m, seed) for m in self.models)
+            out.extend((ref, seed) for ref in self.references if ref == "random" or i == 0)
         return out
 
     def comparable(self) -> dict[str, Any]:

@@ -83,7 +83,7 @@ def test_a_sweep_logs_a_parent_and_one_child_per_model_and_seed(finished):
     from mlflow.tracking import MlflowClient
 
     spec, tmp_path, sweep, statuses = finished
-    assert list(statuses) == ["a3c-s0", "A-s0", "a3c-s1", "A-s1", "random-s0", "random-s1", "oracle-s0"]
+    assert list(statuses) == ["a3c-s0", "A-s0", "random-s0", "oracle-s0", "a3c-s1", "A-s1", "random-s1"]
     client = MlflowClient(f"sqlite:///{tmp_path}/mlflow.db")
     exp = client.get_experiment_by_name("ablate-t")
     assert exp.artifact_location.startswith((tmp_path / "sweeps" / "t").as_uri())  # inside the sweep folder
