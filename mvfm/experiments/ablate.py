@@ -55,7 +55,7 @@ class SweepSpec:
         """(model, seed) of every child, seed by seed (an interrupted sweep has every model at its first seeds);
         the reference agents right after the first seed (cheap, and the chance level is known early; the
         oracle once, it is deterministic)."""
-        out = []
+        out: list[tuple[str, int]] = []
         for i, seed in enumerate(self.seeds):
             out.extend((m, seed) for m in self.models)
             out.extend((ref, seed) for ref in self.references if ref == "random" or i == 0)
