@@ -71,6 +71,7 @@ def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> 
     """The newest sweep (or the one named ``sweep``) of ``experiment``, with every finished child."""
     from mlflow.tracking import MlflowClient
 
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # one bar per child is noise in a log
     client = MlflowClient(tracking_uri=tracking_uri)
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
