@@ -293,11 +293,8 @@ def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | 
 
 def _episode_figures(result: SweepResult, out: Path, log) -> dict[str, str]:
     """Fig. 4 and 5 on one episode: the first episode where the two best trained models differ, else the first."""
-    try:
-        from mvfm.experiments import figures
-    except ImportError:
-        log("Fig. 4 and 5 skipped: mvfm.experiments.figures is not available")
-        return {}
+    from mvfm.experiments import figures
+
     groups = result.by_model()
     trained = [m for m in groups if groups[m][0].checkpoint and m not in ("random", "oracle")]
     if not trained:
@@ -349,22 +346,7 @@ def _page(result: SweepResult, out: Path, files: dict[str, str]) -> str:
                          ("fig5", "Fig. 5: egocentric frames and head predictions")):
         if key in files:
             sections.append({"heading": heading, "images": [os.path.basename(files[key])]})
-    try:
-        from mvfm.experiments.page import write_page
-    except ImportError:
-        return _plain_page(out, result, sections)
+    from mvfm.experiments.page import write_page
+
     return write_page(str(out), f"mvfm report: {result.name} ({result.experiment})", sections)
 
-
-def _plain_page(out: Path, result: SweepResult, sections: list[dict[str, Any]]) -> str:
-    """A minimal page (until mvfm.experiments.page is available)."""
-    import html
-
-    body = [f"<h1>{html.escape(result.name)}</h1>"]
-    for s in sections:
-        body.append(f"<h2>{html.escape(s['heading'])}</h2>")
-        if s.get("markdown_table"):
-            body.append(f"<pre>{html.escape(s['markdown_table'])}</pre>")
-        for img in s.get("images", []):
-            body.append(f'<img src="{html.escape(img)}">')
-    return _write(out / "index.html", "<!doctype html><html><body>" + "\n".join(body) + "</body></html>\n")

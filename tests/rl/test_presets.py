@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mvfm.rl.baselines import _CORES
+from mvfm.rl.baselines import _CORES, core_class
 from mvfm.rl.build import probe_env
 from mvfm.rl.config import load_config, to_dict
 from mvfm.rl.lightning import MVFMLightning
@@ -36,7 +36,7 @@ def test_model_builds_and_trains(name):
     """A rollout and one A3C (+ meta) update change the trainable weights and give a finite loss."""
     preset = get_preset(name)
     module = _module(name)
-    assert type(module.model.core).__module__ != "" and module.cfg.model.arch == preset.arch
+    assert type(module.model.core) is core_class(preset.arch) and module.cfg.model.arch == preset.arch
     assert module.model.head_names == preset.heads
     assert (module.meta is not None) == preset.meta
     assert (module.model.interaction is not None) == preset.meta
