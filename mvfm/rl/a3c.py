@@ -5,13 +5,17 @@ One policy step for a batch of envs (``step``):
 1. ``core`` runs on the joint map with each env's *adapted* parameters ``theta'_b`` (``torch.func.functional_call``
    with per-env weights stacked along the batch), giving policy logits, a value and the next LSTM state.
 2. The step's (LSTM hidden, action distribution) enters a per-env window of the last k steps.
-3. Every k steps, the learned interaction loss L_int on each env's window gives an inner SGD step
-   ``theta'_b <- theta'_b - alpha * grad L_int`` (``create_graph=True`` for the second-order meta-gradient).
-   All envs step together (every k ticks of the shared clock; an env takes part once its episode is at least
-   k steps old, so its window never crosses an episode start): with per-env steps at different times, each
-   inner gradient would have to run back through the other envs' earlier second-order graphs (the batched
-   weights tie them together), and its cost would grow with every inner step. With one env (evaluation) the
-   clock is the episode's step count, exactly SAVN's schedule.
+3. Every k ticks of a clock shared by the batch, each env takes an inner SGD step on the learned interaction loss
+   L_int over the steps of its *current* episode in its window (the last k, or fewer for an episode younger than
+   k, the older rows masked out): ``theta'_b <- theta'_b - alpha * grad L_int`` (``create_graph=True`` for the
+   second-order meta-gradient). So an episode of L steps gets floor(L/k) or ceil(L/k) inner steps, L/k on average,
+   whatever its length: SAVN's schedule (a step at each k-th step of the episode) gives floor(L/k). Why one shared
+   clock and not each env's own: with per-env steps at different ticks, an inner step would fire at almost every
+   tick, each one a backward pass over the whole batch's window (the batched weights tie the envs together), so
+   the cost would grow k-fold; on the shared clock it is one backward pass per k ticks. An earlier rule let an env
+   take part only once its episode was at least k steps old, which skipped most short episodes (about 1 inner
+   step per 2 episodes of 7 steps at k = 6). With one env (evaluation) the clock is the episode's step count,
+   exactly SAVN's schedule. ``RecurrentState.inner_steps`` counts each episode's inner steps (logged).
 4. On episode end the env's LSTM state, window and adaptation reset to theta.
 
 The navigation loss (``a3c_loss``: policy loss + 0.5 value loss - 0.01 entropy with GAE) is taken on the
@@ -61,6 +65,12 @@ class RecurrentState:
     window_p: list[Tensor] = field(default_factory=list)
     tick: int = 0
     """Steps taken by the whole batch (the clock of the inner steps)."""
+    inner_steps: Tensor | None = None
+    """(B,) long: inner meta-SGD steps taken in the current episode (None: zeros)."""
+
+    def counted(self) -> Tensor:
+        """``inner_steps``, zeros where none were recorded."""
+        return self.inner_steps if self.inner_steps is not None else torch.zeros_like(self.steps)
 
     def detached(self, requires_grad: bool = False) -> RecurrentState:
         """A copy cut from the autograd graph (rollout boundary); adapted tensors become leaves."""
@@ -71,13 +81,15 @@ class RecurrentState:
         return RecurrentState(
             self.h.detach().clone(), self.c.detach().clone(), self.prev_action.clone(), self.steps.clone(),
             adapted, [w.detach() for w in self.window_h], [w.detach() for w in self.window_p], self.tick,
+            self.counted().clone(),
         )
 
 
     def rows(self, index: Tensor, prev_action: Tensor) -> RecurrentState:
         """The state of the envs ``index`` with ``prev_action`` as their previous action (for a value query)."""
         adapted = None if self.adapted is None else [self.adapted[i] for i in index.tolist()]
-        return RecurrentState(self.h[index], self.c[index], prev_action, self.steps[index], adapted)
+        return RecurrentState(self.h[index], self.c[index], prev_action, self.steps[index], adapted,
+                              inner_steps=self.counted()[index])
 
 
 def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, device="cpu") -> RecurrentState:
@@ -97,7 +109,7 @@ def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings)
     theta = model.adaptable_parameters(meta.modules)
     adapted = [{k: theta[k] + (v - theta[k]).detach() for k, v in a.items()} for a in state.adapted]
     return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
-                          list(state.window_h), list(state.window_p), state.tick)
+                          list(state.window_h), list(state.window_p), state.tick, state.counted())
 
 
 def core_forward(model: MVFMModel, joint_map: Tensor, target_vec: Tensor | None, state: RecurrentState,
@@ -133,7 +145,7 @@ def step(
     """
     logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
     new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted,
-                         list(state.window_h), list(state.window_p), state.tick + 1)
+                         list(state.window_h), list(state.window_p), state.tick + 1, state.counted())
     stats: dict[str, float] = {}
     if meta is None:
         return logits, value, new, stats
@@ -154,6 +166,7 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
     keep = (~done).to(state.h.dtype).unsqueeze(1)
     prev = torch.where(done, torch.full_like(actions, -1), actions)
     steps = torch.where(done, torch.zeros_like(state.steps), state.steps)
+    inner_steps = torch.where(done, torch.zeros_like(steps), state.counted())
     adapted = state.adapted
     if adapted is not None and bool(done.any()):
         theta = model.adaptable_parameters(meta.modules)
@@ -163,9 +176,9 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
                 adapted[b] = {k: p.detach().clone().requires_grad_(True) for k, p in theta.items()}
             else:
                 adapted[b] = {k: p.clone() for k, p in theta.items()}
-    # window rows of a finished episode are never read again: an inner step needs k steps of the new episode
+    # window rows of a finished episode stay, masked out: an inner step reads only the new episode's rows
     return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, state.window_h, state.window_p,
-                          state.tick)
+                          state.tick, inner_steps)
 
 
 def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float,
@@ -290,7 +303,8 @@ def unroll(
             window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
             window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
             steps = steps + S  # no episode ends inside a segment when meta-learning is on
-            state = RecurrentState(h, c, state.prev_action, steps, state.adapted, window_h, window_p, tick)
+            state = RecurrentState(h, c, state.prev_action, steps, state.adapted, window_h, window_p, tick,
+                                   state.counted())
             if tick % k == 0:
                 state, loss = _inner_update(model, state, meta, create_graph)
                 if loss is not None:
@@ -303,15 +317,21 @@ def unroll(
 
 def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, create_graph: bool,
                   collecting: bool = False) -> tuple[RecurrentState, float | None]:
-    """theta'_b <- theta'_b - alpha * grad L_int(window_b) for every env whose episode is >= k steps old."""
-    k = meta.every_steps
-    due = torch.nonzero(state.steps >= k).flatten().tolist()
-    if not due or len(state.window_h) < k:
+    """theta'_b <- theta'_b - alpha * grad L_int(window_b) for every env with at least one step of its current
+    episode in the window; L_int reads only those steps (up to k, the older rows masked)."""
+    n = len(state.window_h)
+    if n == 0:
         return state, None
-    hid = torch.stack(state.window_h, 1)[due]
-    probs = torch.stack(state.window_p, 1)[due]
+    lengths = state.steps.clamp(max=min(meta.every_steps, n))
+    due_t = torch.nonzero(lengths > 0).flatten()
+    due = due_t.tolist()
+    if not due:
+        return state, None
+    hid = torch.stack(state.window_h, 1)[due_t]
+    probs = torch.stack(state.window_p, 1)[due_t]
+    mask = torch.arange(n, device=hid.device).unsqueeze(0) >= (n - lengths[due_t]).unsqueeze(1)
     with torch.enable_grad():
-        loss = model.interaction(hid, probs).sum()
+        loss = model.interaction(hid, probs, mask).sum()
     if not loss.requires_grad:
         return state, None
     names = list(state.adapted[0])
@@ -322,18 +342,20 @@ def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, c
     gi = iter(grads)
     for b in due:
         updated = {}
-        for n in names:
+        for name in names:
             g = next(gi)
-            p = adapted[b][n]
+            p = adapted[b][name]
             if g is None:
-                updated[n] = p
+                updated[name] = p
                 continue
             if collecting or meta.first_order:
                 g = g.detach()
-            updated[n] = p - meta.lr * g
+            updated[name] = p - meta.lr * g
             if collecting:
-                updated[n] = updated[n].detach().requires_grad_(True)
+                updated[name] = updated[name].detach().requires_grad_(True)
         adapted[b] = updated
+    inner_steps = state.counted().clone()
+    inner_steps[due_t] += 1
     new = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
-                         state.window_p, state.tick)
+                         state.window_p, state.tick, inner_steps)
     return new, float(loss.detach()) / len(due)

@@ -185,6 +185,10 @@ class MVFMLightning(L.LightningModule):
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
                             "train/env_steps": float(self.env_steps)})
             metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
+            inner = self.episodes.inner_steps()
+            if inner is not None:  # meta-SGD: how often episodes adapt (a3c's schedule)
+                metrics["train/rolling_inner_steps"] = inner
+                metrics["train/rolling_unadapted_share"] = float(self.episodes.unadapted_share() or 0.0)
             metrics["train/imitation_beta"] = float(self.imitation_beta(self._updates_done() - 1) or 0.0)
             self.log_dict(metrics, on_step=True, prog_bar=False, logger=True, sync_dist=False, batch_size=1)
         return out["loss"].detach()

@@ -192,10 +192,20 @@ class InteractionLoss(nn.Module):
             nn.Conv1d(channels, 1, kernel_size=1),
         )
 
-    def forward(self, hidden: Tensor, probs: Tensor) -> Tensor:
-        """``hidden (B, k, H)``, ``probs (B, k, A)`` -> per-row loss ``(B,)`` (squared output, summed)."""
-        x = torch.cat([hidden, probs], -1).transpose(1, 2)
-        return self.net(x).pow(2).sum(dim=(1, 2))
+    def forward(self, hidden: Tensor, probs: Tensor, mask: Tensor | None = None) -> Tensor:
+        """``hidden (B, k, H)``, ``probs (B, k, A)`` -> per-row loss ``(B,)`` (squared output, summed).
+
+        ``mask (B, k)`` bool: the steps that belong to the row's current episode (the last ones of the window).
+        Masked steps enter as zeros and their outputs are dropped, which equals the loss of the shorter window:
+        the convolution's own zero padding is what the first real step sees either way.
+        """
+        x = torch.cat([hidden, probs], -1)
+        if mask is not None:
+            x = x * mask.unsqueeze(-1).to(x.dtype)
+        out = self.net(x.transpose(1, 2))
+        if mask is not None:
+            out = out * mask.unsqueeze(1).to(out.dtype)
+        return out.pow(2).sum(dim=(1, 2))
 
 
 # --- the frozen/trainable split of a head ---------------------------------------------------------------

@@ -46,7 +46,8 @@ class Rollout:
     return is bootstrapped there; only a Done or a real termination ends it)."""
     oracle_actions: Any = None
     """(T, B) long: the env's shortest-path action for each observation acted on (-1: unknown)."""
-    episodes: list[tuple[bool, int, float]] = field(default_factory=list)
+    episodes: list[tuple] = field(default_factory=list)
+    """Finished episodes: (success, length, return, spl, inner meta steps or nan)."""
     """(success, length, return) of every episode finished in this rollout."""
     collect_s: float = 0.0
     stats: dict[str, float] = field(default_factory=dict)
@@ -145,7 +146,7 @@ class Collector:
         trunc_values = torch.zeros(T, B)
         rewards = torch.zeros(T, B)
         dones = torch.zeros(T, B, dtype=torch.bool)
-        episodes: list[tuple[bool, int, float]] = []
+        episodes: list[tuple] = []
         inner = []
         grad_ctx = torch.enable_grad if self.meta is not None else torch.no_grad
         for t in range(T):
@@ -180,9 +181,11 @@ class Collector:
             actions[t] = action
             rewards[t] = torch.as_tensor(np.asarray(reward, dtype=np.float32))
             dones[t] = torch.as_tensor(done)
+            inner_counts = state.counted() if self.meta is not None else None
             for i in np.flatnonzero(done):
                 episodes.append((bool(info["episode_success"][i]), int(info["episode_length"][i]),
-                                 float(info["episode_return"][i]), float(info["episode_spl"][i])))
+                                 float(info["episode_return"][i]), float(info["episode_spl"][i]),
+                                 float("nan") if inner_counts is None else float(inner_counts[i])))
             state = a3c.reset_done(model, state, action, dones[t], self.meta, collecting=True)
             self._remember(obs, info)
         _, target = split_observation(self.obs)
@@ -402,6 +405,16 @@ class RollingEpisodes:
 
     def mean_length(self) -> float:
         return float(np.mean([e[1] for e in self.episodes])) if self.episodes else 0.0
+
+    def inner_steps(self) -> float | None:
+        """Mean inner meta-SGD steps per finished episode (None: meta-learning off, or none recorded)."""
+        values = [e[4] for e in self.episodes if len(e) > 4 and not np.isnan(e[4])]
+        return float(np.mean(values)) if values else None
+
+    def unadapted_share(self) -> float | None:
+        """Share of finished episodes that got no inner step (None: meta-learning off)."""
+        values = [e[4] for e in self.episodes if len(e) > 4 and not np.isnan(e[4])]
+        return float(np.mean([v == 0 for v in values])) if values else None
 
     def spl(self) -> float:
         """Rolling SPL (episodes of envs without path lengths, and of checkpoints older than it, left out)."""

@@ -172,3 +172,51 @@ def test_segment_unroll_equals_stepwise_with_episode_ends():
             g1 = torch.autograd.grad(values.sum(), model.core.fusion.weight, retain_graph=True)[0]
             g2 = torch.autograd.grad(torch.stack(ref_values).sum(), model.core.fusion.weight)[0]
             assert torch.allclose(g1, g2, atol=1e-9)
+
+
+def test_masked_interaction_loss_is_the_loss_of_the_shorter_window():
+    torch.manual_seed(0)
+    loss = InteractionLoss(5, 3, channels=4).double()
+    hidden = torch.randn(3, 6, 5, dtype=torch.float64)
+    probs = torch.softmax(torch.randn(3, 6, 3, dtype=torch.float64), -1)
+    lengths = torch.tensor([6, 2, 1])
+    mask = torch.arange(6).unsqueeze(0) >= (6 - lengths).unsqueeze(1)
+    masked = loss(hidden, probs, mask)
+    for b, m in enumerate(lengths.tolist()):
+        short = loss(hidden[b:b + 1, 6 - m:], probs[b:b + 1, 6 - m:])
+        assert torch.allclose(masked[b], short[0], atol=1e-12)
+    assert torch.allclose(masked[0], loss(hidden[:1], probs[:1])[0])  # a full window is unchanged
+
+
+def test_every_episode_gets_its_inner_steps_on_the_shared_clock():
+    """Episodes of 2..9 steps at k = 4 starting at every phase: an episode of L steps gets one inner step per
+    multiple of k among its ticks (floor or ceil of L/k), short ones included; each step reads only its own
+    episode (checked through the loss of the masked window in the test above)."""
+    model = ToyModel()
+    k, B, T = 4, 3, 40
+    meta = a3c.MetaSettings(every_steps=k, lr=0.5, modules=("fusion", "actor"))
+    g = torch.Generator().manual_seed(5)
+    lengths = [[int(x) for x in torch.randint(2, 10, (12,), generator=g)] for _ in range(B)]
+    maps = _maps(T, B)
+    state = a3c.initial_state(model, B, meta)
+    state = state.detached(requires_grad=True)
+    left = [lengths[b].pop(0) for b in range(B)]
+    start = [0] * B
+    got, expected, done_lengths = [], [], []
+    with torch.enable_grad():
+        for t in range(T):
+            _, _, state, _ = a3c.step(model, maps[t], None, state, meta, False, collecting=True)
+            done = torch.zeros(B, dtype=torch.bool)
+            for b in range(B):
+                left[b] -= 1
+                if left[b] == 0:
+                    done[b] = True
+                    got.append(int(state.counted()[b]))
+                    done_lengths.append(t + 1 - start[b])
+                    expected.append(sum((s % k) == 0 for s in range(start[b] + 1, t + 2)))
+                    left[b], start[b] = lengths[b].pop(0), t + 1
+            state = a3c.reset_done(model, state, torch.zeros(B, dtype=torch.long), done, meta, collecting=True)
+    assert got == expected and len(got) > 10
+    # the earlier rule (an env takes part once its episode is >= k steps old) gave every episode shorter than k
+    # no inner step at all
+    assert any(n > 0 for n, length in zip(got, done_lengths) if length < k)
