@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import warnings
 from typing import TextIO
 
 DROPPED_PREFIXES = ("💡 Tip:", "GPU available:", "TPU available:", "HPU available:", "IPU available:")
@@ -37,7 +38,12 @@ _FILTER = _DropLines()
 
 
 def quiet_libraries() -> None:
-    """Drop Lightning's tips and device inventory lines (idempotent)."""
+    """Drop Lightning's tips and device inventory lines, and one deprecation that only Lightning can fix
+    (idempotent)."""
+    # Lightning's own pytree helper builds ``LeafSpec()``, which torch >= 2.14 deprecates; it fires on every fit,
+    # says nothing about the run and a user cannot act on it (Lightning's code, not ours).
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
+                            category=FutureWarning)
     for name in LIGHTNING_LOGGERS:
         logger = logging.getLogger(name)
         if _FILTER not in logger.filters:

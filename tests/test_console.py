@@ -30,3 +30,28 @@ def test_lightning_tips_and_device_lines_are_dropped(caplog):
         log.info("GPU available: False, used: False")
         log.info("`Trainer.fit` stopped: `max_steps=2` reached.")
     assert [r.getMessage() for r in caplog.records] == ["`Trainer.fit` stopped: `max_steps=2` reached."]
+
+
+def test_expected_library_warnings_are_filtered():
+    """Lightning's LeafSpec deprecation (torch >= 2.14) and ModelCheckpoint's manual-optimization note would
+    print into every run's log; after quiet_libraries and importing the RL module they do not."""
+    import warnings
+
+    from lightning.pytorch.utilities._pytree import _tree_flatten
+    from lightning.pytorch.utilities.rank_zero import rank_zero_warn
+
+    note = "Using ModelCheckpoint with manual optimization and every_n_train_steps, but no pre-optimization state"
+    with warnings.catch_warnings(record=True) as raw:
+        warnings.simplefilter("always")
+        _tree_flatten(1)
+        rank_zero_warn(note)
+    assert any("LeafSpec" in str(w.message) for w in raw) and any(note in str(w.message) for w in raw)
+    import mvfm.rl.lightning  # noqa: F401  (installs its filters at import)
+
+    console.quiet_libraries()
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always", append=True)  # below the installed filters: all else is recorded
+        _tree_flatten(1)
+        rank_zero_warn(note)
+        warnings.warn("an unrelated warning still shows", stacklevel=1)
+    assert [str(w.message) for w in seen] == ["an unrelated warning still shows"]

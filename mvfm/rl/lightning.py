@@ -28,6 +28,10 @@ from mvfm.rl.rollout import Collector, RollingEpisodes, Rollout, RolloutDataset
 warnings.filterwarnings("ignore", message="You are using the `dataloader_iter` step flavor")
 warnings.filterwarnings("ignore", message="Found `dataloader_iter` argument in the `training_step`")
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
+# The update is manual (one Adam step per rollout), and a checkpoint is meant to hold the state *after* update U
+# together with the counters at U, which is what ModelCheckpoint writes; its note asks for the state before the
+# optimizer step and prints a code sample into every run's log.
+warnings.filterwarnings("ignore", message="Using ModelCheckpoint with manual optimization and every_n_train_steps")
 
 CHECKPOINT_FORMAT = "mvfm.rl.agent"
 
