@@ -45,6 +45,23 @@ def store_lock(uri: str):
     return FileLock(str(db) + ".lock", timeout=120)
 
 
+def experiment_client(uri: str, experiment: str, artifact_location: str | None = None):
+    """An ``MlflowClient`` on ``uri`` and the id of ``experiment``, created if missing; the store's set-up and the
+    get-or-create run under :func:`store_lock`, so processes started at once on a fresh sqlite store (a sweep
+    beside its runs, two sweeps) neither fail on the schema nor create the experiment twice."""
+    from mlflow.tracking import MlflowClient
+
+    from mvfm.evaluation.report import _ensure_sqlite_folder
+
+    _ensure_sqlite_folder(uri)
+    with store_lock(uri):
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.get_experiment_by_name(experiment)
+        exp_id = exp.experiment_id if exp is not None else client.create_experiment(
+            experiment, artifact_location=artifact_location)
+    return client, exp_id
+
+
 def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_name: str | None = None,
                   run_id: str | None = None):
     """Lightning's MLFlowLogger for ``run_dir``: ``run_id`` (an existing run to log into, e.g. ``mvfm ablate``'s

@@ -136,22 +136,19 @@ class Sweep:
     @property
     def client(self):
         if self._client is None:
-            from mlflow.tracking import MlflowClient
-
-            from mvfm.evaluation.report import _ensure_sqlite_folder
-
-            _ensure_sqlite_folder(self.tracking_uri)
-            self._client = MlflowClient(tracking_uri=self.tracking_uri)
+            self._experiment_id()
         return self._client
 
     def _experiment_id(self) -> str:
-        exp = self.client.get_experiment_by_name(self.experiment)
-        if exp is not None:
-            return exp.experiment_id
+        """The sweep's experiment, created if missing (artifacts inside the sweep folder for a local store), and
+        the client, both opened under the store's lock (``mvfm.tracking.experiment_client``)."""
+        from mvfm.tracking import experiment_client
+
         location = None
         if self.tracking_uri.startswith(("sqlite:///", "file:")):  # artifacts inside the sweep folder
             location = (self.dir.resolve() / "mlartifacts").as_uri()
-        return self.client.create_experiment(self.experiment, artifact_location=location)
+        self._client, exp_id = experiment_client(self.tracking_uri, self.experiment, location)
+        return exp_id
 
     # -- the sweep -------------------------------------------------------------------------------
     def _state(self) -> dict[str, Any]:
