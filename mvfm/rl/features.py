@@ -73,6 +73,12 @@ class FeatureTable:
     ``disk_megabytes``), keyed by :func:`frozen_fingerprint` and the frame table's sha256, and loaded from there
     instead of filled whenever the same frozen weights meet the same frames again (another run, resume, seed).
     ``fills`` counts tables brought into memory, ``computed`` and ``loaded`` how; ``fill_s`` is their time.
+
+    Head sets share the backbone pass: a model with head trunks (or a core's derived inputs) computes them from
+    the scene's f_im table, kept in ``<disk_dir>/f_im/`` under :func:`backbone_fingerprint` (same bound), so the
+    models of a comparison on one pretrained stack (A, B, C, D, RPLS, SP ...) run the backbone over a scene once;
+    the backbone is about three quarters of a fill (resnet18 at 64 px, det+seg+dep). The trunks always read f_im
+    rounded to float16, the precision tables store, so a table does not depend on which model filled f_im first.
     """
 
     def __init__(self, model, max_megabytes: float, batch: int = 64, device="cpu", disk_dir: str | None = None,
@@ -91,10 +97,14 @@ class FeatureTable:
         self._tables: OrderedDict[str, tuple[torch.Tensor, ...]] = OrderedDict()
         self._fits: dict[str, bool] = {}
         self.store = None
+        self.f_im_store = None
         if disk_dir is not None:
             from mvfm.rl.tables import TableStore
 
             self.store = TableStore(disk_dir, disk_megabytes)
+            self.f_im_store = TableStore(os.path.join(disk_dir, "f_im"), disk_megabytes)
+        self.f_im_loaded = 0
+        """f_im tables read from the store instead of running the backbone (another head set filled them)."""
         self._filler = None
         self._folds = 0
         self._fingerprint: str | None = None
@@ -143,8 +153,11 @@ class FeatureTable:
         if self.store is None:
             entry = self._compute(path, frames)
         else:
+            from mvfm.rl.tables import FILL_RECIPE, FILL_RECIPE_SHARED_F_IM
+
             precision = getattr(self.model, "frozen_precision", "fp32")
-            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape)
+            recipe = FILL_RECIPE if self.model.frozen_is_f_im else FILL_RECIPE_SHARED_F_IM
+            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape, fill=recipe)
             with self.store.lock(stem):
                 entry = self.store.load(stem, key, getattr(self, "_part_shapes", None))
                 if entry is not None:
@@ -170,41 +183,93 @@ class FeatureTable:
     def _compute(self, path: str, frames: np.ndarray, store=None, stem: str = "", key=None
                  ) -> tuple[torch.Tensor, ...]:
         """All frames through the frozen part with BatchNorm folded (a progress line on stderr), float16;
-        stored in ``store`` when given."""
-        from mvfm.rl.tables import FillProgress, fill_model
+        stored in ``store`` when given. A model with trunks reads the scene's f_im table (:meth:`_f_im`)."""
+        from mvfm.rl.tables import fill_model
 
         t0 = time.perf_counter()
         if self._filler is None:
             self._filler, self._folds = fill_model(self.model)
+        filler = self._filler
         name = os.path.basename(os.path.dirname(path))
-        progress = FillProgress(name, int(frames.shape[0])) if self.progress else None
-        chunks: list[tuple[torch.Tensor, ...]] = []
-        threads = torch.get_num_threads()
-        torch.set_num_threads(max(threads, os.cpu_count() or 1))  # the learner waits for the table anyway
-        try:
-            with torch.inference_mode():
-                for start in range(0, frames.shape[0], self.batch):
-                    if self.stop is not None and self.stop.is_set():
-                        if progress is not None:
-                            progress.abandon(start)
-                        raise Preempted(f"feature table {name}: fill abandoned at {start}/{frames.shape[0]} states")
-                    rgb = torch.from_numpy(np.array(frames[start:start + self.batch])).to(self.device)
-                    chunks.append(tuple(p.to(torch.float16) for p in self._filler.frozen_features(rgb)))
-                    if progress is not None:
-                        progress.update(start + rgb.shape[0])
-        finally:
-            torch.set_num_threads(threads)
-        entry = tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
+        if self.model.frozen_is_f_im:
+            entry = self._batched(name, frames.shape[0], lambda a, b: filler.frozen_features(self._rgb(frames, a, b)))
+        else:
+            f_im = self._f_im(path, frames)
+            dtype = getattr(filler, "_frozen_dtype", torch.float32)
+            entry = self._batched(name, frames.shape[0],
+                                  lambda a, b: filler.frozen_from_f_im(f_im[a:b].to(self.device, dtype)))
         note = ""
         if store is not None:
             info = {"frames_path": os.path.abspath(path), "fill_s": time.perf_counter() - t0,
                     "batchnorms_folded": self._folds}
             saved = store.save(stem, key, tuple(p.cpu() for p in entry), info)
             note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound, or the folder is not writable)"
-        if progress is not None:
-            progress.close(note)
+        self._close_progress(note)
         self.computed += 1
         return entry
+
+    def _f_im(self, path: str, frames: np.ndarray) -> torch.Tensor:
+        """The scene's f_im, float16 (N, C, h, w): from the f_im store when another head set on this backbone
+        filled it, else computed (and stored)."""
+        from mvfm.rl.tables import F_IM_RECIPE
+
+        filler = self._filler
+        store = self.f_im_store
+        name = "f_im " + os.path.basename(os.path.dirname(path))
+        if store is None:
+            return self._batched(name, frames.shape[0], lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),),
+                                 note="")[0]
+        from mvfm.rl.features import backbone_fingerprint
+
+        precision = getattr(self.model, "frozen_precision", "fp32")
+        stem, key = store.key(backbone_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
+        with store.lock(stem):
+            loaded = store.load(stem, key)
+            if loaded is not None:
+                self.f_im_loaded += 1
+                return loaded[0]
+            t0 = time.perf_counter()
+            (f_im,) = self._batched(name, frames.shape[0],
+                                    lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),), note=None)
+            saved = store.save(stem, key, (f_im.cpu(),), {"frames_path": os.path.abspath(path),
+                                                          "fill_s": time.perf_counter() - t0})
+            self._close_progress(f", saved to {saved}" if saved is not None else ", not saved (over the disk bound)")
+            return f_im
+
+    def _rgb(self, frames: np.ndarray, start: int, stop: int) -> torch.Tensor:
+        return torch.from_numpy(np.array(frames[start:stop])).to(self.device)
+
+    def _batched(self, name: str, total: int, compute, note: str | None = None) -> tuple[torch.Tensor, ...]:
+        """``compute(start, stop)`` over all rows, ``batch`` at a time, no autograd, float16, with a progress line
+        (closed here with ``note``, or left for the caller when ``note`` is None) and the preemption check."""
+        from mvfm.rl.tables import FillProgress
+
+        progress = FillProgress(name, int(total)) if self.progress else None
+        self._progress = progress
+        chunks: list[tuple[torch.Tensor, ...]] = []
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(threads, os.cpu_count() or 1))  # the learner waits for the table anyway
+        try:
+            with torch.inference_mode():
+                for start in range(0, total, self.batch):
+                    if self.stop is not None and self.stop.is_set():
+                        if progress is not None:
+                            progress.abandon(start)
+                        raise Preempted(f"feature table {name}: fill abandoned at {start}/{total} states")
+                    parts = compute(start, min(start + self.batch, total))
+                    chunks.append(tuple(p.to(torch.float16) for p in parts))
+                    if progress is not None:
+                        progress.update(min(start + self.batch, total))
+        finally:
+            torch.set_num_threads(threads)
+        if note is not None:
+            self._close_progress(note)
+        return tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
+
+    def _close_progress(self, note: str) -> None:
+        progress, self._progress = getattr(self, "_progress", None), None
+        if progress is not None:
+            progress.close(note)
 
     def lookup(self, paths: list[str], indices: np.ndarray) -> tuple[torch.Tensor, ...]:
         """Features (float32) of the states ``indices[i]`` of tables ``paths[i]``."""
@@ -246,8 +311,20 @@ def frozen_fingerprint(model) -> str:
     return digest.hexdigest()[:16]
 
 
+def backbone_fingerprint(model) -> str:
+    """A digest of the frozen backbone's parameters and buffers, its precision and the frame size: the key of the
+    f_im tables that every head set on that backbone shares."""
+    import hashlib
+
+    digest = hashlib.sha256(repr((tuple(model.frame_hw), str(getattr(model, "_frozen_dtype", "")))).encode())
+    for name, t in [*model.backbone.named_parameters(), *model.backbone.named_buffers()]:
+        digest.update(name.encode())
+        digest.update(t.detach().float().cpu().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
 def _table_rows(path: str) -> int:
     return int(np.load(path, mmap_mode="r").shape[0])
 
 
-__all__ = ["FeatureCache", "FeatureTable", "Preempted", "frozen_fingerprint"]
+__all__ = ["FeatureCache", "FeatureTable", "Preempted", "backbone_fingerprint", "frozen_fingerprint"]

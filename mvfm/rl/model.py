@@ -477,7 +477,21 @@ class MVFMModel(nn.Module):
 
     def frozen_features(self, rgb: Tensor) -> tuple[Tensor, ...]:
         """(B, H, W, 3) uint8 frames -> the tensors the trainable part starts from (cacheable per state)."""
-        f_im = self.backbone(self.backbone.normalize(rgb).to(self._frozen_dtype))
+        return self.frozen_from_f_im(self.frozen_backbone(rgb))
+
+    def frozen_backbone(self, rgb: Tensor) -> Tensor:
+        """(B, H, W, 3) uint8 frames -> f_im in the frozen precision (what every head set on this backbone shares)."""
+        return self.backbone(self.backbone.normalize(rgb).to(self._frozen_dtype))
+
+    @property
+    def frozen_is_f_im(self) -> bool:
+        """Whether ``frozen_features`` is f_im alone (no head trunk or derived input after the backbone)."""
+        if self.core_inputs:
+            return self.frame_inputs == ("f_im",)
+        return self._needs_f_im and not any(s.split_ok for s in self.splits.values())
+
+    def frozen_from_f_im(self, f_im: Tensor) -> tuple[Tensor, ...]:
+        """The frozen features computed from f_im (the head trunks, the core's derived inputs)."""
         if self.core_inputs:
             return tuple(p.float().contiguous() for p in self._frozen_inputs(f_im))
         parts: list[Tensor] = [f_im] if self._needs_f_im else []

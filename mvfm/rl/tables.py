@@ -12,6 +12,10 @@ On-disk format, in one folder (``rl.feature_table_dir``), per table ``<scene>-<k
   the key's ingredients (frozen-weights fingerprint, precision, fill recipe, the frame table's sha256 and
   shape), and for each part its file, shape, dtype, size in bytes and sha256.
 
+Models with head trunks compute them from the scene's f_im table, stored the same way in ``<folder>/f_im/``
+(keyed by the backbone's fingerprint, its own bound of the same size), so head sets on one backbone run the
+backbone over a scene once (:class:`mvfm.rl.features.FeatureTable`).
+
 ``<key>`` is a sha256 of those ingredients, ``<scene>`` the frame table's folder name (readable only). Every
 file is written to a temporary file in the same folder, fsynced and moved into place with ``os.replace``.
 Opening a table checks the sidecar, each part's size, sha256, dtype and shape: on any mismatch it warns once,
@@ -42,7 +46,11 @@ import torch
 FORMAT = "mvfm.feature_table"
 VERSION = 1
 FILL_RECIPE = "batchnorm-folded/1"
-"""Changes whenever the way tables are computed changes (part of every key)."""
+"""Changes whenever the way tables are computed changes (part of every key): the tables of f_im-only models."""
+FILL_RECIPE_SHARED_F_IM = "batchnorm-folded/2:trunks-on-float16-f_im"
+"""Tables of models with head trunks: the trunks read the scene's f_im table (float16), shared by head sets."""
+F_IM_RECIPE = "f_im/1:batchnorm-folded"
+"""The f_im tables themselves (``<folder>/f_im/``, keyed by the backbone's fingerprint)."""
 _CHUNK = 16 * 2**20
 
 
@@ -146,10 +154,11 @@ class TableStore:
         self._disabled = False
 
     # -- keys ----------------------------------------------------------------------------------------
-    def key(self, fingerprint: str, precision: str, frames_path: str, frames_shape) -> tuple[str, dict]:
+    def key(self, fingerprint: str, precision: str, frames_path: str, frames_shape, fill: str = FILL_RECIPE
+            ) -> tuple[str, dict]:
         """(file stem, key ingredients) of the table of ``frames_path`` computed by the given frozen stack."""
         ingredients = {
-            "format": FORMAT, "version": VERSION, "fill": FILL_RECIPE, "frozen_fingerprint": fingerprint,
+            "format": FORMAT, "version": VERSION, "fill": fill, "frozen_fingerprint": fingerprint,
             "precision": precision, "frames_sha256": frames_sha256(frames_path, self.folder / "digests"),
             "frames_shape": [int(s) for s in frames_shape],
         }

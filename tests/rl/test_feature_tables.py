@@ -14,6 +14,7 @@ import torch
 
 from mvfm.rl.build import build_model, probe_env
 from mvfm.rl.config import load_config, to_dict
+from mvfm.rl.features import frozen_fingerprint
 from mvfm.rl.model import MVFMModel
 from mvfm.rl.rollout import FeatureTable
 from tests.rl import conftest
@@ -37,17 +38,18 @@ def _frames(tmp_path, width=2, length=3) -> str:
 
 
 class _Counter:
-    """Counts the frames that go through ``MVFMModel.frozen_features`` (any instance, the fill copy included)."""
+    """Counts the frames that go through the frozen backbone (``MVFMModel.frozen_backbone``, which
+    ``frozen_features`` runs too; any instance, the fill copy included)."""
 
     def __init__(self, monkeypatch) -> None:
         self.frames = 0
-        original = MVFMModel.frozen_features
+        original = MVFMModel.frozen_backbone
 
         def counted(model_self, rgb):
             self.frames += rgb.shape[0]
             return original(model_self, rgb)
 
-        monkeypatch.setattr(MVFMModel, "frozen_features", counted)
+        monkeypatch.setattr(MVFMModel, "frozen_backbone", counted)
 
 
 def test_a_filled_table_is_stored_and_reused_without_the_frozen_forward(model, tmp_path, monkeypatch, capfd):
@@ -213,3 +215,42 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
     assert [play(looked_up, seed) for seed in range(4)] == expected
     assert counter.frames == 0
     assert looked_up.table_steps == sum(map(len, expected)) and computed.table_steps == 0
+
+
+def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeypatch):
+    """A second head set on the same backbone fills its table from the stored f_im (no backbone pass), and gets
+    what its own frozen forward computes; another backbone does not reuse it."""
+    from mvfm.rl.features import backbone_fingerprint
+
+    cfg = load_config(None, [*TINY, "heads.names=[det,seg]", "model.fuse_backbone=true"])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        other_heads = build_model(cfg, probe_env(cfg.env), warn_random=False)
+    with torch.no_grad():
+        other_heads.backbone.load_state_dict(model.backbone.state_dict())
+    assert backbone_fingerprint(other_heads) == backbone_fingerprint(model)
+    assert frozen_fingerprint(other_heads) != frozen_fingerprint(model)
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    counter = _Counter(monkeypatch)
+    FeatureTable(model, 64, disk_dir=str(store), progress=False).table(frames)
+    assert counter.frames == 24 and len(list((store / "f_im").glob("*.json"))) == 1
+
+    counter.frames = 0
+    second = FeatureTable(other_heads, 64, disk_dir=str(store), progress=False)
+    parts = second.table(frames)
+    assert counter.frames == 0 and second.computed == 1 and second.f_im_loaded == 1
+    assert len(list(store.glob("*.json"))) == 2  # its own table beside the first model's
+    with torch.no_grad():
+        direct = other_heads.frozen_features(torch.from_numpy(np.load(frames)))
+    assert len(parts) == len(direct) == 3  # f_im (fused beside the heads), det, seg
+    for got, ref in zip(parts, direct):
+        torch.testing.assert_close(got.float(), ref, rtol=5e-3, atol=5e-3)
+
+    moved = copy.deepcopy(other_heads)
+    counter.frames = 0
+    with torch.no_grad():
+        moved.backbone.reduce[0].weight.mul_(1.5)
+    third = FeatureTable(moved, 64, disk_dir=str(store), progress=False)
+    third.table(frames)
+    assert counter.frames == 24 and third.f_im_loaded == 0
