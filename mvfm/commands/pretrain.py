@@ -60,24 +60,31 @@ def _parse_rest(args: argparse.Namespace) -> argparse.Namespace:
 
 def _run(args: argparse.Namespace) -> int:
     from mvfm.perception import pretrain
+    from mvfm.perception.recipe import (
+        Recipe,
+        default_recipe_path,
+        describe_keys,
+        heads_of_target,
+        load_recipe,
+    )
 
     args = _parse_rest(args)
     if args.keys:
-        print("\n".join(pretrain.describe_keys(pretrain.Recipe)))
+        print("\n".join(describe_keys(Recipe)))
         return 0
     if not args.target:
         raise ValueError("name what to pretrain: seg, dep, det, all or an installed head (`mvfm heads list`)")
     if "=" in args.target:
         raise ValueError(f"the first argument must be the target (seg, dep, det, all), got override {args.target!r}")
-    pretrain.heads_of_target(args.target)
-    recipe_path = args.recipe or pretrain.default_recipe_path(args.target)
+    heads_of_target(args.target)
+    recipe_path = args.recipe or default_recipe_path(args.target)
     overrides = list(args.overrides)
     if args.resume and args.resume != "latest" and "=" in args.resume and not Path(args.resume).is_dir():
         overrides.append(args.resume)  # `--resume key=value`: the override was taken for RUN_DIR
         args.resume = "latest"
     if args.backbone:
         overrides.append(f"backbone.checkpoint={args.backbone}")
-    recipe = pretrain.load_recipe(recipe_path, overrides)
+    recipe = load_recipe(recipe_path, overrides)
     options = pretrain.RunOptions(
         runs_dir=args.runs_dir, tracking_uri=args.tracking_uri, resume=args.resume, show=args.show,
         rebuild=args.rebuild,

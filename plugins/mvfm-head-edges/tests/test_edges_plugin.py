@@ -75,8 +75,9 @@ def test_edges_pretrains_with_the_shared_lightning_module_and_exports_a_loadable
 
 def test_mvfm_pretrain_edges_end_to_end(tmp_path):
     from mvfm.perception import pretrain
+    from mvfm.perception.recipe import load_recipe
 
-    recipe = pretrain.load_recipe(
+    recipe = load_recipe(
         None,
         [
             "trainer.max_steps=4",

@@ -19,7 +19,8 @@ Budget: 2 shared CPU cores, one thread per test, a couple of minutes at most.
 
 import pytest
 
-from mvfm.perception.pretrain import RECIPE_DIR, RunOptions, load_recipe, run_pretraining
+from mvfm.perception.pretrain import RunOptions, run_pretraining
+from mvfm.perception.recipe import RECIPE_DIR, load_recipe
 
 
 def pretrain(tmp_path, recipe, target, overrides=()):

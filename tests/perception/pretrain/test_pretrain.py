@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from mvfm.perception.lightning import backbone_fingerprint, load_backbone_checkpoint
-from mvfm.perception.pretrain import RECIPE_DIR, RunOptions, load_recipe, run_pretraining
+from mvfm.perception.pretrain import RunOptions, run_pretraining
+from mvfm.perception.recipe import RECIPE_DIR, load_recipe
 from tests.perception.pretrain import fakes
 
 # A recipe small enough for a few steps in seconds (the heads only need to run, not to learn, here).

@@ -4,12 +4,12 @@ from pathlib import Path
 
 import pytest
 
-from mvfm.perception.pretrain import (
+from mvfm.config_files import field_docs
+from mvfm.perception.recipe import (
     RECIPE_DIR,
     Recipe,
     RecipeError,
     describe_keys,
-    field_docs,
     heads_of_target,
     load_recipe,
 )
@@ -66,9 +66,9 @@ def test_every_field_has_a_docstring():
     assert any(line.startswith("data.style_augmentation.method: none, reinhard or fda") for line in lines)
     undocumented = [line for line in lines if line.endswith(": ")]
     assert not undocumented
-    from mvfm.perception import pretrain
+    from mvfm.perception import recipe
 
-    for cls in (pretrain.DataConfig, pretrain.ExternalConfig, pretrain.TrainerConfig, pretrain.BackboneConfig):
+    for cls in (recipe.DataConfig, recipe.ExternalConfig, recipe.TrainerConfig, recipe.BackboneConfig):
         assert set(field_docs(cls)) == set(cls.__dataclass_fields__)
 
 
