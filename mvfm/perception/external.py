@@ -2,9 +2,9 @@
 
 The paper pretrains its heads on ADE20K (segmentation), NYU depth and COCO (detection) after style transfer
 into the simulator's look. Nothing is downloaded here: these readers take folders the user already has and
-yield samples in the shard format of :mod:`mvfm.perception.data` (``rgb`` (S, S, 3) uint8 and the ground
+yield samples in the shard format of :mod:`mvfm.perception.shards` (``rgb`` (S, S, 3) uint8 and the ground
 truth the source provides), centre-cropped to a square and resized to ``frame_size_px``. Style transfer is
-applied afterwards by :func:`mvfm.perception.data.build_external_dataset`.
+applied afterwards by :func:`build_external_dataset`, which stores the result as shards once.
 
 Layouts:
 
@@ -24,13 +24,17 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-from collections.abc import Iterator
+import sys
+from collections.abc import Iterable, Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES
+from mvfm.perception.shards import param_key, verify_dataset, write_dataset
 
 EXTERNAL_KINDS = ("image_mask", "image_depth", "coco")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -206,3 +210,67 @@ def ground_truth_of(kind: str) -> tuple[str, ...]:
     if kind not in table:
         raise ValueError(f"unknown external dataset kind {kind!r}; choose from {', '.join(EXTERNAL_KINDS)}")
     return table[kind]
+
+
+# -- converted into shards ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ExternalSpec:
+    """An external dataset on disk, converted once into the simulator's style (read by the readers above)."""
+
+    kind: str
+    path: str
+    class_map: str | None = None
+    annotations: str | None = None
+    style: str = "reinhard"
+    fda_beta: float = 0.05
+    depth_png_scale_m: float = 0.001
+
+    def ground_truth(self) -> tuple[str, ...]:
+        return ground_truth_of(self.kind)
+
+
+def _files_fingerprint(paths: Iterable[Path]) -> list[list[Any]]:
+    out = []
+    for root in paths:
+        files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
+        out += [[str(p), p.stat().st_size, int(p.stat().st_mtime)] for p in files]
+    return out
+
+
+def build_external_dataset(
+    ext: ExternalSpec, frame_size_px: int, references: np.ndarray, reference_key: str, cache_dir: str | Path,
+    *, rebuild: bool = False, shard_size: int = 256, log: bool = True,
+) -> Path:
+    """Read an external dataset, style-transfer its images towards ``references`` and store it as shards."""
+    from mvfm.perception.style import StyleTransfer
+
+    if not Path(ext.path).exists():
+        raise FileNotFoundError(f"external dataset path {ext.path} does not exist")
+    watched = [Path(p) for p in (ext.path, ext.class_map, ext.annotations) if p]
+    params = {**asdict(ext), "frame_size_px": frame_size_px, "reference": reference_key,
+              "files": _files_fingerprint(watched), "shard_size": shard_size}
+    final = Path(cache_dir) / f"external-{ext.kind}-{param_key(params)}"
+    if final.exists() and not rebuild:
+        verify_dataset(final)
+        return final
+    if ext.kind == "image_mask":
+        if not ext.class_map:
+            raise ValueError(f"external image_mask dataset {ext.path} needs class_map (source id -> ProcRoom class)")
+        samples = read_image_mask_folder(ext.path, ext.class_map, frame_size_px)
+    elif ext.kind == "image_depth":
+        samples = read_image_depth_folder(ext.path, frame_size_px, ext.depth_png_scale_m)
+    elif ext.kind == "coco":
+        if not ext.annotations:
+            raise ValueError(f"external coco dataset {ext.path} needs annotations (the instances JSON)")
+        samples = read_coco_boxes(ext.path, ext.annotations, frame_size_px, ext.class_map)
+    else:
+        raise ValueError(f"unknown external dataset kind {ext.kind!r}; choose from {', '.join(EXTERNAL_KINDS)}")
+    transfer = StyleTransfer(ext.style, list(references), ext.fda_beta, frame_size_px)
+
+    def styled() -> Iterator[dict]:
+        for sample in samples:
+            yield {**sample, "rgb": transfer(sample["rgb"])}
+
+    if log:
+        print(f"mvfm: converting external {ext.kind} dataset {ext.path} ({ext.style} style) -> {final}", file=sys.stderr)
+    return write_dataset(final, {"train": styled()}, params, shard_size, {"kind": "external"})

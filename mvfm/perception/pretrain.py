@@ -95,15 +95,9 @@ def ground_truth_needed(module) -> tuple[str, ...]:
 def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: Path, rebuild: bool, render=None,
                      log: bool = True):
     """The data module (rendered dataset + external sources) from the recipe's plain values."""
-    from mvfm.perception.data import (
-        GROUND_TRUTH_MODALITY,
-        ExternalSpec,
-        PretrainDataModule,
-        PretrainDataSpec,
-        RenderSpec,
-        StyleAugmentationSpec,
-        select_rooms,
-    )
+    from mvfm.perception.datamodule import PretrainDataModule, PretrainDataSpec, StyleAugmentationSpec
+    from mvfm.perception.external import ExternalSpec
+    from mvfm.perception.shards import GROUND_TRUTH_MODALITY, RenderSpec, select_rooms
 
     d = recipe.data
     modalities = list(d.modalities)
@@ -308,8 +302,8 @@ def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
     The built-in heads define one (seg: the training frames' majority label; dep: their mean depth; det: no
     boxes); heads without the hook are left out. Pretraining never looks inside a head for this.
     """
-    from mvfm.perception.data import load_part
     from mvfm.perception.lightning import scalar_metrics
+    from mvfm.perception.shards import load_part
 
     train = load_part(datamodule.directory, "train", verify=False)
     results: dict[str, dict[str, float]] = {}
@@ -334,7 +328,7 @@ def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_th
     import torch
     from matplotlib.patches import Rectangle
 
-    from mvfm.perception.data import collate_frames
+    from mvfm.perception.datamodule import collate_frames
 
     holdout = datamodule.holdout_set
     count = min(num_frames, len(holdout))

@@ -60,7 +60,7 @@ class ExternalConfig:
 
 @dataclass
 class DataConfig:
-    """The rendered pretraining dataset and its loaders (mvfm.perception.data)."""
+    """The rendered pretraining dataset and its loaders (mvfm.perception.shards, mvfm.perception.datamodule)."""
 
     room_types: list[str] = field(default_factory=lambda: list(ROOM_TYPES))
     """Room types whose *train* floor plans are rendered."""

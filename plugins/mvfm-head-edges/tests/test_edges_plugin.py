@@ -37,7 +37,7 @@ def test_edges_is_discovered_through_its_entry_point():
 def test_edges_pretrains_with_the_shared_lightning_module_and_exports_a_loadable_checkpoint(tmp_path):
     import lightning
 
-    from mvfm.perception.data import collate_frames
+    from mvfm.perception.datamodule import collate_frames
     from mvfm.perception.lightning import PretrainModule, export_artifacts
 
     lightning.seed_everything(0, verbose=False)

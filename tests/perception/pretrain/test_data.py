@@ -6,13 +6,11 @@ import numpy as np
 import pytest
 
 from mvfm.envs.procroom.catalog import split_of
-from mvfm.perception.data import (
+from mvfm.perception.datamodule import PretrainDataModule, PretrainDataSpec, collate_frames
+from mvfm.perception.shards import (
     DatasetError,
-    PretrainDataModule,
-    PretrainDataSpec,
     RenderSpec,
     build_dataset,
-    collate_frames,
     dataset_dir,
     load_part,
     select_rooms,
@@ -143,7 +141,7 @@ def test_collate_drops_box_padding():
 
 
 def test_stereo_frames_carry_the_rig_and_both_eyes_get_the_same_style(tmp_path):
-    from mvfm.perception.data import StyleAugmentationSpec
+    from mvfm.perception.datamodule import StyleAugmentationSpec
 
     spec = PretrainDataSpec(
         render=small_spec(stereo_baseline_m=0.1), cache_dir=str(tmp_path), ground_truth=("rgb_right", "depth"),

@@ -7,8 +7,14 @@ import numpy as np
 import pytest
 
 from mvfm.envs.procroom.catalog import CLASS_ID
-from mvfm.perception.data import ExternalSpec, build_external_dataset, load_part
-from mvfm.perception.external import read_coco_boxes, read_image_depth_folder, read_image_mask_folder
+from mvfm.perception.external import (
+    ExternalSpec,
+    build_external_dataset,
+    read_coco_boxes,
+    read_image_depth_folder,
+    read_image_mask_folder,
+)
+from mvfm.perception.shards import load_part
 from mvfm.perception.style import rgb_to_lab
 
 

@@ -28,12 +28,11 @@ import sys
 import time
 import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from lightning import LightningDataModule
 
 from mvfm.envs.procroom.catalog import SPLITS, parse_room_id, split_of
 
@@ -58,7 +57,7 @@ def _sha256(path: Path) -> str:
     return sha256_file(path)
 
 
-def _param_key(params: dict[str, Any]) -> str:
+def param_key(params: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -137,7 +136,7 @@ class RenderSpec:
         return out
 
     def key(self) -> str:
-        return _param_key({"format": FORMAT, **self.params()})
+        return param_key({"format": FORMAT, **self.params()})
 
 
 def _room_seed(seed: int, room: str, part: str) -> int:
@@ -204,7 +203,7 @@ def _publish(tmp: Path, final: Path, manifest: dict[str, Any]) -> None:
         verify_dataset(final)
 
 
-def _build(
+def write_dataset(
     final: Path, parts: dict[str, Iterable[dict]], params: dict[str, Any], shard_size: int, extra: dict[str, Any]
 ) -> Path:
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -295,7 +294,7 @@ def build_dataset(
         "holdout": _render_part(spec, render_fn, "holdout", spec.holdout_rooms, spec.holdout_views_per_room, log),
     }
     rooms = {"train": list(spec.train_rooms), "holdout": list(spec.holdout_rooms)}
-    return _build(final, parts, spec.params(), spec.shard_size, {"kind": "procroom", "rooms": rooms})
+    return write_dataset(final, parts, spec.params(), spec.shard_size, {"kind": "procroom", "rooms": rooms})
 
 
 def _fix(folder: Path) -> str:
@@ -359,251 +358,3 @@ def load_part(folder: str | Path, part: str, verify: bool = True) -> dict[str, n
         if any(len(v) != shard["num_samples"] for v in chunks[-1].values()):
             raise DatasetError(f"dataset shard {path} does not hold {shard['num_samples']} samples; {_fix(folder)}")
     return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
-
-
-# -- external datasets --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ExternalSpec:
-    """An external dataset on disk, converted once into the simulator's style (see mvfm.perception.external)."""
-
-    kind: str
-    path: str
-    class_map: str | None = None
-    annotations: str | None = None
-    style: str = "reinhard"
-    fda_beta: float = 0.05
-    depth_png_scale_m: float = 0.001
-
-    def ground_truth(self) -> tuple[str, ...]:
-        from mvfm.perception.external import ground_truth_of
-
-        return ground_truth_of(self.kind)
-
-
-def _files_fingerprint(paths: Iterable[Path]) -> list[list[Any]]:
-    out = []
-    for root in paths:
-        files = sorted(p for p in root.rglob("*") if p.is_file()) if root.is_dir() else [root]
-        out += [[str(p), p.stat().st_size, int(p.stat().st_mtime)] for p in files]
-    return out
-
-
-def build_external_dataset(
-    ext: ExternalSpec, frame_size_px: int, references: np.ndarray, reference_key: str, cache_dir: str | Path,
-    *, rebuild: bool = False, shard_size: int = 256, log: bool = True,
-) -> Path:
-    """Read an external dataset, style-transfer its images towards ``references`` and store it as shards."""
-    from mvfm.perception import external
-    from mvfm.perception.style import StyleTransfer
-
-    if not Path(ext.path).exists():
-        raise FileNotFoundError(f"external dataset path {ext.path} does not exist")
-    watched = [Path(p) for p in (ext.path, ext.class_map, ext.annotations) if p]
-    params = {**asdict(ext), "frame_size_px": frame_size_px, "reference": reference_key,
-              "files": _files_fingerprint(watched), "shard_size": shard_size}
-    final = Path(cache_dir) / f"external-{ext.kind}-{_param_key(params)}"
-    if final.exists() and not rebuild:
-        verify_dataset(final)
-        return final
-    if ext.kind == "image_mask":
-        if not ext.class_map:
-            raise ValueError(f"external image_mask dataset {ext.path} needs class_map (source id -> ProcRoom class)")
-        samples = external.read_image_mask_folder(ext.path, ext.class_map, frame_size_px)
-    elif ext.kind == "image_depth":
-        samples = external.read_image_depth_folder(ext.path, frame_size_px, ext.depth_png_scale_m)
-    elif ext.kind == "coco":
-        if not ext.annotations:
-            raise ValueError(f"external coco dataset {ext.path} needs annotations (the instances JSON)")
-        samples = external.read_coco_boxes(ext.path, ext.annotations, frame_size_px, ext.class_map)
-    else:
-        raise ValueError(f"unknown external dataset kind {ext.kind!r}; choose from {', '.join(external.EXTERNAL_KINDS)}")
-    transfer = StyleTransfer(ext.style, list(references), ext.fda_beta, frame_size_px)
-
-    def styled() -> Iterator[dict]:
-        for sample in samples:
-            yield {**sample, "rgb": transfer(sample["rgb"])}
-
-    if log:
-        print(f"mvfm: converting external {ext.kind} dataset {ext.path} ({ext.style} style) -> {final}", file=sys.stderr)
-    return _build(final, {"train": styled()}, params, shard_size, {"kind": "external"})
-
-
-# -- torch side ---------------------------------------------------------------------------------------------
-class FrameDataset:
-    """A map-style dataset over in-memory arrays with optional style augmentation of ``rgb``.
-
-    Items are dicts of numpy arrays (one frame); :func:`collate_frames` batches them.
-    """
-
-    def __init__(self, arrays: dict[str, np.ndarray], keys: Sequence[str], style_augmentation=None) -> None:
-        missing = [k for k in keys if k not in arrays]
-        if missing:
-            raise DatasetError(f"the dataset lacks {missing} (it has {sorted(arrays)}); render it with those modalities")
-        self.arrays = {k: arrays[k] for k in keys}
-        self.style_augmentation = style_augmentation
-        self._len = len(arrays["rgb"])
-
-    def __len__(self) -> int:
-        return self._len
-
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        item = {k: v[index] for k, v in self.arrays.items()}
-        if self.style_augmentation is not None and self.style_augmentation.method != "none":
-            import torch
-
-            seed = int(torch.randint(0, 2**31 - 1, ()).item())
-            reference = self.arrays["rgb"][int(np.random.default_rng(seed).integers(self._len))]
-            for key in ("rgb", "rgb_right"):  # both eyes get the same restyling (same draw, same reference)
-                if key in item:
-                    item[key] = self.style_augmentation(item[key], reference, np.random.default_rng(seed + 1))
-        return item
-
-
-def collate_frames(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
-    """Batch frames in the head contract's layout.
-
-    ``rgb`` (and ``rgb_right``) stay uint8 (B, H, W, 3): the LightningModule normalises them with the
-    backbone's statistics so there is a single place that does it. ``semantic`` -> int64 (B, H, W), ``depth``
-    -> float32 (B, H, W), ``boxes`` -> a list of (N_i, 4) float32 with ``box_labels`` a list of (N_i,) int64
-    (padding rows dropped).
-    """
-    import torch
-
-    batch: dict[str, Any] = {}
-    keys = items[0].keys()
-    for key in keys:
-        if key in ("boxes", "box_classes", "box_instances"):
-            continue
-        stacked = torch.from_numpy(np.stack([it[key] for it in items]))
-        if key == "semantic":
-            stacked = stacked.long()
-        elif key == "depth":
-            stacked = stacked.float()
-        batch[key] = stacked
-    if "boxes" in keys:
-        batch["boxes"], batch["box_labels"] = [], []
-        for it in items:
-            keep = it["box_classes"] >= 0
-            batch["boxes"].append(torch.from_numpy(np.ascontiguousarray(it["boxes"][keep], np.float32)))
-            batch["box_labels"].append(torch.from_numpy(it["box_classes"][keep].astype(np.int64)))
-    return batch
-
-
-def array_keys(ground_truth: Iterable[str]) -> list[str]:
-    """Arrays a dataset must provide for heads that train on ``ground_truth``."""
-    keys = ["rgb"]
-    for gt in ground_truth:
-        if gt == "boxes":
-            keys += ["boxes", "box_classes"]
-        elif gt == "rgb_right":
-            keys += ["rgb_right", "focal_px", "stereo_baseline_m"]
-        else:
-            keys.append(gt)
-    return list(dict.fromkeys(keys))
-
-
-@dataclass
-class StyleAugmentationSpec:
-    """Plain values for :class:`mvfm.perception.style.StyleAugmentation`."""
-
-    method: str = "none"
-    probability: float = 0.5
-    fda_beta: float = 0.05
-
-
-@dataclass
-class PretrainDataSpec:
-    """What the data module needs, as plain values built from a recipe at the edge."""
-
-    render: RenderSpec
-    cache_dir: str
-    ground_truth: tuple[str, ...]
-    batch_size: int = 16
-    num_workers: int = 0
-    style_augmentation: StyleAugmentationSpec = field(default_factory=StyleAugmentationSpec)
-    external: tuple[ExternalSpec, ...] = ()
-    rebuild: bool = False
-
-
-class PretrainDataModule(LightningDataModule):
-    """Renders (once) and serves the pretraining frames: train part for fitting, holdout part for validation.
-
-    External datasets (already converted into the simulator's style) are added to the training frames when
-    they provide every ground truth the heads need; otherwise an error says which heads they suit.
-    """
-
-    def __init__(self, spec: PretrainDataSpec, render: RenderFn | None = None, log: bool = True) -> None:
-        super().__init__()
-        self.spec = spec
-        self.render = render
-        self.log_progress = log
-        self.keys = array_keys(spec.ground_truth)
-        self.directory: Path | None = None
-        self.external_dirs: list[Path] = []
-        self.train_set: Any = None
-        self.holdout_set: FrameDataset | None = None
-
-    def prepare_data(self) -> None:
-        self.directory = build_dataset(
-            self.spec.render, self.spec.cache_dir, rebuild=self.spec.rebuild, render=self.render,
-            log=self.log_progress,
-        )
-        self.external_dirs = []
-        if self.spec.external:
-            references = load_part(self.directory, "train")["rgb"]
-            for ext in self.spec.external:
-                missing = [g for g in self.spec.ground_truth if g not in ext.ground_truth()]
-                if missing:
-                    raise ValueError(
-                        f"external {ext.kind} dataset {ext.path} provides {list(ext.ground_truth())} but the heads "
-                        f"being trained also need {missing}; use it when pretraining a head that needs only "
-                        f"{list(ext.ground_truth())}"
-                    )
-                self.external_dirs.append(build_external_dataset(
-                    ext, self.spec.render.frame_size_px, references, self.directory.name, self.spec.cache_dir,
-                    rebuild=self.spec.rebuild, shard_size=self.spec.render.shard_size, log=self.log_progress,
-                ))
-
-    def setup(self, stage: str | None = None) -> None:
-        import torch.utils.data as tud
-
-        from mvfm.perception.style import StyleAugmentation
-
-        if self.directory is None:
-            self.prepare_data()
-        if self.train_set is not None:
-            return
-        aug = self.spec.style_augmentation
-        augmentation = StyleAugmentation(aug.method, aug.probability, aug.fda_beta)
-        train = [FrameDataset(load_part(self.directory, "train"), self.keys, augmentation)]
-        train += [FrameDataset(load_part(d, "train"), self.keys, augmentation) for d in self.external_dirs]
-        self.train_set = train[0] if len(train) == 1 else tud.ConcatDataset(train)
-        self.holdout_set = FrameDataset(load_part(self.directory, "holdout"), self.keys)
-
-    def train_dataloader(self):
-        from torch.utils.data import DataLoader
-
-        return DataLoader(
-            self.train_set, batch_size=self.spec.batch_size, shuffle=True, drop_last=len(self.train_set) >
-            self.spec.batch_size, num_workers=self.spec.num_workers, collate_fn=collate_frames,
-            persistent_workers=self.spec.num_workers > 0,
-        )
-
-    def val_dataloader(self):
-        from torch.utils.data import DataLoader
-
-        return DataLoader(
-            self.holdout_set, batch_size=self.spec.batch_size, shuffle=False, num_workers=self.spec.num_workers,
-            collate_fn=collate_frames, persistent_workers=self.spec.num_workers > 0,
-        )
-
-    def train_statistics(self) -> dict[str, Any]:
-        """Ground-truth statistics of the training frames, for trivial baselines (majority class, mean depth)."""
-        arrays = load_part(self.directory, "train", verify=False)
-        stats: dict[str, Any] = {"num_train": len(arrays["rgb"])}
-        if "semantic" in arrays:
-            stats["majority_class"] = int(np.bincount(arrays["semantic"].ravel()).argmax())
-        if "depth" in arrays:
-            valid = arrays["depth"] > 0
-            stats["mean_depth_m"] = float(arrays["depth"][valid].mean())
-        return stats
