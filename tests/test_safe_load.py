@@ -115,7 +115,7 @@ def _head_loader(path):
 
 
 def _backbone_loader(path):
-    from mvfm.perception.lightning import load_backbone_checkpoint
+    from mvfm.perception.backbone import load_backbone_checkpoint
 
     return load_backbone_checkpoint(path)
 

@@ -3,17 +3,26 @@
 A timm backbone with output stride 16 (dilated last stage, the "holing algorithm"), followed by a randomly
 initialised 3x3 dilated convolution that reduces the channels to 1024; the classifier is gone. Output f_im:
 ``(B, 1024, H/16, W/16)``.
+
+Its checkpoint ``backbone.pt`` (:func:`save_backbone_checkpoint`, :func:`load_backbone_checkpoint`) holds the
+architecture name, the channels, the state dict and a fingerprint of the weights (:func:`backbone_fingerprint`),
+which every head exported beside it records, so the RL stage can check that a head is paired with its backbone.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from mvfm.files import atomic_save
+from mvfm.safe_load import load_checkpoint
+
 FEATURE_CHANNELS = 1024
 FEATURE_STRIDE = 16
+BACKBONE_FORMAT = "mvfm-backbone/1"
 
 
 class Backbone(nn.Module):
@@ -59,8 +68,6 @@ class Backbone(nn.Module):
         file = Path(path)
         if not file.is_file():
             raise FileNotFoundError(f"backbone weights file {path} does not exist (nothing is downloaded)")
-        from mvfm.safe_load import load_checkpoint
-
         state = load_checkpoint(file, what="backbone weights file")
         if isinstance(state, dict) and "state_dict" in state:
             state = state["state_dict"]
@@ -77,3 +84,43 @@ class Backbone(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Normalised (B, 3, H, W) images -> f_im (B, out_channels, H/16, W/16)."""
         return self.reduce(self.trunk(images)[-1])
+
+
+# -- backbone.pt --------------------------------------------------------------------------------------------
+def backbone_fingerprint(backbone: nn.Module) -> str:
+    """A short sha256 of the backbone's architecture name and every tensor of its state dict."""
+    digest = hashlib.sha256(str(getattr(backbone, "name", type(backbone).__name__)).encode())
+    for key, tensor in sorted(backbone.state_dict().items()):
+        digest.update(key.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def save_backbone_checkpoint(backbone: Backbone, path: str | Path) -> str:
+    """Write ``backbone.pt`` atomically; returns its fingerprint."""
+    fingerprint = backbone_fingerprint(backbone)
+    payload = {
+        "format": BACKBONE_FORMAT,
+        "name": backbone.name,
+        "out_channels": backbone.out_channels,
+        "state_dict": {k: v.detach().cpu() for k, v in backbone.state_dict().items()},
+        "fingerprint": fingerprint,
+    }
+    atomic_save(path, lambda f: torch.save(payload, f))
+    return fingerprint
+
+
+def load_backbone_checkpoint(path: str | Path) -> tuple[Backbone, str]:
+    """Rebuild a Backbone from ``backbone.pt``; returns (backbone, fingerprint) after checking the fingerprint."""
+    file = Path(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"backbone checkpoint {file} does not exist; `mvfm pretrain all` writes one")
+    data = load_checkpoint(file, what="backbone checkpoint")
+    if not isinstance(data, dict) or data.get("format") != BACKBONE_FORMAT:
+        raise ValueError(f"{file} is not an mvfm backbone checkpoint (format {BACKBONE_FORMAT})")
+    backbone = Backbone(data["name"], out_channels=data["out_channels"])
+    backbone.load_state_dict(data["state_dict"])
+    fingerprint = backbone_fingerprint(backbone)
+    if fingerprint != data["fingerprint"]:
+        raise ValueError(f"backbone checkpoint {file} is corrupted: its weights do not match its fingerprint")
+    return backbone, fingerprint

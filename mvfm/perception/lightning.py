@@ -10,13 +10,12 @@ trains one head on that *frozen* backbone (kept in eval mode, no gradients), so 
 the other heads were trained on. Without ``--backbone`` a single-head run trains the backbone too.
 
 Exports (:func:`export_artifacts`): ``backbone.pt`` (architecture name, channels, state dict and a fingerprint
-of its weights) and ``<head>.pt`` per head, each recording the backbone fingerprint so the RL stage can check
+of its weights; written and read by :mod:`mvfm.perception.backbone`) and ``<head>.pt`` per head, each recording the backbone fingerprint so the RL stage can check
 that a head was trained on the backbone it is paired with.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import warnings
 from pathlib import Path
@@ -29,14 +28,17 @@ from torch import nn
 
 from mvfm.files import atomic_save
 from mvfm.files import claim_run_dir as claim_run_dir  # re-exported: it lived here before mvfm.files
-from mvfm.perception.backbone import FEATURE_CHANNELS, Backbone
+from mvfm.perception.backbone import (
+    FEATURE_CHANNELS,
+    Backbone,
+    load_backbone_checkpoint,
+    save_backbone_checkpoint,
+)
 from mvfm.safe_load import load_checkpoint
 
 # Expected by design: a head pretrained on a frozen ``--backbone`` keeps that backbone in eval mode (its
 # BatchNorm statistics stay those it was trained with), which Lightning warns about at the start of fit.
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
-
-BACKBONE_FORMAT = "mvfm-backbone/1"
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
@@ -67,47 +69,6 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         """Lightning's resume load, always ``weights_only`` (a crafted file raises CheckpointLoadError)."""
         del weights_only  # never False: a resumed file may come from anywhere
         return load_checkpoint(path, map_location=map_location or "cpu", what="checkpoint to resume from")
-
-
-def backbone_fingerprint(backbone: nn.Module) -> str:
-    """A short sha256 of the backbone's architecture name and every tensor of its state dict."""
-    digest = hashlib.sha256(str(getattr(backbone, "name", type(backbone).__name__)).encode())
-    for key, tensor in sorted(backbone.state_dict().items()):
-        digest.update(key.encode())
-        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    return digest.hexdigest()[:16]
-
-
-def save_backbone_checkpoint(backbone: Backbone, path: str | Path) -> str:
-    """Write ``backbone.pt`` atomically; returns its fingerprint."""
-    fingerprint = backbone_fingerprint(backbone)
-    atomic_torch_save(
-        {
-            "format": BACKBONE_FORMAT,
-            "name": backbone.name,
-            "out_channels": backbone.out_channels,
-            "state_dict": {k: v.detach().cpu() for k, v in backbone.state_dict().items()},
-            "fingerprint": fingerprint,
-        },
-        path,
-    )
-    return fingerprint
-
-
-def load_backbone_checkpoint(path: str | Path) -> tuple[Backbone, str]:
-    """Rebuild a Backbone from ``backbone.pt``; returns (backbone, fingerprint) after checking the fingerprint."""
-    file = Path(path)
-    if not file.is_file():
-        raise FileNotFoundError(f"backbone checkpoint {file} does not exist; `mvfm pretrain all` writes one")
-    data = load_checkpoint(file, what="backbone checkpoint")
-    if not isinstance(data, dict) or data.get("format") != BACKBONE_FORMAT:
-        raise ValueError(f"{file} is not an mvfm backbone checkpoint (format {BACKBONE_FORMAT})")
-    backbone = Backbone(data["name"], out_channels=data["out_channels"])
-    backbone.load_state_dict(data["state_dict"])
-    fingerprint = backbone_fingerprint(backbone)
-    if fingerprint != data["fingerprint"]:
-        raise ValueError(f"backbone checkpoint {file} is corrupted: its weights do not match its fingerprint")
-    return backbone, fingerprint
 
 
 def create_head(name: str, in_channels: int, options: dict[str, Any]) -> nn.Module:

@@ -152,11 +152,9 @@ def _read_latest(path: Path) -> dict[str, Any] | None:
 
 def load_backbone(cfg: FitConfig) -> tuple[torch.nn.Module, str | None]:
     """The pretrained backbone from ``heads.pretrained``, else a random one (with a warning); and its fingerprint."""
-    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.backbone import Backbone, load_backbone_checkpoint
 
     if cfg.heads.pretrained:
-        from mvfm.perception.lightning import load_backbone_checkpoint
-
         backbone, fingerprint = load_backbone_checkpoint(pretrained_files(cfg.heads.pretrained).backbone)
         # the stored config must rebuild this architecture when a checkpoint is reloaded
         cfg.model.backbone, cfg.model.backbone_channels = backbone.name, backbone.out_channels

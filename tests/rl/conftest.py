@@ -89,9 +89,8 @@ def pretrained_runs(tmp_path):
     small lcnet_050 with 64 channels (the pretraining tests' choice): a resnet18 file takes seconds to write."""
     import json
 
-    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.backbone import Backbone, save_backbone_checkpoint
     from mvfm.perception.heads import create_head, save_head_checkpoint
-    from mvfm.perception.lightning import save_backbone_checkpoint
 
     root = tmp_path / "runs" / "pretrain"
     torch.manual_seed(0)

@@ -153,9 +153,8 @@ def test_ddp_two_cpu_processes(tmp_path):
 
 
 def test_pretrained_folder_is_loaded(tmp_path):
-    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.backbone import Backbone, save_backbone_checkpoint
     from mvfm.perception.heads import create_head, save_head_checkpoint
-    from mvfm.perception.lightning import save_backbone_checkpoint
     from mvfm.rl.build import build_model, probe_env
 
     backbone = Backbone("resnet18")

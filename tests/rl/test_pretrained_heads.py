@@ -15,7 +15,7 @@ from tests.rl.conftest import TINY, TOY_ENV, pretrained_runs
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """:func:`pretrained_runs` once for the module (tests that change a run copy it first)."""
-    from mvfm.perception.lightning import load_backbone_checkpoint, save_backbone_checkpoint
+    from mvfm.perception.backbone import load_backbone_checkpoint, save_backbone_checkpoint
 
     root, heads, fingerprint, foreign = pretrained_runs(tmp_path_factory.mktemp("pretrained"))
     # `mvfm pretrain edges --backbone all-1/backbone.pt` exports the frozen backbone into its own run as well

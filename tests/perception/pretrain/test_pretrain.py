@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mvfm.perception.lightning import backbone_fingerprint, load_backbone_checkpoint
+from mvfm.perception.backbone import backbone_fingerprint, load_backbone_checkpoint
 from mvfm.perception.pretrain import RunOptions, run_pretraining
 from mvfm.perception.recipe import RECIPE_DIR, load_recipe
 from tests.perception.pretrain import fakes
