@@ -4,23 +4,25 @@
 -> ``Concat`` -> pointwise fusion conv -> [fused map, tiled target word embedding, tiled previous action]
 (SAVN) -> pointwise conv -> flatten -> linear -> LSTM (hidden 512) -> policy logits and a scalar value.
 
-The frozen part (backbone and the frozen trunk of every head) is split off with ``torch.fx`` so that its output
-can be cached per simulator state; ``policy`` then only runs trainable layers. The recurrent part is written
-with its own layers (:class:`Linear`, :class:`PointwiseConv`, :class:`LSTMCell`) that accept either shared
-weights ``(out, in)`` or one weight per batch row ``(B, out, in)``: meta-SGD adapts a copy of the parameters
-per environment and swaps them in with ``torch.func.functional_call``. The LSTM cell is plain matmuls and
-sigmoid/tanh because torch's fused cell has no double backward (second-order meta-gradients need one).
+The frozen part (backbone and the frozen trunk of every head) is split off with ``torch.fx``
+(:class:`mvfm.perception.head_split.HeadSplit`) so that its output can be cached per simulator state; ``policy``
+then only runs trainable layers. The recurrent part is written with its own layers (:class:`Linear`,
+:class:`PointwiseConv`, :class:`LSTMCell`) that accept either shared weights ``(out, in)`` or one weight per
+batch row ``(B, out, in)``: meta-SGD adapts a copy of the parameters per environment and swaps them in with
+``torch.func.functional_call``. The LSTM cell is plain matmuls and sigmoid/tanh because torch's fused cell has
+no double backward (second-order meta-gradients need one).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from mvfm.perception.head_split import HeadSplit
 
 ADAPTABLE_MODULES: tuple[str, ...] = (
     "fusion", "target_embed", "action_embed", "joint", "lstm_input", "lstm", "actor", "critic",
@@ -196,125 +198,6 @@ class InteractionLoss(nn.Module):
         """``hidden (B, k, H)``, ``probs (B, k, A)`` -> per-row loss ``(B,)`` (squared output, summed)."""
         x = torch.cat([hidden, probs], -1).transpose(1, 2)
         return self.net(x).pow(2).sum(dim=(1, 2))
-
-
-# --- the frozen/trainable split of a head ---------------------------------------------------------------
-
-
-class _EmbedOnly(nn.Module):
-    def __init__(self, head: nn.Module) -> None:
-        super().__init__()
-        self.head = head
-
-    def forward(self, features: Tensor) -> Tensor:
-        return self.head.embed(features)
-
-
-class HeadSplit(nn.Module):
-    """A head's ``embed`` cut into a frozen ``trunk`` (cacheable) and a trainable ``tail``.
-
-    Traced with ``torch.fx``: every op that depends on a trainable parameter goes to the tail, everything
-    else to the trunk. Non-tensor values crossing the cut (e.g. a size) are baked in as constants, so a
-    split is valid for one input resolution. When tracing fails or the split does not reproduce ``embed``
-    exactly, the trunk is the identity and the tail the whole ``embed`` (correct, only slower).
-    """
-
-    def __init__(self, head: nn.Module, example: Tensor) -> None:
-        super().__init__()
-        self.head = head
-        self.split_ok = False
-        try:
-            trunk, tail = _fx_split(head, example)
-            with torch.no_grad():
-                ref = head.embed(example)
-                got = tail(*trunk(example))
-            if got.shape == ref.shape and torch.allclose(got, ref, rtol=1e-4, atol=1e-5):
-                self.trunk_fn, self.tail_fn, self.split_ok = trunk, tail, True
-            else:
-                warnings.warn(f"head {head.name!r}: traced split does not match embed(); caching f_im only",
-                              stacklevel=2)
-        except Exception as exc:  # any untraceable head still works, only uncached
-            warnings.warn(f"head {getattr(head, 'name', '?')!r} cannot be traced ({exc}); caching f_im only",
-                          stacklevel=2)
-
-    def trunk(self, f_im: Tensor) -> tuple[Tensor, ...]:
-        return tuple(self.trunk_fn(f_im)) if self.split_ok else (f_im,)
-
-    def tail(self, *parts: Tensor) -> Tensor:
-        return self.tail_fn(*parts) if self.split_ok else self.head.embed(parts[0])
-
-
-def _fx_split(head: nn.Module, example: Tensor):
-    import torch.fx as fx
-
-    trainable = {id(p) for p in head.parameters() if p.requires_grad}
-    root = _EmbedOnly(head)
-    gm = fx.symbolic_trace(root)
-    modules = dict(gm.named_modules())
-    dynamic: set[fx.Node] = set()
-
-    def fetch(target: str):
-        obj = gm
-        for part in target.split("."):
-            obj = getattr(obj, part)
-        return obj
-
-    for node in gm.graph.nodes:
-        if node.op == "output":
-            continue
-        if node.op == "call_module" and any(id(p) in trainable for p in modules[node.target].parameters()):
-            dynamic.add(node)
-        elif node.op == "get_attr" and id(fetch(node.target)) in trainable:
-            dynamic.add(node)
-        elif any(inp in dynamic for inp in node.all_input_nodes):
-            dynamic.add(node)
-    output = next(n for n in gm.graph.nodes if n.op == "output")
-    boundary: list[fx.Node] = []
-    for node in gm.graph.nodes:
-        if node.op == "output" or node in dynamic:
-            continue
-        if any(u in dynamic or u is output for u in node.users) and node not in boundary:
-            boundary.append(node)
-
-    trunk_graph = fx.Graph()
-    env: dict[fx.Node, fx.Node] = {}
-    for node in gm.graph.nodes:
-        if node.op == "output" or node in dynamic:
-            continue
-        env[node] = trunk_graph.node_copy(node, lambda n: env[n])
-    trunk_graph.output(tuple(env[n] for n in boundary))
-    trunk = _compact(fx.GraphModule(gm, trunk_graph))
-    with torch.no_grad():
-        values = trunk(example)
-    tensor_boundary = [n for n, v in zip(boundary, values) if isinstance(v, Tensor)]
-    constants = {n: (tuple(v) if isinstance(v, torch.Size) else v) for n, v in zip(boundary, values)
-                 if not isinstance(v, Tensor)}
-
-    tail_graph = fx.Graph()
-    tenv: dict[fx.Node, object] = {}
-    for i, n in enumerate(tensor_boundary):
-        tenv[n] = tail_graph.placeholder(f"part{i}")
-    tenv.update(constants)
-    for node in gm.graph.nodes:
-        if node in dynamic:
-            tenv[node] = tail_graph.node_copy(node, lambda n: tenv[n])
-    tail_graph.output(fx.map_arg(output.args[0], lambda n: tenv[n]))
-    tail = fx.GraphModule(gm, tail_graph)
-
-    trunk_graph2 = fx.Graph()  # the trunk returns only the tensors that cross the cut
-    env2: dict[fx.Node, fx.Node] = {}
-    for node in gm.graph.nodes:
-        if node.op == "output" or node in dynamic:
-            continue
-        env2[node] = trunk_graph2.node_copy(node, lambda n: env2[n])
-    trunk_graph2.output(tuple(env2[n] for n in tensor_boundary))
-    return _compact(fx.GraphModule(gm, trunk_graph2)), tail
-
-
-def _compact(gm):
-    gm.graph.eliminate_dead_code()
-    gm.recompile()
-    return gm
 
 
 # --- the whole model ------------------------------------------------------------------------------------
