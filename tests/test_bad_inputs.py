@@ -90,6 +90,13 @@ def test_recipe_yaml_syntax_error(tmp_path, capsys):
     _no_run_folders(tmp_path)
 
 
+def test_reward_shaping_on_an_env_without_geodesic_distances_is_refused(tmp_path, capsys):
+    line = _fail(capsys, *_fit(tmp_path, "env.reward_shaping_scale=1.0"))
+    assert line == (f"mvfm: error: env {TOY_ENV!r} does not take env.reward_shaping_scale (the shaped reward needs the "
+                    "env's geodesic distances: procroom, savn-offline and thor have them); set it to 0")
+    _no_run_folders(tmp_path)
+
+
 # -- head lists -------------------------------------------------------------------------------------------------
 def test_a_head_named_twice_is_refused(tmp_path, capsys):
     line = _fail(capsys, *_fit(tmp_path, "--heads", "det,det"))

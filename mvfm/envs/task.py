@@ -100,6 +100,16 @@ EVALUATED_INFO_KEYS: tuple[str, ...] = ("success", "optimal_path_length_m", "pat
 assert set(EVALUATED_INFO_KEYS) <= set(INFO_KEYS)
 
 
+def geodesic_decrease_m(metres, before: int, after: int, scale: float) -> float:
+    """The shaping term's input for a move from state ``before`` to ``after`` of a state graph whose geodesic
+    distances to the goal are ``metres``: 0 when shaping is off or either distance is not finite (a state the goal
+    cannot be reached from)."""
+    if not scale:
+        return 0.0
+    d0, d1 = float(metres[before]), float(metres[after])
+    return d0 - d1 if math.isfinite(d0) and math.isfinite(d1) else 0.0
+
+
 @dataclass(frozen=True)
 class NavigationTask:
     """Reward, termination and SPL of object-goal navigation; ``start`` opens one episode's measures."""

@@ -79,6 +79,9 @@ def probe_env(cfg: EnvConfig) -> EnvInfo:
 
     typed = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in ("name", "options")}
     factory = env_factory(cfg.name, cfg.options, offered=typed)
+    if cfg.reward_shaping_scale and "reward_shaping_scale" not in factory.options:
+        raise ValueError(f"env {cfg.name!r} does not take env.reward_shaping_scale (the shaped reward needs the "
+                         "env's geodesic distances: procroom, savn-offline and thor have them); set it to 0")
     env = factory()
     try:
         if not isinstance(env.action_space, spaces.Discrete):

@@ -31,7 +31,14 @@ from mvfm.envs.savn.format import (
     floor_plan_number,
 )
 from mvfm.envs.savn.graph import MOVE_ACTIONS
-from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
+from mvfm.envs.task import (
+    DEFAULT_MAX_STEPS,
+    STEP_PENALTY,
+    SUCCESS_REWARD,
+    EpisodeMeasures,
+    NavigationTask,
+    geodesic_decrease_m,
+)
 from mvfm.envs.thor.classes import class_names_for, class_of_type, thor_class_names
 
 SUCCESS_MODES = ("paper", "savn")
@@ -103,6 +110,7 @@ class SavnOfflineEnv(gymnasium.Env):
         max_steps: int = DEFAULT_MAX_STEPS,
         step_penalty: float = STEP_PENALTY,
         success_reward: float = SUCCESS_REWARD,
+        reward_shaping_scale: float = 0.0,
         class_vocabulary: str | None = None,
         max_boxes: int = 32,
         include_features: bool = False,
@@ -118,11 +126,13 @@ class SavnOfflineEnv(gymnasium.Env):
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
         # SPL as SAVN's compute_spl counts it (in actions) in savn mode, in metres (Eq. 4) in paper mode
-        self.task = NavigationTask(float(step_penalty), float(success_reward), max_steps=int(max_steps),
+        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
+                                   max_steps=int(max_steps),
                                    spl_unit="steps" if success_mode == "savn" else "metres")
         self.max_steps = self.task.max_steps
         self.step_penalty = self.task.step_penalty
         self.success_reward = self.task.success_reward
+        self.reward_shaping_scale = self.task.reward_shaping_scale
         self.max_boxes = int(max_boxes)
         self.include_features = bool(include_features)
         self.render_mode = render_mode
@@ -343,6 +353,7 @@ class SavnOfflineEnv(gymnasium.Env):
         name = ACTIONS[action]
         goal = self._goal(self._scene, self._target)
         moved, moved_m = True, 0.0
+        before = self._state
         if name != "Done":
             graph = self.scene.graph
             j = graph.step(self._state, name)
@@ -351,7 +362,8 @@ class SavnOfflineEnv(gymnasium.Env):
                 moved_m = float(graph.step_lengths_m[self._state, MOVE_ACTIONS.index(name)])
                 self._state = j
         reward, terminated, truncated = self._measures.step(
-            done=name == "Done", success=bool(np.any(goal.states == self._state)), moved_m=moved_m)
+            done=name == "Done", success=bool(np.any(goal.states == self._state)), moved_m=moved_m,
+            geodesic_decrease_m=geodesic_decrease_m(goal.metres, before, self._state, self.reward_shaping_scale))
         # A blocked move or Done leaves the frame as it was; copies, since callers may keep what they get.
         obs = self._observe() if name != "Done" and moved else {k: v.copy() for k, v in self._last_obs.items()}
         info = self._info(last_action=name, last_action_success=moved)

@@ -54,7 +54,14 @@ from mvfm.envs.savn.graph import (
     StateGraph,
     grid_graph_edges,
 )
-from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
+from mvfm.envs.task import (
+    DEFAULT_MAX_STEPS,
+    STEP_PENALTY,
+    SUCCESS_REWARD,
+    EpisodeMeasures,
+    NavigationTask,
+    geodesic_decrease_m,
+)
 from mvfm.envs.thor.classes import PAPER_TARGETS_THOR, VOCABULARIES, class_names_for, class_of_type
 
 INSTALL_HINT = (
@@ -169,6 +176,7 @@ class ThorEnv(gymnasium.Env):
         max_steps: int = DEFAULT_MAX_STEPS,
         step_penalty: float = STEP_PENALTY,
         success_reward: float = SUCCESS_REWARD,
+        reward_shaping_scale: float = 0.0,
         class_vocabulary: str = "thor",
         max_boxes: int = 32,
         headless: bool | None = None,
@@ -194,11 +202,13 @@ class ThorEnv(gymnasium.Env):
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
         self.horizons_deg = tuple(int(h) for h in horizons_deg)
-        self.task = NavigationTask(float(step_penalty), float(success_reward), max_steps=int(max_steps),
+        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
+                                   max_steps=int(max_steps),
                                    spl_unit="steps" if success_mode == "savn" else "metres")
         self.max_steps = self.task.max_steps
         self.step_penalty = self.task.step_penalty
         self.success_reward = self.task.success_reward
+        self.reward_shaping_scale = self.task.reward_shaping_scale
         self.class_vocabulary = class_vocabulary
         self.class_names = class_names_for(class_vocabulary)
         self.max_boxes = int(max_boxes)
@@ -353,11 +363,15 @@ class ThorEnv(gymnasium.Env):
         action = validate_action(action)
         name = ACTIONS[action]
         success, moved, moved_m = False, True, 0.0
+        before = self._state
         if name == "Done":
             success = self._target_visible()
         else:
             moved, moved_m = self._act(name)
-        reward, terminated, truncated = self._measures.step(done=name == "Done", success=success, moved_m=moved_m)
+        metres = self._goal(self._current, self._target)[2]
+        reward, terminated, truncated = self._measures.step(
+            done=name == "Done", success=success, moved_m=moved_m,
+            geodesic_decrease_m=geodesic_decrease_m(metres, before, self._state, self.reward_shaping_scale))
         obs = self._observe()
         return obs, reward, terminated, truncated, self._info(name, moved)
 
