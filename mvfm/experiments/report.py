@@ -104,11 +104,17 @@ def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> 
     return SweepResult(experiment, parent.info.run_id, parent.data.tags.get("mvfm.sweep", ""), models, children)
 
 
+POLICY_CURVES = {"train/rolling_success_rate": "train/rolling_policy_success_rate",
+                 "train/rolling_spl": "train/rolling_policy_spl"}
+"""Fig. 3 draws the episodes the policy acted in alone where a run logs them (a DAgger stage lets the oracle steer
+part of the others, which would show the oracle's success as the policy's)."""
+
+
 def _curve(client, run_id: str) -> dict[str, list[tuple[float, float]]]:
     """Learning-curve metrics against env steps (joined on the logging step)."""
     steps = {m.step: m.value for m in client.get_metric_history(run_id, "train/env_steps")}
     out = {}
-    for key in ("train/rolling_success_rate", "train/rolling_spl"):
+    for key in ("train/rolling_success_rate", "train/rolling_spl", *POLICY_CURVES.values()):
         points = [(steps[m.step], m.value) for m in client.get_metric_history(run_id, key) if m.step in steps]
         if points:
             out[key] = sorted(points)
@@ -234,7 +240,7 @@ def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) ->
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for model, runs in result.by_model().items():
         for ax, key, label in ((axes[0], "train/rolling_success_rate", "SR"), (axes[1], "train/rolling_spl", "SPL")):
-            curves = [np.array(r.curve[key]) for r in runs if r.curve.get(key)]
+            curves = [np.array(r.curve.get(POLICY_CURVES[key]) or r.curve[key]) for r in runs if r.curve.get(key)]
             if not curves:
                 continue
             end = min(c[-1, 0] for c in curves)
@@ -243,7 +249,7 @@ def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) ->
             line, = ax.plot(grid, ys.mean(0), label=f"{model} ({len(curves)} seeds)")
             ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
             ax.set_xlabel("training env steps")
-            ax.set_ylabel(f"rolling training {label} (%)")
+            ax.set_ylabel(f"rolling training {label} (%), episodes the policy acted in")
     for ax, title in zip(axes, ("Success rate", "SPL")):
         ax.set_title(f"{title} while training (Fig. 3)")
         ax.grid(alpha=0.3)

@@ -189,6 +189,11 @@ class MVFMLightning(L.LightningModule):
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
                             "train/env_steps": float(self.env_steps)})
             metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
+            policy_sr, policy_spl = self.episodes.policy_success_rate(), self.episodes.policy_spl()
+            if policy_sr is not None:  # the episodes the oracle did not steer (DAgger), i.e. the policy's own skill
+                metrics["train/rolling_policy_success_rate"] = policy_sr
+            if policy_spl is not None:
+                metrics["train/rolling_policy_spl"] = policy_spl
             inner = self.episodes.inner_steps()
             if inner is not None:  # meta-SGD: how often episodes adapt (a3c's schedule)
                 metrics["train/rolling_inner_steps"] = inner

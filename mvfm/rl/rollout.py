@@ -47,7 +47,7 @@ class Rollout:
     oracle_actions: Any = None
     """(T, B) long: the env's shortest-path action for each observation acted on (-1: unknown)."""
     episodes: list[tuple] = field(default_factory=list)
-    """Finished episodes: (success, length, return, spl, inner meta steps or nan)."""
+    """Finished episodes: (success, length, return, spl, inner meta steps or nan, share of steps the oracle acted)."""
     """(success, length, return) of every episode finished in this rollout."""
     collect_s: float = 0.0
     stats: dict[str, float] = field(default_factory=dict)
@@ -71,6 +71,8 @@ class Collector:
         self.oracle = None
         self.state = None
         self.expert_prob = 0.0
+        self._expert_steps = np.zeros(self.num_envs, np.int64)
+        """Per env: steps of the current episode the oracle acted (DAgger), for the policy-only rolling SR."""
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
         self.stop: threading.Event | None = None
         """Set to abandon the rollout in progress at the next env step (:class:`Preempted` is raised)."""
@@ -168,6 +170,7 @@ class Collector:
             if self.expert_prob > 0.0:  # DAgger's mixture: act as the oracle with probability beta
                 expert = (torch.rand(B, generator=self.generator) < self.expert_prob) & (oracle[t] >= 0)
                 action = torch.where(expert, oracle[t], action)
+                self._expert_steps += expert.numpy().astype(np.int64)
             obs, reward, _term, _trunc, info = self.venv.step(action.numpy())
             done = np.asarray(info["episode_done"], dtype=bool)
             cut = np.flatnonzero(np.asarray(info.get("episode_truncated", np.zeros(B, bool)), dtype=bool))
@@ -183,9 +186,12 @@ class Collector:
             dones[t] = torch.as_tensor(done)
             inner_counts = state.counted() if self.meta is not None else None
             for i in np.flatnonzero(done):
-                episodes.append((bool(info["episode_success"][i]), int(info["episode_length"][i]),
+                length = int(info["episode_length"][i])
+                episodes.append((bool(info["episode_success"][i]), length,
                                  float(info["episode_return"][i]), float(info["episode_spl"][i]),
-                                 float("nan") if inner_counts is None else float(inner_counts[i])))
+                                 float("nan") if inner_counts is None else float(inner_counts[i]),
+                                 float(self._expert_steps[i]) / max(1, length)))
+                self._expert_steps[i] = 0
             state = a3c.reset_done(model, state, action, dones[t], self.meta, collecting=True)
             self._remember(obs, info)
         _, target = split_observation(self.obs)
@@ -415,6 +421,20 @@ class RollingEpisodes:
         """Share of finished episodes that got no inner step (None: meta-learning off)."""
         values = [e[4] for e in self.episodes if len(e) > 4 and not np.isnan(e[4])]
         return float(np.mean([v == 0 for v in values])) if values else None
+
+    def _policy_acted(self) -> list:
+        """Episodes the policy acted in alone (no DAgger step by the oracle; older records without the share too)."""
+        return [e for e in self.episodes if len(e) <= 5 or e[5] == 0.0]
+
+    def policy_success_rate(self) -> float | None:
+        """Rolling SR of the episodes the policy acted in alone (None: none yet, e.g. early in a DAgger stage)."""
+        eps = self._policy_acted()
+        return float(np.mean([e[0] for e in eps])) if eps else None
+
+    def policy_spl(self) -> float | None:
+        """Rolling SPL of the episodes the policy acted in alone (None: none with a path length yet)."""
+        values = [e[3] for e in self._policy_acted() if len(e) > 3 and not np.isnan(e[3])]
+        return float(np.mean(values)) if values else None
 
     def spl(self) -> float:
         """Rolling SPL (episodes of envs without path lengths, and of checkpoints older than it, left out)."""

@@ -48,3 +48,31 @@ def test_imitation_then_rl_resumes_the_stage_and_the_counters(tmp_path):
     assert second["global_step"] == 6 and second["mvfm"]["stage"] == "rl" and second["mvfm"]["imitation_beta"] is None
     assert second["mvfm"]["env_steps"] == 6 * 16
     assert all(int(s["step"]) == 6 for s in second["optimizer_states"][0]["state"].values())
+
+
+def test_episodes_the_oracle_steered_are_kept_out_of_the_policy_success_rate():
+    """With DAgger's beta = 1 every finished episode was acted by the oracle (share 1, all successes) and the
+    policy-only rolling SR has no episode yet; with beta = 0 every episode is the policy's own and both rates agree."""
+    from mvfm.rl.rollout import RollingEpisodes
+
+    torch.manual_seed(0)
+    module = _module("rl.vector_env=sync", "rl.num_envs=4", "rl.rollout_steps=8", "rl.meta=false", "env.max_steps=12")
+    collector = module._collector()
+    try:
+        collector.expert_prob = 1.0
+        steered = [e for _ in range(3) for e in collector.collect().episodes]
+        collector.expert_prob = 0.0
+        collector.collect()  # episodes begun under the oracle end here: not the policy's alone
+        collector.collect()
+        own = [e for _ in range(6) for e in collector.collect().episodes]
+    finally:
+        collector.venv.close()
+    assert steered and all(e[5] == 1.0 and e[0] for e in steered)
+    rolling = RollingEpisodes(100)
+    rolling.extend(steered)
+    assert rolling.success_rate() == 1.0 and rolling.policy_success_rate() is None
+    assert own and all(e[5] == 0.0 for e in own)
+    rolling.extend(own)
+    policy_only = RollingEpisodes(100)
+    policy_only.extend(own)
+    assert rolling.policy_success_rate() == policy_only.success_rate() < 1.0
