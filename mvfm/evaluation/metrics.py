@@ -46,6 +46,8 @@ class EpisodeResult:
     """Total wall time spent in ``agent.act`` over the episode, milliseconds."""
     spl_defined: bool = True
     """False for envs without path lengths (e.g. gym:<id> envs): SPL is NaN and left out of means."""
+    inner_steps: int | None = None
+    """Inner meta-SGD steps the agent took in the episode (None: an agent without meta-learning)."""
 
     @property
     def spl(self) -> float:

@@ -76,6 +76,7 @@ def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = D
         reward=reward_sum,
         inference_time_ms=1000.0 * act_seconds,
         spl_defined=bool(info.get("spl_defined", True)),
+        inner_steps=getattr(agent, "inner_steps", None),
     )
 
 

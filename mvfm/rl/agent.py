@@ -79,6 +79,13 @@ class MVFMAgent:
         if self.meta is not None:
             self.state = self.state.detached(requires_grad=True)
 
+    @property
+    def inner_steps(self) -> int | None:
+        """Inner meta-SGD steps taken in the current episode (None without meta-learning)."""
+        if self.meta is None or self.state is None:
+            return None
+        return int(self.state.counted()[0])
+
     def act(self, obs: dict[str, Any] | np.ndarray, info: dict[str, Any]) -> int:
         """The next action index for one observation (runs the inner meta-SGD steps when due)."""
         if self.state is None:

@@ -220,3 +220,32 @@ def test_every_episode_gets_its_inner_steps_on_the_shared_clock():
     # the earlier rule (an env takes part once its episode is >= k steps old) gave every episode shorter than k
     # no inner step at all
     assert any(n > 0 for n, length in zip(got, done_lengths) if length < k)
+
+
+def test_an_evaluated_meta_agent_reports_each_episodes_inner_steps():
+    """One env at evaluation: the clock is the episode's step count, so an episode of L actions gets floor(L/k)
+    inner steps (SAVN's schedule), recorded per episode; an agent without meta-learning records None."""
+    from mvfm.envs.procroom.env import ProcRoomEnv
+    from mvfm.evaluation.episodes import EvalEpisode
+    from mvfm.evaluation.runner import run_episode
+    from mvfm.rl.agent import MVFMAgent
+    from mvfm.rl.build import probe_env
+    from mvfm.rl.config import load_config, to_dict
+    from mvfm.rl.lightning import MVFMLightning
+    from tests.rl.conftest import TINY
+
+    k = 3
+    for meta in (True, False):
+        cfg = load_config(None, [*TINY, "heads.names=[]", f"rl.meta={str(meta).lower()}", f"rl.meta_every_steps={k}",
+                                 "env.name=procroom", "env.rooms=[bathroom_01]", "env.offline_cache_dir=null"])
+        env_info = probe_env(cfg.env)
+        torch.manual_seed(0)
+        module = MVFMLightning(to_dict(cfg), env_info.to_dict())
+        agent = MVFMAgent(module.model, cfg, env_info)
+        env = ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=cfg.env.frame_size_px)
+        results = [run_episode(env, agent, EvalEpisode(i, i, None), max_steps=8) for i in range(4)]
+        if meta:
+            assert [r.inner_steps for r in results] == [r.steps // k for r in results]
+            assert any(r.inner_steps for r in results)
+        else:
+            assert all(r.inner_steps is None for r in results)
