@@ -87,6 +87,28 @@ class ProcRoomConfig:
     """gymnasium render mode: None or rgb_array."""
 
 
+SCENE_CACHE_SIZE = 128
+"""Scenes with their state graphs kept per process (shared by every ProcRoomEnv in it)."""
+PATHS_CACHE_SIZE = 2048
+"""(scene, target) success sets with their shortest paths kept per process: computing one renders the target's
+candidate views (0.25-0.7 s at the default settings), so training on all 88 train plans (about 440 pairs, ~0.4 MB
+each) must not recompute them; a per-env cache of 64 did at almost every reset, which cut a 16-env run on the 88
+plans to ~30 env steps/s."""
+_SCENES: OrderedDict[tuple, tuple[Scene, StateGraph]] = OrderedDict()
+_PATHS: OrderedDict[tuple, ShortestPaths] = OrderedDict()
+
+
+def _lru_get(cache: OrderedDict, key, make, bound: int):
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = make()
+    cache[key] = value
+    while len(cache) > bound:
+        cache.popitem(last=False)
+    return value
+
+
 class ProcRoomEnv(gym.Env):
     """Embedded procedural indoor rooms (kitchen/living/bed/bath), moderngl on EGL, exact shortest paths."""
 
@@ -172,8 +194,6 @@ class ProcRoomEnv(gym.Env):
         if "boxes" in self.modalities and "instance" not in outs:
             outs.append("instance")
         self._outputs = tuple(outs)
-        self._scenes: OrderedDict[str, tuple[Scene, StateGraph]] = OrderedDict()
-        self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
         self._offline: dict[str, dict[str, np.ndarray]] = {}
         self._frame_table = ""
         self._target_state = -1
@@ -186,29 +206,28 @@ class ProcRoomEnv(gym.Env):
 
     # -- scenes and shortest paths (cached) --------------------------------------------------------
     def scene_graph(self, room_id: str, arrangement_seed: int) -> tuple[Scene, StateGraph]:
-        key = f"{room_id}:{arrangement_seed}"
-        if key in self._scenes:
-            self._scenes.move_to_end(key)
-            return self._scenes[key]
-        scene = Scene(room_id, arrangement_seed, self.agent_radius_m)
-        item = (scene, StateGraph(scene))
-        self._scenes[key] = item
-        while len(self._scenes) > 16:
-            self._scenes.popitem(last=False)
-        return item
+        """The scene and its state graph (cached per process: the envs of a sync vector env share them)."""
+        key = (room_id, int(arrangement_seed), float(self.agent_radius_m))
+
+        def make() -> tuple[Scene, StateGraph]:
+            scene = Scene(room_id, arrangement_seed, self.agent_radius_m)
+            return scene, StateGraph(scene)
+
+        return _lru_get(_SCENES, key, make, SCENE_CACHE_SIZE)
 
     def shortest_paths(self, scene: Scene, graph: StateGraph, target: str) -> ShortestPaths:
-        key = (scene.key, target)
-        if key in self._paths:
-            self._paths.move_to_end(key)
-            return self._paths[key]
-        goal = success_states(scene, graph, self.renderer, target, self.success_distance_m, self.min_visible_pixels,
-                              self.visibility_resolution_px)
-        paths = graph.paths_to(goal)
-        self._paths[key] = paths
-        while len(self._paths) > 64:
-            self._paths.popitem(last=False)
-        return paths
+        """Success states of ``target`` and the shortest paths to them (cached per process, keyed by everything
+        success depends on)."""
+        key = (scene.key, float(self.agent_radius_m), target, float(self.success_distance_m),
+               int(self.min_visible_pixels), int(self.visibility_resolution_px), float(self.renderer.fov_deg),
+               float(self.renderer.camera_height_m))
+
+        def make() -> ShortestPaths:
+            goal = success_states(scene, graph, self.renderer, target, self.success_distance_m,
+                                  self.min_visible_pixels, self.visibility_resolution_px)
+            return graph.paths_to(goal)
+
+        return _lru_get(_PATHS, key, make, PATHS_CACHE_SIZE)
 
     def _arrangement(self, rng: np.random.Generator) -> int:
         if self.fixed_arrangement:
