@@ -19,6 +19,20 @@ from typing import Any
 SIGNALS = ("SIGTERM", "SIGUSR1")
 
 
+def ignore_in_worker() -> None:
+    """Set SIGTERM and SIGUSR1 to ``SIG_IGN`` in this (worker) process.
+
+    A preempted job's signal goes to the whole process group: worker processes (env workers, DataLoader workers)
+    get it too, and one that dies of it can bring the main process down before :class:`Preemption` has written
+    its checkpoint. The main process stops and closes its workers itself, so workers ignore both signals.
+    """
+    import signal
+
+    for name in SIGNALS:
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+
 class Preemption:
     """The signal handler, the checkpoint callback and the closing line of a preempted run.
 

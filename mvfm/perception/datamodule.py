@@ -5,7 +5,7 @@ layout.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -14,6 +14,7 @@ import numpy as np
 from lightning import LightningDataModule
 
 from mvfm.perception.shards import DatasetError, RenderFn, RenderSpec, build_dataset, load_part
+from mvfm.preemption import ignore_in_worker
 
 if TYPE_CHECKING:
     from mvfm.perception.external import ExternalSpec
@@ -77,6 +78,24 @@ def collate_frames(items: list[dict[str, np.ndarray]]) -> dict[str, Any]:
             batch["boxes"].append(torch.from_numpy(np.ascontiguousarray(it["boxes"][keep], np.float32)))
             batch["box_labels"].append(torch.from_numpy(it["box_classes"][keep].astype(np.int64)))
     return batch
+
+
+class WorkerInit:
+    """A DataLoader ``worker_init_fn`` that ignores the preemption signals, then runs ``inner`` (if any).
+
+    With ``num_workers > 0`` the loader's worker processes share the job's process group, so a preempted job's
+    SIGTERM/SIGUSR1 reaches them too; a worker killed by it makes the loader raise in the main process before
+    :class:`mvfm.preemption.Preemption` has written its checkpoint. The main process shuts its workers down itself.
+    A class (not a closure) so that it pickles for spawned workers.
+    """
+
+    def __init__(self, inner: Callable[[int], None] | None = None) -> None:
+        self.inner = inner
+
+    def __call__(self, worker_id: int) -> None:
+        ignore_in_worker()
+        if self.inner is not None:
+            self.inner(worker_id)
 
 
 def array_keys(ground_truth: Iterable[str]) -> list[str]:
@@ -178,7 +197,7 @@ class PretrainDataModule(LightningDataModule):
         return DataLoader(
             self.train_set, batch_size=self.spec.batch_size, shuffle=True, drop_last=len(self.train_set) >
             self.spec.batch_size, num_workers=self.spec.num_workers, collate_fn=collate_frames,
-            persistent_workers=self.spec.num_workers > 0,
+            persistent_workers=self.spec.num_workers > 0, worker_init_fn=WorkerInit(),
         )
 
     def val_dataloader(self):
@@ -187,6 +206,7 @@ class PretrainDataModule(LightningDataModule):
         return DataLoader(
             self.holdout_set, batch_size=self.spec.batch_size, shuffle=False, num_workers=self.spec.num_workers,
             collate_fn=collate_frames, persistent_workers=self.spec.num_workers > 0,
+            worker_init_fn=WorkerInit(),
         )
 
     def train_statistics(self) -> dict[str, Any]:

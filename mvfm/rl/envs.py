@@ -131,14 +131,13 @@ class _EnvFn:
 
     def __call__(self) -> gymnasium.Env:
         import multiprocessing
-        import signal
+
+        from mvfm.preemption import ignore_in_worker
 
         if multiprocessing.parent_process() is not None:
             # an env worker process: a preempted job's SIGTERM/SIGUSR1 goes to the whole process group, and the
             # learner must outlive it to write its checkpoint (it closes the workers itself)
-            for name in ("SIGTERM", "SIGUSR1"):
-                if hasattr(signal, name):
-                    signal.signal(getattr(signal, name), signal.SIG_IGN)
+            ignore_in_worker()
         return EpisodeEnv(self.factory(), self.seed)
 
 
