@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -27,6 +28,10 @@ BACKBONE_FORMAT = "mvfm-backbone/1"
 
 class Backbone(nn.Module):
     """timm ``features_only`` model at output stride 16 + a 3x3 dilated reduction conv to ``out_channels``."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+    """ImageNet statistics (non-persistent buffers) used by :meth:`normalize`."""
 
     def __init__(
         self,
@@ -51,7 +56,9 @@ class Backbone(nn.Module):
             ) from exc
         if weights_path is not None:
             self.load_trunk_weights(weights_path)
-        in_ch = self.trunk.feature_info.channels()[-1]
+        # a features_only model carries timm's FeatureInfo (create_model is typed as returning a plain Module)
+        feature_info: Any = self.trunk.feature_info
+        in_ch = feature_info.channels()[-1]
         # The paper's randomly initialised 3x3 conv with holes (dilation 2) appended to conv5, 2048 -> 1024.
         self.reduce = nn.Sequential(
             nn.Conv2d(in_ch, out_channels, 3, padding=2, dilation=2, bias=False),

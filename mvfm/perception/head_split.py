@@ -9,13 +9,19 @@ runs the tail, the layers that train.
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
+if TYPE_CHECKING:
+    from torch.fx.node import Argument
+
+    from mvfm.perception.head import Head
+
 
 class _EmbedOnly(nn.Module):
-    def __init__(self, head: nn.Module) -> None:
+    def __init__(self, head: Head) -> None:
         super().__init__()
         self.head = head
 
@@ -32,7 +38,10 @@ class HeadSplit(nn.Module):
     exactly, the trunk is the identity and the tail the whole ``embed`` (correct, only slower).
     """
 
-    def __init__(self, head: nn.Module, example: Tensor) -> None:
+    _n_out: int
+    """The tail's number of inputs, set on first use by :func:`mvfm.rl.model._n_outputs`."""
+
+    def __init__(self, head: Head, example: Tensor) -> None:
         super().__init__()
         self.head = head
         self.split_ok = False
@@ -57,7 +66,7 @@ class HeadSplit(nn.Module):
         return self.tail_fn(*parts) if self.split_ok else self.head.embed(parts[0])
 
 
-def _fx_split(head: nn.Module, example: Tensor):
+def _fx_split(head: Head, example: Tensor):
     import torch.fx as fx
 
     trainable = {id(p) for p in head.parameters() if p.requires_grad}
@@ -104,7 +113,7 @@ def _fx_split(head: nn.Module, example: Tensor):
                  if not isinstance(v, Tensor)}
 
     tail_graph = fx.Graph()
-    tenv: dict[fx.Node, object] = {}
+    tenv: dict[fx.Node, Argument] = {}
     for i, n in enumerate(tensor_boundary):
         tenv[n] = tail_graph.placeholder(f"part{i}")
     tenv.update(constants)

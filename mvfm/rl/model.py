@@ -17,12 +17,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mvfm.perception.head_split import HeadSplit
+
+if TYPE_CHECKING:
+    from mvfm.perception.backbone import Backbone
+    from mvfm.perception.head import Head
 
 ADAPTABLE_MODULES: tuple[str, ...] = (
     "fusion", "target_embed", "action_embed", "joint", "lstm_input", "lstm", "actor", "critic",
@@ -104,6 +109,7 @@ def actor_critic(input_size: int, hidden_size: int, num_actions: int) -> tuple[L
     """The LSTM, actor and critic of an A3C policy, the actor initialised near-uniform (A3C's normalised-column
     init, scale 0.01) and both output biases zero."""
     lstm, actor, critic = LSTMCell(input_size, hidden_size), Linear(hidden_size, num_actions), Linear(hidden_size, 1)
+    assert actor.bias is not None and critic.bias is not None  # built with bias=True above
     with torch.no_grad():
         actor.weight.mul_(0.01 / actor.weight.norm(dim=1, keepdim=True).clamp_min(1e-8))
         actor.bias.zero_()
@@ -239,10 +245,13 @@ class MVFMModel(nn.Module):
     agent append them with :meth:`episode_features`.
     """
 
+    target_table: Tensor | None
+    """A buffer (moves with the model), or None for an env without targets."""
+
     def __init__(
         self,
-        backbone: nn.Module,
-        heads: dict[str, nn.Module],
+        backbone: Backbone,
+        heads: dict[str, Head],
         frame_hw: tuple[int, int],
         num_actions: int,
         target_table: Tensor | None,
@@ -252,7 +261,7 @@ class MVFMModel(nn.Module):
         frozen_precision: str = "fp32",
         fuse_backbone: bool = False,
         core_factory: type[nn.Module] | None = None,
-        **core_kwargs: int,
+        **core_kwargs: Any,
     ) -> None:
         super().__init__()
         factory = core_factory or PolicyCore
@@ -278,7 +287,7 @@ class MVFMModel(nn.Module):
         self.num_actions = num_actions
         for p in backbone.parameters():
             p.requires_grad_(train_backbone)
-        for head in self.heads.values():
+        for head in heads.values():  # the modules of self.heads, typed as heads
             policy = {id(p) for p in head.policy_parameters()}
             for p in head.parameters():  # a core with declared inputs uses no head embedding: all frozen
                 p.requires_grad_(not self.core_inputs and (train_trunk or id(p) in policy))
@@ -287,14 +296,14 @@ class MVFMModel(nn.Module):
         else:
             self.target_table = None
         self.backbone.eval()
-        for head in self.heads.values():
+        for head in heads.values():
             head.eval()
         with torch.no_grad():
             f_im = backbone(torch.zeros(1, 3, *frame_hw))
         self.map_hw = tuple(f_im.shape[-2:])
         self.splits: dict[str, HeadSplit] = {}
         in_channels = 0
-        for name, head in ({} if self.core_inputs else self.heads).items():
+        for name, head in ({} if self.core_inputs else heads).items():
             split = HeadSplit(head, torch.randn_like(f_im))
             self.splits[name] = split
             with torch.no_grad():
@@ -320,7 +329,10 @@ class MVFMModel(nn.Module):
         self.fusion_in_channels = in_channels
         target_dim = 0 if target_table is None else int(target_table.shape[1])
         self.core = factory(in_channels, self.map_hw, num_actions, target_dim, **core_kwargs)
-        self.hidden_size = self.core.hidden_size
+        hidden_size = self.core.hidden_size
+        if not isinstance(hidden_size, int):
+            raise TypeError(f"core {factory.__name__} must set an int hidden_size (got {hidden_size!r})")
+        self.hidden_size = hidden_size
         self.interaction = (
             InteractionLoss(self.hidden_size, num_actions, interaction_hidden) if interaction_hidden else None
         )
@@ -347,7 +359,7 @@ class MVFMModel(nn.Module):
                 if split.split_ok:
                     cast_frozen(self.heads[name], self._frozen_dtype)
             if self.core_inputs:  # the heads are wholly frozen
-                for head in self.heads.values():
+                for head in heads.values():
                     cast_frozen(head, self._frozen_dtype)
 
     def train(self, mode: bool = True) -> MVFMModel:
@@ -410,7 +422,10 @@ class MVFMModel(nn.Module):
                 out.append(target_parts[self.frame_inputs.index("f_im")])
             elif name == "scene_index":
                 device = self.target_table.device if self.target_table is not None else self.backbone_device()
-                idx = torch.tensor([float(self.core.scene_index(s)) for s in scene_ids], device=device)
+                scene_index = self.core.scene_index
+                if not callable(scene_index):
+                    raise TypeError(f"core {type(self.core).__name__} reads scene_index but has no scene_index method")
+                idx = torch.tensor([float(scene_index(s)) for s in scene_ids], device=device)
                 out.append(idx[:, None, None, None].expand(-1, 1, *self.map_hw).contiguous())
         return tuple(out)
 
@@ -427,6 +442,7 @@ class MVFMModel(nn.Module):
         if self._needs_f_im:
             f_im, i = parts[0], 1
         if not self.head_names:
+            assert f_im is not None  # no heads: _needs_f_im
             return f_im
         maps = []
         for split in self.splits.values():
@@ -435,8 +451,10 @@ class MVFMModel(nn.Module):
                 maps.append(split.tail(*parts[i:i + n]))
                 i += n
             else:
+                assert f_im is not None  # an unsplit head: _needs_f_im
                 maps.append(split.tail(f_im))
         if self.fuse_backbone:
+            assert f_im is not None  # fuse_backbone: _needs_f_im
             maps.append(f_im)
         return torch.cat(maps, 1)
 
