@@ -24,7 +24,7 @@ import abc
 import functools
 import inspect
 from collections.abc import Iterable, Mapping
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 from torch import Tensor, nn
 
@@ -150,6 +150,12 @@ class Head(nn.Module, metaclass=abc.ABCMeta):
     def hparams(self) -> dict[str, Any]:
         """Constructor keyword arguments that rebuild this head (recorded at construction; stored in checkpoints)."""
         return dict(getattr(self, "_hparams", {}))
+
+
+def heads_in(modules: nn.ModuleDict) -> dict[str, Head]:
+    """The entries of a ``nn.ModuleDict`` that holds heads only, typed as heads (``nn.ModuleDict`` is not generic
+    in torch's stubs: its values are plain Modules)."""
+    return cast("dict[str, Head]", dict(modules.items()))
 
 
 def validate_head_class(name: str, cls: Any) -> None:

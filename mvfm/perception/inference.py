@@ -27,6 +27,7 @@ import copy
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 from torch import Tensor, nn
@@ -34,6 +35,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 PRECISIONS = ("fp32", "bf16")
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+M = TypeVar("M", bound=nn.Module)
 
 
 def _frozen(module: nn.Module) -> bool:
@@ -46,7 +48,7 @@ def _fold_children(parent: nn.Module) -> int:
     if isinstance(parent, nn.Sequential):
         items = list(parent._modules.items())
         for (name, conv), (bn_name, bn) in zip(items, items[1:]):
-            if _foldable(conv, bn):
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d) and _foldable(conv, bn):
                 parent._modules[name] = fuse_conv_bn_eval(conv, bn)
                 parent._modules[bn_name] = nn.Identity()
                 folded += 1
@@ -56,15 +58,15 @@ def _fold_children(parent: nn.Module) -> int:
         if not name.startswith("conv"):
             continue
         bn_name = "bn" + name[len("conv"):]
-        bn = children.get(bn_name)
-        if bn is not None and _foldable(conv, bn):
-            setattr(parent, name, fuse_conv_bn_eval(conv, bn))
+        batchnorm = children.get(bn_name)
+        if isinstance(conv, nn.Conv2d) and isinstance(batchnorm, nn.BatchNorm2d) and _foldable(conv, batchnorm):
+            setattr(parent, name, fuse_conv_bn_eval(conv, batchnorm))
             setattr(parent, bn_name, nn.Identity())
             folded += 1
     return folded
 
 
-def _foldable(conv: nn.Module, bn: nn.Module) -> bool:
+def _foldable(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> bool:
     return (
         type(conv) is nn.Conv2d
         and type(bn) is nn.BatchNorm2d
@@ -76,8 +78,8 @@ def _foldable(conv: nn.Module, bn: nn.Module) -> bool:
     )
 
 
-def fold_batchnorm(module: nn.Module, probe: Callable[[nn.Module], Tensor] | None = None,
-                   rtol: float = 1e-3, atol: float = 1e-4) -> tuple[nn.Module, int]:
+def fold_batchnorm(module: M, probe: Callable[[M], Tensor] | None = None,
+                   rtol: float = 1e-3, atol: float = 1e-4) -> tuple[M, int]:
     """A copy of ``module`` (in eval mode) with its frozen conv+BatchNorm pairs folded.
 
     ``probe(m)`` runs ``m`` on a fixed input; when given, the folded copy must reproduce the original's output
@@ -111,8 +113,8 @@ def cast_frozen(module: nn.Module, dtype: torch.dtype) -> nn.Module:
     return module
 
 
-def prepare_frozen(module: nn.Module, precision: str = "fp32", fold: bool = True,
-                   probe: Callable[[nn.Module], Tensor] | None = None) -> tuple[nn.Module, int]:
+def prepare_frozen(module: M, precision: str = "fp32", fold: bool = True,
+                   probe: Callable[[M], Tensor] | None = None) -> tuple[M, int]:
     """Fold BatchNorm (``fold``), make channels-last and store frozen weights in ``precision``.
 
     Returns ``(prepared copy, number of folded BatchNorms)``; the input module is left unchanged.

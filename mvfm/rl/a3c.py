@@ -106,6 +106,7 @@ def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, devic
 def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings) -> RecurrentState:
     """Re-express stored adapted parameters as ``theta + delta`` so that gradients reach theta (first order
     through the delta carried over a rollout boundary)."""
+    assert state.adapted is not None  # a state made with meta settings carries adapted parameters
     theta = model.adaptable_parameters(meta.modules)
     adapted = [{k: theta[k] + (v - theta[k]).detach() for k, v in a.items()} for a in state.adapted]
     return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
@@ -169,6 +170,7 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
     inner_steps = torch.where(done, torch.zeros_like(steps), state.counted())
     adapted = state.adapted
     if adapted is not None and bool(done.any()):
+        assert meta is not None  # adapted parameters exist only with meta-learning on (initial_state)
         theta = model.adaptable_parameters(meta.modules)
         adapted = list(adapted)
         for b in torch.nonzero(done).flatten().tolist():
@@ -330,6 +332,10 @@ def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, c
     hid = torch.stack(state.window_h, 1)[due_t]
     probs = torch.stack(state.window_p, 1)[due_t]
     mask = torch.arange(n, device=hid.device).unsqueeze(0) >= (n - lengths[due_t]).unsqueeze(1)
+    if model.interaction is None:
+        raise ValueError("meta-learning's inner steps need the model's interaction loss: build the model with "
+                         "interaction_hidden (rl.meta=true does)")
+    assert state.adapted is not None  # a state made with meta settings carries adapted parameters
     with torch.enable_grad():
         loss = model.interaction(hid, probs, mask).sum()
     if not loss.requires_grad:

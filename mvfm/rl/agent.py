@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -19,6 +19,9 @@ from mvfm.rl import a3c
 from mvfm.rl.build import EnvInfo
 from mvfm.rl.config import FitConfig, from_dict
 
+if TYPE_CHECKING:
+    from mvfm.rl.features import FeatureTable
+
 AGENT_ENV_OPTIONS = ("ground_truth_frames",)
 """Env options that change what the policy observes: evaluation builds its env with the agent's values."""
 
@@ -26,7 +29,11 @@ AGENT_ENV_OPTIONS = ("ground_truth_frames",)
 class MVFMAgent:
     """Evaluation wrapper of a trained :class:`mvfm.rl.model.MVFMModel` (``name``, ``reset``, ``act``)."""
 
-    modalities = ("rgb",)
+    modalities: tuple[str, ...] = ("rgb",)
+    env_steps: int
+    """Env steps the policy was trained for (set by :func:`load_agent` from the checkpoint)."""
+    global_step: int
+    """Updates the policy was trained for (set by :func:`load_agent`)."""
 
     def __init__(self, model, config: FitConfig, env: EnvInfo, name: str = "mvfm", greedy: bool = False,
                  seed: int = 0, device: str = "cpu") -> None:
@@ -36,7 +43,7 @@ class MVFMAgent:
         self.name = name
         self.greedy = greedy
         self.device = torch.device(device)
-        self.meta = None
+        self.meta: a3c.MetaSettings | None = None
         if config.rl.meta:
             self.meta = a3c.MetaSettings(config.rl.meta_every_steps, config.rl.meta_lr, tuple(config.rl.meta_adapt),
                                          first_order=True)
@@ -46,8 +53,8 @@ class MVFMAgent:
         self.env_options = {k: v for k, v in config.env.options.items() if k in AGENT_ENV_OPTIONS}
         self._generator = torch.Generator().manual_seed(seed)
         self._seed = seed
-        self.state = None
-        self.feature_table = None
+        self.state: a3c.RecurrentState | None = None
+        self.feature_table: FeatureTable | None = None
         self.table_steps = 0
         """Steps whose frozen features came from a feature table (the rest were computed from the frame)."""
         self._episode_parts: tuple | None = None
@@ -65,7 +72,7 @@ class MVFMAgent:
 
         self.feature_table = FeatureTable(self.model, max_megabytes, device=self.device, disk_dir=disk_dir)
 
-    def reset(self, obs: dict[str, Any], info: dict[str, Any]) -> None:
+    def reset(self, obs: dict[str, Any] | np.ndarray, info: dict[str, Any]) -> None:
         """New episode: zero LSTM state, no previous action, adaptation back to theta.
 
         The sampling generator is reseeded from the seed and the episode's identity, so an episode gets the
@@ -83,6 +90,7 @@ class MVFMAgent:
         """The next action index for one observation (runs the inner meta-SGD steps when due)."""
         if self.state is None:
             self.reset(obs, info)
+        assert self.state is not None  # reset() sets it
         rgb = obs["rgb"] if isinstance(obs, dict) else obs
         rgb_t = torch.as_tensor(np.ascontiguousarray(rgb), device=self.device)[None]
         target = None

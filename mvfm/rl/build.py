@@ -6,13 +6,16 @@ import dataclasses
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from mvfm.envs.registry import EnvFactory
 from mvfm.rl.config import EnvConfig, FitConfig
 from mvfm.rl.model import MVFMModel
+
+if TYPE_CHECKING:
+    from mvfm.perception.backbone import Backbone
 
 
 @dataclass
@@ -91,7 +94,7 @@ def probe_env(cfg: EnvConfig) -> EnvInfo:
         names = getattr(env.unwrapped, "class_names", None) if has_target else None
         if has_target and names is None:
             raise ValueError(f"env {cfg.name!r} has a 'target' observation but no env.class_names to embed it")
-        return EnvInfo(cfg.name, factory.options, int(env.action_space.n), tuple(rgb_space.shape[:2]),
+        return EnvInfo(cfg.name, factory.options, int(env.action_space.n), (rgb_space.shape[0], rgb_space.shape[1]),
                        None if names is None else tuple(names), has_target)
     finally:
         env.close()
@@ -131,7 +134,7 @@ def pretrained_files(value: str, fingerprint: str | None = None) -> PretrainedFi
     same_backbone = latest and latest.get("backbone") and (
         Path(latest["backbone"]).resolve() == backbone.resolve()
         or (fingerprint is not None and latest.get("backbone_fingerprint") == fingerprint))
-    if same_backbone:
+    if latest and same_backbone:
         for name, head in (latest.get("heads") or {}).items():
             heads.setdefault(name, Path(head))
     return PretrainedFiles(value, backbone, heads)
@@ -150,7 +153,7 @@ def _read_latest(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def load_backbone(cfg: FitConfig) -> tuple[torch.nn.Module, str | None]:
+def load_backbone(cfg: FitConfig) -> tuple[Backbone, str | None]:
     """The pretrained backbone from ``heads.pretrained``, else a random one (with a warning); and its fingerprint."""
     from mvfm.perception.backbone import Backbone, load_backbone_checkpoint
 
@@ -232,7 +235,10 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         if not cfg.env.options.get("ground_truth_frames"):
             raise ValueError("model.backbone=ground_truth needs frames that encode the ground truth: add "
                              "env.options={ground_truth_frames: true} (ProcRoom)")
-        backbone = GroundTruthBackbone(len(env.class_names))
+        if env.class_names is None:
+            raise ValueError(f"model.backbone=ground_truth needs the env's class names (its semantic ground truth); "
+                             f"env {env.name!r} has none")
+        backbone: Backbone | GroundTruthBackbone = GroundTruthBackbone(len(env.class_names))
         cfg.model.backbone_channels = backbone.out_channels
         warn_random, fingerprint = False, None
     else:
@@ -246,6 +252,7 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
     if use_target and target_table is None:
         from mvfm.rl.target_embedding import TargetEmbedding
 
+        assert env.class_names is not None  # EnvInfo of an env with a target always has them (from_env refuses one)
         emb = TargetEmbedding(env.class_names, cfg.model.glove_path)
         target_table = emb.table if hasattr(emb, "table") else torch.as_tensor(emb)
     m = cfg.model

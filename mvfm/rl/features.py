@@ -10,9 +10,13 @@ import os
 import threading
 import time
 from collections import OrderedDict
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mvfm.rl.model import MVFMModel
 
 
 class Preempted(Exception):
@@ -105,7 +109,8 @@ class FeatureTable:
             self.f_im_store = TableStore(os.path.join(disk_dir, "f_im"), disk_megabytes)
         self.f_im_loaded = 0
         """f_im tables read from the store instead of running the backbone (another head set filled them)."""
-        self._filler = None
+        self._filler: MVFMModel | None = None
+        """The BatchNorm-folded copy of the model that fills tables (made at the first fill)."""
         self._folds = 0
         self._fingerprint: str | None = None
         self.stop: threading.Event | None = None
@@ -214,6 +219,7 @@ class FeatureTable:
         from mvfm.rl.tables import F_IM_RECIPE
 
         filler = self._filler
+        assert filler is not None  # _compute makes it before it asks for f_im
         store = self.f_im_store
         name = "f_im " + os.path.basename(os.path.dirname(path))
         if store is None:
@@ -286,6 +292,7 @@ class FeatureTable:
                 out = [torch.empty(len(paths), *p.shape[1:]) for p in parts]
             for o, p in zip(out, parts):
                 o[rows] = p
+        assert out is not None  # paths is not empty (paths[0] above)
         return tuple(out)
 
 

@@ -49,6 +49,8 @@ def intact_checkpoint(run_dir: Path, flag: str = "--resume") -> Path:
 def resume_target(cfg: FitConfig, resume: str | bool) -> tuple[Path, Path]:
     """(run folder, checkpoint) of ``--resume``: True (the run named by ``trainer.run_name``), a run folder (its newest
     intact checkpoint) or a ``.ckpt`` file (exactly that one; its run folder is the one above ``checkpoints/``)."""
+    if resume is False:
+        raise ValueError("resume_target needs a --resume value: true, a run folder or a .ckpt")
     if resume is True:
         if not cfg.trainer.run_name:
             raise ValueError("--resume needs the run: pass --resume RUN_DIR (or a .ckpt in it) or trainer.run_name=NAME")
@@ -147,7 +149,7 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     if loggers:
         loggers[0].log_hyperparams(_flatten(to_dict(cfg)))
     if cfg.trainer.max_env_steps is not None:
-        trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))
+        trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))  # type: ignore[attr-defined]  # set by Lightning's CallbackConnector, not declared on Trainer
     ckpt_dir = run_dir / "checkpoints"
     from mvfm.preemption import Preemption
 

@@ -199,7 +199,9 @@ class MVFMLightning(L.LightningModule):
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        heads = {name: head.hparams() for name, head in self.model.heads.items()}
+        from mvfm.perception.head import heads_in
+
+        heads = {name: head.hparams() for name, head in heads_in(self.model.heads).items()}
         table = self.model.target_table
         checkpoint["mvfm"] = {
             "format": CHECKPOINT_FORMAT,

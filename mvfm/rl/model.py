@@ -27,6 +27,7 @@ from mvfm.perception.head_split import HeadSplit
 
 if TYPE_CHECKING:
     from mvfm.perception.backbone import Backbone
+    from mvfm.perception.ground_truth import GroundTruthBackbone
     from mvfm.perception.head import Head
 
 ADAPTABLE_MODULES: tuple[str, ...] = (
@@ -250,7 +251,7 @@ class MVFMModel(nn.Module):
 
     def __init__(
         self,
-        backbone: Backbone,
+        backbone: Backbone | GroundTruthBackbone,
         heads: dict[str, Head],
         frame_hw: tuple[int, int],
         num_actions: int,

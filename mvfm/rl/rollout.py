@@ -65,11 +65,12 @@ class Collector:
         self.device = torch.device(device)
         self.generator = generator
         self.num_envs = venv.num_envs
-        self.obs = None
-        self.keys = None
-        self.frames = None
-        self.oracle = None
-        self.state = None
+        self.obs: Any = None
+        """The last observations (None: not started)."""
+        self.keys: list[str] | None = None
+        self.frames: tuple[list[str], np.ndarray] | None = None
+        self.oracle: np.ndarray | None = None
+        self.state: a3c.RecurrentState | None = None
         self.expert_prob = 0.0
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
         self.stop: threading.Event | None = None
@@ -98,8 +99,9 @@ class Collector:
                 return self.table.lookup(paths, indices)
         if rgb_np is None:
             cached = [self.cache.get(k) if self.cache is not None and k else None for k in keys]
-            if all(e is not None for e in cached):
-                return tuple(torch.stack([e[n] for e in cached]).float() for n in range(len(cached[0])))
+            hits = [e for e in cached if e is not None]
+            if len(hits) == len(cached):
+                return tuple(torch.stack([e[n] for e in hits]).float() for n in range(len(hits[0])))
             raise ValueError("this model reads the target image: the env must report target_frame_index "
                              "(offline-graph mode) or observe 'target_rgb' (add it to the env's modalities)")
         rgb = torch.as_tensor(np.ascontiguousarray(rgb_np), device=self.device)
@@ -116,7 +118,9 @@ class Collector:
                 entries[i] = entry
                 if keys[i]:
                     self.cache.put(keys[i], entry)
-        return tuple(torch.stack([e[n] for e in entries]).float() for n in range(len(entries[0])))
+        filled = [e for e in entries if e is not None]
+        assert len(filled) == len(entries)  # every miss was computed above
+        return tuple(torch.stack([e[n] for e in filled]).float() for n in range(len(filled[0])))
 
     def observed(self, obs, keys: list[str], frames, episode) -> tuple:
         """Everything the model reads of a batch of observations: the frozen features of the frames, then the
@@ -136,6 +140,7 @@ class Collector:
         model = self.model
         if self.obs is None:
             self.start()
+        assert self.state is not None and self.keys is not None and self.oracle is not None  # set by start()
         t0 = time.perf_counter()
         init = self.state.detached(requires_grad=self.meta is not None)
         state = init.detached(requires_grad=self.meta is not None)
@@ -198,7 +203,11 @@ class Collector:
         stacked = None
         if parts_seq:
             stacked = tuple(torch.stack([p[n] for p in parts_seq]) for n in range(len(parts_seq[0])))
-        targets = None if tgt_seq[0] is None else torch.stack(tgt_seq)
+        targets = None
+        if tgt_seq[0] is not None:
+            present = [t for t in tgt_seq if t is not None]
+            assert len(present) == T  # an env observes a target at every step or at none
+            targets = torch.stack(present)
         stats = {}
         if inner:
             stats["interaction_loss"] = float(np.mean(inner))
@@ -324,6 +333,7 @@ class RolloutDataset(torch.utils.data.IterableDataset):
 
     def _start_thread(self) -> None:
         collector = self.collector
+        assert collector is not None  # __iter__ creates it before the thread
         self._names = [n for n, p in collector.model.named_parameters() if p.requires_grad]
         collector.model = copy.deepcopy(collector.model)  # the collector's own policy copy
         self._flush_denormal = _flushes_denormals()
@@ -332,7 +342,9 @@ class RolloutDataset(torch.utils.data.IterableDataset):
 
     def _collect_forever(self) -> None:
         torch.set_flush_denormal(self._flush_denormal)  # a per-thread CPU flag: inherit the learner's setting
-        params = dict(self.collector.model.named_parameters())
+        collector = self.collector
+        assert collector is not None  # __iter__ creates it before the thread
+        params = dict(collector.model.named_parameters())
         try:
             for j in itertools.count():
                 need = j - 1
@@ -348,7 +360,7 @@ class RolloutDataset(torch.utils.data.IterableDataset):
                             params[name].copy_(value)
                 if self.preempted.is_set():
                     return
-                rollout = self.collector.collect()
+                rollout = collector.collect()
                 rollout.stats["policy_version"] = float(max(0, need))
                 while not self._stop.is_set():
                     try:

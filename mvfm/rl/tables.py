@@ -37,11 +37,15 @@ import re
 import sys
 import time
 import warnings
+from collections.abc import Set
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mvfm.rl.model import MVFMModel
 
 FORMAT = "mvfm.feature_table"
 VERSION = 1
@@ -314,7 +318,7 @@ class TableStore:
             out.append((stem, size, used))
         return out
 
-    def evict(self, keep: set[str] = frozenset()) -> None:
+    def evict(self, keep: Set[str] = frozenset()) -> None:
         """Delete the least recently used tables until the folder is within its bound; also the leftovers of
         interrupted writes (temp files, parts without a sidecar) older than an hour."""
         stale = time.time() - 3600
@@ -344,7 +348,7 @@ def glob_escape(name: str) -> str:
 # --- the fill model -------------------------------------------------------------------------------------
 
 
-def fill_model(model) -> tuple[torch.nn.Module, int]:
+def fill_model(model: MVFMModel) -> tuple[MVFMModel, int]:
     """A copy of the policy model whose ``frozen_features`` runs with BatchNorm folded into the convolutions.
 
     The backbone is folded by :func:`mvfm.perception.inference.fold_batchnorm`, each head trunk (a ``torch.fx``

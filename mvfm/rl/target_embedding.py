@@ -194,6 +194,9 @@ class TargetEmbedding(nn.Module):
         unknown_words: see :func:`target_embedding_table`.
     """
 
+    table: torch.Tensor
+    """(num_classes, dim) float vectors (a buffer)."""
+
     def __init__(
         self,
         class_names: Sequence[str],

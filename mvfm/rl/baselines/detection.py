@@ -15,6 +15,8 @@ another det head implementation with those attributes works too.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
@@ -27,12 +29,13 @@ def det_score_maps(head: nn.Module, f_im: Tensor, box_px: float | None = None) -
     if missing:
         raise TypeError(f"the det head {type(head).__name__} has no R-FCN {missing[0]!r}: the detection score maps "
                         "need the R-FCN det head (plugins/mvfm-head-det)")
+    rfcn: Any = head  # the plugin's R-FCN head (checked above); its class is not importable from here
     if box_px is None:
-        sizes = head.hparams().get("anchor_sizes_px", (32, 64, 128)) if hasattr(head, "hparams") else (64,)
+        sizes = rfcn.hparams().get("anchor_sizes_px", (32, 64, 128)) if hasattr(rfcn, "hparams") else (64,)
         box_px = float(sorted(sizes)[len(sizes) // 2])
     b, _, h, w = f_im.shape
-    stride = float(head.feature_stride)
-    ps_cls = head.cls_maps(head.conv_new(f_im)).float()  # torchvision's CPU PS-RoI kernel is float32 only
+    stride = float(rfcn.feature_stride)
+    ps_cls = rfcn.cls_maps(rfcn.conv_new(f_im)).float()  # torchvision's CPU PS-RoI kernel is float32 only
     ys, xs = torch.meshgrid((torch.arange(h, device=f_im.device, dtype=torch.float32) + 0.5) * stride,
                             (torch.arange(w, device=f_im.device, dtype=torch.float32) + 0.5) * stride, indexing="ij")
     half = box_px / 2
@@ -40,6 +43,6 @@ def det_score_maps(head: nn.Module, f_im: Tensor, box_px: float | None = None) -
     rois = torch.cat([torch.full((h * w, 1), float(i), device=f_im.device) for i in range(b)]
                      ) if b else boxes.new_zeros(0, 1)
     rois = torch.cat([rois, boxes.repeat(b, 1)], 1)
-    votes = ps_roi_align(ps_cls, rois, head.k, spatial_scale=1.0 / stride, sampling_ratio=2).mean((2, 3))
+    votes = ps_roi_align(ps_cls, rois, rfcn.k, spatial_scale=1.0 / stride, sampling_ratio=2).mean((2, 3))
     probs = torch.softmax(votes, -1)  # (B*h*w, C+1)
-    return probs.reshape(b, h, w, head.num_classes + 1).permute(0, 3, 1, 2).contiguous()
+    return probs.reshape(b, h, w, rfcn.num_classes + 1).permute(0, 3, 1, 2).contiguous()

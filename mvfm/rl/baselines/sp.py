@@ -48,6 +48,11 @@ from mvfm.rl.model import Linear, LSTMCell, PolicyCore, batched_linear
 class SPCore(DetectionInputs, PolicyCore):
     """SAVN's base model on f_im plus the scene-prior GCN on the detector's class scores."""
 
+    adjacency: Tensor
+    node_vectors: Tensor
+    node_labels: Tensor
+    """Buffers: the graph's normalised adjacency (n, n), its nodes' word vectors (n, D) and det head labels (n,)."""
+
     def __init__(
         self,
         in_channels: int,

@@ -84,6 +84,7 @@ class TDRLCore(ActorCriticCore):
         self.scene_critic_bias = nn.Parameter(torch.zeros(s, 1))
         for i in range(s):  # each block initialised like a fresh Linear; the actor near-uniform (A3C's init)
             block, actor, critic = Linear(w.lstm_input_size, hid), Linear(hid, a), Linear(hid, 1)
+            assert block.bias is not None  # a Linear has a bias by default
             with torch.no_grad():
                 self.scene_hidden[i].copy_(block.weight)
                 self.scene_hidden_bias[i].copy_(block.bias)
