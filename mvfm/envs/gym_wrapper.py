@@ -131,7 +131,7 @@ class GymNavigationEnv(gymnasium.Env):
                 f"gym:{env_id} has action space {self.inner.action_space}, not Discrete: give it a discrete action "
                 f"config (highway-env: config={{'action': {{'type': 'DiscreteMetaAction'}}}} or 'DiscreteAction')"
             )
-        self.action_space = spaces.Discrete(int(self.inner.action_space.n))
+        self.action_space: spaces.Discrete = spaces.Discrete(int(self.inner.action_space.n))
         space = observation_space(self.frame_size_px, self.frame_size_px, mods, 1)
         self.observation_space = spaces.Dict({"rgb": space["rgb"]})
         self._frame: np.ndarray | None = None
@@ -150,7 +150,7 @@ class GymNavigationEnv(gymnasium.Env):
             # display: switch it back on, or every frame is black.
             viewer.enabled = True
             frame = self.inner.render()
-        if frame is None or np.ndim(frame) != 3:
+        if frame is None or np.asarray(frame).ndim != 3:
             raise RuntimeError(f"gym:{self.env_id} returned no rgb_array frame from render()")
         self._frame = np.asarray(frame, np.uint8)[..., :3]
         size = self.frame_size_px

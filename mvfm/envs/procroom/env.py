@@ -174,7 +174,7 @@ class ProcRoomEnv(gym.Env):
         self._outputs = tuple(outs)
         self._scenes: OrderedDict[str, tuple[Scene, StateGraph]] = OrderedDict()
         self._paths: OrderedDict[tuple[str, str], ShortestPaths] = OrderedDict()
-        self._offline: dict[str, dict[str, np.ndarray]] = {}
+        self._offline: dict[str, dict[str, np.memmap]] = {}
         self._frame_table = ""
         self._target_state = -1
         self._target_rgb: np.ndarray | None = None
@@ -266,7 +266,9 @@ class ProcRoomEnv(gym.Env):
         self._measures = self.task.start(float(self.paths.walk(self._state)[1]), int(self.paths.steps(self._state)))
         if self.offline_cache_dir is not None:
             self._ensure_offline_cache(self.scene, self.graph)
-            self._frame_table = self._offline[self.scene.key]["rgb"].filename  # the memmap's absolute path
+            frame_table = self._offline[self.scene.key]["rgb"].filename  # the memmap's absolute path
+            assert frame_table is not None  # a memmap np.load opened from a file
+            self._frame_table = frame_table
         self._target_state = target_view_state(self.scene, self.graph, self.paths.goal, episode.target,
                                                self.renderer.camera_height_m)
         self._target_rgb = None
@@ -281,19 +283,20 @@ class ProcRoomEnv(gym.Env):
         measures = self._measures
         if measures is None or measures.over:
             raise RuntimeError("the episode is over: call reset() before step()")
+        _, graph, paths = self._loaded()
         action = contract.validate_action(action)
         moved, moved_m, decrease_m = True, 0.0, 0.0
         if action != DONE:
-            nxt = int(self.graph.next_state[self._state, action])
+            nxt = int(graph.next_state[self._state, action])
             if nxt < 0:
                 moved = False
             else:
-                moved_m = float(self.graph.move_length_m[self._state, action])
+                moved_m = float(graph.move_length_m[self._state, action])
                 if self.reward_shaping_scale:  # potential -geodesic distance: the sum telescopes over an episode
-                    decrease_m = float(self.paths.geodesic_m(self._state) - self.paths.geodesic_m(nxt))
+                    decrease_m = float(paths.geodesic_m(self._state) - paths.geodesic_m(nxt))
                 self._state = nxt
         reward, terminated, truncated = measures.step(
-            done=action == DONE, success=bool(self.paths.goal[self._state]), moved_m=moved_m,
+            done=action == DONE, success=bool(paths.goal[self._state]), moved_m=moved_m,
             geodesic_decrease_m=decrease_m)
         return self._observe(), reward, terminated, truncated, self._info(ACTIONS[action], moved)
 
@@ -306,20 +309,26 @@ class ProcRoomEnv(gym.Env):
         self._offline.clear()
 
     # -- helpers -------------------------------------------------------------------------------------
+    def _loaded(self) -> tuple[Scene, StateGraph, ShortestPaths]:
+        """The current episode's scene, state graph and shortest paths (set by :meth:`reset`)."""
+        if self.scene is None or self.graph is None or self.paths is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return self.scene, self.graph, self.paths
+
     def oracle_action(self) -> int:
         """The shortest-path action from the current state (Done at a success state)."""
-        return int(self.paths.oracle[self._state])
+        return int(self._loaded()[2].oracle[self._state])
 
     def instance_classes(self) -> np.ndarray:
         """Class id of each instance id of the current scene (index 0: nothing)."""
-        return self.scene.instance_classes
+        return self._loaded()[0].instance_classes
 
     @property
     def state(self) -> int:
         return self._state
 
     def pose(self) -> tuple[float, float, int, int]:
-        return self.graph.pose(self._state)
+        return self._loaded()[1].pose(self._state)
 
     def render_state(self, scene: Scene, graph: StateGraph, s: int, outputs: tuple[str, ...] | None = None) -> dict:
         x, z, rot, hor = graph.pose(s)
@@ -332,14 +341,15 @@ class ProcRoomEnv(gym.Env):
         return frame
 
     def _observe(self) -> dict[str, np.ndarray]:
+        scene, graph, _ = self._loaded()
         if self.offline_cache_dir is not None:
-            cache = self._offline[self.scene.key]
+            cache = self._offline[scene.key]
             obs = {k: np.array(v[self._state]) for k, v in cache.items()}
         else:
-            frame = self.render_state(self.scene, self.graph, self._state)
+            frame = self.render_state(scene, graph, self._state)
             obs = {k: frame[k] for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities}
             if "boxes" in self.modalities:
-                b, c, i = contract.boxes_from_instances(frame["instance"], self.scene.instance_classes, self.max_boxes)
+                b, c, i = contract.boxes_from_instances(frame["instance"], scene.instance_classes, self.max_boxes)
                 obs.update(boxes=b, box_classes=c, box_instances=i)
         if self._target_rgb is not None:
             obs["target_rgb"] = self._target_rgb.copy()
@@ -347,21 +357,23 @@ class ProcRoomEnv(gym.Env):
         return obs
 
     def _info(self, action_name: str | None, moved: bool) -> dict[str, Any]:
-        x, z, rot, hor = self.graph.pose(self._state)
+        scene, graph, paths = self._loaded()
+        assert self._measures is not None  # reset() starts the measures with the episode
+        x, z, rot, hor = graph.pose(self._state)
         record = self._measures.info(
             pose={"x_m": x, "z_m": z, "rotation_deg": rot, "horizon_deg": hor},
             last_action=action_name, last_action_success=moved,
-            geodesic_distance_m=float(self.paths.geodesic_m(self._state)),
-            min_steps=int(self.paths.min_steps[self._state]),
+            geodesic_distance_m=float(paths.geodesic_m(self._state)),
+            min_steps=int(paths.min_steps[self._state]),
             target_name=self.episode.target, scene_id=self.episode.scene_id,
-            state_key=f"{self.scene.key}:{self._state}",
+            state_key=f"{scene.key}:{self._state}",
             # offline-graph mode: the frame of this observation is row ``frame_index`` of the .npy at
             # ``frame_table`` (the learner computes frozen features for a whole table at once)
             frame_table=self._frame_table, frame_index=self._state if self._frame_table else -1,
         )
         # the target image (TDRL): the target-view state, and its row of the frame table
         return record.to_dict(arrangement_seed=self.episode.arrangement_seed,
-                              target_state_key=f"{self.scene.key}:{self._target_state}",
+                              target_state_key=f"{scene.key}:{self._target_state}",
                               target_frame_index=self._target_state if self._frame_table else -1)
 
     # -- offline-graph mode --------------------------------------------------------------------------
@@ -379,6 +391,7 @@ class ProcRoomEnv(gym.Env):
     def _ensure_offline_cache(self, scene: Scene, graph: StateGraph) -> None:
         if scene.key in self._offline:
             return
+        assert self.offline_cache_dir is not None  # called in offline-graph mode only
         folder = os.path.join(self.offline_cache_dir, self._cache_key(scene))
         if os.path.isfile(os.path.join(folder, "complete.json")):
             problem = verify_offline_cache(folder)
@@ -389,7 +402,7 @@ class ProcRoomEnv(gym.Env):
                 _discard(folder)
         if not os.path.isfile(os.path.join(folder, "complete.json")):
             render_offline_cache(self, scene, graph, folder)
-        keys = [k for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities]
+        keys: list[str] = [k for k in ("rgb", "depth", "semantic", "instance") if k in self.modalities]
         if "boxes" in self.modalities:
             keys += ["boxes", "box_classes", "box_instances"]
         self._offline[scene.key] = {k: np.load(os.path.join(folder, f"{k}.npy"), mmap_mode="r") for k in keys}
@@ -426,8 +439,8 @@ def render_offline_cache(env: ProcRoomEnv, scene: Scene, graph: StateGraph, fold
         H = W = env.frame_size_px
         shapes = {"rgb": ((H, W, 3), np.uint8), "depth": ((H, W), np.float32), "semantic": ((H, W), np.uint8),
                   "instance": ((H, W), np.uint16)}
-        keys = [k for k in ("rgb", "depth", "semantic", "instance") if k in env.modalities]
-        arrays = {k: np.lib.format.open_memmap(os.path.join(tmp, f"{k}.npy"), "w+", shapes[k][1], (n, *shapes[k][0])) for k in keys}
+        keys: list[str] = [k for k in ("rgb", "depth", "semantic", "instance") if k in env.modalities]
+        arrays: dict[str, np.memmap] = {k: np.lib.format.open_memmap(os.path.join(tmp, f"{k}.npy"), "w+", shapes[k][1], (n, *shapes[k][0])) for k in keys}
         boxes = "boxes" in env.modalities
         if boxes:
             nb = env.max_boxes

@@ -10,6 +10,7 @@ fewest actions. So the oracle's path length is exactly the optimal path length l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -29,7 +30,11 @@ MOVE_AHEAD, ROTATE_LEFT, ROTATE_RIGHT, LOOK_DOWN, LOOK_UP, MOVE_BACK = range(6)
 DIAGONAL_M = GRID_M * np.sqrt(2.0)
 
 
-def state_index(p: int, heading: int, horizon: int) -> int:
+IndexT = TypeVar("IndexT", int, np.ndarray)
+
+
+def state_index(p: IndexT, heading: IndexT, horizon: IndexT) -> IndexT:
+    """(position index, heading index, horizon index) -> state index; works on arrays."""
     return (p * N_HEADINGS + heading) * N_HORIZONS + horizon
 
 
@@ -135,7 +140,8 @@ class ShortestPaths:
 
     def walk(self, s: int, max_steps: int = 100_000) -> tuple[list[int], float]:
         """Follow the oracle from ``s`` to a goal: (actions without the final Done, metres walked)."""
-        actions, metres = [], 0.0
+        actions: list[int] = []
+        metres = 0.0
         while not self.goal[s]:
             a = int(self.oracle[s])
             if a < 0 or len(actions) >= max_steps:

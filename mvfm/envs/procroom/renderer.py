@@ -8,6 +8,8 @@ RotateRight turns clockwise seen from above).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mvfm.envs.procroom import gl
@@ -141,11 +143,12 @@ class Renderer:
     def __init__(self, fov_deg: float = 90.0, camera_height_m: float = 1.5) -> None:
         self.fov_deg = fov_deg
         self.camera_height_m = camera_height_m
-        self._ctx = None
-        self._pid = None
-        self._thread = None
-        self._scene_key = None
-        self._static_key = None
+        # moderngl objects (moderngl ships no type information): the context once _setup ran, else None
+        self._ctx: Any = None
+        self._pid: int | None = None
+        self._thread: int | None = None
+        self._scene_key: str | None = None
+        self._static_key: str | None = None
 
     def _setup(self) -> None:
         import os
@@ -164,7 +167,8 @@ class Renderer:
         self._fbos: dict[tuple[int, int], object] = {}
         self._id_fbos: dict[tuple[int, int], object] = {}
         self._vaos: list = []
-        self._static_vbo = self._dynamic_vbo = None
+        self._static_vbo: Any = None
+        self._dynamic_vbo: Any = None
         self._scene_key = self._static_key = None
 
     def _fbo(self, width: int, height: int):

@@ -103,7 +103,8 @@ class Scene:
         static_vertices, static_instances = static_geometry(room_id)
         self.static_vertices = static_vertices
         self.movables, free = self._arrange()
-        verts, instances = [], list(static_instances)
+        verts: list[np.ndarray] = []
+        instances = list(static_instances)
         _add_objects(self.movables, False, verts, instances)
         self.dynamic_vertices = np.concatenate(verts) if verts else np.zeros((0, VERTEX_FLOATS), np.float32)
         self.instances: tuple[Instance, ...] = tuple(instances)
@@ -204,8 +205,8 @@ class Scene:
 
     def _move_table(self, free: np.ndarray):
         nx, nz = round(self.plan.width_m / GRID_M), round(self.plan.depth_m / GRID_M)
-        gi, gj = np.meshgrid(np.arange(1, nx), np.arange(1, nz), indexing="ij")
-        gi, gj = gi.ravel(), gj.ravel()
+        grid_i, grid_j = np.meshgrid(np.arange(1, nx), np.arange(1, nz), indexing="ij")
+        gi, gj = grid_i.ravel(), grid_j.ravel()
         ok = self._grid_free(free, gi * GRID_M, gj * GRID_M) & self.plan.inside(gi * GRID_M, gj * GRID_M)
         gi, gj = gi[ok], gj[ok]
         index = -np.ones((nx + 1, nz + 1), np.int64)

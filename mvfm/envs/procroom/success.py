@@ -62,8 +62,8 @@ def success_states(
         near = np.flatnonzero(inst.floor_distance_m(pos[:, 0], pos[:, 1]) <= success_distance_m + 1e-9)
         if len(near) == 0:
             continue
-        p_idx, h_idx, v_idx = np.meshgrid(near, np.arange(N_HEADINGS), np.arange(N_HORIZONS), indexing="ij")
-        p_idx, h_idx, v_idx = p_idx.ravel(), h_idx.ravel(), v_idx.ravel()
+        p_grid, h_grid, v_grid = np.meshgrid(near, np.arange(N_HEADINGS), np.arange(N_HORIZONS), indexing="ij")
+        p_idx, h_idx, v_idx = p_grid.ravel(), h_grid.ravel(), v_grid.ravel()
         rot = h_idx * 45.0
         hor = np.asarray(HORIZONS_DEG, float)[v_idx]
         eyes = np.stack([pos[p_idx, 0], np.full(len(p_idx), renderer.camera_height_m), pos[p_idx, 1]], 1)

@@ -209,8 +209,9 @@ class SavnOfflineEnv(gymnasium.Env):
     def _vocabulary(self, vocabulary: str | None) -> tuple[str, tuple[str, ...]]:
         metas = [s.metadata for s in self.scenes]
         if vocabulary is None and all(m is not None and "class_names" in m for m in metas):
-            names = tuple(metas[0]["class_names"])
-            for scene, meta in zip(self.scenes, metas):
+            known = [m for m in metas if m is not None]  # all of them
+            names = tuple(known[0]["class_names"])
+            for scene, meta in zip(self.scenes, known):
                 if tuple(meta["class_names"]) != names:
                     raise SavnFormatError(f"{scene.path}/mvfm_metadata.json class_names differ from the other scenes'")
             return "data", names
@@ -242,7 +243,7 @@ class SavnOfflineEnv(gymnasium.Env):
                 )
             wanted = [self.class_names.index(t) for t in targets]
             return [list(wanted) for _ in self.scenes]
-        out = []
+        out: list[list[int]] = []
         for scene in self.scenes:
             if scene.metadata and "targets" in scene.metadata:
                 names = [n for n in scene.metadata["targets"] if n in self.class_names]
@@ -316,6 +317,7 @@ class SavnOfflineEnv(gymnasium.Env):
         else:
             pool = [t for s, t in self._episodes if scene_index is None or s == scene_index]
             if not pool:
+                assert scene_index is not None  # with no scene asked for, the pool is _episodes (never empty)
                 raise ValueError(f"scene {self.scenes[scene_index].scene_id!r} has no reachable target")
             if scene_index is None:
                 scene_index, target = self._episodes[int(self.np_random.integers(len(self._episodes)))]
@@ -353,7 +355,12 @@ class SavnOfflineEnv(gymnasium.Env):
         reward, terminated, truncated = self._measures.step(
             done=name == "Done", success=bool(np.any(goal.states == self._state)), moved_m=moved_m)
         # A blocked move or Done leaves the frame as it was; copies, since callers may keep what they get.
-        obs = self._observe() if name != "Done" and moved else {k: v.copy() for k, v in self._last_obs.items()}
+        if name != "Done" and moved:
+            obs = self._observe()
+        elif self._last_obs is None:
+            raise RuntimeError("call reset() before step()")
+        else:
+            obs = {k: v.copy() for k, v in self._last_obs.items()}
         info = self._info(last_action=name, last_action_success=moved)
         return obs, reward, terminated, truncated, info
 
@@ -400,10 +407,13 @@ class SavnOfflineEnv(gymnasium.Env):
             if scene.has(SEMANTIC_FILE):
                 obs["semantic"] = resize(scene.read(SEMANTIC_FILE, key).astype(np.uint8), size, nearest=True)
             else:
+                assert instance is not None  # read above for semantic without a semantic file
                 obs["semantic"] = table[np.minimum(instance, len(table) - 1)].astype(np.uint8)
         if "instance" in self.modalities:
+            assert instance is not None  # read above for instance
             obs["instance"] = instance
         if "boxes" in self.modalities:
+            assert instance is not None  # read above for boxes
             boxes, classes, instances = boxes_from_instances(instance, table, self.max_boxes)
             obs.update(boxes=boxes, box_classes=classes, box_instances=instances)
         if self.include_features:

@@ -81,7 +81,7 @@ def export_room(
             progress(f"{room_id}: rendered {n} states")
         edges = [(keys[s], keys[int(t)]) for s in range(n) for col in _MOVES.values()
                  if (t := graph.next_state[s, col]) >= 0]
-        poses = [tuple(float(v) for v in graph.pose(s)) for s in range(n)]
+        poses = [(float(x), float(z), float(r), float(h)) for x, z, r, h in (graph.pose(s) for s in range(n))]
         ids = env.renderer.render_instance_batch(scene, poses, env.visibility_resolution_px)
         counts = np.stack([np.bincount(v.ravel(), minlength=len(scene.instances) + 1) for v in ids])
         taken: set[str] = set()

@@ -120,8 +120,8 @@ class StateGraph:
         for i, pose in enumerate(self.poses):
             self.index.setdefault(pose.cell, i)
         succ: list[set[int]] = [set() for _ in self.keys]
-        for a, b in edges:
-            ia, ib = self.index_of(a), self.index_of(b)
+        for key_a, key_b in edges:
+            ia, ib = self.index_of(key_a), self.index_of(key_b)
             if ia is not None and ib is not None and ia != ib:
                 succ[ia].add(ib)
         n = len(self.keys)
@@ -138,9 +138,9 @@ class StateGraph:
         self.step_lengths_m = np.zeros((n, len(MOVE_ACTIONS)))
         for i, pose in enumerate(self.poses):
             for a in (MOVE_ACTIONS.index("MoveAhead"), MOVE_ACTIONS.index("MoveBack")):
-                j = self.transitions[i, a]
-                if j >= 0:
-                    other = self.poses[j]
+                t = int(self.transitions[i, a])
+                if t >= 0:
+                    other = self.poses[t]
                     self.step_lengths_m[i, a] = math.hypot(other.x_m - pose.x_m, other.z_m - pose.z_m)
 
     def __len__(self) -> int:

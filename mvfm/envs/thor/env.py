@@ -97,7 +97,7 @@ def floor_plans(split: str, room_types: Sequence[str]) -> list[str]:
     return [f"FloorPlan{offsets[t] + i}" for t in room_types for i in SAVN_SPLITS[split]]
 
 
-def _in_frustum(pose: Pose, eye_y_m: float, point: Sequence[float], fov_deg: float) -> bool:
+def _in_frustum(pose: Pose, eye_y_m: float, point: Sequence[float] | np.ndarray, fov_deg: float) -> bool:
     r, h = math.radians(pose.rotation_deg), math.radians(pose.horizon_deg)
     forward = np.array([math.sin(r) * math.cos(h), -math.sin(h), math.cos(r) * math.cos(h)])
     right = np.array([math.cos(r), 0.0, -math.sin(r)])
@@ -314,7 +314,8 @@ class ThorEnv(gymnasium.Env):
                 candidates = [self.class_names.index(options["target"])]
             else:
                 present = {self._class_of(o["objectType"]) for o in scene.objects}
-                candidates = [t for t in self._target_names.get(scene.room_type, []) if t in present]
+                targets = self._target_names.get(scene.room_type, []) if scene.room_type is not None else []
+                candidates = [t for t in targets if t in present]
             candidates = [t for t in candidates if self._goal(scene, t)[0].size]
             if candidates:
                 break
@@ -361,9 +362,15 @@ class ThorEnv(gymnasium.Env):
         obs = self._observe()
         return obs, reward, terminated, truncated, self._info(name, moved)
 
+    def _scene(self) -> _SceneData:
+        """The current episode's floor plan (set by :meth:`reset`)."""
+        if self._current is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return self._current
+
     def _act(self, name: str) -> tuple[bool, float]:
         """Run a move in AI2-THOR; returns whether it succeeded and how far the agent really moved (metres)."""
-        scene = self._current
+        scene = self._scene()
         pose = scene.graph.poses[self._state]
         if name in ("LookUp", "LookDown"):
             horizon = pose.horizon_deg + (30 if name == "LookDown" else -30)
@@ -413,16 +420,17 @@ class ThorEnv(gymnasium.Env):
     # -- the contract --------------------------------------------------------------------------------
     def oracle_action(self) -> int:
         """A shortest-path action on the grid model (Done at a model goal state)."""
-        states, steps, metres, path_steps = self._goal(self._current, self._target)
+        scene = self._scene()
+        states, steps, metres, path_steps = self._goal(scene, self._target)
         if self.success_mode == "savn":
-            return self._current.graph.oracle_action(self._state, steps, self.path_actions)
-        return self._current.graph.oracle_action(self._state, path_steps, self.path_actions, metres)
+            return scene.graph.oracle_action(self._state, steps, self.path_actions)
+        return scene.graph.oracle_action(self._state, path_steps, self.path_actions, metres)
 
     def instance_classes(self) -> np.ndarray:
-        return np.array(self._current.instance_classes, np.int64)
+        return np.array(self._scene().instance_classes, np.int64)
 
     def _instance_map(self) -> np.ndarray:
-        scene = self._current
+        scene = self._scene()
         colours = np.asarray(self._event.instance_segmentation_frame, np.uint8)[..., :3]
         packed = (colours[..., 0].astype(np.uint32) << 16) | (colours[..., 1].astype(np.uint32) << 8) | colours[..., 2]
         unique, inverse = np.unique(packed.ravel(), return_inverse=True)
@@ -453,7 +461,7 @@ class ThorEnv(gymnasium.Env):
             obs["depth"] = resize(np.array(self._event.depth_frame, np.float32), size, True)
         if any(m in self.modalities for m in ("semantic", "instance", "boxes")):
             instance = resize(self._instance_map(), size, True)
-            table = np.array(self._current.instance_classes, np.int64)
+            table = np.array(self._scene().instance_classes, np.int64)
             if "semantic" in self.modalities:
                 obs["semantic"] = table[instance].astype(np.uint8)
             if "instance" in self.modalities:
@@ -464,7 +472,7 @@ class ThorEnv(gymnasium.Env):
         return obs
 
     def _info(self, last_action: str | None, moved: bool) -> dict[str, Any]:
-        scene = self._current
+        scene = self._scene()
         states, steps, metres, path_steps = self._goal(scene, self._target)
         agent = self._event.metadata["agent"]
         key = scene.graph.keys[self._state]

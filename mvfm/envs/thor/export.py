@@ -45,7 +45,9 @@ def export_floor_plans(
     try:
         for name in floor_plans:
             number = int(name.removeprefix("FloorPlan").removesuffix("_physics"))
-            final = out / savn_scene_name(room_type_of(name), number % 100)
+            room_type = room_type_of(name)
+            assert room_type is not None  # an iTHOR floor plan (checked above)
+            final = out / savn_scene_name(room_type, number % 100)
             if final.exists() and not overwrite:
                 raise SceneExistsError(f"{final} exists; pass --overwrite to replace it")
             out.mkdir(parents=True, exist_ok=True)
@@ -84,7 +86,8 @@ def export_floor_plans(
                     "scene_id": name, "room_type": scene.room_type, "grid_size_m": 0.25,
                     "horizons_deg": list(horizons_deg), "fov_deg": float(fov_deg), "agent_height_m": scene.agent_y_m,
                     "frame_size_px": int(frame_size_px), "source": "ai2thor", "class_names": list(env.class_names),
-                    "objects": objects, "targets": [env.class_names[t] for t in env._target_names.get(scene.room_type, [])],
+                    "objects": objects, "targets": [env.class_names[t] for t in
+                                (env._target_names.get(scene.room_type, []) if scene.room_type is not None else [])],
                 }
                 writer.close(scene.graph.keys, edges, grid, visible, metadata)
             except BaseException:
