@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from lightning import LightningDataModule
+from torch.utils.data import Dataset
 
 from mvfm.perception.shards import DatasetError, RenderFn, RenderSpec, build_dataset, load_part
 from mvfm.preemption import ignore_in_worker
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
     from mvfm.perception.external import ExternalSpec
 
 
-class FrameDataset:
+class FrameDataset(Dataset[dict[str, np.ndarray]]):
     """A map-style dataset over in-memory arrays with optional style augmentation of ``rgb``.
 
     Items are dicts of numpy arrays (one frame); :func:`collate_frames` batches them.
@@ -182,6 +183,7 @@ class PretrainDataModule(LightningDataModule):
 
         if self.directory is None:
             self.prepare_data()
+        assert self.directory is not None  # prepare_data sets it
         if self.train_set is not None:
             return
         aug = self.spec.style_augmentation
@@ -211,6 +213,8 @@ class PretrainDataModule(LightningDataModule):
 
     def train_statistics(self) -> dict[str, Any]:
         """Ground-truth statistics of the training frames, for trivial baselines (majority class, mean depth)."""
+        if self.directory is None:
+            raise RuntimeError("train_statistics needs the dataset: call prepare_data() or setup() first")
         arrays = load_part(self.directory, "train", verify=False)
         stats: dict[str, Any] = {"num_train": len(arrays["rgb"])}
         if "semantic" in arrays:

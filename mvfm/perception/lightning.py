@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import lightning
 import torch
@@ -34,7 +35,13 @@ from mvfm.perception.backbone import (
     load_backbone_checkpoint,
     save_backbone_checkpoint,
 )
+from mvfm.perception.head import heads_in
 from mvfm.safe_load import load_checkpoint
+
+if TYPE_CHECKING:
+    from torchmetrics import MetricCollection
+
+    from mvfm.perception.head import Head
 
 # Expected by design: a head pretrained on a frozen ``--backbone`` keeps that backbone in eval mode (its
 # BatchNorm statistics stay those it was trained with), which Lightning warns about at the start of fit.
@@ -71,8 +78,9 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         return load_checkpoint(path, map_location=map_location or "cpu", what="checkpoint to resume from")
 
 
-def create_head(name: str, in_channels: int, options: dict[str, Any]) -> nn.Module:
+def create_head(name: str, in_channels: int, options: dict[str, Any]) -> Head:
     """Build a head by registry name (through mvfm.perception.heads.create_head when that exists)."""
+    factory: Callable[..., Head] | None
     try:
         from mvfm.perception.heads import create_head as factory
     except ImportError:
@@ -100,6 +108,9 @@ class PretrainModule(lightning.LightningModule):
         warmup_steps: linear warm-up steps before the cosine decay.
         max_steps: total optimisation steps (the length of the cosine schedule).
     """
+
+    source_backbone_fingerprint: str | None
+    """The fingerprint of ``backbone_checkpoint`` (None: a new backbone)."""
 
     def __init__(
         self,
@@ -132,7 +143,7 @@ class PretrainModule(lightning.LightningModule):
             {name: create_head(name, self.backbone.out_channels, dict(opts or {})) for name, opts in heads.items()}
         )
         self.loss_weights = {name: float((loss_weights or {}).get(name, 1.0)) for name in heads}
-        self.val_metrics = nn.ModuleDict({name: head.make_metrics() for name, head in self.heads.items()})
+        self.val_metrics = nn.ModuleDict({name: head.make_metrics() for name, head in heads_in(self.heads).items()})
 
     # -- helpers ------------------------------------------------------------------------------------
     def train(self, mode: bool = True):
@@ -160,7 +171,7 @@ class PretrainModule(lightning.LightningModule):
     def forward(self, rgb: torch.Tensor) -> dict[str, Any]:
         """Normalised images -> {head name: task predictions}."""
         feats = self.features(rgb)
-        return {name: head(feats)[1] for name, head in self.heads.items()}
+        return {name: head(feats)[1] for name, head in heads_in(self.heads).items()}
 
     def _losses(self, batch: dict[str, Any], stage: str) -> tuple[torch.Tensor, dict[str, Any]]:
         batch = self.prepare_batch(batch)
@@ -168,7 +179,7 @@ class PretrainModule(lightning.LightningModule):
         total = feats.new_zeros(())
         predictions = {}
         batch_size = len(batch["rgb"])
-        for name, head in self.heads.items():
+        for name, head in heads_in(self.heads).items():
             _, preds = head(feats)
             parts = head.loss(preds, batch)
             if "loss" not in parts:
@@ -189,11 +200,12 @@ class PretrainModule(lightning.LightningModule):
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         _, predictions = self._losses(batch, "val")
-        for name, head in self.heads.items():
-            head.update_metrics(self.val_metrics[name], predictions[name], batch)
+        val_metrics = _metric_collections(self.val_metrics)
+        for name, head in heads_in(self.heads).items():
+            head.update_metrics(val_metrics[name], predictions[name], batch)
 
     def on_validation_epoch_end(self) -> None:
-        for name, metrics in self.val_metrics.items():
+        for name, metrics in _metric_collections(self.val_metrics).items():
             for key, value in scalar_metrics(metrics.compute()).items():
                 self.log(f"val/{name}/{key}", value, prog_bar=False)
             metrics.reset()
@@ -213,6 +225,12 @@ class PretrainModule(lightning.LightningModule):
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
 
+def _metric_collections(modules: nn.ModuleDict) -> dict[str, MetricCollection]:
+    """``val_metrics``' entries, typed as what the heads' ``make_metrics`` built (``nn.ModuleDict`` is not generic
+    in torch's stubs)."""
+    return cast("dict[str, MetricCollection]", dict(modules.items()))
+
+
 def scalar_metrics(values: dict[str, Any]) -> dict[str, float]:
     """Keep the scalar entries of a MetricCollection result (COCO mAP also returns per-class tensors)."""
     out = {}
@@ -229,11 +247,11 @@ def evaluate(module: PretrainModule, dataloader) -> dict[str, dict[str, float]]:
     """Head metrics of ``module`` over a dataloader (without a Trainer): {head: {metric: value}}."""
     was_training = module.training
     module.eval()
-    metrics = {name: head.make_metrics() for name, head in module.heads.items()}
+    metrics = {name: head.make_metrics() for name, head in heads_in(module.heads).items()}
     for batch in dataloader:
         batch = module.prepare_batch(batch)
         predictions = module(batch["rgb"])
-        for name, head in module.heads.items():
+        for name, head in heads_in(module.heads).items():
             head.update_metrics(metrics[name], predictions[name], batch)
     module.train(was_training)
     return {name: scalar_metrics(m.compute()) for name, m in metrics.items()}
@@ -246,15 +264,16 @@ def export_artifacts(module: PretrainModule, out_dir: str | Path, extra: dict[st
     fingerprint = save_backbone_checkpoint(backbone, out_dir / "backbone.pt")
     files: dict[str, Any] = {"backbone": str(out_dir / "backbone.pt"), "heads": {}, "backbone_fingerprint": fingerprint,
                              "backbone_name": backbone.name}
-    for name, head in module.heads.items():
+    for name, head in heads_in(module.heads).items():
         path = out_dir / f"{name}.pt"
         save_head(head, path, fingerprint, backbone.name, extra or {})
         files["heads"][name] = str(path)
     return files
 
 
-def save_head(head: nn.Module, path: Path, fingerprint: str, backbone_name: str, extra: dict[str, Any]) -> None:
+def save_head(head: Head, path: Path, fingerprint: str, backbone_name: str, extra: dict[str, Any]) -> None:
     """Save one head with the backbone fingerprint (through mvfm.perception.heads when it exists)."""
+    save_head_checkpoint: Callable[..., Path] | None
     try:
         from mvfm.perception.heads import save_head_checkpoint
     except ImportError:

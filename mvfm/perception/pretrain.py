@@ -18,10 +18,13 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from mvfm.console import progress_bar, quiet_libraries
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
+
+if TYPE_CHECKING:
+    from lightning.fabric.connector import _PRECISION_INPUT
 
 
 # -- the run ------------------------------------------------------------------------------------------------
@@ -220,7 +223,8 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
         callbacks.append(TQDMProgressBar(refresh_rate=max(1, t.log_every_n_steps // 4)))
     quiet_libraries()
     trainer = lightning.Trainer(
-        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices, precision=t.precision,
+        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices,
+        precision=cast("_PRECISION_INPUT", t.precision),  # a str the recipe checked against Lightning's choices
         val_check_interval=min(t.val_every_n_steps, t.max_steps), check_val_every_n_epoch=None,
         log_every_n_steps=t.log_every_n_steps, callbacks=callbacks, logger=logger,
         plugins=[AtomicCheckpointIO()], enable_progress_bar=progress_bar(t.progress_bar), enable_model_summary=False,

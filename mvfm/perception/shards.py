@@ -27,7 +27,7 @@ import shutil
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -155,20 +155,22 @@ def _write_shard(folder: Path, name: str, samples: list[dict[str, np.ndarray]]) 
     arrays = _stack(samples)
     tmp = folder / f".{name}.tmp"
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as if they could bind allow_pickle
     os.replace(tmp, folder / name)
     path = folder / name
     return {"file": name, "num_samples": len(samples), "bytes": path.stat().st_size, "sha256": _sha256(path)}
 
 
 def _write_parts(
-    folder: Path, parts: dict[str, Iterable[dict[str, np.ndarray]]], shard_size: int
+    folder: Path, parts: Mapping[str, Iterable[dict[str, np.ndarray]]], shard_size: int
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Write every part's samples into shards; returns (part entries, array dtype/shape table)."""
     entries: dict[str, Any] = {}
     arrays: dict[str, Any] = {}
     for part, samples in parts.items():
-        shards, buffer, total = [], [], 0
+        shards: list[dict[str, Any]] = []
+        buffer: list[dict[str, np.ndarray]] = []
+        total = 0
         for sample in samples:
             if not arrays:
                 arrays = {k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))} for k, v in sample.items()}
@@ -204,7 +206,7 @@ def _publish(tmp: Path, final: Path, manifest: dict[str, Any]) -> None:
 
 
 def write_dataset(
-    final: Path, parts: dict[str, Iterable[dict]], params: dict[str, Any], shard_size: int, extra: dict[str, Any]
+    final: Path, parts: Mapping[str, Iterable[dict]], params: dict[str, Any], shard_size: int, extra: dict[str, Any]
 ) -> Path:
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
@@ -242,7 +244,7 @@ def _resolve_render(spec: RenderSpec, render: RenderFn | None) -> RenderFn:
 
 def _render_part(
     spec: RenderSpec, render: RenderFn, part: str, rooms: Sequence[str], views: int, log: bool
-) -> Iterator[dict[str, np.ndarray]]:
+) -> Iterator[dict[str, np.ndarray | np.generic]]:
     for index, room in enumerate(rooms):
         if log:
             print(f"  rendering {part} room {room} ({index + 1}/{len(rooms)}, {views} views)", file=sys.stderr)
@@ -252,7 +254,8 @@ def _render_part(
             stereo_baseline_m=spec.stereo_baseline_m,
             **({"object_view_fraction": spec.object_view_fraction} if spec.object_view_fraction else {}),
         ):
-            out = {k: np.asarray(v) for k, v in sample.items() if k not in ("room", "room_id")}
+            out: dict[str, np.ndarray | np.generic] = {
+                k: np.asarray(v) for k, v in sample.items() if k not in ("room", "room_id")}
             out["room_index"] = np.int16(index)
             if spec.stereo_baseline_m is not None:
                 # The stereo rig, per frame, so a self-supervised depth head can turn disparity into metres.

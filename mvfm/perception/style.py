@@ -65,7 +65,7 @@ class LabStatistics:
             raise ValueError("the reference set for Lab statistics is empty; give at least one image")
         mean = total / count
         std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0))
-        return cls(tuple(float(v) for v in mean), tuple(float(v) for v in std))
+        return cls((float(mean[0]), float(mean[1]), float(mean[2])), (float(std[0]), float(std[1]), float(std[2])))
 
 
 def reinhard_transfer(source: np.ndarray, reference: np.ndarray | LabStatistics) -> np.ndarray:
