@@ -69,6 +69,9 @@ class DepthHead(Head):
     name: ClassVar[str] = "dep"
     ground_truth: ClassVar[tuple[str, ...]] = ("depth",)
     """Of the default ``supervised`` mode; a ``stereo`` head's instance attribute says ``("rgb_right",)``."""
+    rgb_mean: Tensor
+    rgb_std: Tensor
+    """Buffers: ImageNet statistics, to undo the input normalisation for the photometric loss."""
 
     def __init__(
         self,
@@ -113,7 +116,8 @@ class DepthHead(Head):
         if not 0 < min_depth_m < max_depth_m:
             raise ValueError(f"need 0 < min_depth_m < max_depth_m, got {min_depth_m}, {max_depth_m}")
         self.mode = mode
-        self.ground_truth = ("depth",) if mode == "supervised" else ("rgb_right",)
+        # the registry declares the class attribute; an instance's follows its mode (mypy allows no such override)
+        self.ground_truth = ("depth",) if mode == "supervised" else ("rgb_right",)  # type: ignore[misc]
         self.metric_ground_truth = ("depth",)
         self.embedding_channels = embedding_channels
         self.min_depth_m, self.max_depth_m, self.max_disparity = min_depth_m, max_depth_m, max_disparity
@@ -136,8 +140,10 @@ class DepthHead(Head):
         self.register_buffer("rgb_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     # -- network --------------------------------------------------------------------------------------------
-    def _embed_from(self, iconv4: Tensor, size: tuple[int, int]) -> Tensor:
-        return self.embedding(F.adaptive_avg_pool2d(iconv4, size))
+    def _embed_from(self, iconv4: Tensor, size: tuple[int, ...]) -> Tensor:
+        """``size``: f_im's (h, w), a ``torch.Size`` (a proxy of one when torch.fx traces ``embed``)."""
+        # torch's stub asks for a 2-tuple of ints; the 2-element torch.Size given here is what the op accepts
+        return self.embedding(F.adaptive_avg_pool2d(iconv4, size))  # type: ignore[arg-type]
 
     def _trunk(self, features: Tensor) -> Tensor:
         return self.iconv4(self.upconv4(self.iconv5(features)))
@@ -320,6 +326,9 @@ class ThresholdAccuracy(Metric):
     is_differentiable = False
     higher_is_better = True
     full_state_update = False
+    hits: Tensor
+    total: Tensor
+    """Metric states (``add_state``)."""
 
     def __init__(self, threshold: float = 1.25, **kwargs: Any) -> None:
         super().__init__(**kwargs)

@@ -47,6 +47,7 @@ class RPNConvHead(nn.Module):
         self.cls_logits = nn.Conv2d(mid_channels, num_anchors, 1)
         self.bbox_pred = nn.Conv2d(mid_channels, num_anchors * 4, 1)
         for layer in (self.cls_logits, self.bbox_pred):
+            assert layer.bias is not None  # nn.Conv2d has a bias by default
             nn.init.normal_(layer.weight, std=0.01)
             nn.init.zeros_(layer.bias)
 

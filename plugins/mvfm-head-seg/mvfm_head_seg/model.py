@@ -31,6 +31,10 @@ class SegHead(Head):
 
     name: ClassVar[str] = "seg"
     ground_truth: ClassVar[tuple[str, ...]] = ("semantic",)
+    lookup: Tensor
+    """Buffer: ProcRoom class id -> head label."""
+    label_counts: Tensor
+    """Buffer of the label counts (registered only with ``class_weighting="median_frequency"``)."""
 
     def __init__(
         self,
@@ -108,7 +112,7 @@ class SegHead(Head):
         inside = (ids >= 0) & (ids < len(self.lookup))
         return torch.where(inside, self.lookup[ids.clamp(0, len(self.lookup) - 1)], IGNORE_LABEL)
 
-    def _full_resolution(self, logits: Tensor, size: tuple[int, int]) -> Tensor:
+    def _full_resolution(self, logits: Tensor, size: tuple[int, ...]) -> Tensor:
         if tuple(logits.shape[-2:]) == tuple(size):
             return logits
         return F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
