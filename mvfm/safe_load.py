@@ -69,7 +69,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu", mmap: bo
     if not file.is_file():
         kind = "is a folder, not a file" if file.is_dir() else "does not exist"
         raise FileNotFoundError(f"{what} {file} {kind}")
-    allowed = list(SAFE_GLOBALS)
+    allowed: list[Callable[..., Any] | tuple[Callable[..., Any], str]] = list(SAFE_GLOBALS)  # torch's parameter type
     is_zip = zipfile.is_zipfile(file)
     damaged = _crc_failure(file) if is_zip else None
     if damaged is not None:

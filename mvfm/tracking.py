@@ -70,13 +70,16 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
     from lightning.pytorch.loggers import MLFlowLogger
     from lightning.pytorch.utilities import rank_zero_only
 
+    def rank() -> int:
+        return rank_zero_only.rank  # type: ignore[attr-defined]  # Lightning sets .rank on the function; its stub lacks it
+
     class ResumingMLFlowLogger(MLFlowLogger):
         """MLFlowLogger that skips the steps a resume redoes and logs only params that are new to the run."""
 
         logged_until: dict[str, int] = {}
 
         def log_hyperparams(self, params: Any) -> None:
-            if rank_zero_only.rank != 0:
+            if rank() != 0:
                 return
             if not self.logged_until and not _existing_params(self):
                 super().log_hyperparams(params)
@@ -97,7 +100,7 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
                 super().log_hyperparams(new)
 
         def log_metrics(self, metrics, step: int | None = None) -> None:
-            if rank_zero_only.rank != 0:
+            if rank() != 0:
                 return
             if self.logged_until and step is not None:
                 metrics = {k: v for k, v in metrics.items() if step > self.logged_until.get(k, -1)}
@@ -114,7 +117,7 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
     with store_lock(uri):
         logger = ResumingMLFlowLogger(experiment_name=experiment, tracking_uri=uri, run_name=run_name or run_dir.name,
                                       run_id=run_id, artifact_location=artifacts)
-        if rank_zero_only.rank == 0:
+        if rank() == 0:
             if run_id is not None and not _run_exists(logger, run_id):
                 warnings.warn(f"{id_file}: MLflow run {run_id} is not in {uri}; this invocation logs to a new run",
                               stacklevel=2)
@@ -125,7 +128,9 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
                 logger.logged_until = _last_steps(logger)
                 client = logger.experiment
                 client.update_run(run_id, status="RUNNING")
-            _write_text(id_file, logger.run_id)
+            new_id = logger.run_id
+            assert new_id is not None  # MLFlowLogger.run_id opens (or creates) the run first
+            _write_text(id_file, new_id)
     return logger
 
 

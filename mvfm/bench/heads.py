@@ -28,6 +28,7 @@ import argparse
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 PAPER_TABLE_I_S_PER_STEP: dict[str, float] = {
@@ -99,7 +100,7 @@ def _gflops(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def _components(backbone, heads: dict, images, forward: bool) -> list[tuple[str, object]]:
+def _components(backbone, heads: dict, images, forward: bool) -> list[tuple[str, Callable[[], Any]]]:
     """(name, call) for the backbone, each head's embed (and full forward) and the stack (backbone + embeds)."""
     import torch
 
@@ -110,11 +111,17 @@ def _components(backbone, heads: dict, images, forward: bool) -> list[tuple[str,
         f = backbone(images)
         return torch.cat([h.embed(f) for h in heads.values()], 1)
 
-    components = [("backbone", lambda: backbone(images))]
+    components: list[tuple[str, Callable[[], Any]]] = [("backbone", lambda: backbone(images))]
+    def embed_of(h) -> Callable[[], Any]:
+        return lambda: h.embed(features)
+
+    def forward_of(h) -> Callable[[], Any]:
+        return lambda: h(features)
+
     for name, head in heads.items():
-        components.append((f"{name}/embed", lambda h=head: h.embed(features)))
+        components.append((f"{name}/embed", embed_of(head)))
         if forward:
-            components.append((f"{name}/forward", lambda h=head: h(features)))
+            components.append((f"{name}/forward", forward_of(head)))
     components.append(("stack", stack))
     return components
 

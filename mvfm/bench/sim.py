@@ -7,6 +7,7 @@ import os
 import statistics
 import tempfile
 import time
+from typing import Any
 
 import numpy as np
 
@@ -85,7 +86,7 @@ def run(args) -> dict:
     sizes = [int(s) for s in args.sizes.split(",")]
     steps, repeats = (100, 1) if args.quick else (args.steps, args.repeats)
     workers = [int(w) for w in args.workers.split(",")] if not args.quick else [2]
-    result = {"renderer": gl.renderer_name(), "cpu_count": os.cpu_count(), "modalities": MODALITIES,
+    result: dict[str, Any] = {"renderer": gl.renderer_name(), "cpu_count": os.cpu_count(), "modalities": MODALITIES,
               "single_process_fps": {}, "vector_fps": {}, "offline_steps_per_s": {}, "reset_s_median": {}}
     print(f"renderer: {result['renderer']}  cores: {result['cpu_count']}  modalities: {'+'.join(MODALITIES)}")
     for size in sizes:

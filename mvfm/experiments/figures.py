@@ -131,7 +131,7 @@ def _save(fig, out_path: str) -> tuple[int, int]:
     return int(round(width)), int(round(height))
 
 
-def trajectories_png(agents: list[tuple[str, str]], episode: EvalEpisode, out_path: str, env_name: str = "procroom",
+def trajectories_png(agents: list[tuple[str, str | None]], episode: EvalEpisode, out_path: str, env_name: str = "procroom",
                      max_steps: int = 100, seed: int = 0) -> dict:
     """Paper Fig. 4: every agent on the same episode, their paths on one top-down map of the room.
 
@@ -284,8 +284,8 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
     model = getattr(play.agent, "model", None)
     head_names = list(getattr(model, "heads", None) or {})
     rows = ["rgb", *head_names]
-    previews = [head_previews(model.backbone, model.heads, play.record.frames[s]) if head_names else {}
-                for s in shown]
+    previews = [head_previews(model.backbone, model.heads, play.record.frames[s])
+                if model is not None and head_names else {} for s in shown]  # head names come from the model
 
     cols = len(shown)
     fig = Figure(figsize=(cols * STRIP_CELL_IN, len(rows) * STRIP_CELL_IN + STRIP_TITLE_IN))

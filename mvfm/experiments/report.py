@@ -317,7 +317,9 @@ def _episode_figures(result: SweepResult, out: Path, log) -> dict[str, str]:
     agents = [(f"{r.model} (seed {r.seed})", r.checkpoint) for r in runs] + [("oracle", None)]
     figures.trajectories_png(agents, episode, str(out / "fig4_trajectories.png"), max_steps=max_steps)
     files["fig4"] = str(out / "fig4_trajectories.png")
-    figures.frame_strip_png(runs[0].checkpoint, episode, str(out / "fig5_frames.png"), max_steps=max_steps)
+    checkpoint = runs[0].checkpoint
+    assert checkpoint is not None  # runs of trained models only (filtered above)
+    figures.frame_strip_png(checkpoint, episode, str(out / "fig5_frames.png"), max_steps=max_steps)
     files["fig5"] = str(out / "fig5_frames.png")
     return files
 
