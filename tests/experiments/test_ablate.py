@@ -208,33 +208,20 @@ def test_report_writes_every_file_with_real_checkpoints(tiny_checkpoints, tmp_pa
     assert all(os.path.basename(files[k]) in page for k in ("fig3", "fig4", "fig5")) and "<table" in page
 
 
-def _open_sweep_store(spec_dir: str, uri: str, barrier, results) -> None:
-    try:
-        sweep = Sweep(SweepSpec(name="race", models=["a3c"], seeds=[0], config=None), spec_dir, uri,
-                      log=lambda *_: None)
-        barrier.wait()
-        results.put(("ok", sweep._experiment_id()))
-    except Exception as exc:  # noqa: BLE001 - the test reports what went wrong
-        results.put(("error", f"{type(exc).__name__}: {exc}"))
+def _open_sweep_store(spec_dir: str, uri: str) -> str:
+    sweep = Sweep(SweepSpec(name="race", models=["a3c"], seeds=[0], config=None), spec_dir, uri, log=lambda *_: None)
+    return sweep._experiment_id()
 
 
 def test_sweeps_started_at_once_on_a_fresh_store_share_one_experiment(tmp_path):
     """The sweep's own MLflow client opens the store under the same lock as rl fit: three sweeps started at once
     on a fresh sqlite store all start, in one experiment (unlocked: `table experiments already exists` or a second
     experiment of the same name)."""
-    import multiprocessing
-
     import mlflow  # noqa: F401 - imported before the fork
 
-    ctx = multiprocessing.get_context("fork")
+    from tests.concurrent import at_once
+
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    barrier, results = ctx.Barrier(3), ctx.Queue()
-    procs = [ctx.Process(target=_open_sweep_store, args=(str(tmp_path / f"sweep-{i}"), uri, barrier, results))
-             for i in range(3)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(timeout=300)
-    outcomes = [results.get(timeout=5) for _ in procs]
+    outcomes = at_once(_open_sweep_store, [(str(tmp_path / f"sweep-{i}"), uri) for i in range(3)])
     assert all(kind == "ok" for kind, _ in outcomes), outcomes
     assert len({exp_id for _, exp_id in outcomes}) == 1

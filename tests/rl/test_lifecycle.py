@@ -5,7 +5,6 @@ Tiny fits on the toy env (tests/rl/toy_env.py): a few seconds each.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import signal
 import subprocess
@@ -75,14 +74,10 @@ def test_resume_names_a_checkpoint(tmp_path):
     assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == 3
 
 
-def _open_store(uri: str, run_dir: str, barrier, results) -> None:
-    try:
-        from mvfm.tracking import mlflow_logger
+def _open_store(uri: str, run_dir: str) -> str:
+    from mvfm.tracking import mlflow_logger
 
-        barrier.wait()
-        results.put(("ok", mlflow_logger(uri, "mvfm-rl", run_dir).run_id))
-    except Exception as exc:  # noqa: BLE001 - the test reports what went wrong
-        results.put(("error", f"{type(exc).__name__}: {exc}"))
+    return mlflow_logger(uri, "mvfm-rl", run_dir).run_id
 
 
 def test_runs_started_at_once_on_a_fresh_mlflow_store_both_start(tmp_path):
@@ -90,16 +85,10 @@ def test_runs_started_at_once_on_a_fresh_mlflow_store_both_start(tmp_path):
     `duplicate column name` or a second experiment (reproduced 2 of 3 processes per try)."""
     import mlflow  # noqa: F401 - imported before the fork, as rl fit has it by then
 
-    ctx = multiprocessing.get_context("fork")
+    from tests.concurrent import at_once
+
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    barrier, results = ctx.Barrier(3), ctx.Queue()
-    procs = [ctx.Process(target=_open_store, args=(uri, str(tmp_path / f"run-{i}"), barrier, results))
-             for i in range(3)]
-    for p in procs:
-        p.start()
-    for p in procs:
-        p.join(timeout=300)
-    outcomes = [results.get(timeout=5) for _ in procs]
+    outcomes = at_once(_open_store, [(uri, str(tmp_path / f"run-{i}")) for i in range(3)])
     assert all(kind == "ok" for kind, _ in outcomes), outcomes
     assert len({run_id for _, run_id in outcomes}) == 3
     assert {(tmp_path / f"run-{i}" / "mlflow_run_id").read_text() for i in range(3)} == {r for _, r in outcomes}
