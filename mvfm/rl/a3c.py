@@ -11,10 +11,10 @@ One policy step for a batch of envs (``step``):
    second-order meta-gradient). So an episode of L steps gets floor(L/k) or ceil(L/k) inner steps, L/k on average,
    whatever its length: SAVN's schedule (a step at each k-th step of the episode) gives floor(L/k). Why one shared
    clock and not each env's own: with per-env steps at different ticks, an inner step would fire at almost every
-   tick, each one a backward pass over the whole batch's window (the batched weights tie the envs together), so
-   the cost would grow k-fold; on the shared clock it is one backward pass per k ticks. An earlier rule let an env
-   take part only once its episode was at least k steps old, which skipped most short episodes (about 1 inner
-   step per 2 episodes of 7 steps at k = 6). With one env (evaluation) the clock is the episode's step count,
+   tick, each one a backward pass over the whole batch's window (the batched weights tie the envs together): k
+   times as many inner backward passes (a count, not a measurement); on the shared clock it is one per k ticks.
+   An earlier rule let an env take part only once its episode was at least k steps old, which skipped most short
+   episodes (about 1 inner step per 2 episodes of 7 steps at k = 6). With one env (evaluation) the clock is the episode's step count,
    exactly SAVN's schedule. ``RecurrentState.inner_steps`` counts each episode's inner steps (logged).
 4. On episode end the env's LSTM state, window and adaptation reset to theta.
 
