@@ -79,7 +79,7 @@ class FeatureTable:
     ``fills`` counts tables brought into memory, ``computed`` and ``loaded`` how; ``fill_s`` is their time.
 
     Head sets share the backbone pass: a model with head trunks (or a core's derived inputs) computes them from
-    the scene's f_im table, kept in ``<disk_dir>/f_im/`` under :func:`backbone_fingerprint` (same bound), so the
+    the scene's f_im table, kept in ``<disk_dir>/f_im/`` under :func:`f_im_fingerprint` (same bound), so the
     models of a comparison on one pretrained stack (A, B, C, D, RPLS, SP ...) run the backbone over a scene once;
     the backbone is about three quarters of a fill (resnet18 at 64 px, det+seg+dep). The trunks always read f_im
     rounded to float16, the precision tables store, so a table does not depend on which model filled f_im first.
@@ -225,10 +225,10 @@ class FeatureTable:
         if store is None:
             return self._batched(name, frames.shape[0], lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),),
                                  note="")[0]
-        from mvfm.rl.features import backbone_fingerprint
+        from mvfm.rl.features import f_im_fingerprint
 
         precision = getattr(self.model, "frozen_precision", "fp32")
-        stem, key = store.key(backbone_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
+        stem, key = store.key(f_im_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
         with store.lock(stem):
             loaded = store.load(stem, key)
             if loaded is not None:
@@ -318,7 +318,7 @@ def frozen_fingerprint(model) -> str:
     return digest.hexdigest()[:16]
 
 
-def backbone_fingerprint(model) -> str:
+def f_im_fingerprint(model) -> str:
     """A digest of the frozen backbone's parameters and buffers, its precision and the frame size: the key of the
     f_im tables that every head set on that backbone shares."""
     import hashlib
@@ -334,4 +334,4 @@ def _table_rows(path: str) -> int:
     return int(np.load(path, mmap_mode="r").shape[0])
 
 
-__all__ = ["FeatureCache", "FeatureTable", "Preempted", "backbone_fingerprint", "frozen_fingerprint"]
+__all__ = ["FeatureCache", "FeatureTable", "Preempted", "f_im_fingerprint", "frozen_fingerprint"]

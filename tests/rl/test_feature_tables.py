@@ -220,7 +220,7 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
 def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeypatch):
     """A second head set on the same backbone fills its table from the stored f_im (no backbone pass), and gets
     what its own frozen forward computes; another backbone does not reuse it."""
-    from mvfm.rl.features import backbone_fingerprint
+    from mvfm.rl.features import f_im_fingerprint
 
     cfg = load_config(None, [*TINY, "heads.names=[det,seg]", "model.fuse_backbone=true"])
     torch.manual_seed(0)
@@ -229,7 +229,7 @@ def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeyp
         other_heads = build_model(cfg, probe_env(cfg.env), warn_random=False)
     with torch.no_grad():
         other_heads.backbone.load_state_dict(model.backbone.state_dict())
-    assert backbone_fingerprint(other_heads) == backbone_fingerprint(model)
+    assert f_im_fingerprint(other_heads) == f_im_fingerprint(model)
     assert frozen_fingerprint(other_heads) != frozen_fingerprint(model)
     frames, store = _frames(tmp_path), tmp_path / "tables"
     counter = _Counter(monkeypatch)
