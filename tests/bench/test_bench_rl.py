@@ -11,17 +11,20 @@ from mvfm.cli import main
 
 @pytest.mark.slow
 def test_bench_rl_fills_one_table_and_shares_it(tmp_path):
+    # the smallest train room (2528 states, bathroom_02 has 3648) and timm's small lcnet_050 trunk (7 ms a frame
+    # with the three heads' trunks, resnet18 20 ms): the table fill, most of this test, costs a quarter of what it did
     rc = main(["bench", "rl", "--quick", "--heads", "det,seg,dep", "--meta", "off", "--overlap", "on,off",
-               "--imitation", "off,on", "--rooms", "bathroom_02", "--vector-env", "sync", "--cache-dir", str(tmp_path / "cache"),
-               "--out", str(tmp_path)])
+               "--imitation", "off,on", "--rooms", "bathroom_16", "--backbone", "lcnet_050", "--vector-env", "sync",
+               "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path)])
     assert rc == 0
     result = json.loads((tmp_path / "rl.json").read_text())
+    assert result["backbone"] == "lcnet_050"
     rows = result["rows"]
     assert [(r["overlap"], r["imitation"]) for r in rows] == [(True, False), (True, True), (False, False),
                                                              (False, True)]
     first, second = rows[0], rows[2]
     for row in rows:
-        assert row["features"] == "table" and row["table_states"] == 3648  # every state of bathroom_02
+        assert row["features"] == "table" and row["table_states"] == 2528  # every state of bathroom_16
         assert row["env_steps_per_s"] > 0 and row["learner_env_steps_per_s"] > 0
         assert row["fusion_in_channels"] == 192
     assert first["table_fill_s"] > 0 and second["table_fill_s"] == 0.0  # same frozen weights: shared table
