@@ -180,7 +180,7 @@ class FeatureTable:
         progress = FillProgress(name, int(frames.shape[0])) if self.progress else None
         chunks: list[tuple[torch.Tensor, ...]] = []
         threads = torch.get_num_threads()
-        torch.set_num_threads(max(threads, os.cpu_count() or 1))  # the learner waits for the table anyway
+        torch.set_num_threads(max(threads, fill_threads()))  # the learner waits for the table anyway
         try:
             with torch.inference_mode():
                 for start in range(0, frames.shape[0], self.batch):
@@ -222,6 +222,13 @@ class FeatureTable:
             for o, p in zip(out, parts):
                 o[rows] = p
         return tuple(out)
+
+
+def fill_threads() -> int:
+    """Threads of a table fill: every core, or ``OMP_NUM_THREADS`` where it is set (a share of a shared machine:
+    more threads than cores, with other processes busy, spin against each other and are slower than one)."""
+    limit = os.environ.get("OMP_NUM_THREADS", "")
+    return int(limit) if limit.isdigit() and int(limit) > 0 else (os.cpu_count() or 1)
 
 
 def _flushes_denormals() -> bool:

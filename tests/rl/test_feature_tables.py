@@ -213,3 +213,27 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
     assert [play(looked_up, seed) for seed in range(4)] == expected
     assert counter.frames == 0
     assert looked_up.table_steps == sum(map(len, expected)) and computed.table_steps == 0
+
+
+def test_a_fill_uses_every_core_unless_omp_num_threads_caps_it(model, tmp_path, monkeypatch):
+    from mvfm.rl import features
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 6)
+    for value, expected in ((None, 6), ("2", 2), ("0", 6), ("two", 6)):
+        if value is None:
+            monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        else:
+            monkeypatch.setenv("OMP_NUM_THREADS", value)
+        assert features.fill_threads() == expected, value
+    seen = []
+    frozen = MVFMModel.frozen_features
+
+    def counting(self, rgb):
+        seen.append(torch.get_num_threads())
+        return frozen(self, rgb)
+
+    monkeypatch.setattr(MVFMModel, "frozen_features", counting)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    torch.set_num_threads(1)
+    FeatureTable(model, 64).table(_frames(tmp_path))
+    assert seen and set(seen) == {3} and torch.get_num_threads() == 1  # the learner's threads are restored
