@@ -28,7 +28,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 test: $(STAMP) gl-check lint typecheck
-	$(VENV)/bin/pytest -n $(PYTEST_WORKERS) -q tests $(wildcard plugins/*/tests)
+	$(VENV)/bin/pytest -n $(PYTEST_WORKERS) --dist loadfile -q tests $(wildcard plugins/*/tests)
 
 demo: $(STAMP) gl-check
 	$(VENV)/bin/mvfm demo --out outputs/demo
