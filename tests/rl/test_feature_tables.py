@@ -254,3 +254,27 @@ def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeyp
     third = FeatureTable(moved, 64, disk_dir=str(store), progress=False)
     third.table(frames)
     assert counter.frames == 24 and third.f_im_loaded == 0
+
+
+def test_a_fill_uses_every_core_unless_omp_num_threads_caps_it(model, tmp_path, monkeypatch):
+    from mvfm.rl import features
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 6)
+    for value, expected in ((None, 6), ("2", 2), ("0", 6), ("two", 6)):
+        if value is None:
+            monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        else:
+            monkeypatch.setenv("OMP_NUM_THREADS", value)
+        assert features.fill_threads() == expected, value
+    seen = []
+    frozen = MVFMModel.frozen_backbone
+
+    def counting(self, rgb):
+        seen.append(torch.get_num_threads())
+        return frozen(self, rgb)
+
+    monkeypatch.setattr(MVFMModel, "frozen_backbone", counting)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    torch.set_num_threads(1)
+    FeatureTable(model, 64).table(_frames(tmp_path))
+    assert seen and set(seen) == {3} and torch.get_num_threads() == 1  # the learner's threads are restored
