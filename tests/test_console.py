@@ -46,10 +46,11 @@ def test_expected_library_warnings_are_filtered():
         _tree_flatten(1)
         rank_zero_warn(note)
     assert any("LeafSpec" in str(w.message) for w in raw) and any(note in str(w.message) for w in raw)
-    import mvfm.rl.lightning  # noqa: F401  (installs its filters at import)
+    from mvfm.rl.lightning import filter_expected_warnings
 
-    console.quiet_libraries()
     with warnings.catch_warnings(record=True) as seen:
+        console.quiet_libraries()  # what rl fit calls before the trainer starts
+        filter_expected_warnings()
         warnings.simplefilter("always", append=True)  # below the installed filters: all else is recorded
         _tree_flatten(1)
         rank_zero_warn(note)

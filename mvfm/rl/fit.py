@@ -139,6 +139,9 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
         enable_version_counter=False,
     )
     quiet_libraries()
+    from mvfm.rl.lightning import filter_expected_warnings
+
+    filter_expected_warnings()
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
         strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1, max_time=cfg.trainer.max_time,

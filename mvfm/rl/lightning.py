@@ -21,17 +21,25 @@ from mvfm.rl.config import FitConfig, from_dict, to_dict
 from mvfm.rl.features import FeatureCache, FeatureTable
 from mvfm.rl.rollout import Collector, RollingEpisodes, Rollout, RolloutDataset
 
-# Expected by design, so filtered here where they arise: training_step takes ``dataloader_iter`` because one
-# "batch" is a whole rollout pulled from the collector (Lightning calls the flavour experimental, twice), and the
-# frozen backbone and head trunks stay in eval mode while the policy trains (Lightning warns about eval-mode
-# modules at the start of fit).
-warnings.filterwarnings("ignore", message="You are using the `dataloader_iter` step flavor")
-warnings.filterwarnings("ignore", message="Found `dataloader_iter` argument in the `training_step`")
-warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
-# The update is manual (one Adam step per rollout), and a checkpoint is meant to hold the state *after* update U
-# together with the counters at U, which is what ModelCheckpoint writes; its note asks for the state before the
-# optimizer step and prints a code sample into every run's log.
-warnings.filterwarnings("ignore", message="Using ModelCheckpoint with manual optimization and every_n_train_steps")
+
+def filter_expected_warnings() -> None:
+    """Filter the warnings that rl fit triggers by design (idempotent; called at import and by ``rl fit``, since
+    a filter installed at import time inside a ``warnings.catch_warnings`` block would not outlive it).
+
+    training_step takes ``dataloader_iter`` because one "batch" is a whole rollout pulled from the collector
+    (Lightning calls the flavour experimental, twice), and the frozen backbone and head trunks stay in eval mode
+    while the policy trains (Lightning warns about eval-mode modules at the start of fit). The update is manual
+    (one Adam step per rollout), and a checkpoint is meant to hold the state *after* update U together with the
+    counters at U, which is what ModelCheckpoint writes; its note asks for the state before the optimizer step and
+    prints a code sample into every run's log.
+    """
+    warnings.filterwarnings("ignore", message="You are using the `dataloader_iter` step flavor")
+    warnings.filterwarnings("ignore", message="Found `dataloader_iter` argument in the `training_step`")
+    warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
+    warnings.filterwarnings("ignore", message="Using ModelCheckpoint with manual optimization and every_n_train_steps")
+
+
+filter_expected_warnings()
 
 CHECKPOINT_FORMAT = "mvfm.rl.agent"
 

@@ -38,7 +38,9 @@ SMALL = {
 
 def test_every_registered_env_has_a_contract_test():
     covered = {name.partition(":")[0] for name in SMALL}
-    missing = [n for n in mvfm.envs.ENVS.names() if n not in covered]
+    # test doubles that other test files register (tests/evaluation's grid world) are not shipped envs
+    shipped = [n for n in mvfm.envs.ENVS.names() if not mvfm.envs.ENVS.spec(n).entry_point.startswith("tests.")]
+    missing = [n for n in shipped if n not in covered]
     assert not missing, f"add a small configuration for {missing} to SMALL"
 
 
