@@ -10,7 +10,7 @@ import os
 import threading
 import time
 from collections import OrderedDict
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -197,19 +197,21 @@ class FeatureTable:
         filler = self._filler
         name = os.path.basename(os.path.dirname(path))
         if self.model.frozen_is_f_im:
-            entry = self._batched(name, frames.shape[0], lambda a, b: filler.frozen_features(self._rgb(frames, a, b)))
+            entry, progress = self._batched(name, frames.shape[0],
+                                            lambda a, b: filler.frozen_features(self._rgb(frames, a, b)))
         else:
             f_im = self._f_im(path, frames)
             dtype = getattr(filler, "_frozen_dtype", torch.float32)
-            entry = self._batched(name, frames.shape[0],
-                                  lambda a, b: filler.frozen_from_f_im(f_im[a:b].to(self.device, dtype)))
+            entry, progress = self._batched(name, frames.shape[0],
+                                            lambda a, b: filler.frozen_from_f_im(f_im[a:b].to(self.device, dtype)))
         note = ""
         if store is not None:
             info = {"frames_path": os.path.abspath(path), "fill_s": time.perf_counter() - t0,
                     "batchnorms_folded": self._folds}
             saved = store.save(stem, key, tuple(p.cpu() for p in entry), info)
             note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound, or the folder is not writable)"
-        self._close_progress(note)
+        if progress is not None:
+            progress.close(note)
         self.computed += 1
         return entry
 
@@ -222,11 +224,20 @@ class FeatureTable:
         assert filler is not None  # _compute makes it before it asks for f_im
         store = self.f_im_store
         name = "f_im " + os.path.basename(os.path.dirname(path))
-        if store is None:
-            return self._batched(name, frames.shape[0], lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),),
-                                 note="")[0]
-        from mvfm.rl.features import f_im_fingerprint
 
+        def compute() -> torch.Tensor:
+            (f_im,), progress = self._batched(name, frames.shape[0],
+                                              lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),))
+            note = ""
+            if store is not None:
+                saved = store.save(stem, key, (f_im.cpu(),), {"frames_path": os.path.abspath(path)})
+                note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound)"
+            if progress is not None:
+                progress.close(note)
+            return f_im
+
+        if store is None:
+            return compute()
         precision = getattr(self.model, "frozen_precision", "fp32")
         stem, key = store.key(f_im_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
         with store.lock(stem):
@@ -234,24 +245,17 @@ class FeatureTable:
             if loaded is not None:
                 self.f_im_loaded += 1
                 return loaded[0]
-            t0 = time.perf_counter()
-            (f_im,) = self._batched(name, frames.shape[0],
-                                    lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),), note=None)
-            saved = store.save(stem, key, (f_im.cpu(),), {"frames_path": os.path.abspath(path),
-                                                          "fill_s": time.perf_counter() - t0})
-            self._close_progress(f", saved to {saved}" if saved is not None else ", not saved (over the disk bound)")
-            return f_im
+            return compute()
 
     def _rgb(self, frames: np.ndarray, start: int, stop: int) -> torch.Tensor:
         return torch.from_numpy(np.array(frames[start:stop])).to(self.device)
 
-    def _batched(self, name: str, total: int, compute, note: str | None = None) -> tuple[torch.Tensor, ...]:
-        """``compute(start, stop)`` over all rows, ``batch`` at a time, no autograd, float16, with a progress line
-        (closed here with ``note``, or left for the caller when ``note`` is None) and the preemption check."""
+    def _batched(self, name: str, total: int, compute) -> tuple[tuple[torch.Tensor, ...], Any]:
+        """``compute(start, stop)`` over all rows, ``batch`` at a time, no autograd, float16, with the preemption
+        check; returns the parts and the open progress line (None without progress), which the caller closes."""
         from mvfm.rl.tables import FillProgress
 
         progress = FillProgress(name, int(total)) if self.progress else None
-        self._progress = progress
         chunks: list[tuple[torch.Tensor, ...]] = []
         threads = torch.get_num_threads()
         torch.set_num_threads(max(threads, fill_threads()))  # the learner waits for the table anyway
@@ -268,14 +272,7 @@ class FeatureTable:
                         progress.update(min(start + self.batch, total))
         finally:
             torch.set_num_threads(threads)
-        if note is not None:
-            self._close_progress(note)
-        return tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0])))
-
-    def _close_progress(self, note: str) -> None:
-        progress, self._progress = getattr(self, "_progress", None), None
-        if progress is not None:
-            progress.close(note)
+        return tuple(torch.cat([c[n] for c in chunks]) for n in range(len(chunks[0]))), progress
 
     def lookup(self, paths: list[str], indices: np.ndarray) -> tuple[torch.Tensor, ...]:
         """Features (float32) of the states ``indices[i]`` of tables ``paths[i]``."""
