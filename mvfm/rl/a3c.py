@@ -66,7 +66,8 @@ class RecurrentState:
     tick: int = 0
     """Steps taken by the whole batch (the clock of the inner steps)."""
     inner_steps: Tensor | None = None
-    """(B,) long: inner meta-SGD steps taken in the current episode (None: zeros)."""
+    """(B,) long: inner meta-SGD steps taken in the current episode (None until the first inner step: zeros; so
+    runs without meta-learning allocate nothing per step)."""
 
     def counted(self) -> Tensor:
         """``inner_steps``, zeros where none were recorded."""
@@ -81,7 +82,7 @@ class RecurrentState:
         return RecurrentState(
             self.h.detach().clone(), self.c.detach().clone(), self.prev_action.clone(), self.steps.clone(),
             adapted, [w.detach() for w in self.window_h], [w.detach() for w in self.window_p], self.tick,
-            self.counted().clone(),
+            None if self.inner_steps is None else self.inner_steps.clone(),
         )
 
 
@@ -89,7 +90,7 @@ class RecurrentState:
         """The state of the envs ``index`` with ``prev_action`` as their previous action (for a value query)."""
         adapted = None if self.adapted is None else [self.adapted[i] for i in index.tolist()]
         return RecurrentState(self.h[index], self.c[index], prev_action, self.steps[index], adapted,
-                              inner_steps=self.counted()[index])
+                              inner_steps=None if self.inner_steps is None else self.inner_steps[index])
 
 
 def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, device="cpu") -> RecurrentState:
@@ -110,7 +111,7 @@ def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings)
     theta = model.adaptable_parameters(meta.modules)
     adapted = [{k: theta[k] + (v - theta[k]).detach() for k, v in a.items()} for a in state.adapted]
     return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
-                          list(state.window_h), list(state.window_p), state.tick, state.counted())
+                          list(state.window_h), list(state.window_p), state.tick, state.inner_steps)
 
 
 def core_forward(model: MVFMModel, joint_map: Tensor, target_vec: Tensor | None, state: RecurrentState,
@@ -146,7 +147,7 @@ def step(
     """
     logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
     new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted,
-                         list(state.window_h), list(state.window_p), state.tick + 1, state.counted())
+                         list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps)
     stats: dict[str, float] = {}
     if meta is None:
         return logits, value, new, stats
@@ -167,7 +168,7 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
     keep = (~done).to(state.h.dtype).unsqueeze(1)
     prev = torch.where(done, torch.full_like(actions, -1), actions)
     steps = torch.where(done, torch.zeros_like(state.steps), state.steps)
-    inner_steps = torch.where(done, torch.zeros_like(steps), state.counted())
+    inner_steps = None if state.inner_steps is None else torch.where(done, torch.zeros_like(steps), state.inner_steps)
     adapted = state.adapted
     if adapted is not None and bool(done.any()):
         assert meta is not None  # adapted parameters exist only with meta-learning on (initial_state)
@@ -306,7 +307,7 @@ def unroll(
             window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
             steps = steps + S  # no episode ends inside a segment when meta-learning is on
             state = RecurrentState(h, c, state.prev_action, steps, state.adapted, window_h, window_p, tick,
-                                   state.counted())
+                                   state.inner_steps)
             if tick % k == 0:
                 state, loss = _inner_update(model, state, meta, create_graph)
                 if loss is not None:
