@@ -61,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--backbones", type=_csv(str), default=["resnet18", "resnet50"], help="timm backbones"
     )
+    parser.add_argument("--stages", type=_csv(str), default=["conv5"],
+                        help="where f_im is taken: conv5 (the paper's dilated last stage), conv4 (cheaper)")
     parser.add_argument("--sizes", type=_csv(int), default=[128, 224], help="square frame sizes in pixels")
     parser.add_argument("--batches", type=_csv(int), default=[1, 16], help="batch sizes")
     parser.add_argument("--heads", type=_csv(str), default=list(PAPER_HEADS), help="heads of the stack")
@@ -169,8 +171,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     try:
         torch.manual_seed(0)
-        for backbone_name in args.backbones:
-            raw_backbone = Backbone(backbone_name).eval().requires_grad_(False)
+        for backbone_name, stage in [(b, st) for b in args.backbones for st in args.stages]:
+            raw_backbone = Backbone(backbone_name, feature_stage=stage).eval().requires_grad_(False)
             raw_heads = {n: create_head(n, in_channels=raw_backbone.out_channels).eval().requires_grad_(False)
                          for n in args.heads}
             for size in args.sizes:
@@ -188,6 +190,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         rows.append(
                             {
                                 "backbone": backbone_name,
+                                "stage": stage,
                                 "size_px": size,
                                 "batch": batch,
                                 "component": component,
@@ -201,7 +204,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                             }
                         )
                         print(  # progress: the full table comes at the end
-                            f"  {backbone_name} {size}px batch {batch} {component}: {median:.1f} ms",
+                            f"  {backbone_name} {stage} {size}px batch {batch} {component}: {median:.1f} ms",
                             file=sys.stderr,
                             flush=True,
                         )
@@ -252,6 +255,7 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[
         for r in rows
         if r["component"] == "stack"
         and r["backbone"] == TARGET["backbone"]
+        and r["stage"] == "conv5"
         and r["size_px"] == TARGET["size_px"]
         and r["batch"] == TARGET["batch"]
     ]
@@ -264,7 +268,7 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[
 
 def _print(result: dict[str, Any]) -> None:
     header = (
-        f"{'backbone':<10} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
+        f"{'backbone':<10} {'stage':<6} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
         f"{'GFLOP':>8} {'err vs fp32':>11}"
     )
     print(
@@ -277,7 +281,7 @@ def _print(result: dict[str, Any]) -> None:
     print("-" * len(header))
     for r in result["rows"]:
         print(
-            f"{r['backbone']:<10} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
+            f"{r['backbone']:<10} {r['stage']:<6} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
             f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f} "
             f"{'-' if r['rel_error_vs_fp32'] is None else format(r['rel_error_vs_fp32'], '.2%'):>11}"
         )

@@ -4,6 +4,10 @@ A timm backbone with output stride 16 (dilated last stage, the "holing algorithm
 initialised 3x3 dilated convolution that reduces the channels to 1024; the classifier is gone. Output f_im:
 ``(B, 1024, H/16, W/16)``.
 
+``feature_stage="conv4"`` (a CPU option, not the paper's) ends the trunk at the last stage that is natively at
+stride 16 (ResNet's ``layer3``) instead of dilating the last one: the same f_im shape, without the dilated
+``conv5`` that costs ResNet-18 about half of its forward time at stride 16.
+
 Its checkpoint ``backbone.pt`` (:func:`save_backbone_checkpoint`, :func:`load_backbone_checkpoint`) holds the
 architecture name, the channels, the state dict and a fingerprint of the weights (:func:`backbone_fingerprint`),
 which every head exported beside it records, so the RL stage can check that a head is paired with its backbone.
@@ -23,6 +27,9 @@ from mvfm.safe_load import load_checkpoint
 
 FEATURE_CHANNELS = 1024
 FEATURE_STRIDE = 16
+FEATURE_STAGES = ("conv5", "conv4")
+"""Where f_im is taken: ``conv5`` (the paper: the last stage, dilated to stride 16) or ``conv4`` (the last stage
+that is natively at stride 16; later stages are not built)."""
 BACKBONE_FORMAT = "mvfm-backbone/1"
 
 
@@ -39,15 +46,20 @@ class Backbone(nn.Module):
         out_channels: int = FEATURE_CHANNELS,
         weights_path: str | None = None,
         channels_last: bool = True,
+        feature_stage: str = "conv5",
     ) -> None:
         super().__init__()
         import timm
 
+        if feature_stage not in FEATURE_STAGES:
+            raise ValueError(f"feature_stage must be one of {', '.join(FEATURE_STAGES)}, got {feature_stage!r}")
         self.name = name
         self.out_channels = out_channels
+        self.feature_stage = feature_stage
         try:
             self.trunk = timm.create_model(
-                name, pretrained=False, features_only=True, output_stride=FEATURE_STRIDE, out_indices=(-1,)
+                name, pretrained=False, features_only=True, output_stride=FEATURE_STRIDE,
+                out_indices=(-1,) if feature_stage == "conv5" else (_native_stride16_index(name),),
             )
         except Exception as exc:
             raise ValueError(
@@ -93,6 +105,19 @@ class Backbone(nn.Module):
         return self.reduce(self.trunk(images)[-1])
 
 
+def _native_stride16_index(name: str) -> int:
+    """The feature index of ``name``'s first stage at stride 16 (timm's FeatureInfo, before any dilation)."""
+    import timm
+
+    probe = timm.create_model(name, pretrained=False, features_only=True)
+    feature_info: Any = probe.feature_info  # timm's FeatureInfo (create_model is typed as a plain Module)
+    reductions = list(feature_info.reduction())
+    if FEATURE_STRIDE not in reductions:
+        raise ValueError(f"backbone {name!r} has no stage at stride {FEATURE_STRIDE} (strides {reductions}): "
+                         "use feature_stage=conv5")
+    return reductions.index(FEATURE_STRIDE)
+
+
 # -- backbone.pt --------------------------------------------------------------------------------------------
 def backbone_fingerprint(backbone: nn.Module) -> str:
     """A short sha256 of the backbone's architecture name and every tensor of its state dict."""
@@ -110,6 +135,7 @@ def save_backbone_checkpoint(backbone: Backbone, path: str | Path) -> str:
         "format": BACKBONE_FORMAT,
         "name": backbone.name,
         "out_channels": backbone.out_channels,
+        "feature_stage": backbone.feature_stage,
         "state_dict": {k: v.detach().cpu() for k, v in backbone.state_dict().items()},
         "fingerprint": fingerprint,
     }
@@ -125,7 +151,8 @@ def load_backbone_checkpoint(path: str | Path) -> tuple[Backbone, str]:
     data = load_checkpoint(file, what="backbone checkpoint")
     if not isinstance(data, dict) or data.get("format") != BACKBONE_FORMAT:
         raise ValueError(f"{file} is not an mvfm backbone checkpoint (format {BACKBONE_FORMAT})")
-    backbone = Backbone(data["name"], out_channels=data["out_channels"])
+    # files written before feature_stage existed are conv5 backbones
+    backbone = Backbone(data["name"], out_channels=data["out_channels"], feature_stage=data.get("feature_stage", "conv5"))
     backbone.load_state_dict(data["state_dict"])
     fingerprint = backbone_fingerprint(backbone)
     if fingerprint != data["fingerprint"]:

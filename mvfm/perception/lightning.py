@@ -107,6 +107,8 @@ class PretrainModule(lightning.LightningModule):
         weight_decay: AdamW weight decay.
         warmup_steps: linear warm-up steps before the cosine decay.
         max_steps: total optimisation steps (the length of the cosine schedule).
+        backbone_feature_stage: where a new backbone takes f_im (``conv5`` or ``conv4``,
+            :data:`mvfm.perception.backbone.FEATURE_STAGES`).
     """
 
     source_backbone_fingerprint: str | None
@@ -125,6 +127,7 @@ class PretrainModule(lightning.LightningModule):
         weight_decay: float = 1e-4,
         warmup_steps: int = 0,
         max_steps: int = 1000,
+        backbone_feature_stage: str = "conv5",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -133,7 +136,8 @@ class PretrainModule(lightning.LightningModule):
         if backbone_checkpoint is not None:
             self.backbone, self.source_backbone_fingerprint = load_backbone_checkpoint(backbone_checkpoint)
         else:
-            self.backbone = Backbone(backbone_name, backbone_out_channels, backbone_weights_path)
+            self.backbone = Backbone(backbone_name, backbone_out_channels, backbone_weights_path,
+                                     feature_stage=backbone_feature_stage)
             self.source_backbone_fingerprint = None
         self.freeze_backbone = freeze_backbone
         if freeze_backbone:

@@ -75,6 +75,7 @@ def build_module(recipe: Recipe, head_names: list[str]):
     return PretrainModule(
         backbone_name=recipe.backbone.name,
         backbone_out_channels=recipe.backbone.out_channels,
+        backbone_feature_stage=recipe.backbone.feature_stage,
         backbone_weights_path=recipe.backbone.weights_path,
         backbone_checkpoint=recipe.backbone.checkpoint,
         freeze_backbone=frozen,

@@ -105,6 +105,9 @@ class BackboneConfig:
     """timm model name (resnet50 as in the paper; resnet18 for CPU)."""
     out_channels: int = 1024
     """Channels of f_im."""
+    feature_stage: str = "conv5"
+    """Where f_im is taken: conv5 (the paper: the last stage dilated to stride 16) or conv4 (the stage natively at
+    stride 16, later stages not built: about half the forward time of resnet18 at 64 px)."""
     weights_path: str | None = None
     """Trunk weights file (ImageNet-style state dict) to start from; nothing is downloaded."""
     checkpoint: str | None = None
@@ -218,6 +221,7 @@ def _check_choice(key: str, value: Any, allowed: tuple[str, ...] | list[str]) ->
 def validate_recipe(recipe: Recipe) -> None:
     """Value checks OmegaConf's types cannot express (choices and ranges)."""
     from mvfm.envs.contract import OPTIONAL_MODALITIES
+    from mvfm.perception.backbone import FEATURE_STAGES
     from mvfm.perception.external import EXTERNAL_KINDS
     from mvfm.perception.style import STYLE_METHODS
 
@@ -231,6 +235,7 @@ def validate_recipe(recipe: Recipe) -> None:
         _check_choice(f"data.external[{i}].style", ext.style, STYLE_METHODS)
         if not ext.path:
             raise RecipeError(f"recipe key 'data.external[{i}].path' is empty; give the dataset's folder")
+    _check_choice("backbone.feature_stage", recipe.backbone.feature_stage, FEATURE_STAGES)
     _check_choice("trainer.precision", recipe.trainer.precision, ("32-true", "32", "16-mixed", "bf16-mixed"))
     positive = {
         "data.frame_size_px": recipe.data.frame_size_px, "data.batch_size": recipe.data.batch_size,

@@ -158,14 +158,15 @@ def _read_latest(path: Path) -> dict[str, Any] | None:
 
 def load_backbone(cfg: FitConfig) -> tuple[Backbone, str | None]:
     """The pretrained backbone from ``heads.pretrained``, else a random one (with a warning); and its fingerprint."""
-    from mvfm.perception.backbone import Backbone, load_backbone_checkpoint
+    from mvfm.perception.backbone import load_backbone_checkpoint
 
     if cfg.heads.pretrained:
         backbone, fingerprint = load_backbone_checkpoint(pretrained_files(cfg.heads.pretrained).backbone)
         # the stored config must rebuild this architecture when a checkpoint is reloaded
         cfg.model.backbone, cfg.model.backbone_channels = backbone.name, backbone.out_channels
+        cfg.model.backbone_stage = backbone.feature_stage
         return backbone, fingerprint
-    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels), None
+    return _bare_backbone(cfg), None
 
 
 def load_heads(cfg: FitConfig, in_channels: int, head_hparams: dict[str, dict] | None = None,
@@ -296,7 +297,8 @@ def _device_kind(accelerator: str) -> str:
 def _bare_backbone(cfg: FitConfig):
     from mvfm.perception.backbone import Backbone
 
-    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels)
+    return Backbone(cfg.model.backbone, out_channels=cfg.model.backbone_channels,
+                    feature_stage=cfg.model.backbone_stage)
 
 
 def meta_settings(cfg: FitConfig):

@@ -64,6 +64,9 @@ class ModelConfig:
     """timm backbone name of M_ext (paper: resnet50; tests: resnet18)."""
     backbone_channels: int = 1024
     """Channels of f_im after the 3x3 dilated reduction conv (paper: 1024)."""
+    backbone_stage: str = "conv5"
+    """Where f_im is taken (mvfm.perception.backbone.FEATURE_STAGES): conv5, the paper's dilated last stage, or
+    conv4, the stage natively at stride 16 (cheaper); a --pretrained backbone sets it from its file."""
     train_backbone: bool = False
     """Train the backbone with the policy (switches feature caching off)."""
     frozen_precision: str = "fp32"
@@ -391,6 +394,11 @@ def validate(cfg: FitConfig) -> None:
     if cfg.model.arch not in ARCHS:
         raise ValueError(f"model.arch: unknown architecture {cfg.model.arch!r}; choose from {', '.join(ARCHS)} "
                          "(or pick a whole model with --model, see `mvfm models list`)")
+    from mvfm.perception.backbone import FEATURE_STAGES
+
+    if cfg.model.backbone_stage not in FEATURE_STAGES:
+        raise ValueError(f"model.backbone_stage must be one of {', '.join(FEATURE_STAGES)}, "
+                         f"got {cfg.model.backbone_stage!r}")
     if cfg.model.frozen_precision not in ("fp32", "bf16"):
         raise ValueError(f"model.frozen_precision must be fp32 or bf16, got {cfg.model.frozen_precision!r}")
     if rl.torch_threads < 0:

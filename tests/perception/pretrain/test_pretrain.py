@@ -198,3 +198,10 @@ def test_cli_errors_name_the_problem(tmp_path, capsys):
     assert "no earlier `mvfm pretrain seg` run" in capsys.readouterr().err
     assert main(["pretrain", "--keys"]) == 0
     assert "trainer.max_steps:" in capsys.readouterr().out
+
+
+def test_a_conv4_recipe_exports_a_conv4_backbone(tmp_path):
+    summary = quick_run(tmp_path, extra=["backbone.feature_stage=conv4"])
+    backbone, _ = load_backbone_checkpoint(summary["exported"]["backbone"])
+    assert backbone.feature_stage == "conv4"
+    assert backbone(torch.randn(1, 3, 32, 32)).shape == (1, 64, 2, 2)
