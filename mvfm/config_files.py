@@ -8,7 +8,8 @@ packaged config of that name.
 
 :func:`load_structured` is the loader both use: the dataclass schema's defaults, then YAML layers, then
 ``key=value`` overrides, each merged with OmegaConf and validated as it arrives, so an unknown key or a wrong
-type names the key, the file or override it came from, and the valid keys with their field docs.
+type names the key, the file or override it came from, and the valid keys with their field docs (the words of those
+messages are a :class:`Wording`: the rl configs keep their own).
 
 :func:`load_yaml_mapping` reads every YAML file users write with one-line errors: a syntax error, a top level that
 is not a mapping of sections, or a bad interpolation becomes one :class:`ConfigFileError` (a ``ValueError``, so the
@@ -152,42 +153,79 @@ def valid_keys_message(cls: type | None) -> str:
     return "; valid keys here: " + ", ".join(keys)
 
 
-def _expected_type(cls: type | None, key: str) -> str:
-    if cls is None or not dataclasses.is_dataclass(cls):
-        return "?"
-    for f in dataclasses.fields(cls):
-        if f.name == key:
-            return str(f.type)
-    return "?"
+class Wording:
+    """The words of :func:`load_structured`'s errors, which the loader starts with the file or override at fault.
+
+    One loader, two vocabularies: the recipes' (this class: "unknown key 'a.b'; valid keys here: b (its doc)",
+    "key 'a.b' has the wrong type (...); expected int") and the rl configs' older one, which users and
+    ``tests/test_bad_inputs.py`` know (``mvfm.rl.config.FitWording``). A subclass changes the words only: what is
+    checked, in which order, and which source is named stay the loader's.
+    """
+
+    def not_key_value(self, item: str) -> str:
+        """An override without ``=``."""
+        return f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)"
+
+    def unknown_key(self, full_key: str, section: type | None) -> str:
+        """``full_key`` is no field of ``section``, the dataclass it was written in (None: not known)."""
+        return f"unknown key {full_key!r}{valid_keys_message(section)}"
+
+    def bad_value(self, full_key: str, field: dataclasses.Field | None, reason: str) -> str:
+        """OmegaConf refused the value of ``full_key`` (``field``: its dataclass field, if known) for ``reason``."""
+        if field is None:
+            return reason
+        return f"key {full_key!r} has the wrong type ({reason}); expected {field.type}"
+
+
+def _field(section: type | None, key: str) -> dataclasses.Field | None:
+    """The field ``key`` of the dataclass ``section``, or None."""
+    if section is None or not dataclasses.is_dataclass(section):
+        return None
+    return next((f for f in dataclasses.fields(section) if f.name == key), None)
+
+
+def _explain(source: str, exc: Exception, wording: Wording) -> str:
+    """An OmegaConf merge or conversion error as one line: the source, then ``wording``'s words."""
+    from omegaconf.errors import ConfigKeyError
+
+    full_key = str(getattr(exc, "full_key", None) or "")
+    section = getattr(exc, "object_type", None)
+    if isinstance(exc, ConfigKeyError):
+        return f"{source}: {wording.unknown_key(full_key, section)}"
+    reason = (getattr(exc, "msg", None) or str(exc)).splitlines()[0].strip()
+    field = _field(section, str(getattr(exc, "key", ""))) if full_key else None
+    return f"{source}: {wording.bad_value(full_key, field, reason)}"
 
 
 def load_structured(schema: type[T], layers: Sequence[tuple[str, dict[str, Any]]] = (),
-                    overrides: Sequence[str] = (), *, error: type[Exception] = ValueError,
-                    noun: str = "key") -> T:
-    """The one loader: ``schema``'s defaults <- each ``(source, data)`` layer <- ``key=value`` overrides.
+                    overrides: Sequence[str | tuple[str, dict[str, Any]]] = (), *,
+                    error: type[Exception] = ValueError, wording: Wording = Wording()) -> T:
+    """The one loader: ``schema``'s defaults <- each ``(source, data)`` layer <- the overrides, in their order.
 
-    Every layer and override is merged and validated as it arrives; an unknown key raises ``error`` with
-    "unknown {noun} 'a.b'" and the valid keys of that section with their docs, a wrong type names the key and
-    the expected type, both with the file or override that brought them.
+    An override is ``key=value`` or a ready ``(source, data)`` layer (the rl configs' ``model=tiny`` is a file):
+    a file picked on the command line sits between the ``key=value`` overrides around it. Every layer and
+    override is merged and validated as it arrives; an unknown key or a value of the wrong type raises ``error``
+    with the file or override that brought it, then ``wording``'s message: by default "unknown key 'a.b'" and
+    the valid keys of that section with their docs, or the key and the type it wants.
     """
     from omegaconf import OmegaConf
-    from omegaconf.errors import ConfigKeyError, OmegaConfBaseException, ValidationError
+    from omegaconf.errors import OmegaConfBaseException
 
     merged = OmegaConf.structured(schema)
     steps: list[tuple[str, Any]] = list(layers)
     for item in overrides:
-        if "=" not in item:
-            raise error(f"override {item!r} must look like key=value (e.g. trainer.max_steps=100)")
-        steps.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+        if not isinstance(item, str):
+            steps.append(item)
+        elif "=" not in item:
+            raise error(wording.not_key_value(item))
+        else:
+            steps.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
     for source, data in steps:
         try:
             merged = OmegaConf.merge(merged, data)
-        except ConfigKeyError as exc:
-            raise error(f"{source}: unknown {noun} {exc.full_key!r}{valid_keys_message(exc.object_type)}") from None
-        except ValidationError as exc:
-            expected = _expected_type(exc.object_type, str(exc.key))
-            raise error(f"{source}: key {exc.full_key!r} has the wrong type ({str(exc.msg).splitlines()[0]}); "
-                        f"expected {expected}") from None
         except OmegaConfBaseException as exc:
-            raise error(f"{source}: {exc}") from None
-    return OmegaConf.to_object(merged)  # type: ignore[return-value]
+            raise error(_explain(source, exc, wording)) from None
+    try:
+        return OmegaConf.to_object(merged)  # type: ignore[return-value]
+    except OmegaConfBaseException as exc:
+        raise error(_explain("the config", exc, wording)) from None

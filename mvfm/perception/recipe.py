@@ -205,7 +205,7 @@ def load_recipe(path: str | Path | Traversable | None = None, overrides: list[st
         if not file.is_file():
             raise RecipeError(f"recipe {path} does not exist")
         layers.append((str(path), read_yaml(file, "recipe", "trainer: {max_steps: 100}")))
-    recipe = load_structured(Recipe, layers, overrides, error=RecipeError, noun="key")
+    recipe = load_structured(Recipe, layers, overrides, error=RecipeError)
     validate_recipe(recipe)
     return recipe
 
