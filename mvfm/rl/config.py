@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvfm.config_files import Wording
 from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
@@ -257,39 +258,21 @@ def _group_file(group: str, name: str):
     return file
 
 
-def _check_keys(node: Any, cls, prefix: str, source: str = "") -> None:
-    """Raise ValueError naming the first unknown key and the valid ones (before OmegaConf's own message);
-    ``source`` (e.g. ``"config file x.yaml: "``) starts the message."""
-    if not isinstance(node, dict):
-        return
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    for key, value in node.items():
-        if key not in fields:
-            raise ValueError(
-                f"{source}unknown config key '{prefix}{key}'; valid keys{' of ' + prefix.rstrip('.') if prefix else ''}: "
-                f"{', '.join(fields)}"
-            )
-        sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
-        if sub is not None and dataclasses.is_dataclass(sub):
-            _check_keys(value, sub, f"{prefix}{key}.", source)
-
-
 def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> FitConfig:
     """Defaults <- YAML file (its ``defaults`` groups first) <- ``key=value`` overrides; a validated FitConfig.
 
     ``config_file`` is a path or the name of a packaged config (``configs/demo.yaml``, ``demo``); an override
-    ``group=name`` (``model=tiny``) loads the packaged ``configs/<group>/<name>.yaml`` into that section.
+    ``group=name`` (``model=tiny``) loads the packaged ``configs/<group>/<name>.yaml`` into that section, in its
+    place among the other overrides.
 
     Every problem is one ValueError line naming the file or the key and the fix: a YAML syntax error, a top level
     that is not a mapping, an unknown key (with the valid ones), a value of the wrong type (with the field's type
-    and default), a value out of range (:func:`validate`).
+    and default), a value out of range (:func:`validate`). The merging and its errors are the one loader's,
+    :func:`mvfm.config_files.load_structured`, in the words of :class:`FitWording`.
     """
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
+    from mvfm.config_files import find_file, load_structured, load_yaml_mapping
 
-    from mvfm.config_files import find_file, load_yaml_mapping
-
-    layers: list[tuple[str, Any]] = []
+    layers: list[tuple[str, dict[str, Any]]] = []
     if config_file is not None:
         path = Path(config_file)
         if path.is_dir():
@@ -303,70 +286,45 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
                 raise ValueError(f"config file {path}: each 'defaults' entry must be one 'group: name' with a group "
                                  f"among {', '.join(GROUPS)}, got {entry!r}")
             (group, name), = entry.items()
-            group_file = Path(str(_group_file(group, str(name))))
-            group_data = load_yaml_mapping(group_file, f"config {group}={name}", "num_envs: 2")
-            _check_keys({group: group_data}, FitConfig, "", f"config {group}={name} ({group_file}): ")
-            layers.append((f"config {group}={name} ({group_file})", {group: group_data}))
-        _check_keys(data, FitConfig, "", f"config file {path}: ")
+            layers.append(_group_layer(group, str(name)))
         layers.append((f"config file {path}", data))
+    steps: list[str | tuple[str, dict[str, Any]]] = []
     for item in overrides:
         key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r} is not key=value (e.g. rl.num_envs=2)")
-        if key in GROUPS:
-            group_file = Path(str(_group_file(key, value)))
-            data = load_yaml_mapping(group_file, f"config {key}={value}", "num_envs: 2")
-            _check_keys({key: data}, FitConfig, "", f"config {key}={value} ({group_file}): ")
-            layers.append((f"config {key}={value} ({group_file})", {key: data}))
-            continue
-        parts = key.split(".")
-        node: dict[str, Any] = {}
-        cur = node
-        for p in parts[:-1]:
-            cur[p] = {}
-            cur = cur[p]
-        cur[parts[-1]] = None
-        _check_keys(node, FitConfig, "")
-        layers.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
-    merged = OmegaConf.structured(FitConfig)
-    for source, layer in layers:
-        try:
-            merged = OmegaConf.merge(merged, layer)
-        except OmegaConfBaseException as exc:
-            raise ValueError(_bad_value(source, exc)) from None
-    try:
-        cfg: FitConfig = OmegaConf.to_object(merged)  # type: ignore[assignment]
-    except OmegaConfBaseException as exc:
-        raise ValueError(_bad_value("the config", exc)) from None
+        steps.append(_group_layer(key, value) if sep and key in GROUPS else item)
+    cfg = load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
     validate(cfg)
     return cfg
 
 
-def _field_of(dotted: str) -> dataclasses.Field | None:
-    """The dataclass field of a dotted key (``rl.num_envs``), or None."""
-    cls: Any = FitConfig
-    found = None
-    for part in dotted.split("."):
-        if not dataclasses.is_dataclass(cls):
-            return None
-        found = next((f for f in dataclasses.fields(cls) if f.name == part), None)
-        if found is None:
-            return None
-        cls = found.default_factory if found.default_factory is not dataclasses.MISSING else None
-    return found
+def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:
+    """``group=name`` as a layer: the packaged ``configs/<group>/<name>.yaml`` under the key ``group``."""
+    from mvfm.config_files import load_yaml_mapping
+
+    file = Path(str(_group_file(group, name)))
+    return f"config {group}={name} ({file})", {group: load_yaml_mapping(file, f"config {group}={name}", "num_envs: 2")}
 
 
-def _bad_value(source: str, exc: Exception) -> str:
-    """OmegaConf's type error as one line that names the key, the type it wants and an example."""
-    key = getattr(exc, "full_key", None) or ""
-    reason = (getattr(exc, "msg", None) or str(exc)).splitlines()[0].strip()
-    f = _field_of(str(key)) if key else None
-    if f is None:
-        return f"{source}: bad config value ({reason})"
-    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    default = f.default if f.default is not dataclasses.MISSING else (
-        f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
-    return f"{source}: config key {key} must be {kind} ({reason}); e.g. {key}={_as_override(default)}"
+class FitWording(Wording):
+    """The rl configs' words, older than the recipes' and pinned by tests/test_bad_inputs.py: "unknown config
+    key 'rl.num_env'; valid keys of rl: num_envs, ..." and "config key rl.meta must be bool (...); e.g.
+    rl.meta=true", the field's default as the example."""
+
+    def not_key_value(self, item: str) -> str:
+        return f"override {item!r} is not key=value (e.g. rl.num_envs=2)"
+
+    def unknown_key(self, full_key: str, section: type | None) -> str:
+        parent = full_key.rpartition(".")[0]
+        keys = [f.name for f in dataclasses.fields(section)] if section and dataclasses.is_dataclass(section) else []
+        return f"unknown config key {full_key!r}; valid keys{' of ' + parent if parent else ''}: {', '.join(keys)}"
+
+    def bad_value(self, full_key: str, field: dataclasses.Field | None, reason: str) -> str:
+        if field is None:
+            return f"bad config value ({reason})"
+        kind = field.type if isinstance(field.type, str) else getattr(field.type, "__name__", str(field.type))
+        default = field.default if field.default is not dataclasses.MISSING else (
+            field.default_factory() if field.default_factory is not dataclasses.MISSING else None)
+        return f"config key {full_key} must be {kind} ({reason}); e.g. {full_key}={_as_override(default)}"
 
 
 def _as_override(value: Any) -> str:

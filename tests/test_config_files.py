@@ -1,0 +1,80 @@
+"""mvfm/config_files.py: the one loader of structured YAML configs, shared by the rl configs and the recipes.
+
+Both loaders hand their layers and overrides to :func:`load_structured`, so a typo or a wrong type is named the
+same way wherever it came from: a ``defaults`` group file, a ``group=name`` file, a config file or an override.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+import mvfm.config_files
+from mvfm.perception.recipe import Recipe, RecipeError, load_recipe
+from mvfm.rl.config import FitConfig, load_config
+
+
+def test_rl_configs_and_recipes_go_through_the_one_loader(monkeypatch):
+    calls = []
+    real = mvfm.config_files.load_structured
+
+    def spy(schema, layers=(), overrides=(), **options):
+        calls.append((schema, [source for source, _ in layers], overrides))
+        return real(schema, layers, overrides, **options)
+
+    monkeypatch.setattr(mvfm.config_files, "load_structured", spy)
+    cfg = load_config("tiny", ["rl.num_envs=3", "model=tiny"])
+    recipe = load_recipe("tiny", ["trainer.max_steps=7"])
+    assert cfg.rl.num_envs == 3 and cfg.model.backbone == "resnet18" and recipe.trainer.max_steps == 7
+    (fit_schema, fit_sources, fit_overrides), (recipe_schema, recipe_sources, recipe_overrides) = calls
+    assert fit_schema is FitConfig and recipe_schema is Recipe
+    # the file's ``defaults`` groups first, then the file; a ``group=name`` override is a layer in its place
+    assert [s.split(" (")[0] for s in fit_sources] == ["config env=procroom_tiny", "config model=tiny",
+                                                       "config file tiny"]
+    assert fit_overrides[0] == "rl.num_envs=3" and fit_overrides[1][0].startswith("config model=tiny (")
+    assert recipe_sources == ["tiny"] and list(recipe_overrides) == ["trainer.max_steps=7"]
+
+
+@pytest.fixture
+def packaged_configs(monkeypatch, tmp_path):
+    """A packaged ``configs/`` of our own, with a model group file of a typo and one of a wrong type."""
+    (tmp_path / "model").mkdir()
+    (tmp_path / "model" / "typo.yaml").write_text("backbon: resnet18\n")
+    (tmp_path / "model" / "wrong_type.yaml").write_text("hidden_size: big\n")
+    monkeypatch.setattr(mvfm.config_files, "packaged", lambda kind: tmp_path)
+    return tmp_path
+
+
+@pytest.mark.parametrize("group_file,override,message", [
+    ("typo", "model.backbon=resnet18",
+     "unknown config key 'model.backbon'; valid keys of model: arch, backbone, backbone_channels, train_backbone,"),
+    ("wrong_type", "model.hidden_size=big",
+     "config key model.hidden_size must be int (Value 'big' of type 'str' could not be converted to Integer); e.g. "
+     "model.hidden_size=512"),
+])
+def test_a_group_file_and_an_override_are_named_alike(packaged_configs, group_file, override, message):
+    config = packaged_configs / "config.yaml"
+    config.write_text(f"defaults:\n  - model: {group_file}\n")
+    group = f"config model={group_file} ({packaged_configs / 'model' / f'{group_file}.yaml'})"
+    for args, source in [((str(config), []), group), ((None, [f"model={group_file}"]), group),
+                         ((None, [override]), f"override {override!r}")]:
+        with pytest.raises(ValueError) as info:
+            load_config(*args)
+        assert str(info.value).startswith(f"{source}: {message}")
+
+
+def test_a_recipe_file_and_an_override_are_named_alike(tmp_path):
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("trainr:\n  max_steps: 3\n")
+    messages = []
+    for args, source in [((recipe, []), str(recipe)), ((None, ["trainr.max_steps=3"]), "override 'trainr.max_steps=3'")]:
+        with pytest.raises(RecipeError) as info:
+            load_recipe(*args)
+        assert str(info.value).startswith(f"{source}: unknown key 'trainr'; valid keys here: experiment (")
+        messages.append(str(info.value).removeprefix(f"{source}: "))
+    assert messages[0] == messages[1]
+
+
+def test_a_group_override_keeps_its_place_among_the_overrides():
+    # configs/model/tiny.yaml sets backbone: resnet18; whichever comes later wins
+    assert load_config(None, ["model=tiny", "model.backbone=resnet50"]).model.backbone == "resnet50"
+    assert load_config(None, ["model.backbone=resnet50", "model=tiny"]).model.backbone == "resnet18"
