@@ -46,7 +46,7 @@ def packaged_configs(monkeypatch, tmp_path):
 
 @pytest.mark.parametrize("group_file,override,message", [
     ("typo", "model.backbon=resnet18",
-     "unknown config key 'model.backbon'; valid keys of model: arch, backbone, backbone_channels, train_backbone,"),
+     "unknown config key 'model.backbon'; valid keys of model: arch, backbone, backbone_channels, backbone_stage, train_backbone,"),
     ("wrong_type", "model.hidden_size=big",
      "config key model.hidden_size must be int (Value 'big' of type 'str' could not be converted to Integer); e.g. "
      "model.hidden_size=512"),
