@@ -142,6 +142,37 @@ class NavigationTask:
         return EpisodeMeasures(self, float(optimal_path_length_m), int(optimal_steps))
 
 
+class TaskEnv:
+    """An env whose reward, termination and SPL are one :class:`NavigationTask`, kept in ``self.task``; its
+    settings read through (``env.max_steps`` is ``env.task.max_steps``), so no simulator keeps copies."""
+
+    task: NavigationTask
+
+    @property
+    def max_steps(self) -> int:
+        return self.task.max_steps
+
+    @property
+    def step_penalty(self) -> float:
+        return self.task.step_penalty
+
+    @property
+    def success_reward(self) -> float:
+        return self.task.success_reward
+
+    @property
+    def reward_shaping_scale(self) -> float:
+        return self.task.reward_shaping_scale
+
+
+def object_goal_task(step_penalty: float, success_reward: float, reward_shaping_scale: float, max_steps: int,
+                     success_mode: str = "paper") -> NavigationTask:
+    """The task of an offline-graph simulator with SAVN's two success modes: SPL counted in actions as SAVN's
+    ``compute_spl`` does in ``savn`` mode, in metres (Eq. 4) in ``paper`` mode."""
+    return NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
+                          max_steps=int(max_steps), spl_unit="steps" if success_mode == "savn" else "metres")
+
+
 @dataclass
 class EpisodeMeasures:
     """One episode's running measures: steps, path length, success, SPL; ``step`` gives reward and Done."""

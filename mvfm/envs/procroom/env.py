@@ -24,7 +24,14 @@ from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, un
 from mvfm.envs.procroom.renderer import Renderer
 from mvfm.envs.procroom.scene import Scene
 from mvfm.envs.procroom.success import success_states
-from mvfm.envs.task import DEFAULT_MAX_STEPS, STEP_PENALTY, SUCCESS_REWARD, EpisodeMeasures, NavigationTask
+from mvfm.envs.task import (
+    DEFAULT_MAX_STEPS,
+    STEP_PENALTY,
+    SUCCESS_REWARD,
+    EpisodeMeasures,
+    NavigationTask,
+    TaskEnv,
+)
 
 CACHE_VERSION = 1
 
@@ -109,7 +116,7 @@ def _lru_get(cache: OrderedDict, key, make, bound: int):
     return value
 
 
-class ProcRoomEnv(gym.Env):
+class ProcRoomEnv(TaskEnv, gym.Env):
     """Embedded procedural indoor rooms (kitchen/living/bed/bath), moderngl on EGL, exact shortest paths."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -167,11 +174,7 @@ class ProcRoomEnv(gym.Env):
         self.targets = list(targets) if targets is not None else None
         self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
                                    int(max_steps))
-        self.max_steps = self.task.max_steps
-        self.step_penalty = self.task.step_penalty
-        self.success_reward = self.task.success_reward
         self.success_distance_m = float(success_distance_m)
-        self.reward_shaping_scale = self.task.reward_shaping_scale
         self.min_visible_pixels = int(min_visible_pixels)
         self.visibility_resolution_px = int(visibility_resolution_px)
         self.agent_radius_m = float(agent_radius_m)

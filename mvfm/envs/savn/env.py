@@ -36,8 +36,9 @@ from mvfm.envs.task import (
     STEP_PENALTY,
     SUCCESS_REWARD,
     EpisodeMeasures,
-    NavigationTask,
+    TaskEnv,
     geodesic_decrease_m,
+    object_goal_task,
 )
 from mvfm.envs.thor.classes import class_names_for, class_of_type, thor_class_names
 
@@ -66,7 +67,7 @@ class _Goal:
     path_steps: np.ndarray
 
 
-class SavnOfflineEnv(gymnasium.Env):
+class SavnOfflineEnv(TaskEnv, gymnasium.Env):
     """Object-goal navigation on SAVN's offline AI2-THOR data format (``data/thor_offline_data``).
 
     Args:
@@ -125,14 +126,7 @@ class SavnOfflineEnv(gymnasium.Env):
         self.modalities = validate_modalities(modalities)
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
-        # SPL as SAVN's compute_spl counts it (in actions) in savn mode, in metres (Eq. 4) in paper mode
-        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
-                                   max_steps=int(max_steps),
-                                   spl_unit="steps" if success_mode == "savn" else "metres")
-        self.max_steps = self.task.max_steps
-        self.step_penalty = self.task.step_penalty
-        self.success_reward = self.task.success_reward
-        self.reward_shaping_scale = self.task.reward_shaping_scale
+        self.task = object_goal_task(step_penalty, success_reward, reward_shaping_scale, max_steps, success_mode)
         self.max_boxes = int(max_boxes)
         self.include_features = bool(include_features)
         self.render_mode = render_mode

@@ -59,8 +59,9 @@ from mvfm.envs.task import (
     STEP_PENALTY,
     SUCCESS_REWARD,
     EpisodeMeasures,
-    NavigationTask,
+    TaskEnv,
     geodesic_decrease_m,
+    object_goal_task,
 )
 from mvfm.envs.thor.classes import PAPER_TARGETS_THOR, VOCABULARIES, class_names_for, class_of_type
 
@@ -130,7 +131,7 @@ class _SceneData:
     instance_classes: list[int]
 
 
-class ThorEnv(gymnasium.Env):
+class ThorEnv(TaskEnv, gymnasium.Env):
     """Live AI2-THOR object-goal navigation (``pip install mvfm[thor]``; see the module docstring for the mapping).
 
     Args:
@@ -202,13 +203,7 @@ class ThorEnv(gymnasium.Env):
         self.success_mode = success_mode
         self.success_distance_m = float(success_distance_m)
         self.horizons_deg = tuple(int(h) for h in horizons_deg)
-        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
-                                   max_steps=int(max_steps),
-                                   spl_unit="steps" if success_mode == "savn" else "metres")
-        self.max_steps = self.task.max_steps
-        self.step_penalty = self.task.step_penalty
-        self.success_reward = self.task.success_reward
-        self.reward_shaping_scale = self.task.reward_shaping_scale
+        self.task = object_goal_task(step_penalty, success_reward, reward_shaping_scale, max_steps, success_mode)
         self.class_vocabulary = class_vocabulary
         self.class_names = class_names_for(class_vocabulary)
         self.max_boxes = int(max_boxes)
