@@ -1,11 +1,16 @@
-# Pretraining of configs/cpu_nav.yaml (CPU, ~15 min on 2 cores, rendering included): backbone + seg/dep/det jointly at the RL frame
-# size (64x64), on all four room types, half of the frames near a visible target object.
+# Pretraining of configs/cpu_nav.yaml (CPU, 25 min on 2 cores shared with an RL run, rendering included): backbone +
+# seg/dep/det jointly at the RL frame size (64x64), on all four room types, half of the frames near a visible target
+# object. The backbone ends at conv4 (backbone.feature_stage), the stage natively at stride 16, not the paper's dilated
+# conv5: the det+seg+dep stack costs 12.1 instead of 21.9 ms per 64^2 frame (`mvfm bench heads --backbones resnet18
+# --stages conv5,conv4 --sizes 64 --batches 64 --threads 1 --no-forward`, AMD EPYC AVX2, one run).
+# Measured on 2026-12-17 (held-out train-split plans, README "Perception"): seg mIoU 0.062 vs 0.026 for the majority
+# predictor, depth abs_rel 0.277 vs 0.577 (the mean-depth predictor), det mAP@50 0.042 vs 0.
 #   mvfm pretrain all --recipe pretrain/cpu_nav.yaml
 experiment: pretrain-cpu-nav
 data:
-  rooms_per_type: 6            # 24 training floor plans (6 per room type) ...
+  rooms_per_type: 12           # 48 training floor plans (12 per room type) ...
   holdout_rooms_per_type: 1    # ... and 4 other train floor plans held out for validation
-  train_views_per_room: 30     # 720 training frames
+  train_views_per_room: 40     # 1920 training frames
   holdout_views_per_room: 16   # 64 held-out frames
   frame_size_px: 64
   object_view_fraction: 0.5
@@ -14,6 +19,7 @@ data:
 backbone:
   name: resnet18
   out_channels: 256
+  feature_stage: conv4
 heads:
   seg: {aspp_channels: 64, class_weighting: median_frequency}
   dep: {decoder_channels: [64, 32, 32, 16, 16]}
@@ -23,11 +29,11 @@ heads:
     rpn_channels: 128
     rois_per_image: 64
 trainer:
-  max_steps: 200
+  max_steps: 1000
   learning_rate: 0.002
-  warmup_steps: 20
-  val_every_n_steps: 200
-  checkpoint_every_n_steps: 100
+  warmup_steps: 50
+  val_every_n_steps: 500
+  checkpoint_every_n_steps: 250
   log_every_n_steps: 10
   accelerator: cpu
   num_threads: 2
