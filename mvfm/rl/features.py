@@ -307,13 +307,15 @@ def _flushes_denormals() -> bool:
 
 
 def frozen_fingerprint(model) -> str:
-    """A digest of the frozen parameters and buffers (what a feature table depends on) and the frame size.
+    """A digest of the frozen parameters and buffers (what a feature table depends on), the frame size and the
+    table's layout (:attr:`MVFMModel.frozen_layout`: whether f_im is a part, which head trunks follow).
 
     The policy core's buffers (SP's graph) never enter the frozen features, so they are left out: models that
-    differ only there (RPLS and SP on one pretrained stack) share their tables."""
+    differ only there (RPLS and SP on one pretrained stack) share their tables. Models on the same weights whose
+    tables hold other parts (``model.fuse_backbone`` on and off) get tables of their own."""
     import hashlib
 
-    digest = hashlib.sha256(repr(tuple(model.frame_hw)).encode())
+    digest = hashlib.sha256(repr((tuple(model.frame_hw), tuple(model.frozen_layout))).encode())
     for name, t in [*model.named_parameters(), *model.named_buffers()]:
         if (isinstance(t, torch.nn.Parameter) and t.requires_grad) or name.startswith("core."):
             continue

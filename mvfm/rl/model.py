@@ -386,6 +386,14 @@ class MVFMModel(nn.Module):
             return self.frame_inputs == ("f_im",)
         return self._needs_f_im and not any(s.split_ok for s in self.splits.values())
 
+    @property
+    def frozen_layout(self) -> tuple[str, ...]:
+        """The names of the tensors :meth:`frozen_features` returns, in order (what a feature table holds)."""
+        if self.core_inputs:
+            return self.frame_inputs
+        trunks = [f"{name}.trunk" for name, split in self.splits.items() if split.split_ok]
+        return (("f_im",) if self._needs_f_im else ()) + tuple(trunks)
+
     def frozen_from_f_im(self, f_im: Tensor) -> tuple[Tensor, ...]:
         """The frozen features computed from f_im (the head trunks, the core's derived inputs)."""
         if self.core_inputs:

@@ -278,3 +278,26 @@ def test_a_fill_uses_every_core_unless_omp_num_threads_caps_it(model, tmp_path, 
     torch.set_num_threads(1)
     FeatureTable(model, 64).table(_frames(tmp_path))
     assert seen and set(seen) == {3} and torch.get_num_threads() == 1  # the learner's threads are restored
+
+
+def test_fuse_backbone_on_and_off_keep_tables_of_their_own(model, tmp_path, monkeypatch):
+    """The same frozen weights with and without f_im among the parts (``model.fuse_backbone``): two layouts, two
+    fingerprints, and each run loads its own table instead of deleting the other's as a mismatch."""
+    cfg = load_config(None, [*TINY, "heads.names=[seg]", "model.fuse_backbone=true"])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fused = build_model(cfg, probe_env(cfg.env), warn_random=False)
+    own = fused.state_dict()
+    fused.load_state_dict({k: v for k, v in model.state_dict().items() if own[k].shape == v.shape}, strict=False)
+    assert fused.frozen_layout == ("f_im", "seg.trunk") and model.frozen_layout == ("seg.trunk",)
+    assert frozen_fingerprint(fused) != frozen_fingerprint(model)
+
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    plain_parts = FeatureTable(model, 64, disk_dir=str(store), progress=False).table(frames)
+    fused_parts = FeatureTable(fused, 64, disk_dir=str(store), progress=False).table(frames)
+    assert len(plain_parts) == 1 and len(fused_parts) == 2
+    assert len(list(store.glob("*.json"))) == 2  # both tables stay on disk
+    counter = _Counter(monkeypatch)
+    again = FeatureTable(model, 64, disk_dir=str(store), progress=False)
+    assert torch.equal(again.table(frames)[0], plain_parts[0]) and again.loaded == 1 and counter.frames == 0
