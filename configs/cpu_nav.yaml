@@ -1,13 +1,14 @@
-# The CPU navigation recipe of the learning issue (~75 min on 2 cores, pretraining included):
-#   mvfm pretrain all --recipe pretrain/cpu_nav.yaml --runs-dir runs/cpu_nav            # 22 min measured (loaded)
+# The CPU navigation recipe of the learning issue, with learned perception (2 hours on 2 cores, pretraining included):
+#   mvfm pretrain all --recipe pretrain/cpu_nav.yaml --runs-dir runs/cpu_nav          # ~25 min (loaded), conv4 resnet18
 #   mvfm rl fit --heads det,seg,dep --config configs/cpu_nav.yaml --pretrained runs/cpu_nav/pretrain/latest.json
-# Versus the paper's recipe: f_im is fused beside the head embeddings (model.fuse_backbone), an imitation stage
-# (DAgger on the oracle's actions) precedes A3C, the reward is shaped by geodesic progress, no meta-SGD.
-# Measured (README "What is not here"): SR 11.7% [5.8, 22.2] on 60 test episodes vs random 1.7%; 3.3% on its own
-# train rooms. Far from the goal; the first ~20 min of rl fit fill the 8 plans' feature tables.
+# What it changes against the paper's recipe, each measured in the learning issue's note: f_im is fused beside the
+# head embeddings (model.fuse_backbone), an imitation stage (DAgger on the oracle's actions) precedes A3C, the reward
+# is shaped by geodesic progress, no meta-SGD; the backbone ends at conv4 (pretrain/cpu_nav.yaml), which fills the
+# feature tables of 40 floor plans (250k states) in about 8 minutes instead of 14. The settings of the policy are
+# those of configs/gt_nav.yaml, the ground-truth-perception bound.
 env:
   name: procroom
-  rooms: [kitchen_01, kitchen_02, living_room_01, living_room_02, bedroom_01, bedroom_02, bathroom_01, bathroom_02]
+  rooms: [kitchen_01, kitchen_02, kitchen_03, kitchen_04, kitchen_05, kitchen_06, kitchen_07, kitchen_08, kitchen_09, kitchen_10, living_room_01, living_room_02, living_room_03, living_room_04, living_room_05, living_room_06, living_room_07, living_room_08, living_room_09, living_room_10, bedroom_01, bedroom_02, bedroom_03, bedroom_04, bedroom_05, bedroom_06, bedroom_07, bedroom_08, bedroom_09, bedroom_10, bathroom_01, bathroom_02, bathroom_03, bathroom_04, bathroom_05, bathroom_06, bathroom_07, bathroom_08, bathroom_09, bathroom_10]
   frame_size_px: 64
   max_steps: 200
   fixed_arrangement: true
@@ -19,18 +20,17 @@ model:
   hidden_size: 256
   lstm_input_size: 256
 rl:
-  num_envs: 10
+  num_envs: 16
   vector_env: sync
-  overlap: true
   torch_threads: 1
   rollout_steps: 20
   meta: false
   lr: 0.001
-  imitation_updates: 300
+  imitation_updates: 400
   imitation_coef: 0.2
   feature_table_mb: 8192
 trainer:
   max_updates: 200000
-  max_time: "00:00:52:00"
-  checkpoint_every_updates: 500
+  max_time: "00:00:50:00"
+  checkpoint_every_updates: 250
   log_every_updates: 20
