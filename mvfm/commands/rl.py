@@ -36,6 +36,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "named by trainer.run_name")
     fit.add_argument("--traceback", action="store_true", help="show the full traceback on errors")
     fit.set_defaults(handler=_fit)
+    curves = s.add_parser(
+        "curves",
+        help="PNG of runs' learning curves (SR, SPL vs env steps) read from MLflow",
+        description="Draw the learning curves of `mvfm rl fit` runs: the rolling SR and SPL of the training episodes "
+        "the policy acted in alone, from each run's MLflow run (the id in RUN_DIR/mlflow_run_id), and, where "
+        "`mvfm rl eval --sweep RUN_DIR` wrote RUN_DIR/eval/sweep.csv, the evaluation of every checkpoint.",
+    )
+    curves.add_argument("runs", nargs="+", metavar="[LABEL=]RUN_DIR", help="run folders (LABEL names the curve)")
+    curves.add_argument("--tracking-uri", action="append", default=None, metavar="URI",
+                        help="MLflow tracking URI the runs logged to: once for all, or once per run in their order "
+                             "(default sqlite:///runs/mlflow.db, rl fit's own default)")
+    curves.add_argument("--out", default="outputs/curves.png", help="PNG file (default outputs/curves.png)")
+    curves.set_defaults(handler=_curves)
     try:
         from mvfm.evaluation.cli import add_eval_parser
     except ImportError:  # the evaluation package is optional for training
@@ -108,6 +121,20 @@ def resolve_pretrained(value: str) -> str:
     if not run:
         raise ValueError(f"--pretrained {value}: {path} names no 'run' folder; pass the run folder instead")
     return run
+
+
+def _curves(args: argparse.Namespace) -> int:
+    from mvfm.experiments.report import read_run_curves, run_curves_png
+
+    uris = args.tracking_uri or ["sqlite:///runs/mlflow.db"]
+    if len(uris) not in (1, len(args.runs)):
+        raise ValueError(f"{len(uris)} --tracking-uri for {len(args.runs)} runs: give one for all runs or one per run")
+    runs = []
+    for i, spec in enumerate(args.runs):
+        label, _, run_dir = spec.rpartition("=")
+        runs.append(read_run_curves(run_dir, uris[i if len(uris) > 1 else 0], label or None))
+    print(f"wrote {run_curves_png(runs, args.out)}")
+    return 0
 
 
 def _fit(args: argparse.Namespace) -> int:

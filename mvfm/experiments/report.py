@@ -358,3 +358,81 @@ def _page(result: SweepResult, out: Path, files: dict[str, str]) -> str:
 
     return write_page(str(out), f"mvfm report: {result.name} ({result.experiment})", sections)
 
+
+
+# -- learning curves of single runs (mvfm rl curves) -----------------------------------------------------------
+
+
+@dataclass
+class RunCurves:
+    """One `mvfm rl fit` run's learning curves: training (MLflow) and per-checkpoint evaluation (sweep.csv)."""
+
+    label: str
+    train: dict[str, list[tuple[float, float]]]
+    """``train/rolling_*`` metrics against env steps, as :func:`_curve` reads them from the run's MLflow run."""
+    evaluation: list[dict[str, float]] = field(default_factory=list)
+    """Rows of ``<run>/eval/sweep.csv`` (`mvfm rl eval --sweep`): step, success_rate, spl (fractions)."""
+
+
+def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | None = None) -> RunCurves:
+    """The curves of the run in ``run_dir``: its MLflow run is the id in ``<run_dir>/mlflow_run_id``."""
+    import mlflow
+
+    run_dir = Path(run_dir)
+    id_file = run_dir / "mlflow_run_id"
+    if not id_file.is_file():
+        raise FileNotFoundError(f"{run_dir} has no mlflow_run_id: give the folder of an `mvfm rl fit` run that logged "
+                                "to MLflow (trainer.mlflow_uri not none)")
+    run_id = id_file.read_text().strip()
+    client = mlflow.MlflowClient(tracking_uri)
+    try:
+        client.get_run(run_id)
+    except Exception as exc:  # MlflowException: the run is in another store
+        raise LookupError(f"MLflow run {run_id} of {run_dir} is not in {tracking_uri}: pass the --tracking-uri the "
+                          "run logged to (its trainer.mlflow_uri)") from exc
+    rows = []
+    sweep = run_dir / "eval" / "sweep.csv"
+    if sweep.is_file():
+        with open(sweep, newline="") as f:
+            rows = [{k: float(r[k]) for k in ("step", "success_rate", "spl")} for r in csv.DictReader(f)]
+    return RunCurves(label or run_dir.name, _curve(client, run_id), sorted(rows, key=lambda r: r["step"]))
+
+
+def run_curves_png(runs: list[RunCurves], out_path: str) -> str:
+    """SR and SPL vs env steps of each run: the rolling training curve of the episodes the policy acted in alone
+    (``train/rolling_policy_*`` where logged, else ``train/rolling_*``) and, where the run has one, the evaluation
+    of every checkpoint (`mvfm rl eval --sweep`, dashed with markers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    drawn = 0
+    for run in runs:
+        for ax, key, column in ((axes[0], "train/rolling_success_rate", "success_rate"),
+                                (axes[1], "train/rolling_spl", "spl")):
+            points = run.train.get(POLICY_CURVES[key]) or run.train.get(key)
+            if points:
+                line, = ax.plot([p[0] for p in points], [100 * p[1] for p in points], label=f"{run.label}: training")
+                drawn += 1
+                color = line.get_color()
+            else:
+                color = None
+            if run.evaluation:
+                ax.plot([r["step"] for r in run.evaluation], [100 * r[column] for r in run.evaluation], "o--",
+                        color=color, label=f"{run.label}: checkpoints (rl eval --sweep)")
+                drawn += 1
+    for ax, title in zip(axes, ("Success rate (%)", "SPL (%)")):
+        ax.set_title(title)
+        ax.set_xlabel("training env steps")
+        ax.grid(alpha=0.3)
+    if drawn:
+        axes[0].legend(fontsize=8)
+    else:
+        axes[0].text(0.5, 0.5, "no learning curves logged", ha="center", transform=axes[0].transAxes)
+    fig.tight_layout()
+    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
