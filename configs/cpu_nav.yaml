@@ -6,6 +6,8 @@
 # is shaped by geodesic progress, no meta-SGD; the backbone ends at conv4 (pretrain/cpu_nav.yaml), which fills the
 # feature tables of 40 floor plans (250k states) in about 8 minutes instead of 14. The settings of the policy are
 # those of configs/gt_nav.yaml, the ground-truth-perception bound.
+# Measured on 2026-12-17 (README "What is not here"; AMD EPYC, 2 cores, beside cpu_paper.yaml): 1.62M env steps in 50
+# min, SR 21.5% [16.4, 27.7] / SPL 9.1% on the first 200 test episodes (random 1.0%), 23.8% on seen train plans.
 env:
   name: procroom
   rooms: [kitchen_01, kitchen_02, kitchen_03, kitchen_04, kitchen_05, kitchen_06, kitchen_07, kitchen_08, kitchen_09, kitchen_10, living_room_01, living_room_02, living_room_03, living_room_04, living_room_05, living_room_06, living_room_07, living_room_08, living_room_09, living_room_10, bedroom_01, bedroom_02, bedroom_03, bedroom_04, bedroom_05, bedroom_06, bedroom_07, bedroom_08, bedroom_09, bedroom_10, bathroom_01, bathroom_02, bathroom_03, bathroom_04, bathroom_05, bathroom_06, bathroom_07, bathroom_08, bathroom_09, bathroom_10]
