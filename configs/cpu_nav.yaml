@@ -1,5 +1,5 @@
 # The CPU navigation recipe of the learning issue, with learned perception (2 hours on 2 cores, pretraining included):
-#   mvfm pretrain all --recipe pretrain/cpu_nav.yaml --runs-dir runs/cpu_nav          # ~25 min (loaded), conv4 resnet18
+#   mvfm pretrain all --recipe pretrain/cpu_nav.yaml --runs-dir runs/cpu_nav          # 20 min, conv4 resnet18
 #   mvfm rl fit --heads det,seg,dep --config configs/cpu_nav.yaml --pretrained runs/cpu_nav/pretrain/latest.json
 # What it changes against the paper's recipe, each measured in the learning issue's note: f_im is fused beside the
 # head embeddings (model.fuse_backbone), an imitation stage (DAgger on the oracle's actions) precedes A3C, the reward
