@@ -250,8 +250,15 @@ def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) ->
             ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
             ax.set_xlabel("training env steps")
             ax.set_ylabel(f"rolling training {label} (%), episodes the policy acted in")
-    for ax, title in zip(axes, ("Success rate", "SPL")):
-        ax.set_title(f"{title} while training (Fig. 3)")
+    return _save_curves(fig, axes, ("Success rate while training (Fig. 3)", "SPL while training (Fig. 3)"), out_path)
+
+
+def _save_curves(fig, axes, titles: tuple[str, str], out_path: str) -> str:
+    """Title and grid both panels, a legend (or say that nothing was logged), write the PNG, close the figure."""
+    import matplotlib.pyplot as plt
+
+    for ax, title in zip(axes, titles):
+        ax.set_title(title)
         ax.grid(alpha=0.3)
     if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(fontsize=8)
@@ -408,31 +415,18 @@ def run_curves_png(runs: list[RunCurves], out_path: str) -> str:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    drawn = 0
     for run in runs:
         for ax, key, column in ((axes[0], "train/rolling_success_rate", "success_rate"),
                                 (axes[1], "train/rolling_spl", "spl")):
             points = run.train.get(POLICY_CURVES[key]) or run.train.get(key)
             if points:
                 line, = ax.plot([p[0] for p in points], [100 * p[1] for p in points], label=f"{run.label}: training")
-                drawn += 1
                 color = line.get_color()
             else:
                 color = None
             if run.evaluation:
                 ax.plot([r["step"] for r in run.evaluation], [100 * r[column] for r in run.evaluation], "o--",
                         color=color, label=f"{run.label}: checkpoints (rl eval --sweep)")
-                drawn += 1
-    for ax, title in zip(axes, ("Success rate (%)", "SPL (%)")):
-        ax.set_title(title)
+    for ax in axes:
         ax.set_xlabel("training env steps")
-        ax.grid(alpha=0.3)
-    if drawn:
-        axes[0].legend(fontsize=8)
-    else:
-        axes[0].text(0.5, 0.5, "no learning curves logged", ha="center", transform=axes[0].transAxes)
-    fig.tight_layout()
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return _save_curves(fig, axes, ("Success rate (%)", "SPL (%)"), out_path)
