@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from mvfm.envs.procroom.catalog import SPLITS, parse_room_id, split_of
+from mvfm.files import atomic_write, atomic_write_json
 
 MANIFEST = "manifest.json"
 FORMAT = "mvfm-pretrain-shards/1"
@@ -153,10 +154,8 @@ def _stack(samples: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 def _write_shard(folder: Path, name: str, samples: list[dict[str, np.ndarray]]) -> dict[str, Any]:
     arrays = _stack(samples)
-    tmp = folder / f".{name}.tmp"
-    with open(tmp, "wb") as f:
+    with atomic_write(folder / name) as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as if they could bind allow_pickle
-    os.replace(tmp, folder / name)
     path = folder / name
     return {"file": name, "num_samples": len(samples), "bytes": path.stat().st_size, "sha256": _sha256(path)}
 
@@ -190,9 +189,7 @@ def _write_parts(
 
 def _publish(tmp: Path, final: Path, manifest: dict[str, Any]) -> None:
     """Write the manifest last, then move the finished folder into place in one rename."""
-    with open(tmp / f".{MANIFEST}.tmp", "w") as f:
-        json.dump(manifest, f, indent=1)
-    os.replace(tmp / f".{MANIFEST}.tmp", tmp / MANIFEST)
+    atomic_write_json(tmp / MANIFEST, manifest, indent=1)
     if final.exists():  # --rebuild: move the old one aside first (os.replace cannot replace a non-empty dir)
         trash = final.with_name(f".trash-{final.name}-{uuid.uuid4().hex[:8]}")
         os.replace(final, trash)

@@ -32,6 +32,7 @@ from mvfm.envs.task import (
     NavigationTask,
     TaskEnv,
 )
+from mvfm.files import atomic_write_json
 
 CACHE_VERSION = 1
 
@@ -509,10 +510,7 @@ def verify_offline_cache(folder: str) -> str | None:
     if not isinstance(sums, dict):
         meta = meta if isinstance(meta, dict) else {}
         meta["sha256"] = {n: sha256_file(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".npy")}
-        tmp = f"{meta_path}.tmp-{os.getpid()}"
-        with open(tmp, "w") as f:
-            json.dump(meta, f)
-        os.replace(tmp, meta_path)
+        atomic_write_json(meta_path, meta)
         return None
     for name, digest in sums.items():
         path = os.path.join(folder, name)
