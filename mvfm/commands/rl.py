@@ -124,9 +124,10 @@ def resolve_pretrained(value: str) -> str:
 
 
 def _curves(args: argparse.Namespace) -> int:
+    from mvfm.evaluation.report import DEFAULT_TRACKING_URI
     from mvfm.experiments.report import read_run_curves, run_curves_png
 
-    uris = args.tracking_uri or ["sqlite:///runs/mlflow.db"]
+    uris = args.tracking_uri or [DEFAULT_TRACKING_URI]
     if len(uris) not in (1, len(args.runs)):
         raise ValueError(f"{len(uris)} --tracking-uri for {len(args.runs)} runs: give one for all runs or one per run")
     runs = []

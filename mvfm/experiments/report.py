@@ -400,8 +400,12 @@ def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | 
     rows = []
     sweep = run_dir / "eval" / "sweep.csv"
     if sweep.is_file():
-        with open(sweep, newline="") as f:
-            rows = [{k: float(r[k]) for k in ("step", "success_rate", "spl")} for r in csv.DictReader(f)]
+        try:
+            with open(sweep, newline="") as f:
+                rows = [{k: float(r[k]) for k in ("step", "success_rate", "spl")} for r in csv.DictReader(f)]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{sweep} is not a sweep.csv of `mvfm rl eval --sweep` (needs numeric step, success_rate "
+                             f"and spl columns: {exc!r}); write it again with `mvfm rl eval --sweep {run_dir}`") from exc
     return RunCurves(label or run_dir.name, _curve(client, run_id), sorted(rows, key=lambda r: r["step"]))
 
 

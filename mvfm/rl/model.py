@@ -382,9 +382,7 @@ class MVFMModel(nn.Module):
     @property
     def frozen_is_f_im(self) -> bool:
         """Whether ``frozen_features`` is f_im alone (no head trunk or derived input after the backbone)."""
-        if self.core_inputs:
-            return self.frame_inputs == ("f_im",)
-        return self._needs_f_im and not any(s.split_ok for s in self.splits.values())
+        return self.frozen_layout == ("f_im",)
 
     @property
     def frozen_layout(self) -> tuple[str, ...]:

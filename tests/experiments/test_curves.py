@@ -52,7 +52,7 @@ def test_curves_are_the_logged_points_and_the_sweep_rows(tmp_path, capsys):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(out) in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("problem", ["no_id", "other_store", "uri_count"])
+@pytest.mark.parametrize("problem", ["no_id", "other_store", "uri_count", "bad_sweep"])
 def test_curves_fail_with_one_line_naming_the_fix(tmp_path, capsys, problem):
     uri = f"sqlite:///{tmp_path}/a.db"
     run = _logged_run(tmp_path, "a", uri, [0.1])
@@ -60,6 +60,10 @@ def test_curves_fail_with_one_line_naming_the_fix(tmp_path, capsys, problem):
         args, expected = [str(tmp_path)], "has no mlflow_run_id"
     elif problem == "other_store":
         args, expected = [str(run), "--tracking-uri", f"sqlite:///{tmp_path}/other.db"], "pass the --tracking-uri"
+    elif problem == "bad_sweep":
+        (run / "eval").mkdir()
+        (run / "eval" / "sweep.csv").write_text("step,checkpoint\n100,x\n")
+        args, expected = [str(run), "--tracking-uri", uri], "is not a sweep.csv of `mvfm rl eval --sweep`"
     else:
         args, expected = [str(run), str(run), "--tracking-uri", uri, "--tracking-uri", uri, "--tracking-uri", uri], \
             "one for all runs or one per run"
