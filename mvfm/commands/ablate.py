@@ -16,8 +16,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "all in one MLflow experiment: a parent run with one child run per (model, seed). Started again with the "
         "same arguments, a sweep continues: finished runs are skipped, an interrupted run resumes from its last "
         "checkpoint. `mvfm report EXPERIMENT` then writes Table I and the figures.",
-        epilog="example: mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml "
-        "--pretrained runs/pretrain/latest.json --episodes-file configs/compare_episodes.json --name compare",
+        epilog="example: mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml --jobs 2 "
+        "--pretrained runs/cpu_nav/pretrain/latest.json --episodes-file configs/compare_episodes.json "
+        "--eval-max-steps 200 --offline-cache-dir runs/offline_cache --name compare",
     )
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides applied to every model")
     p.add_argument("--models", required=True, help="comma-separated model names (`mvfm models list`)")
@@ -35,6 +36,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-max-steps", type=int, default=100, help="evaluation step limit per episode (100)")
     p.add_argument("--offline-cache-dir", default=None,
                    help="evaluate in offline-graph mode with feature tables (`mvfm rl eval --offline-cache-dir`)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="children trained and evaluated at once (default 1); each uses rl.torch_threads threads, "
+                   "so keep jobs x rl.torch_threads <= the cores (e.g. --jobs 2 with rl.torch_threads=1 on 2 cores)")
     p.add_argument("--references", default="random,oracle",
                    help="reference agents evaluated on the same episodes ('none' for none)")
     p.set_defaults(handler=_ablate)
@@ -43,6 +47,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _ablate(args: argparse.Namespace) -> int:
     from mvfm.experiments.ablate import Sweep, spec_from_args
 
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     spec = spec_from_args(args)
-    Sweep(spec, args.out, args.tracking_uri, args.experiment).run()
+    Sweep(spec, args.out, args.tracking_uri, args.experiment, jobs=args.jobs).run()
     return 0

@@ -8,7 +8,10 @@ report) and ``status.json``. Each child is one MLflow run under the sweep's pare
 (``trainer.mlflow_run_id``), the sweep adds the git commit, the checkpoint list, the evaluation metrics and the
 evaluation JSON. The reference agents (``random``, ``oracle``) are evaluated on the same episodes as children too.
 
-Every stage runs the real CLI in a subprocess (what a user would type, and a crash stays in its child). Started
+Every stage runs the real CLI in a subprocess (what a user would type, and a crash stays in its child);
+``jobs`` children run at once (``--jobs``: on a machine with 2 cores, 2 children of ``rl.torch_threads=1``
+each), taken in the order of :meth:`SweepSpec.children`, and share the feature tables on disk (a table that two
+children need at once is filled by one while the other waits on its lock). Started
 again, a sweep skips finished children, resumes a child from its last checkpoint, and re-runs a missing
 evaluation; a sweep name that exists with other settings is refused.
 """
@@ -21,6 +24,7 @@ import os
 import shlex
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -123,8 +127,13 @@ class Sweep:
     """A sweep folder and its MLflow experiment (``run`` does the work; safe to call again after a kill)."""
 
     def __init__(self, spec: SweepSpec, out_dir: str, tracking_uri: str, experiment: str | None = None,
-                 python: str = sys.executable, log=print) -> None:
+                 python: str = sys.executable, log=print, jobs: int = 1) -> None:
+        if jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {jobs}")
         self.spec = spec
+        self.jobs = jobs
+        self._lock = threading.RLock()
+        """Held for everything but the subprocess stages: the MLflow client, status files, in-process timing."""
         self.dir = Path(out_dir) / spec.name
         self.tracking_uri = tracking_uri
         self.experiment = experiment or f"ablate-{spec.name}"
@@ -183,13 +192,43 @@ class Sweep:
         return state
 
     def run(self) -> dict[str, Any]:
-        """Run (or continue) every child; returns {child name: its status}."""
+        """Run (or continue) every child, ``jobs`` at a time in the order of :meth:`SweepSpec.children`; returns
+        {child name: its status}. After a child fails no new child starts; the running ones finish, then the first
+        error is raised (starting the sweep again continues it)."""
         state = self._state()
         parent = state["parent_run_id"]
         self.client.update_run(parent, status="RUNNING")
-        statuses = {}
-        for model, seed in self.spec.children():
-            statuses[child_name(model, seed)] = self._child(state, model, seed)
+        children = self.spec.children()
+        statuses: dict[str, Any] = {}
+        errors: list[BaseException] = []
+        pending = list(children)
+
+        def worker() -> None:
+            while True:
+                with self._lock:
+                    if errors or not pending:
+                        return
+                    model, seed = pending.pop(0)
+                try:
+                    status = self._child(state, model, seed)
+                except BaseException as exc:  # noqa: BLE001 -- re-raised below, after the running children end
+                    with self._lock:
+                        errors.append(exc)
+                    return
+                with self._lock:
+                    statuses[child_name(model, seed)] = status
+
+        if self.jobs == 1:
+            worker()
+        else:
+            threads = [threading.Thread(target=worker, name=f"ablate-{i}", daemon=True) for i in range(self.jobs)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        if errors:
+            raise errors[0]
+        statuses = {child_name(m, s): statuses[child_name(m, s)] for m, s in children}
         self.client.set_terminated(parent, "FINISHED")
         self.log(f"sweep {self.spec.name}: {len(statuses)} runs finished under MLflow experiment "
                  f"{self.experiment!r} (parent run {parent}); `mvfm report {self.experiment} --tracking-uri "
@@ -197,39 +236,44 @@ class Sweep:
         return statuses
 
     def _child(self, state: dict[str, Any], model: str, seed: int) -> dict[str, Any]:
+        """One child's stages; only the subprocesses (fit, eval) run outside the sweep's lock."""
         name = child_name(model, seed)
         folder = self.dir / name
-        folder.mkdir(parents=True, exist_ok=True)
         status_path = folder / "status.json"
-        status = json.loads(status_path.read_text()) if status_path.is_file() else {}
-        if status.get("stage") == "finished":
-            self.log(f"[{name}] finished before: skipped")
-            return status
         reference = model in REFERENCE_AGENTS
-        if "run_id" not in status:
-            run = self.client.create_run(state["experiment_id"], run_name=name, tags={
-                "mlflow.parentRunId": state["parent_run_id"], "mvfm.sweep": self.spec.name, "mvfm.role": "child",
-                "mvfm.model": model, "mvfm.seed": str(seed), "mvfm.git_commit": _git_commit(),
-                "mvfm.run_dir": str(folder.resolve())})
-            status = {"run_id": run.info.run_id, "model": model, "seed": seed,
-                      "stage": "eval" if reference else "fit"}
-            _atomic_json(status_path, status)
-        run_id = status["run_id"]
-        if reference and status["stage"] == "fit":  # nothing to train
-            status["stage"] = "eval"
-        self.client.update_run(run_id, status="RUNNING")
+        with self._lock:
+            folder.mkdir(parents=True, exist_ok=True)
+            status = json.loads(status_path.read_text()) if status_path.is_file() else {}
+            if status.get("stage") == "finished":
+                self.log(f"[{name}] finished before: skipped")
+                return status
+            if "run_id" not in status:
+                run = self.client.create_run(state["experiment_id"], run_name=name, tags={
+                    "mlflow.parentRunId": state["parent_run_id"], "mvfm.sweep": self.spec.name,
+                    "mvfm.role": "child", "mvfm.model": model, "mvfm.seed": str(seed),
+                    "mvfm.git_commit": _git_commit(), "mvfm.run_dir": str(folder.resolve())})
+                status = {"run_id": run.info.run_id, "model": model, "seed": seed,
+                          "stage": "eval" if reference else "fit"}
+                _atomic_json(status_path, status)
+            run_id = status["run_id"]
+            if reference and status["stage"] == "fit":  # nothing to train
+                status["stage"] = "eval"
+            self.client.update_run(run_id, status="RUNNING")
         if status["stage"] == "fit":
             self._fit(name, model, seed, folder, run_id)
             status["stage"] = "eval"
-            _atomic_json(status_path, status)
+            with self._lock:
+                _atomic_json(status_path, status)
         if status["stage"] == "eval":
             report = self._eval(name, model, seed, folder)
-            self._log_eval(run_id, folder, report, reference)
-            status["stage"] = "finished"
-            status["eval"] = str(folder / "eval.json")
-            _atomic_json(status_path, status)
-        self.client.set_tag(run_id, "mvfm.status", "finished")
-        self.client.set_terminated(run_id, "FINISHED")
+            with self._lock:
+                self._log_eval(run_id, folder, report, reference)
+                status["stage"] = "finished"
+                status["eval"] = str(folder / "eval.json")
+                _atomic_json(status_path, status)
+        with self._lock:
+            self.client.set_tag(run_id, "mvfm.status", "finished")
+            self.client.set_terminated(run_id, "FINISHED")
         return status
 
     def _command(self, args: list[str], log_path: Path, name: str, what: str) -> None:
@@ -283,7 +327,8 @@ class Sweep:
         self._command(args, folder / "eval.log", name, "eval")
         report = json.loads((folder / "eval.json").read_text())
         if model not in REFERENCE_AGENTS:
-            report.setdefault("metadata", {})["inference_ms_per_step"] = self._inference_ms(folder)
+            with self._lock:  # in this process (a GL context and torch): one at a time
+                report.setdefault("metadata", {})["inference_ms_per_step"] = self._inference_ms(folder)
             _atomic_json(folder / "eval.json", report)
         return report
 

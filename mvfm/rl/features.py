@@ -83,6 +83,7 @@ class FeatureTable:
     models of a comparison on one pretrained stack (A, B, C, D, RPLS, SP ...) run the backbone over a scene once;
     the backbone is about three quarters of a fill (resnet18 at 64 px, det+seg+dep). The trunks always read f_im
     rounded to float16, the precision tables store, so a table does not depend on which model filled f_im first.
+    A model whose frozen part is the backbone alone (a3c, savn, tdrl) uses the scene's f_im table as its table.
     """
 
     def __init__(self, model, max_megabytes: float, batch: int = 64, device="cpu", disk_dir: str | None = None,
@@ -157,12 +158,24 @@ class FeatureTable:
                              "frames; delete the offline cache folder so that the env renders it again")
         if self.store is None:
             entry = self._compute(path, frames)
+        elif self.model.frozen_is_f_im:  # its table is the scene's f_im table, shared with every head set
+            f_im, stored = self._f_im(path, frames)
+            entry = (f_im.to(self.device),)
+            if stored:
+                self.loaded += 1
+                if self.progress:
+                    import sys
+
+                    print(f"feature table {os.path.basename(os.path.dirname(path))}: {frames.shape[0]} states "
+                          f"loaded from the f_im tables in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
+                          flush=True)
+            else:
+                self.computed += 1
         else:
-            from mvfm.rl.tables import FILL_RECIPE, FILL_RECIPE_SHARED_F_IM
+            from mvfm.rl.tables import FILL_RECIPE_SHARED_F_IM
 
             precision = getattr(self.model, "frozen_precision", "fp32")
-            recipe = FILL_RECIPE if self.model.frozen_is_f_im else FILL_RECIPE_SHARED_F_IM
-            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape, fill=recipe)
+            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape, fill=FILL_RECIPE_SHARED_F_IM)
             with self.store.lock(stem):
                 entry = self.store.load(stem, key, getattr(self, "_part_shapes", None))
                 if entry is not None:
@@ -200,7 +213,8 @@ class FeatureTable:
             entry, progress = self._batched(name, frames.shape[0],
                                             lambda a, b: filler.frozen_features(self._rgb(frames, a, b)))
         else:
-            f_im = self._f_im(path, frames)
+            f_im, stored = self._f_im(path, frames)
+            self.f_im_loaded += int(stored)
             dtype = getattr(filler, "_frozen_dtype", torch.float32)
             entry, progress = self._batched(name, frames.shape[0],
                                             lambda a, b: filler.frozen_from_f_im(f_im[a:b].to(self.device, dtype)))
@@ -215,17 +229,19 @@ class FeatureTable:
         self.computed += 1
         return entry
 
-    def _f_im(self, path: str, frames: np.ndarray) -> torch.Tensor:
-        """The scene's f_im, float16 (N, C, h, w): from the f_im store when another head set on this backbone
-        filled it, else computed (and stored)."""
-        from mvfm.rl.tables import F_IM_RECIPE
+    def _f_im(self, path: str, frames: np.ndarray) -> tuple[torch.Tensor, bool]:
+        """The scene's f_im, float16 (N, C, h, w), and whether it came from the f_im store (another model on this
+        backbone filled it) rather than being computed (and stored). It is the whole table of an f_im-only model
+        (a3c, savn, tdrl) and the input of a model's head trunks."""
+        from mvfm.rl.tables import F_IM_RECIPE, fill_model
 
-        filler = self._filler
-        assert filler is not None  # _compute makes it before it asks for f_im
         store = self.f_im_store
         name = "f_im " + os.path.basename(os.path.dirname(path))
 
         def compute() -> torch.Tensor:
+            if self._filler is None:
+                self._filler, self._folds = fill_model(self.model)
+            filler = self._filler
             (f_im,), progress = self._batched(name, frames.shape[0],
                                               lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),))
             note = ""
@@ -237,15 +253,14 @@ class FeatureTable:
             return f_im
 
         if store is None:
-            return compute()
+            return compute(), False
         precision = getattr(self.model, "frozen_precision", "fp32")
         stem, key = store.key(f_im_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
         with store.lock(stem):
             loaded = store.load(stem, key)
             if loaded is not None:
-                self.f_im_loaded += 1
-                return loaded[0]
-            return compute()
+                return loaded[0], True
+            return compute(), False
 
     def _rgb(self, frames: np.ndarray, start: int, stop: int) -> torch.Tensor:
         return torch.from_numpy(np.array(frames[start:stop])).to(self.device)

@@ -14,7 +14,8 @@ On-disk format, in one folder (``rl.feature_table_dir``), per table ``<scene>-<k
 
 Models with head trunks compute them from the scene's f_im table, stored the same way in ``<folder>/f_im/``
 (keyed by the backbone's fingerprint, its own bound of the same size), so head sets on one backbone run the
-backbone over a scene once (:class:`mvfm.rl.features.FeatureTable`).
+backbone over a scene once (:class:`mvfm.rl.features.FeatureTable`); a model whose frozen part is the backbone
+alone (a3c, savn, tdrl) uses that f_im table as its whole table.
 
 ``<key>`` is a sha256 of those ingredients, ``<scene>`` the frame table's folder name (readable only). Every
 file is written to a temporary file in the same folder, fsynced and moved into place with ``os.replace``.
@@ -50,7 +51,8 @@ if TYPE_CHECKING:
 FORMAT = "mvfm.feature_table"
 VERSION = 1
 FILL_RECIPE = "batchnorm-folded/1"
-"""Changes whenever the way tables are computed changes (part of every key): the tables of f_im-only models."""
+"""The default fill recipe of :meth:`TableStore.key` (part of every key; changes whenever the way tables are
+computed changes). f_im-only models read the f_im tables (``F_IM_RECIPE``)."""
 FILL_RECIPE_SHARED_F_IM = "batchnorm-folded/2:trunks-on-float16-f_im"
 """Tables of models with head trunks: the trunks read the scene's f_im table (float16), shared by head sets."""
 F_IM_RECIPE = "f_im/1:batchnorm-folded"

@@ -124,6 +124,64 @@ def test_an_interrupted_sweep_continues_only_the_unfinished_runs(spec, tmp_path)
     assert fit and fit[0][fit[0].index("--resume") + 1].endswith("A-s1")
 
 
+class SlowStages(FakeStages):
+    """The fake stages, each taking a while, recording how many ran at once."""
+
+    running = 0
+    most = 0
+
+    def _command(self, args, log_path, name, what):
+        import time
+
+        with self._lock:
+            type(self).running += 1
+            type(self).most = max(type(self).most, type(self).running)
+        try:
+            time.sleep(0.3)
+            super()._command(args, log_path, name, what)
+        finally:
+            with self._lock:
+                type(self).running -= 1
+
+
+def test_jobs_run_children_at_once_with_the_same_results(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    spec = SweepSpec(name="j", models=["a3c", "A"], seeds=[0, 1], references=["random", "oracle"])
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    sweep = SlowStages(spec, str(tmp_path / "sweeps"), uri, log=lambda *_: None, jobs=2)
+    sweep.calls = []
+    statuses = sweep.run()
+    assert SlowStages.most == 2 and SlowStages.running == 0
+    assert list(statuses) == ["a3c-s0", "A-s0", "random-s0", "oracle-s0", "a3c-s1", "A-s1", "random-s1"]
+    assert all(st["stage"] == "finished" for st in statuses.values())
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("ablate-j")
+    children = client.search_runs([exp.experiment_id], "tags.`mvfm.role` = 'child'")
+    assert sorted(c.info.run_name for c in children) == sorted(statuses)  # one run each, none twice
+    for c in children:
+        model, seed = c.info.run_name.rsplit("-s", 1)
+        want = _fake_report(model, int(seed))["overall"]["success_rate"]
+        assert c.info.status == "FINISHED" and math.isclose(c.data.metrics["eval/all/success_rate"], want)
+    with pytest.raises(ValueError, match="--jobs must be >= 1"):
+        Sweep(spec, str(tmp_path / "x"), uri, jobs=0)
+
+
+def test_with_jobs_a_failed_child_stops_new_starts_and_the_sweep_continues_later(spec, tmp_path):
+    sweep = _sweep(spec, tmp_path)
+    sweep.jobs = 2
+    FakeStages.fail_at = "a3c-s0:fit"
+    with pytest.raises(RuntimeError, match="simulated"):
+        sweep.run()
+    started = {name for name, _ in sweep.calls}
+    assert started <= {"a3c-s0", "A-s0", "random-s0"}  # the children running when it failed, nothing later
+    again = _sweep(spec, tmp_path)
+    again.jobs = 2
+    statuses = again.run()
+    assert all(st["stage"] == "finished" for st in statuses.values()) and len(statuses) == 7
+    assert [args[:2] for name, args in again.calls if name == "a3c-s0"][0] == ["rl", "fit"]
+
+
 def test_a_sweep_name_with_other_settings_is_refused(finished):
     tmp_path = finished[1]
     other = SweepSpec(name="t", models=["a3c", "A"], seeds=[0, 1, 2])

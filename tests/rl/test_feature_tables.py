@@ -256,6 +256,42 @@ def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeyp
     assert counter.frames == 24 and third.f_im_loaded == 0
 
 
+def test_a_backbone_only_model_uses_the_f_im_table_of_a_head_set(model, tmp_path, monkeypatch):
+    """savn/a3c-style models (frozen part = the backbone) read the f_im table a head set filled, with no backbone
+    pass and no table of their own, and get their own frozen forward; filled by them first, a head set reuses it."""
+    cfg = load_config(None, [*TINY, "heads.names=[]"])
+    torch.manual_seed(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = build_model(cfg, probe_env(cfg.env), warn_random=False)
+    with torch.no_grad():
+        plain.backbone.load_state_dict(model.backbone.state_dict())
+    assert plain.frozen_is_f_im and not model.frozen_is_f_im
+    frames, store = _frames(tmp_path), tmp_path / "tables"
+    counter = _Counter(monkeypatch)
+    FeatureTable(model, 64, disk_dir=str(store), progress=False).table(frames)
+    assert counter.frames == 24
+    counter.frames = 0
+    reader = FeatureTable(plain, 64, disk_dir=str(store), progress=False)
+    (got,) = reader.table(frames)
+    assert counter.frames == 0 and reader.loaded == 1 and reader.computed == 0
+    assert len(list(store.glob("*.json"))) == 1 and len(list((store / "f_im").glob("*.json"))) == 1
+    with torch.no_grad():
+        (direct,) = plain.frozen_features(torch.from_numpy(np.load(frames)))
+    assert got.shape == direct.shape
+    torch.testing.assert_close(got.float(), direct.float(), rtol=5e-3, atol=5e-3)
+
+    other = _frames(tmp_path / "other", width=3, length=2)  # another scene: the backbone-only model fills it
+    first = FeatureTable(plain, 64, disk_dir=str(store), progress=False)
+    counter.frames = 0
+    first.table(other)
+    assert counter.frames == np.load(other).shape[0] and first.computed == 1 and len(list((store / "f_im").glob("*.json"))) == 2
+    counter.frames = 0
+    heads = FeatureTable(model, 64, disk_dir=str(store), progress=False)
+    heads.table(other)
+    assert counter.frames == 0 and heads.f_im_loaded == 1
+
+
 def test_a_fill_uses_every_core_unless_omp_num_threads_caps_it(model, tmp_path, monkeypatch):
     from mvfm.rl import features
 
