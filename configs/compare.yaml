@@ -2,8 +2,9 @@
 # this recipe and the same env-step budget. The recipe is the learning issue's best (configs/cpu_nav.yaml, on the
 # runs/cpu_nav stack of pretrain/cpu_nav.yaml): 40 train floor plans (one fixed arrangement each), 64^2 frames,
 # f_im fused beside the head embeddings, an imitation stage (DAgger on the oracle's actions) before A3C, shaped
-# reward, 16 envs, 400 imitation updates; its budget is 384,000 env steps per run (1,200 updates) instead of
-# cpu_nav's 50 minutes, sized so that 12 runs and their evaluations fit in about 2 hours on 2 cores with --jobs 2. A model name (--model) adds
+# reward, 16 envs; its budget is 288,000 env steps per run (900 updates, the first 300 imitation) instead of
+# cpu_nav's 50 minutes, sized so that 12 runs and their evaluations fit in about 2 hours on 2 cores with --jobs 2
+# (two children at once, each at about 240 env steps/s in the imitation stage and 450 after it). A model name (--model) adds
 # its own architecture, heads and meta-SGD (`mvfm models list`).
 #   mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml --jobs 2 \
 #     --pretrained runs/cpu_nav/pretrain/latest.json --episodes-file configs/compare_episodes.json \
@@ -29,12 +30,12 @@ rl:
   torch_threads: 1
   rollout_steps: 20
   lr: 0.001
-  imitation_updates: 400
+  imitation_updates: 300
   imitation_coef: 0.2
   feature_table_mb: 8192
   feature_table_dir_mb: 16384
 trainer:
-  max_updates: 1200
-  max_env_steps: 384000
+  max_updates: 900
+  max_env_steps: 288000
   checkpoint_every_updates: 100
   log_every_updates: 20
