@@ -176,6 +176,15 @@ class RLConfig:
     """DAgger's beta at the first imitation update (1: pure behaviour cloning on the oracle's trajectories)."""
     imitation_coef: float = 0.0
     """Weight of the oracle cross-entropy added to the A3C loss after the imitation stage (0: pure RL)."""
+    curriculum_start_steps: int = 0
+    """Start-distance curriculum: the first training episodes start at most this many oracle actions from the goal,
+    the cap rising linearly to ``curriculum_end_steps`` over ``curriculum_updates`` updates, then removed (the
+    env's own start distribution). It follows the update count, so a resumed run continues it; logged as
+    ``train/curriculum_max_start_steps``. Needs an env with ``set_max_start_steps`` (ProcRoom). 0: off."""
+    curriculum_end_steps: int = 30
+    """The cap at the end of the curriculum (the last update before it is removed)."""
+    curriculum_updates: int = 0
+    """Updates over which the curriculum's cap rises (with ``curriculum_start_steps`` > 0: at least 1)."""
     feature_cache: bool = True
     """Cache the frozen backbone/head-trunk output per state (info["state_key"], offline-graph mode)."""
     feature_cache_mb: int = 1024
@@ -372,6 +381,13 @@ def validate(cfg: FitConfig) -> None:
                          f"[0, 1], got {rl.imitation_updates}, {rl.imitation_coef}, {rl.imitation_beta_start}")
     if rl.feature_table_dir_mb < 0:
         raise ValueError(f"rl.feature_table_dir_mb must be >= 0, got {rl.feature_table_dir_mb}")
+    if rl.curriculum_start_steps < 0:
+        raise ValueError(f"rl.curriculum_start_steps must be >= 0 (0: no curriculum), got {rl.curriculum_start_steps}")
+    if rl.curriculum_start_steps > 0 and (rl.curriculum_updates < 1
+                                          or rl.curriculum_end_steps < rl.curriculum_start_steps):
+        raise ValueError("a start-distance curriculum (rl.curriculum_start_steps > 0) needs rl.curriculum_updates "
+                         ">= 1 and rl.curriculum_end_steps >= rl.curriculum_start_steps, got "
+                         f"{rl.curriculum_updates} and {rl.curriculum_end_steps}")
     if rl.rollout_steps < 1 or rl.meta_every_steps < 1:
         raise ValueError("rl.rollout_steps and rl.meta_every_steps must be at least 1")
     from mvfm.rl.model import ADAPTABLE_MODULES

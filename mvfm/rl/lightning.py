@@ -99,6 +99,8 @@ class MVFMLightning(L.LightningModule):
         gen = torch.Generator().manual_seed(seed)
         collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
         collector.expert_prob = self.imitation_beta(self._updates_done()) or 0.0
+        collector.curriculum = rl.curriculum_start_steps > 0
+        collector.max_start_steps = self.max_start_steps(self._updates_done())
         collector.start(seed=seed)
         return collector
 
@@ -164,6 +166,15 @@ class MVFMLightning(L.LightningModule):
             return None
         return rl.imitation_beta_start * (1.0 - update / rl.imitation_updates)
 
+    def max_start_steps(self, update: int) -> int | None:
+        """The start-distance curriculum's cap at ``update`` (linear from ``rl.curriculum_start_steps`` to
+        ``rl.curriculum_end_steps``), None without a curriculum or after it."""
+        rl = self.cfg.rl
+        if rl.curriculum_start_steps <= 0 or update >= rl.curriculum_updates:
+            return None
+        span = rl.curriculum_end_steps - rl.curriculum_start_steps
+        return int(rl.curriculum_start_steps + span * update // max(1, rl.curriculum_updates - 1))
+
     def training_step(self, dataloader_iter):
         rollout, _, _ = next(dataloader_iter)
         opt = self.optimizers()
@@ -173,8 +184,9 @@ class MVFMLightning(L.LightningModule):
         self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
         opt.step()
         if self._dataset is not None:
-            if self._dataset.collector is not None:  # the next rollouts' share of oracle actions
+            if self._dataset.collector is not None:  # the next rollouts' share of oracle actions, start cap
                 self._dataset.collector.expert_prob = self.imitation_beta(self._updates_done() + 1) or 0.0
+                self._dataset.collector.max_start_steps = self.max_start_steps(self._updates_done() + 1)
             self._dataset.publish(self.model)
         world = self.trainer.world_size if self._trainer is not None else 1
         self.env_steps += rollout.env_steps * world
@@ -207,6 +219,9 @@ class MVFMLightning(L.LightningModule):
                 metrics["train/rolling_inner_steps"] = inner
                 metrics["train/rolling_unadapted_share"] = float(self.episodes.unadapted_share() or 0.0)
             metrics["train/imitation_beta"] = float(self.imitation_beta(self._updates_done() - 1) or 0.0)
+            if self.cfg.rl.curriculum_start_steps > 0:  # 0 once the curriculum is over (no cap)
+                metrics["train/curriculum_max_start_steps"] = float(self.max_start_steps(self._updates_done() - 1)
+                                                                    or 0)
             self.log_dict(metrics, on_step=True, prog_bar=False, logger=True, sync_dist=False, batch_size=1)
         return out["loss"].detach()
 

@@ -77,6 +77,11 @@ class Collector:
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
         self.stop: threading.Event | None = None
         """Set to abandon the rollout in progress at the next env step (:class:`Preempted` is raised)."""
+        self.curriculum = False
+        """Whether ``max_start_steps`` is passed to the envs (``rl.curriculum_start_steps``)."""
+        self.max_start_steps: int | None = None
+        """The start-distance cap of the episodes that start from now on (set by the learner between updates)."""
+        self._applied_cap: object = ()
 
     def _remember(self, obs, info) -> None:
         n = self.num_envs
@@ -86,7 +91,20 @@ class Collector:
         self.oracle = np.array(info.get("oracle_action", [-1] * n), dtype=np.int64)
         self.episode = episode_info(info, n) if self.model.episode_inputs else None
 
+    def _apply_curriculum(self) -> None:
+        """Pass the learner's start cap to every env when it changed (between rollouts: the collector's thread)."""
+        if not self.curriculum or self.max_start_steps == self._applied_cap:
+            return
+        try:
+            self.venv.call("set_max_start_steps", self.max_start_steps)
+        except AttributeError:
+            raise ValueError("rl.curriculum_start_steps needs an env that can cap the start distance "
+                             "(a set_max_start_steps method, as ProcRoom has); this env has none: set "
+                             "rl.curriculum_start_steps=0") from None
+        self._applied_cap = self.max_start_steps
+
     def start(self, seed: int | None = None) -> None:
+        self._apply_curriculum()
         obs, info = self.venv.reset(seed=seed)
         self._remember(obs, info)
         self.state = a3c.initial_state(self.model, self.num_envs, self.meta, self.device)
@@ -142,6 +160,7 @@ class Collector:
         model = self.model
         if self.obs is None:
             self.start()
+        self._apply_curriculum()
         assert self.state is not None and self.keys is not None and self.oracle is not None  # set by start()
         t0 = time.perf_counter()
         init = self.state.detached(requires_grad=self.meta is not None)

@@ -313,6 +313,42 @@ def test_rewards_and_episode_end(env):
     assert term and not info["success"] and r == pytest.approx(-0.005)
 
 
+def test_max_start_steps_caps_the_sampled_starts():
+    """The curriculum's cap (``set_max_start_steps``): sampled starts at most that many oracle actions away; given
+    episodes and no cap are unaffected; bad caps are refused."""
+    env = ProcRoomEnv(rooms=["bathroom_01", "kitchen_01"], frame_size_px=32, fixed_arrangement=True)
+
+    def starts() -> list[int]:
+        out = []
+        for seed in range(12):
+            env.reset(seed=seed)
+            out.append(env.episode.optimal_steps)
+        return out
+
+    try:
+        free = starts()
+        assert max(free) > 3, free
+        env.set_max_start_steps(3)
+        capped = []
+        for s in range(12):
+            env.reset(seed=s)
+            capped.append(env.episode.optimal_steps)
+            assert int(env.paths.steps(env.state)) == env.episode.optimal_steps
+        assert max(capped) <= 3 and min(capped) >= 1, capped
+        given = Episode(**{**dataclasses.asdict(env.episode)})
+        env.reset(seed=0, options={"episode": given})
+        assert env.episode == given
+        env.set_max_start_steps(None)
+        assert starts() == free
+        for bad in (0, -2, 2.5, True):
+            with pytest.raises(ValueError, match="max_start_steps must be None or an integer >= 1"):
+                env.set_max_start_steps(bad)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="max_start_steps"):
+        ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=32, max_start_steps=0)
+
+
 def test_truncation_at_max_steps():
     env = ProcRoomEnv(rooms=["bathroom_01"], frame_size_px=32, max_steps=3)
     env.reset(seed=0)

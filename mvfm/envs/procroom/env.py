@@ -91,6 +91,9 @@ class ProcRoomConfig:
     """Draw arrangements from a pool of this many per room (0: a fresh arrangement every episode)."""
     offline_cache_dir: str | None = None
     """Offline-graph mode: render every state's frames once into this folder and step by lookup."""
+    max_start_steps: int | None = None
+    """Sample only starts at most this many oracle actions from the goal (the nearest starts where none is);
+    None: any start. ``set_max_start_steps`` changes it between episodes (``rl.curriculum_start_steps``)."""
     render_mode: str | None = None
     """gymnasium render mode: None or rgb_array."""
 
@@ -145,6 +148,7 @@ class ProcRoomEnv(TaskEnv, gym.Env):
         fixed_arrangement: bool = False,
         arrangements_per_room: int = 0,
         offline_cache_dir: str | None = None,
+        max_start_steps: int | None = None,
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
@@ -184,6 +188,8 @@ class ProcRoomEnv(TaskEnv, gym.Env):
         self.ground_truth_frames = bool(ground_truth_frames)
         self.arrangements_per_room = int(arrangements_per_room)
         self.offline_cache_dir = offline_cache_dir
+        self.max_start_steps: int | None = None
+        self.set_max_start_steps(max_start_steps)
         self.render_mode = render_mode
         self.renderer = Renderer(fov_deg=fov_deg, camera_height_m=camera_height_m)
         self.class_names: tuple[str, ...] = CLASS_NAMES
@@ -233,6 +239,13 @@ class ProcRoomEnv(TaskEnv, gym.Env):
 
         return _lru_get(_PATHS, key, make, PATHS_CACHE_SIZE)
 
+    def set_max_start_steps(self, steps: int | None) -> None:
+        """Cap the oracle path length of the starts of the following sampled episodes (None: no cap); a start
+        curriculum raises it during training. Given episodes (``reset(options={"episode": ...})``) are kept."""
+        if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
+            raise ValueError(f"max_start_steps must be None or an integer >= 1, got {steps!r}")
+        self.max_start_steps = None if steps is None else int(steps)
+
     def _arrangement(self, rng: np.random.Generator) -> int:
         if self.fixed_arrangement:
             return 0
@@ -256,6 +269,9 @@ class ProcRoomEnv(TaskEnv, gym.Env):
                                     & (horizon == HORIZONS_DEG.index(0)))
             if len(starts) == 0:
                 continue
+            if self.max_start_steps is not None:  # the curriculum's cap, else the nearest starts there are
+                steps = paths.steps(starts)
+                starts = starts[steps <= max(self.max_start_steps, int(steps.min()))]
             s = int(starts[rng.integers(len(starts))])
             x, z, rot, hor = graph.pose(s)
             actions, metres = paths.walk(s)
