@@ -159,7 +159,7 @@ class FeatureTable:
         if self.store is None:
             entry = self._compute(path, frames)
         elif self.model.frozen_is_f_im:  # its table is the scene's f_im table, shared with every head set
-            f_im, stored = self._f_im(path, frames)
+            f_im, stored = self._f_im(path, frames, whole_table=True)
             entry = (f_im.to(self.device),)
             if stored:
                 self.loaded += 1
@@ -229,14 +229,15 @@ class FeatureTable:
         self.computed += 1
         return entry
 
-    def _f_im(self, path: str, frames: np.ndarray) -> tuple[torch.Tensor, bool]:
+    def _f_im(self, path: str, frames: np.ndarray, whole_table: bool = False) -> tuple[torch.Tensor, bool]:
         """The scene's f_im, float16 (N, C, h, w), and whether it came from the f_im store (another model on this
         backbone filled it) rather than being computed (and stored). It is the whole table of an f_im-only model
-        (a3c, savn, tdrl) and the input of a model's head trunks."""
+        (a3c, savn, tdrl; ``whole_table``: its progress line names the scene alone, as every table's) and the input
+        of a model's head trunks."""
         from mvfm.rl.tables import F_IM_RECIPE, fill_model
 
         store = self.f_im_store
-        name = "f_im " + os.path.basename(os.path.dirname(path))
+        name = ("" if whole_table else "f_im ") + os.path.basename(os.path.dirname(path))  # its progress line
 
         def compute() -> torch.Tensor:
             if self._filler is None:
