@@ -39,6 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", type=int, default=1,
                    help="children trained and evaluated at once (default 1); each uses rl.torch_threads threads, "
                    "so keep jobs x rl.torch_threads <= the cores (e.g. --jobs 2 with rl.torch_threads=1 on 2 cores)")
+    p.add_argument("--retime-inference", action="store_true",
+                   help="only measure Table I's inference time of every finished run again, alone on the machine, "
+                   "and log it in place of the time measured during the sweep (same arguments as the sweep)")
     p.add_argument("--references", default="random,oracle",
                    help="reference agents evaluated on the same episodes ('none' for none)")
     p.set_defaults(handler=_ablate)
@@ -50,5 +53,9 @@ def _ablate(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     spec = spec_from_args(args)
-    Sweep(spec, args.out, args.tracking_uri, args.experiment, jobs=args.jobs).run()
+    sweep = Sweep(spec, args.out, args.tracking_uri, args.experiment, jobs=args.jobs)
+    if args.retime_inference:
+        sweep.retime()
+    else:
+        sweep.run()
     return 0

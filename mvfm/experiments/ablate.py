@@ -235,6 +235,34 @@ class Sweep:
                  f"{self.tracking_uri}` writes Table I and the figures")
         return statuses
 
+    def retime(self) -> dict[str, float]:
+        """Measure Table I's inference time of every finished trained child again and log it in place of the first
+        measurement (eval.json's metadata, its MLflow artifact and ``eval/inference_ms_per_step``). Run it with
+        nothing else on the machine: the times a sweep measures share the cores with the children still running
+        (``--jobs``). Returns {child name: ms per step}."""
+        state = self._state()
+        out: dict[str, float] = {}
+        for model, seed in self.spec.children():
+            name = child_name(model, seed)
+            folder = self.dir / name
+            status_path = folder / "status.json"
+            if model in REFERENCE_AGENTS or not status_path.is_file():
+                continue
+            status = json.loads(status_path.read_text())
+            if status.get("stage") != "finished":
+                continue
+            ms = self._inference_ms(folder)
+            report = json.loads((folder / "eval.json").read_text())
+            report.setdefault("metadata", {})["inference_ms_per_step"] = ms
+            _atomic_json(folder / "eval.json", report)
+            self.client.log_metric(status["run_id"], "eval/inference_ms_per_step", ms)
+            self.client.log_artifact(status["run_id"], str(folder / "eval.json"), "eval")
+            out[name] = ms
+            self.log(f"[{name}] inference {ms:.1f} ms/step")
+        if not out:
+            self.log(f"sweep {state['name']}: no finished trained run to time")
+        return out
+
     def _child(self, state: dict[str, Any], model: str, seed: int) -> dict[str, Any]:
         """One child's stages; only the subprocesses (fit, eval) run outside the sweep's lock."""
         name = child_name(model, seed)
@@ -341,7 +369,18 @@ class Sweep:
         return cfg.env.frame_size_px
 
     def _inference_ms(self, folder: Path) -> float:
-        """Median wall time of one ``act`` of the whole model (backbone, heads, policy, inner step) on real frames."""
+        """Median wall time of one ``act`` of the whole model (backbone, heads, policy, inner step) on real frames,
+        one torch thread."""
+        import torch
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # as the children train (rl.torch_threads) and `rl eval` workers act: one thread
+        try:
+            return self._time_agent(folder)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _time_agent(self, folder: Path) -> float:
         import numpy as np
 
         from mvfm.evaluation.episodes import evaluation_episodes

@@ -182,6 +182,27 @@ def test_with_jobs_a_failed_child_stops_new_starts_and_the_sweep_continues_later
     assert [args[:2] for name, args in again.calls if name == "a3c-s0"][0] == ["rl", "fit"]
 
 
+def test_retime_replaces_the_inference_time_in_mlflow_and_table_i(spec, tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    _sweep(spec, tmp_path).run()
+
+    class Faster(FakeStages):
+        def _inference_ms(self, folder):
+            return 7.0 if "A-" in str(folder) else 3.0
+
+    timed = Faster(spec, str(tmp_path / "sweeps"), uri, log=lambda *_: None).retime()
+    assert timed == {"a3c-s0": 3.0, "A-s0": 7.0, "a3c-s1": 3.0, "A-s1": 7.0}  # trained children only
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("ablate-t")
+    for run in client.search_runs([exp.experiment_id], "tags.`mvfm.role` = 'child'"):
+        if run.data.tags["mvfm.model"] in ("A", "a3c"):
+            assert run.data.metrics["eval/inference_ms_per_step"] == timed[run.info.run_name]
+    rows = {r["model"]: r for r in report.table1_rows(report.load_sweep("ablate-t", uri))}
+    assert rows["A"]["inference_ms"] == 7.0 and rows["a3c"]["inference_ms"] == 3.0  # read from eval.json artifacts
+
+
 def test_a_sweep_name_with_other_settings_is_refused(finished):
     tmp_path = finished[1]
     other = SweepSpec(name="t", models=["a3c", "A"], seeds=[0, 1, 2])
