@@ -217,18 +217,24 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
     assert looked_up.table_steps == sum(map(len, expected)) and computed.table_steps == 0
 
 
+def _on_the_backbone_of(model, *overrides: str) -> MVFMModel:
+    """Another model (random trainable part) on ``model``'s frozen backbone weights."""
+    cfg = load_config(None, [*TINY, *overrides])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        other = build_model(cfg, probe_env(cfg.env), warn_random=False)
+    with torch.no_grad():
+        other.backbone.load_state_dict(model.backbone.state_dict())
+    return other
+
+
 def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeypatch):
     """A second head set on the same backbone fills its table from the stored f_im (no backbone pass), and gets
     what its own frozen forward computes; another backbone does not reuse it."""
     from mvfm.rl.features import f_im_fingerprint
 
-    cfg = load_config(None, [*TINY, "heads.names=[det,seg]", "model.fuse_backbone=true"])
-    torch.manual_seed(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        other_heads = build_model(cfg, probe_env(cfg.env), warn_random=False)
-    with torch.no_grad():
-        other_heads.backbone.load_state_dict(model.backbone.state_dict())
+    other_heads = _on_the_backbone_of(model, "heads.names=[det,seg]", "model.fuse_backbone=true")
     assert f_im_fingerprint(other_heads) == f_im_fingerprint(model)
     assert frozen_fingerprint(other_heads) != frozen_fingerprint(model)
     frames, store = _frames(tmp_path), tmp_path / "tables"
@@ -259,13 +265,7 @@ def test_head_sets_on_one_backbone_share_its_f_im_table(model, tmp_path, monkeyp
 def test_a_backbone_only_model_uses_the_f_im_table_of_a_head_set(model, tmp_path, monkeypatch):
     """savn/a3c-style models (frozen part = the backbone) read the f_im table a head set filled, with no backbone
     pass and no table of their own, and get their own frozen forward; filled by them first, a head set reuses it."""
-    cfg = load_config(None, [*TINY, "heads.names=[]"])
-    torch.manual_seed(1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = build_model(cfg, probe_env(cfg.env), warn_random=False)
-    with torch.no_grad():
-        plain.backbone.load_state_dict(model.backbone.state_dict())
+    plain = _on_the_backbone_of(model, "heads.names=[]")
     assert plain.frozen_is_f_im and not model.frozen_is_f_im
     frames, store = _frames(tmp_path), tmp_path / "tables"
     counter = _Counter(monkeypatch)
