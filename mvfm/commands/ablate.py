@@ -50,8 +50,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _ablate(args: argparse.Namespace) -> int:
     from mvfm.experiments.ablate import Sweep, spec_from_args
 
-    if args.jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     spec = spec_from_args(args)
     sweep = Sweep(spec, args.out, args.tracking_uri, args.experiment, jobs=args.jobs)
     if args.retime_inference:

@@ -240,6 +240,9 @@ class Sweep:
         measurement (eval.json's metadata, its MLflow artifact and ``eval/inference_ms_per_step``). Run it with
         nothing else on the machine: the times a sweep measures share the cores with the children still running
         (``--jobs``). Returns {child name: ms per step}."""
+        if not (self.dir / "sweep.json").is_file():
+            raise FileNotFoundError(f"no sweep {self.spec.name!r} in {self.dir.parent} to time: run `mvfm ablate` "
+                                    "with these arguments (without --retime-inference) first")
         state = self._state()
         out: dict[str, float] = {}
         for model, seed in self.spec.children():

@@ -162,13 +162,7 @@ class FeatureTable:
             f_im, stored = self._f_im(path, frames, whole_table=True)
             entry = (f_im.to(self.device),)
             if stored:
-                self.loaded += 1
-                if self.progress:
-                    import sys
-
-                    print(f"feature table {os.path.basename(os.path.dirname(path))}: {frames.shape[0]} states "
-                          f"loaded from the f_im tables in {time.perf_counter() - t0:.1f} s", file=sys.stderr,
-                          flush=True)
+                self._say_loaded(path, frames, "the f_im tables", t0)
             else:
                 self.computed += 1
         else:
@@ -179,14 +173,8 @@ class FeatureTable:
             with self.store.lock(stem):
                 entry = self.store.load(stem, key, getattr(self, "_part_shapes", None))
                 if entry is not None:
-                    import sys
-
                     entry = tuple(p.to(self.device) for p in entry)
-                    self.loaded += 1
-                    if self.progress:
-                        print(f"feature table {os.path.basename(os.path.dirname(path))}: {frames.shape[0]} states "
-                              f"loaded from {self.store.sidecar(stem)} in {time.perf_counter() - t0:.1f} s",
-                              file=sys.stderr, flush=True)
+                    self._say_loaded(path, frames, str(self.store.sidecar(stem)), t0)
                 else:
                     entry = self._compute(path, frames, self.store, stem, key)
         self._tables[path] = entry
@@ -197,6 +185,15 @@ class FeatureTable:
         self.fills += 1
         self.fill_s += time.perf_counter() - t0
         return entry
+
+    def _say_loaded(self, path: str, frames: np.ndarray, source: str, t0: float) -> None:
+        """Count a table read from disk instead of filled, with its progress line."""
+        self.loaded += 1
+        if self.progress:
+            import sys
+
+            print(f"feature table {os.path.basename(os.path.dirname(path))}: {frames.shape[0]} states loaded from "
+                  f"{source} in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
     def _compute(self, path: str, frames: np.ndarray, store=None, stem: str = "", key=None
                  ) -> tuple[torch.Tensor, ...]:

@@ -99,7 +99,6 @@ class MVFMLightning(L.LightningModule):
         gen = torch.Generator().manual_seed(seed)
         collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
         collector.expert_prob = self.imitation_beta(self._updates_done()) or 0.0
-        collector.curriculum = rl.curriculum_start_steps > 0
         collector.max_start_steps = self.max_start_steps(self._updates_done())
         collector.start(seed=seed)
         return collector

@@ -77,11 +77,10 @@ class Collector:
         """DAgger's beta: the probability of executing the oracle's action instead of the policy's sample."""
         self.stop: threading.Event | None = None
         """Set to abandon the rollout in progress at the next env step (:class:`Preempted` is raised)."""
-        self.curriculum = False
-        """Whether ``max_start_steps`` is passed to the envs (``rl.curriculum_start_steps``)."""
         self.max_start_steps: int | None = None
-        """The start-distance cap of the episodes that start from now on (set by the learner between updates)."""
-        self._applied_cap: object = ()
+        """The start-distance cap of the episodes that start from now on (set by the learner between updates,
+        ``rl.curriculum_*``; None: the env's own starts, never sent to an env that has no curriculum)."""
+        self._applied_cap: int | None = None
 
     def _remember(self, obs, info) -> None:
         n = self.num_envs
@@ -93,7 +92,7 @@ class Collector:
 
     def _apply_curriculum(self) -> None:
         """Pass the learner's start cap to every env when it changed (between rollouts: the collector's thread)."""
-        if not self.curriculum or self.max_start_steps == self._applied_cap:
+        if self.max_start_steps == self._applied_cap:
             return
         try:
             self.venv.call("set_max_start_steps", self.max_start_steps)

@@ -186,6 +186,9 @@ def test_retime_replaces_the_inference_time_in_mlflow_and_table_i(spec, tmp_path
     from mlflow.tracking import MlflowClient
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
+    with pytest.raises(FileNotFoundError, match="no sweep 't' .* first"):
+        _sweep(spec, tmp_path).retime()  # nothing to time, and no sweep created by asking
+    assert not (tmp_path / "sweeps" / "t").exists()
     _sweep(spec, tmp_path).run()
 
     class Faster(FakeStages):
