@@ -172,6 +172,11 @@ class RLConfig:
     shortest-path actions (``info["oracle_action"]``), the oracle acting with probability beta (from
     ``imitation_beta_start`` linearly to 0 over the stage), loss = cross-entropy to the oracle + the value loss
     (the critic is ready when RL starts). 0: no imitation stage."""
+    imitation_epochs: int = 1
+    """Optimizer steps on each rollout of the imitation stage (DAgger fits its aggregated data; this reuses the
+    latest rollout): more gradient steps per env step where the learner has time to spare beside the collector.
+    The update counter (``trainer.max_updates``, the stage's length, checkpoints) still counts rollouts; RL
+    updates take one step each."""
     imitation_beta_start: float = 1.0
     """DAgger's beta at the first imitation update (1: pure behaviour cloning on the oracle's trajectories)."""
     imitation_coef: float = 0.0
@@ -379,6 +384,9 @@ def validate(cfg: FitConfig) -> None:
     if rl.imitation_updates < 0 or rl.imitation_coef < 0 or not 0.0 <= rl.imitation_beta_start <= 1.0:
         raise ValueError("rl.imitation_updates and rl.imitation_coef must be >= 0 and rl.imitation_beta_start in "
                          f"[0, 1], got {rl.imitation_updates}, {rl.imitation_coef}, {rl.imitation_beta_start}")
+    if rl.imitation_epochs < 1:
+        raise ValueError(f"rl.imitation_epochs must be >= 1 (1: one optimizer step per rollout), "
+                         f"got {rl.imitation_epochs}")
     if rl.feature_table_dir_mb < 0:
         raise ValueError(f"rl.feature_table_dir_mb must be >= 0, got {rl.feature_table_dir_mb}")
     if rl.curriculum_start_steps < 0:

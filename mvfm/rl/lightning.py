@@ -177,11 +177,17 @@ class MVFMLightning(L.LightningModule):
     def training_step(self, dataloader_iter):
         rollout, _, _ = next(dataloader_iter)
         opt = self.optimizers()
-        out = self.rollout_loss(rollout)
-        opt.zero_grad()
-        self.manual_backward(out["loss"])
-        self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
-        opt.step()
+        imitating = self.imitation_beta(self._updates_done()) is not None and rollout.oracle_actions is not None
+        passes = self.cfg.rl.imitation_epochs if imitating else 1
+        for p in range(passes):
+            out = self.rollout_loss(rollout)
+            opt.zero_grad()
+            self.manual_backward(out["loss"])
+            self.clip_gradients(opt, gradient_clip_val=self.cfg.rl.max_grad_norm, gradient_clip_algorithm="norm")
+            if p < passes - 1:  # the wrapped optimizer's step: Lightning's global_step counts rollouts (updates)
+                opt.optimizer.step()
+            else:
+                opt.step()
         if self._dataset is not None:
             if self._dataset.collector is not None:  # the next rollouts' share of oracle actions, start cap
                 self._dataset.collector.expert_prob = self.imitation_beta(self._updates_done() + 1) or 0.0

@@ -76,3 +76,15 @@ def test_episodes_the_oracle_steered_are_kept_out_of_the_policy_success_rate():
     policy_only = RollingEpisodes(100)
     policy_only.extend(own)
     assert rolling.policy_success_rate() == policy_only.success_rate() < 1.0
+
+
+def test_imitation_epochs_take_several_optimizer_steps_per_rollout_and_keep_the_update_counter(tmp_path):
+    """rl.imitation_epochs=3: each imitation rollout gets 3 optimizer steps, each RL rollout 1; global_step, the
+    stage and env_steps still count rollouts."""
+    base = ("--heads", "none", "--no-meta")
+    overrides = ("rl.vector_env=sync", "rl.imitation_updates=2", "rl.imitation_epochs=3",
+                 "env.options={length: 3, two_targets: true}")
+    assert main([*_fit_args(tmp_path, *base, *overrides), "trainer.max_updates=3"]) == 0
+    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == 3 and ckpt["mvfm"]["stage"] == "rl" and ckpt["mvfm"]["env_steps"] == 3 * 16
+    assert all(int(s["step"]) == 2 * 3 + 1 for s in ckpt["optimizer_states"][0]["state"].values())
