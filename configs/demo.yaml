@@ -1,5 +1,7 @@
 # `make demo`'s RL stage (minutes on 2 CPU cores): the paper's three heads on one small room, an imitation stage
-# (DAgger on the oracle's shortest-path actions) and then A3C on the shaped reward.
+# (DAgger on the oracle's shortest-path actions, 800 updates) and then A3C on the shaped reward (200 updates).
+# model.embed_norm puts each head's embedding and f_im at one scale: without it 3 of 9 probe runs never learned
+# (a head tail's block grew ~10x within 125 updates). README's Quickstart has the measured runs.
 #   mvfm rl fit --heads det,seg,dep --config configs/demo.yaml --pretrained DIR
 env:
   name: procroom
@@ -12,6 +14,7 @@ env:
 model:
   backbone: resnet18
   fuse_backbone: true
+  embed_norm: true
   fused_channels: 32
   target_channels: 16
   joint_channels: 32
@@ -24,9 +27,9 @@ rl:
   rollout_steps: 20
   meta: false
   lr: 0.002
-  imitation_updates: 250
+  imitation_updates: 800
   imitation_coef: 0.5
 trainer:
-  max_updates: 500
-  checkpoint_every_updates: 125
+  max_updates: 1000
+  checkpoint_every_updates: 250
   log_every_updates: 10

@@ -39,8 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "narrow enough to tell a trained agent at 15%% from the random agent's 0-2%%)")
     p.add_argument("--unseen-episodes", type=int, default=20,
                    help="fixed test episodes of unseen rooms (balanced over room types)")
-    p.add_argument("--updates", type=int, default=500,
-                   help="optimizer updates of the RL run (the first half imitates the oracle, see configs/demo.yaml)")
+    p.add_argument("--updates", type=int, default=1000,
+                   help="updates of the rl fit run: the first 80%% imitate the oracle (DAgger), the rest are A3C "
+                        "(see configs/demo.yaml)")
     p.add_argument("--stages", default="sim,pretrain,fit,eval", help="comma-separated subset of sim,pretrain,fit,eval")
     p.set_defaults(handler=_demo)
 
@@ -109,7 +110,7 @@ def _demo(args) -> int:
                *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
                f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
-               f"rl.imitation_updates={args.updates // 2}",
+               f"rl.imitation_updates={args.updates * 4 // 5}",
                f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}",
                f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]
         _run(cmd, log)

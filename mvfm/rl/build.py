@@ -279,7 +279,7 @@ def build_model(cfg: FitConfig, env: EnvInfo, head_hparams: dict[str, dict] | No
         core_factory=core_class(m.arch),
         train_backbone=m.train_backbone, train_trunk=cfg.heads.train_trunk,
         interaction_hidden=cfg.rl.interaction_hidden if cfg.rl.meta else None,
-        frozen_precision=m.frozen_precision, fuse_backbone=m.fuse_backbone,
+        frozen_precision=m.frozen_precision, fuse_backbone=m.fuse_backbone, embed_norm=m.embed_norm,
         fused_channels=m.fused_channels, target_channels=m.target_channels, action_channels=m.action_channels,
         joint_channels=m.joint_channels, lstm_input_size=m.lstm_input_size, hidden_size=m.hidden_size, **extra,
     )

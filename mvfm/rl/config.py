@@ -77,6 +77,11 @@ class ModelConfig:
     """Concatenate f_im itself to the head embeddings before the fusion conv (a deviation from the paper's
     Algorithm 1, which fuses the head embeddings only): the embeddings of heads pretrained briefly on a CPU keep
     little of what tells states apart (measured in the learning issue's note)."""
+    embed_norm: bool = False
+    """Normalise each block of the joint map (every head's embedding, f_im) on its own, per frame, to zero mean
+    and unit variance before the concatenation (a parameter-free layer norm; a deviation from the paper). Without
+    it the trainable head tails can grow one block to ~10x the others' scale in the first updates, after which the
+    policy does not learn (3 of 9 runs of the demo's recipe and its variants, README)."""
     fused_channels: int = 64
     """Output channels of the pointwise fusion conv on Concat(head embeddings)."""
     target_embedding: bool = True

@@ -232,6 +232,8 @@ class MVFMModel(nn.Module):
         train_backbone / train_trunk: train the backbone / whole heads too (no feature caching then).
         interaction_hidden: channels of the interaction loss net (None: no meta-learning).
         fuse_backbone: also concatenate f_im itself to the head embeddings (off in the paper's Algorithm 1).
+        embed_norm: normalise every block of the joint map (each head's embedding, f_im) on its own, per frame, to
+            zero mean and unit variance before the concatenation (no parameters).
         core_factory: the recurrent policy class (default :class:`PolicyCore`; the baselines' cores in
             ``mvfm/rl/baselines`` take the same positional arguments and expose the same parts).
         core_kwargs: PolicyCore widths (fused_channels, target_channels, action_channels, joint_channels,
@@ -261,6 +263,7 @@ class MVFMModel(nn.Module):
         interaction_hidden: int | None = 32,
         frozen_precision: str = "fp32",
         fuse_backbone: bool = False,
+        embed_norm: bool = False,
         core_factory: type[nn.Module] | None = None,
         **core_kwargs: Any,
     ) -> None:
@@ -319,6 +322,7 @@ class MVFMModel(nn.Module):
                                  f"returns {emb.shape[1]} channels")
             in_channels += head.embedding_channels
         self.fuse_backbone = bool(fuse_backbone and heads) and not self.core_inputs
+        self.embed_norm = bool(embed_norm)
         if self.core_inputs:
             with torch.no_grad():
                 channels = tuple(int(p.shape[1]) for p in self._frozen_inputs(f_im))
@@ -450,7 +454,7 @@ class MVFMModel(nn.Module):
             f_im, i = parts[0], 1
         if not self.head_names:
             assert f_im is not None  # no heads: _needs_f_im
-            return f_im
+            return self._normed(f_im)
         maps = []
         for split in self.splits.values():
             if split.split_ok:
@@ -463,7 +467,12 @@ class MVFMModel(nn.Module):
         if self.fuse_backbone:
             assert f_im is not None  # fuse_backbone: _needs_f_im
             maps.append(f_im)
-        return torch.cat(maps, 1)
+        return torch.cat([self._normed(m) for m in maps], 1)
+
+    def _normed(self, block: Tensor) -> Tensor:
+        """``model.embed_norm``: one block of the joint map at zero mean and unit variance per frame (a layer norm
+        without parameters), so that no block's scale drowns the others in the fusion conv."""
+        return F.group_norm(block, 1) if self.embed_norm else block
 
     def target_vectors(self, target: Tensor | None) -> Tensor | None:
         if self.target_table is None or target is None:

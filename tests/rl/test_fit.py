@@ -298,3 +298,31 @@ def test_a_baseline_checkpoint_reloads_as_an_agent(tmp_path, name):
     agent.reset(obs, info)
     for _ in range(3):
         obs, _, _, _, info = env.step(agent.act(obs, info))
+
+
+def test_embed_norm_puts_every_block_of_the_joint_map_at_unit_scale_whatever_a_tail_grows_to():
+    """model.embed_norm: each head's embedding and f_im are normalised on their own, per frame (zero mean, unit
+    variance), so a tail whose output grows 100x leaves the joint map's scale unchanged; without it that block
+    dominates. No parameters are added (checkpoints without the option load into it)."""
+    from mvfm.perception.backbone import Backbone
+    from mvfm.rl.model import MVFMModel
+    from tests.rl.conftest import TinyHead
+
+    torch.manual_seed(0)
+    backbone = Backbone("resnet18", out_channels=32)
+    heads = {"a": TinyHead(in_channels=32, embedding_channels=5)}
+    kwargs = dict(fuse_backbone=True, hidden_size=16, lstm_input_size=16)
+    plain = MVFMModel(backbone, heads, (64, 64), 7, None, **kwargs)
+    normed = MVFMModel(backbone, heads, (64, 64), 7, None, embed_norm=True, **kwargs)
+    assert plain.state_dict().keys() == normed.state_dict().keys()
+    rgb = torch.randint(0, 255, (3, 64, 64, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        for p in heads["a"].policy_parameters():
+            p.mul_(100.0)
+        parts = normed.frozen_features(rgb)
+        joint, raw = normed.embed(parts), plain.embed(parts)
+    for block in (joint[:, :5], joint[:, 5:]):
+        flat = block.flatten(1)
+        torch.testing.assert_close(flat.mean(1), torch.zeros(3), atol=1e-4, rtol=0)
+        torch.testing.assert_close(flat.var(1, unbiased=False), torch.ones(3), atol=2e-2, rtol=0)  # eps 1e-5
+    assert raw[:, :5].abs().mean() > 20 * raw[:, 5:].abs().mean()  # the grown block drowns f_im without it
