@@ -2,9 +2,9 @@
 
 1. simulator: render a room sheet, walk the oracle (frames, mp4, top-down map), measure frames/s;
 2. pretraining of the three heads on one backbone (``pretrain/tiny.yaml``);
-3. ``mvfm rl fit --heads det,seg,dep`` on two rooms (``configs/demo.yaml``: an imitation stage, then RL);
+3. ``mvfm rl fit --heads det,seg,dep`` on one room (``configs/demo.yaml``: an imitation stage, then RL);
 4. ``mvfm rl eval`` of the trained agent, the random agent and the oracle on the same episodes: new episodes in
-   the two rooms it trained in, and the fixed test episodes of unseen rooms.
+   the room it trained in, and the fixed test episodes of unseen rooms.
 
 Each stage runs the real CLI in a subprocess, so what the demo does is exactly what a user types.
 """
