@@ -55,8 +55,8 @@ CONFIG_CASES = [
      "torch_threads, start_method, rollout_steps, gamma, gae_tau, lr, value_coef, entropy_coef, max_grad_norm, meta, "
      "meta_every_steps, meta_lr, meta_first_order, meta_adapt, interaction_hidden, bootstrap_truncation, "
      "imitation_updates, imitation_epochs, imitation_beta_start, imitation_coef, curriculum_start_steps, "
-     "curriculum_end_steps, curriculum_updates, feature_cache, feature_cache_mb, feature_table, feature_table_mb, feature_table_dir, "
-     "feature_table_dir_mb, seed"),
+     "curriculum_end_steps, curriculum_updates, feature_cache, feature_cache_mb, feature_table, feature_table_mb, "
+     "feature_table_dir, feature_table_dir_mb, seed"),
     ("yaml-type", "rl:\n  meta: maybe\n", [],
      "config file {config}: config key rl.meta must be bool (Value 'maybe' is not a valid bool (type str)); e.g. "
      "rl.meta=true"),

@@ -35,8 +35,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval")
     p.add_argument("--out", default=os.path.join("outputs", "demo"), help="output folder")
     p.add_argument("--episodes", type=int, default=100,
-                   help="evaluation episodes in the room the agent trained in (100: a 95%% CI of SR about +-9 points, "
-                        "narrow enough to tell a trained agent at 15%% from the random agent's 0-2%%)")
+                   help="evaluation episodes in the room the agent trained in (100: a 95%% CI of SR at most about "
+                        "+-10 points, narrow enough to tell a trained agent at 15%% from the random agent's 0-2%%)")
     p.add_argument("--unseen-episodes", type=int, default=20,
                    help="fixed test episodes of unseen rooms (balanced over room types)")
     p.add_argument("--updates", type=int, default=1000,

@@ -81,7 +81,7 @@ class ModelConfig:
     """Normalise each block of the joint map (every head's embedding, f_im) on its own, per frame, to zero mean
     and unit variance before the concatenation (a parameter-free layer norm; a deviation from the paper). Without
     it the trainable head tails can grow one block to ~10x the others' scale in the first updates, after which the
-    policy does not learn (3 of 9 runs of the demo's recipe and its variants, README)."""
+    policy does not learn (3 of 10 runs of the demo's recipe and its variants, README)."""
     fused_channels: int = 64
     """Output channels of the pointwise fusion conv on Concat(head embeddings)."""
     target_embedding: bool = True

@@ -139,7 +139,7 @@ class MVFMLightning(L.LightningModule):
         joint = model.embed(flat)
         joint = joint.reshape(T, B, *joint.shape[1:])
         targets = rollout.targets
-        imitating = self.imitation_beta(self._updates_done()) is not None and rollout.oracle_actions is not None
+        imitating = self._imitating(rollout)
         logits, values, inner = a3c.unroll(model, joint, targets, rollout.actions, rollout.dones,
                                            rollout.init_state, meta, create_graph=True, detach_critic=imitating)
         out = a3c.a3c_loss(logits, values, rollout.actions, rollout.rewards, rollout.dones, rollout.bootstrap,
@@ -157,6 +157,10 @@ class MVFMLightning(L.LightningModule):
 
     def _updates_done(self) -> int:
         return int(self.trainer.global_step) if self._trainer is not None else 0
+
+    def _imitating(self, rollout: Rollout) -> bool:
+        """Whether this update is in the imitation stage (and the env gave the oracle's actions)."""
+        return self.imitation_beta(self._updates_done()) is not None and rollout.oracle_actions is not None
 
     def imitation_beta(self, update: int) -> float | None:
         """DAgger's beta at ``update`` (linear from ``imitation_beta_start`` to 0), None after the stage."""
@@ -177,8 +181,7 @@ class MVFMLightning(L.LightningModule):
     def training_step(self, dataloader_iter):
         rollout, _, _ = next(dataloader_iter)
         opt = self.optimizers()
-        imitating = self.imitation_beta(self._updates_done()) is not None and rollout.oracle_actions is not None
-        passes = self.cfg.rl.imitation_epochs if imitating else 1
+        passes = self.cfg.rl.imitation_epochs if self._imitating(rollout) else 1
         for p in range(passes):
             out = self.rollout_loss(rollout)
             opt.zero_grad()
