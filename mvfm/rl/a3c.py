@@ -68,6 +68,9 @@ class RecurrentState:
     inner_steps: Tensor | None = None
     """(B,) long: inner meta-SGD steps taken in the current episode (None until the first inner step: zeros; so
     runs without meta-learning allocate nothing per step)."""
+    stacked: dict[str, Tensor] | None = None
+    """``adapted`` stacked along the batch (name -> (B, ...)), built once per ``adapted`` list by
+    :func:`core_forward` and carried by :func:`step` while the list is unchanged."""
 
     def counted(self) -> Tensor:
         """``inner_steps``, zeros where none were recorded."""
@@ -126,8 +129,9 @@ def core_forward(model: MVFMModel, joint_map: Tensor, target_vec: Tensor | None,
     if detach_theta:
         params.update({k: p.detach() for k, p in model.core.named_parameters()})
     if state.adapted is not None:
-        for name in state.adapted[0]:
-            params[name] = torch.stack([a[name] for a in state.adapted])
+        if state.stacked is None:
+            state.stacked = _params_of(state.adapted)
+        params.update(state.stacked)
     return functional_call(model.core, params, args)
 
 
@@ -147,7 +151,7 @@ def step(
     """
     logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
     new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted,
-                         list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps)
+                         list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps, state.stacked)
     stats: dict[str, float] = {}
     if meta is None:
         return logits, value, new, stats
@@ -181,7 +185,7 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
                 adapted[b] = {k: p.clone() for k, p in theta.items()}
     # window rows of a finished episode stay, masked out: an inner step reads only the new episode's rows
     return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, state.window_h, state.window_p,
-                          state.tick, inner_steps)
+                          state.tick, inner_steps, state.stacked if adapted is state.adapted else None)
 
 
 def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float,
@@ -239,7 +243,7 @@ def imitation_loss(logits: Tensor, oracle_actions: Tensor) -> dict[str, Tensor]:
 def _params(model: MVFMModel, state: RecurrentState) -> dict[str, Tensor]:
     if state.adapted is None:
         return {}
-    return {name: torch.stack([a[name] for a in state.adapted]) for name in state.adapted[0]}
+    return _params_of(state.adapted)
 
 
 def _env_major(x: Tensor) -> Tensor:
@@ -260,9 +264,9 @@ def unroll(
 ) -> tuple[Tensor, Tensor, list[float]]:
     """The training-time recomputation of a (T, B) rollout: the same values as ``step`` applied T times.
 
-    Everything before and after the recurrence is computed for a whole segment of steps at once (the segment
-    ends at an inner meta step or, with meta-SGD, at an episode end: within it each env's parameters are
-    fixed), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then come from a few large
+    Everything before and after the recurrence is computed for a whole segment of steps at once (with meta-SGD
+    the segment ends at an inner meta step; an env whose episode ends inside it gets theta as per-row weights
+    for the rows after the end), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then come from a few large
     matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
     interaction losses of the inner steps. ``detach_critic``: the values are computed on hidden states cut from
     the graph, so the value loss trains the critic alone (the imitation stage: the trunk learns from the oracle).
@@ -275,26 +279,45 @@ def unroll(
     onehot = F.one_hot(prev.clamp_min(0), model.num_actions).to(joint.dtype) * (prev >= 0).unsqueeze(-1)
     target_vec = model.target_vectors(targets) if targets is not None else None
     k = meta.every_steps if meta is not None else 0
+    # with meta-SGD an episode end changes that env's parameters (back to theta): either the segment ends there, or
+    # the rows after it get theta as per-row weights (when those fit in memory: see _row_params)
+    cut_at_ends = meta is not None and not _rows_fit(model, state, B * k)
     logits_out, values_out, inner = [], [], []
     h, c, steps, tick = state.h, state.c, state.steps, state.tick
     t0 = 0
     while t0 < T:
         t1 = t0
-        while t1 < T - 1 and not (meta is not None and ((tick + t1 - t0 + 1) % k == 0 or bool(dones[t1].any()))):
+        while t1 < T - 1 and not (meta is not None and ((tick + t1 - t0 + 1) % k == 0
+                                                        or (cut_at_ends and bool(dones[t1].any())))):
             t1 += 1
         S = t1 - t0 + 1
-        params = _params(model, state)
+        seg_dones = dones[t0:t1 + 1]
+        ended = seg_dones[:-1].any(0) if meta is not None and S > 1 else None  # an episode ended before the last step
+        if ended is not None and bool(ended.any()):
+            # those envs start over from theta inside the segment: fresh copies (the inner step differentiates
+            # with respect to them), used by the rows after the env's last end as per-row weights
+            assert state.adapted is not None and meta is not None
+            theta = model.adaptable_parameters(meta.modules)
+            adapted = [{n: p.clone() for n, p in theta.items()} if bool(e) else a
+                       for a, e in zip(state.adapted, ended.tolist())]
+            after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
+            after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
+            params = _row_params(_params(model, state), _params_of(adapted), after)
+            last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
+            seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
+            inner_steps = None if state.inner_steps is None else torch.where(
+                ended, torch.zeros_like(state.inner_steps), state.inner_steps)
+            state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
+                                   state.window_p, state.tick, inner_steps)
+        else:
+            params = _params(model, state)
+            seg_steps = steps + S
         tv = None if target_vec is None else _env_major(target_vec[t0:t1 + 1])
         gates_x = functional_call(model.core, params, (_env_major(joint[t0:t1 + 1]), tv,
                                                        _env_major(onehot[t0:t1 + 1])),
                                   {"part": "input_gates"}).reshape(B, S, -1)
-        hs = []
-        for s in range(S):
-            h, c = functional_call(model.core, params, (gates_x[:, s], h, c), {"part": "cell"})
-            hs.append(h)
-            keep = (~dones[t0 + s]).to(h.dtype).unsqueeze(1)
-            h, c = h * keep, c * keep
-        hidden = torch.stack(hs, 1)  # (B, S, H), before the episode-end resets
+        keep = (~seg_dones).to(h.dtype).unsqueeze(-1)
+        hidden, h, c = functional_call(model.core, params, (gates_x, h, c, keep), {"part": "cells"})
         logits, values = functional_call(model.core, params, (hidden,), {"part": "heads_out"})
         if detach_critic:
             values = functional_call(model.core, params, (hidden.detach(),), {"part": "heads_out"})[1]
@@ -305,8 +328,7 @@ def unroll(
             probs = torch.softmax(logits, -1)
             window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
             window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
-            steps = steps + S  # no episode ends inside a segment when meta-learning is on
-            state = RecurrentState(h, c, state.prev_action, steps, state.adapted, window_h, window_p, tick,
+            state = RecurrentState(h, c, state.prev_action, seg_steps, state.adapted, window_h, window_p, tick,
                                    state.inner_steps)
             if tick % k == 0:
                 state, loss = _inner_update(model, state, meta, create_graph)
@@ -316,6 +338,38 @@ def unroll(
             h, c, steps = state.h, state.c, state.steps
         t0 = t1 + 1
     return torch.cat(logits_out), torch.cat(values_out), inner
+
+
+_ROW_PARAMS_MAX_ELEMENTS = 1 << 24
+"""Per-row adapted weights of one segment are built only up to this many elements (64 MB in fp32); beyond it
+(e.g. the LSTM adapted) segments end at episode ends instead."""
+
+
+def _rows_fit(model: MVFMModel, state: RecurrentState, rows: int) -> bool:
+    """Whether per-row copies of the adapted parameters for ``rows`` rows stay within the bound, and the core
+    applies every adapted weight to its rows alone (PolicyCore; the recurrence's weights never per row)."""
+    from mvfm.rl.model import PolicyCore
+
+    if state.adapted is None or not isinstance(model.core, PolicyCore):
+        return False
+    names = list(state.adapted[0])
+    if any(n.startswith("lstm.") for n in names):
+        return False
+    return rows * sum(state.adapted[0][n].numel() for n in names) <= _ROW_PARAMS_MAX_ELEMENTS
+
+
+def _params_of(adapted: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+    return {name: torch.stack([a[name] for a in adapted]) for name in adapted[0]}
+
+
+def _row_params(before: dict[str, Tensor], after: dict[str, Tensor], is_after: Tensor) -> dict[str, Tensor]:
+    """Per-env parameters (B, ...) -> per env-major row (B * S, ...): ``after``'s where ``is_after[b, s]``."""
+    B, S = is_after.shape
+    out = {}
+    for name, p in before.items():
+        m = is_after.reshape(B, S, *([1] * (p.dim() - 1)))
+        out[name] = torch.where(m, after[name].unsqueeze(1), p.unsqueeze(1)).reshape(B * S, *p.shape[1:])
+    return out
 
 
 def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, create_graph: bool,

@@ -97,13 +97,29 @@ class LSTMCell(nn.Module):
     def forward(self, x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         return self.step(batched_linear(x, self.weight_ih, self.bias), h, c)
 
-    def step(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
-        """The recurrence given the input part of the gates (precomputed for a whole sequence at once)."""
-        gates = gates_x + batched_linear(h, self.weight_hh, None)
+    def step(self, gates_x: Tensor, h: Tensor, c: Tensor, weight_hh_t: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The recurrence given the input part of the gates (precomputed for a whole sequence at once);
+        ``weight_hh_t``: ``weight_hh`` transposed and contiguous, hoisted out of a loop over steps by
+        :meth:`sequence` (the per-step weight gradients then accumulate in one layout)."""
+        if weight_hh_t is not None:
+            gates = torch.addmm(gates_x, h, weight_hh_t)
+        else:
+            gates = gates_x + batched_linear(h, self.weight_hh, None)
         i, f, g, o = gates.chunk(4, dim=-1)
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         h = torch.sigmoid(o) * torch.tanh(c)
         return h, c
+
+    def sequence(self, gates_x: Tensor, h: Tensor, c: Tensor, keep: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """S steps of the recurrence: gates_x (B, S, 4H), keep (S, B, 1) (0 resets the state after that step) ->
+        hidden states (B, S, H) before the resets, and the final h, c."""
+        wt = self.weight_hh.t().contiguous() if self.weight_hh.dim() == 2 else None
+        hs = []
+        for s in range(gates_x.shape[1]):
+            h, c = self.step(gates_x[:, s], h, c, wt)
+            hs.append(h)
+            h, c = h * keep[s], c * keep[s]
+        return torch.stack(hs, 1), h, c
 
 
 def actor_critic(input_size: int, hidden_size: int, num_actions: int) -> tuple[LSTMCell, Linear, Linear]:
@@ -148,7 +164,7 @@ class PolicyCore(nn.Module):
 
     def forward(self, *args: Tensor | None, part: str = "step"):
         """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates``, ``cell``,
-        ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
+        ``cells``, ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
         return getattr(self, part)(*args)
 
     def step(
@@ -184,6 +200,10 @@ class PolicyCore(nn.Module):
     def cell(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         """One recurrent step from precomputed input gates."""
         return self.lstm.step(gates_x, h, c)
+
+    def cells(self, gates_x: Tensor, h: Tensor, c: Tensor, keep: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """S recurrent steps (see :meth:`LSTMCell.sequence`)."""
+        return self.lstm.sequence(gates_x, h, c, keep)
 
     def heads_out(self, h: Tensor) -> tuple[Tensor, Tensor]:
         """Hidden states (..., H) -> policy logits and value."""

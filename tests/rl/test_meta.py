@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from mvfm.rl import a3c
@@ -154,24 +155,34 @@ def test_segment_unroll_equals_stepwise_with_episode_ends():
     g = torch.Generator().manual_seed(3)
     actions = torch.randint(0, 3, (T, B), generator=g)
     dones = torch.zeros(T, B, dtype=torch.bool)
-    dones[4, 0] = dones[9, 2] = dones[10, 1] = True
-    for meta in (None, a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))):
+    # with k = 3 the segments are 0-2, 3-5, 6-8, 9-11, 12-13: ends inside a segment (4), two inside one (6, 7),
+    # at a segment's first step (9), inside and at the last step of one (10, 11)
+    dones[4, 0] = dones[6, 0] = dones[7, 0] = dones[9, 2] = dones[10, 1] = dones[11, 1] = True
+    metas = (None, a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor")),
+             a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "lstm")))  # the last: segments cut at ends
+    for meta in metas:
         state = a3c.initial_state(model, B, meta)
         s = a3c.attach_to_theta(model, state, meta) if meta is not None else state
-        ref_logits, ref_values = [], []
+        ref_logits, ref_values, ref_inner = [], [], []
         for t in range(T):
-            lg, v, s, _ = a3c.step(model, maps[t], None, s, meta, create_graph=True)
+            lg, v, s, stats = a3c.step(model, maps[t], None, s, meta, create_graph=True)
             ref_logits.append(lg)
             ref_values.append(v)
+            if "interaction_loss" in stats:
+                ref_inner.append(stats["interaction_loss"])
             s = a3c.reset_done(model, s, actions[t], dones[t], meta, collecting=False)
         logits, values, inner = a3c.unroll(model, maps, None, actions, dones, state, meta, create_graph=True)
         assert torch.allclose(logits, torch.stack(ref_logits), atol=1e-10)
         assert torch.allclose(values, torch.stack(ref_values), atol=1e-10)
         if meta is not None:
             assert len(inner) == T // 3
-            g1 = torch.autograd.grad(values.sum(), model.core.fusion.weight, retain_graph=True)[0]
-            g2 = torch.autograd.grad(torch.stack(ref_values).sum(), model.core.fusion.weight)[0]
-            assert torch.allclose(g1, g2, atol=1e-9)
+            assert inner == pytest.approx(ref_inner, abs=1e-10)
+            weights = [model.core.fusion.weight, *model.interaction.parameters()]
+            g1 = torch.autograd.grad(values.sum() + logits[..., 0].sum(), weights, retain_graph=True)
+            g2 = torch.autograd.grad(torch.stack(ref_values).sum() + torch.stack(ref_logits)[..., 0].sum(), weights)
+            for a, b in zip(g1, g2):
+                assert torch.allclose(a, b, atol=1e-9)
+            assert any(a.abs().sum() > 0 for a in g1[1:])  # the interaction loss is meta-learned through them
 
 
 def test_masked_interaction_loss_is_the_loss_of_the_shorter_window():

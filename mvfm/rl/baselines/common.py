@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from torch import Tensor, nn
 
 from mvfm.rl.model import actor_critic
@@ -32,7 +33,7 @@ class ActorCriticCore(nn.Module):
         self.lstm, self.actor, self.critic = actor_critic(lstm_input, hidden_size, num_actions)
 
     def forward(self, *args: Tensor | None, part: str = "step"):
-        """One whole step (``part="step"``) or one of ``input_gates``, ``cell``, ``heads_out`` (so that
+        """One whole step (``part="step"``) or one of ``input_gates``, ``cell``, ``cells``, ``heads_out`` (so that
         ``torch.func.functional_call`` can run any part)."""
         return getattr(self, part)(*args)
 
@@ -47,6 +48,18 @@ class ActorCriticCore(nn.Module):
 
     def cell(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         return self.lstm.step(gates_x, h, c)
+
+    def cells(self, gates_x: Tensor, h: Tensor, c: Tensor, keep: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """S steps of :meth:`cell`: gates_x (B, S, G), keep (S, B, 1) (0 resets the state after that step) ->
+        hidden states (B, S, H) before the resets, and the final h, c."""
+        if type(self).cell is ActorCriticCore.cell:
+            return self.lstm.sequence(gates_x, h, c, keep)
+        hs = []
+        for s in range(gates_x.shape[1]):
+            h, c = self.cell(gates_x[:, s], h, c)
+            hs.append(h)
+            h, c = h * keep[s], c * keep[s]
+        return torch.stack(hs, 1), h, c
 
     def heads_out(self, h: Tensor) -> tuple[Tensor, Tensor]:
         return self.actor(h), self.critic(h).squeeze(-1)
