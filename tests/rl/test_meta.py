@@ -260,3 +260,28 @@ def test_an_evaluated_meta_agent_reports_each_episodes_inner_steps():
             assert any(r.inner_steps for r in results)
         else:
             assert all(r.inner_steps is None for r in results)
+
+
+def test_unroll_segments_end_at_inner_steps_not_at_episode_ends(monkeypatch):
+    """With meta-SGD on the fusion and actor, an episode end inside a segment does not cut it (the rows after it
+    run at theta); with the LSTM adapted it does."""
+    model = ToyModel()
+    T, B = 12, 3
+    maps = _maps(T, B)
+    actions = torch.zeros(T, B, dtype=torch.long)
+    dones = torch.zeros(T, B, dtype=torch.bool)
+    dones[1, 0] = dones[4, 1] = dones[7, 2] = dones[10, 0] = True  # one end inside each segment of k = 3
+    calls = []
+    original = PolicyCore.input_gates
+
+    def counted(self, *args):
+        calls.append(args[0].shape[0])
+        return original(self, *args)
+
+    monkeypatch.setattr(PolicyCore, "input_gates", counted)
+    for modules, segments in ((("fusion", "actor"), T // 3), (("fusion", "lstm"), T // 3 + 4)):
+        calls.clear()
+        meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=modules)
+        a3c.unroll(model, maps, None, actions, dones, a3c.initial_state(model, B, meta), meta, create_graph=True)
+        assert len(calls) == segments
+        assert sum(calls) == T * B
