@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 import warnings
@@ -109,6 +110,10 @@ def _init_worker(make_env: Callable[[], Any]) -> None:
     import torch
 
     torch.set_num_threads(1)  # workers share the cores; one intra-op thread each avoids oversubscription
+    # ... and a feature-table fill in the worker must not raise it again (mvfm.rl.features.fill_threads): in a
+    # forked child of a process that already ran multi-threaded ops, a parallel region never returns (the
+    # OpenMP runtime is not fork-safe), which hung `rl eval --workers 2` on scenes without a stored table
+    os.environ["OMP_NUM_THREADS"] = "1"
     _WORKER["env"] = make_env()
 
 

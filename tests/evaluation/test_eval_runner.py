@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from mvfm.envs.contract import ACTIONS
@@ -221,3 +223,25 @@ def test_parallel_results_do_not_depend_on_scheduling():
     ]
     a, b = ([(r.episode_index, r.steps, r.success) for r in ev.episodes] for ev in runs)
     assert a == b and [i for i, _, _ in a] == list(range(24))
+
+
+def test_an_evaluation_worker_fills_feature_tables_with_one_thread(monkeypatch):
+    """A forked worker that raised its threads for a table fill hung in the OpenMP runtime (`rl eval --workers 2`
+    on scenes without a stored table): the worker's initializer pins the fill to one thread."""
+    import torch
+
+    from mvfm.evaluation import runner
+    from mvfm.rl.features import fill_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "")  # unset for fill_threads; restored after the test
+    threads = torch.get_num_threads()
+    assert fill_threads() == (os.cpu_count() or 1)  # a training process fills on every core
+    built = []
+    try:
+        runner._init_worker(lambda: built.append(1) or "env")
+        assert runner._WORKER["env"] == "env" and built == [1]
+        assert torch.get_num_threads() == 1
+        assert fill_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
+        runner._WORKER.clear()
