@@ -1,5 +1,5 @@
 # The CPU-scale comparison of the experiments issue (`mvfm ablate`, docs/comparison.md): every model trains with
-# this recipe and the same env-step budget. The recipe is the learning issue's best (configs/cpu_nav.yaml, on the
+# this recipe and the same env-step budget. The recipe is the learning issue's best at the time (configs/cpu_nav.yaml's first version, on the
 # runs/cpu_nav stack of pretrain/cpu_nav.yaml): 40 train floor plans (one fixed arrangement each), 64^2 frames,
 # f_im fused beside the head embeddings, an imitation stage (DAgger on the oracle's actions) before A3C, shaped
 # reward, 16 envs; its budget is 288,000 env steps per run (900 updates, the first 300 imitation) instead of
