@@ -266,8 +266,8 @@ def unroll(
 
     Everything before and after the recurrence is computed for a whole segment of steps at once (with meta-SGD
     the segment ends at an inner meta step; an env whose episode ends inside it gets theta as per-row weights
-    for the rows after the end), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then come from a few large
-    matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
+    for the rows after the end), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then
+    come from a few large matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
     interaction losses of the inner steps. ``detach_critic``: the values are computed on hidden states cut from
     the graph, so the value loss trains the critic alone (the imitation stage: the trunk learns from the oracle).
     """
@@ -280,7 +280,7 @@ def unroll(
     target_vec = model.target_vectors(targets) if targets is not None else None
     k = meta.every_steps if meta is not None else 0
     # with meta-SGD an episode end changes that env's parameters (back to theta): either the segment ends there, or
-    # the rows after it get theta as per-row weights (when those fit in memory: see _row_params)
+    # the rows after it get theta as per-row weights (where those fit in memory: _rows_fit)
     cut_at_ends = meta is not None and not _rows_fit(model, state, B * k)
     logits_out, values_out, inner = [], [], []
     h, c, steps, tick = state.h, state.c, state.steps, state.tick
