@@ -176,16 +176,24 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
     adapted = state.adapted
     if adapted is not None and bool(done.any()):
         assert meta is not None  # adapted parameters exist only with meta-learning on (initial_state)
-        theta = model.adaptable_parameters(meta.modules)
-        adapted = list(adapted)
-        for b in torch.nonzero(done).flatten().tolist():
-            if collecting:
-                adapted[b] = {k: p.detach().clone().requires_grad_(True) for k, p in theta.items()}
-            else:
-                adapted[b] = {k: p.clone() for k, p in theta.items()}
+        adapted = _restarted(model, adapted, done, meta, collecting)
     # window rows of a finished episode stay, masked out: an inner step reads only the new episode's rows
     return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, state.window_h, state.window_p,
                           state.tick, inner_steps, state.stacked if adapted is state.adapted else None)
+
+
+def _restarted(model: MVFMModel, adapted: list[dict[str, Tensor]], envs: Tensor, meta: MetaSettings,
+               collecting: bool) -> list[dict[str, Tensor]]:
+    """``adapted`` with the envs of the mask ``envs`` back at fresh copies of theta (their episode restarts):
+    leaves when ``collecting``, else copies that keep the graph to theta."""
+    theta = model.adaptable_parameters(meta.modules)
+    adapted = list(adapted)
+    for b in torch.nonzero(envs).flatten().tolist():
+        if collecting:
+            adapted[b] = {k: p.detach().clone().requires_grad_(True) for k, p in theta.items()}
+        else:
+            adapted[b] = {k: p.clone() for k, p in theta.items()}
+    return adapted
 
 
 def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float,
@@ -240,10 +248,8 @@ def imitation_loss(logits: Tensor, oracle_actions: Tensor) -> dict[str, Tensor]:
             "oracle_agreement": (agree.sum() / count).detach().float()}
 
 
-def _params(model: MVFMModel, state: RecurrentState) -> dict[str, Tensor]:
-    if state.adapted is None:
-        return {}
-    return _params_of(state.adapted)
+def _params(state: RecurrentState) -> dict[str, Tensor]:
+    return {} if state.adapted is None else _params_of(state.adapted)
 
 
 def _env_major(x: Tensor) -> Tensor:
@@ -297,12 +303,10 @@ def unroll(
             # those envs start over from theta inside the segment: fresh copies (the inner step differentiates
             # with respect to them), used by the rows after the env's last end as per-row weights
             assert state.adapted is not None and meta is not None
-            theta = model.adaptable_parameters(meta.modules)
-            adapted = [{n: p.clone() for n, p in theta.items()} if bool(e) else a
-                       for a, e in zip(state.adapted, ended.tolist())]
+            adapted = _restarted(model, state.adapted, ended, meta, collecting=False)
             after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
             after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
-            params = _row_params(_params(model, state), _params_of(adapted), after)
+            params = _row_params(_params(state), _params_of(adapted), after)
             last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
             seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
             inner_steps = None if state.inner_steps is None else torch.where(
@@ -310,7 +314,7 @@ def unroll(
             state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
                                    state.window_p, state.tick, inner_steps)
         else:
-            params = _params(model, state)
+            params = _params(state)
             seg_steps = steps + S
         tv = None if target_vec is None else _env_major(target_vec[t0:t1 + 1])
         gates_x = functional_call(model.core, params, (_env_major(joint[t0:t1 + 1]), tv,

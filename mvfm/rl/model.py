@@ -16,7 +16,7 @@ no double backward (second-order meta-gradients need one).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -114,12 +114,19 @@ class LSTMCell(nn.Module):
         """S steps of the recurrence: gates_x (B, S, 4H), keep (S, B, 1) (0 resets the state after that step) ->
         hidden states (B, S, H) before the resets, and the final h, c."""
         wt = self.weight_hh.t().contiguous() if self.weight_hh.dim() == 2 else None
-        hs = []
-        for s in range(gates_x.shape[1]):
-            h, c = self.step(gates_x[:, s], h, c, wt)
-            hs.append(h)
-            h, c = h * keep[s], c * keep[s]
-        return torch.stack(hs, 1), h, c
+        return recur(lambda g, h, c: self.step(g, h, c, wt), gates_x, h, c, keep)
+
+
+def recur(cell: Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]], gates_x: Tensor, h: Tensor, c: Tensor,
+          keep: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``cell(gates_x[:, s], h, c)`` for each of the S steps of gates_x (B, S, G), the state reset after the steps
+    where ``keep`` (S, B, 1) is 0 -> hidden states (B, S, H) before the resets, and the final h, c."""
+    hs = []
+    for s in range(gates_x.shape[1]):
+        h, c = cell(gates_x[:, s], h, c)
+        hs.append(h)
+        h, c = h * keep[s], c * keep[s]
+    return torch.stack(hs, 1), h, c
 
 
 def actor_critic(input_size: int, hidden_size: int, num_actions: int) -> tuple[LSTMCell, Linear, Linear]:

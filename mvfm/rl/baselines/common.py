@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor, nn
 
-from mvfm.rl.model import actor_critic
+from mvfm.rl.model import actor_critic, recur
 
 
 @dataclass(frozen=True)
@@ -54,12 +53,7 @@ class ActorCriticCore(nn.Module):
         hidden states (B, S, H) before the resets, and the final h, c."""
         if type(self).cell is ActorCriticCore.cell:
             return self.lstm.sequence(gates_x, h, c, keep)
-        hs = []
-        for s in range(gates_x.shape[1]):
-            h, c = self.cell(gates_x[:, s], h, c)
-            hs.append(h)
-            h, c = h * keep[s], c * keep[s]
-        return torch.stack(hs, 1), h, c
+        return recur(self.cell, gates_x, h, c, keep)
 
     def heads_out(self, h: Tensor) -> tuple[Tensor, Tensor]:
         return self.actor(h), self.critic(h).squeeze(-1)
