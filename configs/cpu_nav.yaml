@@ -4,19 +4,21 @@
 # What it changes against the paper's recipe, each measured in the learning issue's note: f_im is fused beside the
 # head embeddings (model.fuse_backbone), each block of the joint map normalised on its own (model.embed_norm), a long
 # imitation stage (DAgger on the oracle's actions, 6000 of the 8000 updates) precedes A3C, the reward is shaped by
-# geodesic progress, no meta-SGD; the backbone ends at conv4 (pretrain/cpu_nav.yaml), which fills the feature
-# tables of 40 floor plans (250k states) in about 8 minutes instead of 14 (17 min beside another job). The settings
-# of the policy are otherwise those of configs/gt_nav.yaml, the ground-truth-perception bound.
-# Measured on 2026-12-17 (README "What is not here"; AMD EPYC, 2 cores, AVX2, feature tables already on disk,
-# shared with lighter jobs): 8000 updates / 2.56M env steps in 48 min. All 1200 test episodes (unseen plans, 200-step
-# limit): SR 30.3% [27.8, 33.0] / SPL 16.5% [14.9, 18.2]; the first 200: 22.5% [17.3, 28.7] / 13.2% [9.5, 17.0];
-# the comparison's 193 (configs/compare_episodes.json): 33.2% [26.9, 40.1] / 17.4%; 160 episodes of 16 of its train
-# plans: 72.5% [65.1, 78.8] / 50.9%. The recipe's first version (400 DAgger updates of 5073, no embed_norm), on the
-# last three: 21.5% / 9.1%, 23.8% / 9.1% and 23.8% / 11.8%. So it now fits its 40 plans and generalises only partly
-# past them. max_time keeps pretraining + fit within 2 hours.
+# geodesic progress, no meta-SGD; the backbone ends at conv4 (pretrain/cpu_nav.yaml). It trains on all 88 train
+# floor plans (one arrangement each, 549,824 states). The policy's settings are otherwise those of
+# configs/gt_nav.yaml, the ground-truth-perception bound.
+# Measured on 2026-12-17 (README "What is not here"; AMD EPYC, 2 cores, AVX2): the first run rendered the 48 plans
+# not yet in runs/offline_cache and filled the feature tables (394k states through the backbone at 317 states/s
+# beside profiling jobs, 569 alone; 438k states' head tables at ~1100 states/s): 33 min; the fit from the saved
+# tables, 8000 updates / 2.56M env steps, 34.5 min (pretraining + fill + fit: about 90 min). All 1200 test episodes
+# (unseen plans, 200-step limit): SR 32.3% [29.7, 34.9] / SPL 18.4% [16.6, 20.1]; 160 episodes of 16 of its train
+# plans: 44.4% [36.9, 52.1] / 25.9%. 4000 more A3C updates (12000) raised the train-plan SR to 50.6% and lowered
+# the test SR to 29.9% / 15.3%. On the 40 plans _01.._10 (env.rooms), the same recipe reached 30.3% / 16.5% on the
+# 1200 and 72.5% on its train plans. max_time keeps pretraining + fit within 2 hours.
 env:
   name: procroom
-  rooms: [kitchen_01, kitchen_02, kitchen_03, kitchen_04, kitchen_05, kitchen_06, kitchen_07, kitchen_08, kitchen_09, kitchen_10, living_room_01, living_room_02, living_room_03, living_room_04, living_room_05, living_room_06, living_room_07, living_room_08, living_room_09, living_room_10, bedroom_01, bedroom_02, bedroom_03, bedroom_04, bedroom_05, bedroom_06, bedroom_07, bedroom_08, bedroom_09, bedroom_10, bathroom_01, bathroom_02, bathroom_03, bathroom_04, bathroom_05, bathroom_06, bathroom_07, bathroom_08, bathroom_09, bathroom_10]
+  rooms: null
+  split: train
   frame_size_px: 64
   max_steps: 200
   fixed_arrangement: true
@@ -37,7 +39,8 @@ rl:
   lr: 0.001
   imitation_updates: 6000
   imitation_coef: 0.2
-  feature_table_mb: 8192
+  feature_table_mb: 12288       # the 88 plans' tables take 7.9 GiB (in memory; on disk also the fill's f_im maps)
+  feature_table_dir_mb: 16384
 trainer:
   max_updates: 8000
   max_time: "00:01:35:00"

@@ -1,6 +1,6 @@
 # The paper-faithful MVFM recipe (Algorithm 1: det+seg+dep embeddings only, A3C + meta-SGD, the sparse reward,
-# no imitation, the paper's learning rates) at the budget of configs/cpu_nav.yaml, on its 40 plans and its
-# pretrained stack, so the two differ only in the learning recipe:
+# no imitation, the paper's learning rates) at the budget of configs/cpu_nav.yaml's first version, on the 40 plans it
+# then trained on and its pretrained stack, so the two differ only in the learning recipe (cpu_nav now trains on all 88):
 #   mvfm rl fit --heads det,seg,dep --config configs/cpu_paper.yaml --pretrained runs/cpu_nav/pretrain/latest.json
 # Measured on 2026-12-17 (README "What is not here"; beside cpu_nav.yaml on 2 cores): 727k env steps in 50 min, SR 9.0%
 # [5.8, 13.8] / SPL 4.5% on the first 200 test episodes, 10.0% on seen train plans; it learns to say Done early.
