@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from mvfm.experiments.ablate import Sweep, SweepSpec
 
 def _fake_report(model: str, seed: int, n: int = 12) -> dict:
     """An evaluation JSON whose episodes depend on the model and seed (deterministically)."""
-    rng = np.random.default_rng(abs(hash((model, seed))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{model}/{seed}".encode()))  # not hash(): salted per process
     p = {"random": 0.1, "oracle": 1.0, "a3c": 0.3, "A": 0.5}.get(model, 0.6)
     episodes = []
     for i in range(n):
