@@ -1,19 +1,21 @@
 # The CPU-scale comparison of the experiments issue (`mvfm ablate`, docs/comparison.md): every model trains with
-# this recipe and the same env-step budget. The recipe is the learning issue's best at the time (configs/cpu_nav.yaml's first version, on the
-# runs/cpu_nav stack of pretrain/cpu_nav.yaml): 40 train floor plans (one fixed arrangement each), 64^2 frames,
-# f_im fused beside the head embeddings, an imitation stage (DAgger on the oracle's actions) before A3C, shaped
-# reward, 16 envs; its budget is 288,000 env steps per run (900 updates, the first 300 imitation) instead of
-# cpu_nav's 50 minutes, sized so that 12 runs and their evaluations fit in about 2 hours on 2 cores with --jobs 2
-# (two children at once, each at about 240 env steps/s in the imitation stage and 450 after it). A model name (--model) adds
-# its own architecture, heads and meta-SGD (`mvfm models list`).
+# this recipe and the same env-step budget. The recipe is the learning issue's best (configs/cpu_nav.yaml, on the
+# runs/cpu_nav stack of pretrain/cpu_nav.yaml): all 88 train floor plans (one fixed arrangement each), 64^2 frames,
+# f_im fused beside the head embeddings with embed_norm, an imitation stage (DAgger on the oracle's actions, 3/4 of
+# the updates as in cpu_nav) before A3C, shaped reward, 16 envs. Its budget is 192,000 env steps per run (600
+# updates, the first 450 imitation) instead of cpu_nav's 8,000 updates, sized from the first comparison's measured
+# times (docs/comparison.md: 288,000 steps took 47 min per seed of four models, two children at once) so that 12
+# runs and their evaluations fit in about 2 hours on 2 cores with --jobs 2. A model name (--model) adds its own
+# architecture, heads and meta-SGD (`mvfm models list`).
 #   mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml --jobs 2 \
 #     --pretrained runs/cpu_nav/pretrain/latest.json --episodes-file configs/compare_episodes.json \
-#     --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name compare
+#     --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name compare88
 # configs/compare_episodes.json: the fixed test episodes (episodes_test.json) of two arrangements of each of the
 # 16 unseen test floor plans, 193 episodes (one table fill per scene and stack, shared by every run).
 env:
   name: procroom
-  rooms: [kitchen_01, kitchen_02, kitchen_03, kitchen_04, kitchen_05, kitchen_06, kitchen_07, kitchen_08, kitchen_09, kitchen_10, living_room_01, living_room_02, living_room_03, living_room_04, living_room_05, living_room_06, living_room_07, living_room_08, living_room_09, living_room_10, bedroom_01, bedroom_02, bedroom_03, bedroom_04, bedroom_05, bedroom_06, bedroom_07, bedroom_08, bedroom_09, bedroom_10, bathroom_01, bathroom_02, bathroom_03, bathroom_04, bathroom_05, bathroom_06, bathroom_07, bathroom_08, bathroom_09, bathroom_10]
+  rooms: null
+  split: train
   frame_size_px: 64
   max_steps: 200
   fixed_arrangement: true
@@ -22,6 +24,7 @@ env:
 model:
   backbone: resnet18
   fuse_backbone: true
+  embed_norm: true
   hidden_size: 256
   lstm_input_size: 256
 rl:
@@ -30,12 +33,12 @@ rl:
   torch_threads: 1
   rollout_steps: 20
   lr: 0.001
-  imitation_updates: 300
+  imitation_updates: 450
   imitation_coef: 0.2
-  feature_table_mb: 8192
-  feature_table_dir_mb: 16384
+  feature_table_mb: 12288       # model D's 88 tables take 7.9 GiB in memory, A's about 5
+  feature_table_dir_mb: 20480   # D's and A's train tables and both models' test-scene tables
 trainer:
-  max_updates: 900
-  max_env_steps: 288000
-  checkpoint_every_updates: 100
+  max_updates: 600
+  max_env_steps: 192000
+  checkpoint_every_updates: 50
   log_every_updates: 20
