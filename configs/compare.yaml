@@ -2,14 +2,14 @@
 # this recipe and the same env-step budget. The recipe is the learning issue's best (configs/cpu_nav.yaml, on the
 # runs/cpu_nav stack of pretrain/cpu_nav.yaml): all 88 train floor plans (one fixed arrangement each), 64^2 frames,
 # f_im fused beside the head embeddings with embed_norm, an imitation stage (DAgger on the oracle's actions, 3/4 of
-# the updates as in cpu_nav) before A3C, shaped reward, 16 envs. Its budget is 192,000 env steps per run (600
-# updates, the first 450 imitation) instead of cpu_nav's 8,000 updates, sized from the first comparison's measured
-# times (docs/comparison.md: 288,000 steps took 47 min per seed of four models, two children at once) so that 12
-# runs and their evaluations fit in about 2 hours on 2 cores with --jobs 2. A model name (--model) adds its own
+# the updates as in cpu_nav) before A3C, shaped reward, 16 envs. Its budget is 384,000 env steps per run (1,200
+# updates, the first 900 imitation) instead of cpu_nav's 8,000 updates, sized so that 12 runs and their evaluations
+# fit in about 2 hours on 2 cores with --jobs 2 (two children at once measured 450 env steps/s for A and 390 for D in
+# the imitation stage; the backbone-only a3c and savn are faster). A model name (--model) adds its own
 # architecture, heads and meta-SGD (`mvfm models list`).
 #   mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml --jobs 2 \
 #     --pretrained runs/cpu_nav/pretrain/latest.json --episodes-file configs/compare_episodes.json \
-#     --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name compare88
+#     --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name cpu88
 # configs/compare_episodes.json: the fixed test episodes (episodes_test.json) of two arrangements of each of the
 # 16 unseen test floor plans, 193 episodes (one table fill per scene and stack, shared by every run).
 env:
@@ -33,12 +33,12 @@ rl:
   torch_threads: 1
   rollout_steps: 20
   lr: 0.001
-  imitation_updates: 450
+  imitation_updates: 900
   imitation_coef: 0.2
   feature_table_mb: 12288       # model D's 88 tables take 7.9 GiB in memory, A's about 5
   feature_table_dir_mb: 20480   # D's and A's train tables and both models' test-scene tables
 trainer:
-  max_updates: 600
-  max_env_steps: 192000
-  checkpoint_every_updates: 50
+  max_updates: 1200
+  max_env_steps: 384000
+  checkpoint_every_updates: 100
   log_every_updates: 20

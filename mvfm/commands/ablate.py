@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "checkpoint. `mvfm report EXPERIMENT` then writes Table I and the figures.",
         epilog="example: mvfm ablate --models A,D,a3c,savn --seeds 0,1,2 --config configs/compare.yaml --jobs 2 "
         "--pretrained runs/cpu_nav/pretrain/latest.json --episodes-file configs/compare_episodes.json "
-        "--eval-max-steps 200 --offline-cache-dir runs/offline_cache --name compare88",
+        "--eval-max-steps 200 --offline-cache-dir runs/offline_cache --name cpu88",
     )
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides applied to every model")
     p.add_argument("--models", required=True, help="comma-separated model names (`mvfm models list`)")
