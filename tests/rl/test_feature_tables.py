@@ -217,6 +217,20 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
     assert looked_up.table_steps == sum(map(len, expected)) and computed.table_steps == 0
 
 
+def test_an_evaluation_agent_bounds_the_table_folder_as_its_run_did(model, tmp_path):
+    """An evaluation shares the folder with the runs that filled it: its bound is the checkpoint's
+    ``rl.feature_table_dir_mb`` (a smaller default bound evicted a sweep's training tables), unless given."""
+    from mvfm.rl.agent import MVFMAgent
+
+    cfg = load_config(None, [*TINY, "heads.names=[seg]", "rl.meta=false", "rl.feature_table_dir_mb=20480"])
+    agent = MVFMAgent(model, cfg, probe_env(cfg.env), greedy=True)
+    agent.use_feature_tables(str(tmp_path / "tables"))
+    assert agent.feature_table.store.max_bytes == 20480 * 2**20
+    assert agent.feature_table.f_im_store.max_bytes == 20480 * 2**20
+    agent.use_feature_tables(str(tmp_path / "tables"), disk_megabytes=100)
+    assert agent.feature_table.store.max_bytes == 100 * 2**20
+
+
 def _on_the_backbone_of(model, *overrides: str) -> MVFMModel:
     """Another model (random trainable part) on ``model``'s frozen backbone weights."""
     cfg = load_config(None, [*TINY, *overrides])
