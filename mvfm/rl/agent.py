@@ -61,21 +61,19 @@ class MVFMAgent:
         if "target_f_im" in model.episode_inputs:  # TDRL: the evaluation env must render the target image
             self.modalities = ("rgb", "target_rgb")
 
-    def use_feature_tables(self, disk_dir: str | None, max_megabytes: float = 4096,
-                           disk_megabytes: float | None = None) -> None:
+    def use_feature_tables(self, disk_dir: str | None, max_megabytes: float = 4096) -> None:
         """Offline-graph envs (``info["frame_table"]``): look the frozen features up in whole-scene tables, as in
         training (filled once per scene, or loaded from ``disk_dir`` where a run already filled them), instead of
         running the backbone and head trunks every step. The actions are those of the computed features up to
-        float16 rounding of the stored features (training saw the same rounding). ``disk_megabytes``: the bound of
-        ``disk_dir`` (default: the checkpoint's ``rl.feature_table_dir_mb``, so that an evaluation keeps the
-        tables its run, and the other runs sharing the folder, rely on)."""
+        float16 rounding of the stored features (training saw the same rounding). ``disk_dir`` is bounded by the
+        checkpoint's ``rl.feature_table_dir_mb``, so that an evaluation keeps the tables its run, and the other runs
+        sharing the folder, rely on."""
         if not self.model.frozen_is_constant:
             return
         from mvfm.rl.features import FeatureTable
 
-        bound = self.config.rl.feature_table_dir_mb if disk_megabytes is None else disk_megabytes
         self.feature_table = FeatureTable(self.model, max_megabytes, device=self.device, disk_dir=disk_dir,
-                                          disk_megabytes=bound)
+                                          disk_megabytes=self.config.rl.feature_table_dir_mb)
 
     def reset(self, obs: dict[str, Any] | np.ndarray, info: dict[str, Any]) -> None:
         """New episode: zero LSTM state, no previous action, adaptation back to theta.

@@ -219,7 +219,7 @@ def test_an_evaluation_agent_looks_features_up_and_acts_as_with_computed_feature
 
 def test_an_evaluation_agent_bounds_the_table_folder_as_its_run_did(model, tmp_path):
     """An evaluation shares the folder with the runs that filled it: its bound is the checkpoint's
-    ``rl.feature_table_dir_mb`` (a smaller default bound evicted a sweep's training tables), unless given."""
+    ``rl.feature_table_dir_mb`` (a smaller default bound evicted a sweep's training tables)."""
     from mvfm.rl.agent import MVFMAgent
 
     cfg = load_config(None, [*TINY, "heads.names=[seg]", "rl.meta=false", "rl.feature_table_dir_mb=20480"])
@@ -227,8 +227,6 @@ def test_an_evaluation_agent_bounds_the_table_folder_as_its_run_did(model, tmp_p
     agent.use_feature_tables(str(tmp_path / "tables"))
     assert agent.feature_table.store.max_bytes == 20480 * 2**20
     assert agent.feature_table.f_im_store.max_bytes == 20480 * 2**20
-    agent.use_feature_tables(str(tmp_path / "tables"), disk_megabytes=100)
-    assert agent.feature_table.store.max_bytes == 100 * 2**20
 
 
 def _on_the_backbone_of(model, *overrides: str) -> MVFMModel:
