@@ -59,8 +59,12 @@ class RecurrentState:
     """(B,) long; -1 after a reset (no previous action)."""
     steps: Tensor
     """(B,) long: steps taken in the current episode."""
-    adapted: list[dict[str, Tensor]] | None = None
-    """Per env: adapted-parameter name -> tensor (None: meta-learning off)."""
+    adapted: dict[str, Tensor] | None = None
+    """Adapted-parameter name -> the envs' parameters stacked along the batch (B, ...) (None: meta-learning off)."""
+    window_params: list[tuple[dict[str, Tensor], Tensor | None]] = field(default_factory=list)
+    """What the window's rows were computed from, the tensors the inner step differentiates with respect to: the
+    adapted parameters at the window's start (index None: all envs), then each restart's fresh copies of theta
+    for the envs (index) whose episode restarted inside the window."""
     window_h: list[Tensor] = field(default_factory=list)
     window_p: list[Tensor] = field(default_factory=list)
     tick: int = 0
@@ -68,9 +72,6 @@ class RecurrentState:
     inner_steps: Tensor | None = None
     """(B,) long: inner meta-SGD steps taken in the current episode (None until the first inner step: zeros; so
     runs without meta-learning allocate nothing per step)."""
-    stacked: dict[str, Tensor] | None = None
-    """``adapted`` stacked along the batch (name -> (B, ...)), built once per ``adapted`` list by
-    :func:`core_forward` and carried by :func:`step` while the list is unchanged."""
 
     def counted(self) -> Tensor:
         """``inner_steps``, zeros where none were recorded."""
@@ -80,18 +81,17 @@ class RecurrentState:
         """A copy cut from the autograd graph (rollout boundary); adapted tensors become leaves."""
         adapted = None
         if self.adapted is not None:
-            adapted = [{k: v.detach().clone().requires_grad_(requires_grad) for k, v in a.items()}
-                       for a in self.adapted]
+            adapted = {k: v.detach().clone().requires_grad_(requires_grad) for k, v in self.adapted.items()}
         return RecurrentState(
             self.h.detach().clone(), self.c.detach().clone(), self.prev_action.clone(), self.steps.clone(),
-            adapted, [w.detach() for w in self.window_h], [w.detach() for w in self.window_p], self.tick,
-            None if self.inner_steps is None else self.inner_steps.clone(),
+            adapted, [] if adapted is None else [(adapted, None)], [w.detach() for w in self.window_h],
+            [w.detach() for w in self.window_p], self.tick, None if self.inner_steps is None else self.inner_steps.clone(),
         )
 
 
     def rows(self, index: Tensor, prev_action: Tensor) -> RecurrentState:
         """The state of the envs ``index`` with ``prev_action`` as their previous action (for a value query)."""
-        adapted = None if self.adapted is None else [self.adapted[i] for i in index.tolist()]
+        adapted = None if self.adapted is None else {k: v[index] for k, v in self.adapted.items()}
         return RecurrentState(self.h[index], self.c[index], prev_action, self.steps[index], adapted,
                               inner_steps=None if self.inner_steps is None else self.inner_steps[index])
 
@@ -102,9 +102,10 @@ def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, devic
     adapted = None
     if meta is not None:
         theta = model.adaptable_parameters(meta.modules)
-        adapted = [{k: p.detach().clone() for k, p in theta.items()} for _ in range(batch)]
+        adapted = {k: p.detach().unsqueeze(0).repeat(batch, *([1] * p.dim())) for k, p in theta.items()}
     return RecurrentState(h, c, torch.full((batch,), -1, dtype=torch.long, device=device),
-                          torch.zeros(batch, dtype=torch.long, device=device), adapted)
+                          torch.zeros(batch, dtype=torch.long, device=device), adapted,
+                          [] if adapted is None else [(adapted, None)])
 
 
 def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings) -> RecurrentState:
@@ -112,8 +113,8 @@ def attach_to_theta(model: MVFMModel, state: RecurrentState, meta: MetaSettings)
     through the delta carried over a rollout boundary)."""
     assert state.adapted is not None  # a state made with meta settings carries adapted parameters
     theta = model.adaptable_parameters(meta.modules)
-    adapted = [{k: theta[k] + (v - theta[k]).detach() for k, v in a.items()} for a in state.adapted]
-    return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
+    adapted = {k: theta[k] + (v - theta[k]).detach() for k, v in state.adapted.items()}
+    return RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, [(adapted, None)],
                           list(state.window_h), list(state.window_p), state.tick, state.inner_steps)
 
 
@@ -129,9 +130,7 @@ def core_forward(model: MVFMModel, joint_map: Tensor, target_vec: Tensor | None,
     if detach_theta:
         params.update({k: p.detach() for k, p in model.core.named_parameters()})
     if state.adapted is not None:
-        if state.stacked is None:
-            state.stacked = _params_of(state.adapted)
-        params.update(state.stacked)
+        params.update(state.adapted)
     return functional_call(model.core, params, args)
 
 
@@ -150,8 +149,8 @@ def step(
     parameters stay leaves). Returns logits, value, the new state (previous action not yet set) and stats.
     """
     logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
-    new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted,
-                         list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps, state.stacked)
+    new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted, list(state.window_params),
+                         list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps)
     stats: dict[str, float] = {}
     if meta is None:
         return logits, value, new, stats
@@ -173,27 +172,34 @@ def reset_done(model: MVFMModel, state: RecurrentState, actions: Tensor, done: T
     prev = torch.where(done, torch.full_like(actions, -1), actions)
     steps = torch.where(done, torch.zeros_like(state.steps), state.steps)
     inner_steps = None if state.inner_steps is None else torch.where(done, torch.zeros_like(steps), state.inner_steps)
-    adapted = state.adapted
+    adapted, window_params = state.adapted, state.window_params
     if adapted is not None and bool(done.any()):
         assert meta is not None  # adapted parameters exist only with meta-learning on (initial_state)
-        adapted = _restarted(model, adapted, done, meta, collecting)
+        envs = torch.nonzero(done).flatten()
+        fresh = _fresh(model, len(envs), meta, collecting)
+        adapted = _restarted(adapted, envs, fresh)
+        window_params = [*window_params, (fresh, envs)]
     # window rows of a finished episode stay, masked out: an inner step reads only the new episode's rows
-    return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, state.window_h, state.window_p,
-                          state.tick, inner_steps, state.stacked if adapted is state.adapted else None)
+    return RecurrentState(state.h * keep, state.c * keep, prev, steps, adapted, window_params, state.window_h,
+                          state.window_p, state.tick, inner_steps)
 
 
-def _restarted(model: MVFMModel, adapted: list[dict[str, Tensor]], envs: Tensor, meta: MetaSettings,
-               collecting: bool) -> list[dict[str, Tensor]]:
-    """``adapted`` with the envs of the mask ``envs`` back at fresh copies of theta (their episode restarts):
-    leaves when ``collecting``, else copies that keep the graph to theta."""
+def _fresh(model: MVFMModel, n: int, meta: MetaSettings, collecting: bool) -> dict[str, Tensor]:
+    """``n`` fresh copies of theta (n, ...) for envs whose episode restarts: leaves when ``collecting``, else copies
+    that keep the graph to theta."""
     theta = model.adaptable_parameters(meta.modules)
-    adapted = list(adapted)
-    for b in torch.nonzero(envs).flatten().tolist():
-        if collecting:
-            adapted[b] = {k: p.detach().clone().requires_grad_(True) for k, p in theta.items()}
-        else:
-            adapted[b] = {k: p.clone() for k, p in theta.items()}
-    return adapted
+    fresh = {k: p.unsqueeze(0).expand(n, *p.shape).clone() for k, p in theta.items()}
+    if collecting:
+        fresh = {k: v.detach().requires_grad_(True) for k, v in fresh.items()}
+    return fresh
+
+
+def _restarted(adapted: dict[str, Tensor], envs: Tensor, fresh: dict[str, Tensor]) -> dict[str, Tensor]:
+    """``adapted`` with the rows ``envs`` replaced by ``fresh`` (differentiable with respect to both)."""
+    batch = next(iter(adapted.values())).shape[0]
+    slot = torch.arange(batch, device=envs.device)
+    slot[envs] = batch + torch.arange(len(envs), device=envs.device)
+    return {k: torch.cat([v, fresh[k]])[slot] for k, v in adapted.items()}
 
 
 def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, tau: float,
@@ -248,10 +254,6 @@ def imitation_loss(logits: Tensor, oracle_actions: Tensor) -> dict[str, Tensor]:
             "oracle_agreement": (agree.sum() / count).detach().float()}
 
 
-def _params(state: RecurrentState) -> dict[str, Tensor]:
-    return {} if state.adapted is None else _params_of(state.adapted)
-
-
 def _env_major(x: Tensor) -> Tensor:
     """(S, B, ...) -> (B * S, ...) with the rows of one env together (what batched weights need)."""
     return x.transpose(0, 1).reshape(-1, *x.shape[2:])
@@ -271,8 +273,8 @@ def unroll(
     """The training-time recomputation of a (T, B) rollout: the same values as ``step`` applied T times.
 
     Everything before and after the recurrence is computed for a whole segment of steps at once (with meta-SGD
-    the segment ends at an inner meta step; an env whose episode ends inside it gets theta as per-row weights
-    for the rows after the end), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then
+    the segment ends at an inner meta step; an env whose episode ends inside it runs a second time, at a fresh
+    copy of theta, for the rows after the end), so only ``h @ W_hh`` and the cell run step by step: the weight gradients then
     come from a few large matrix products instead of one outer product per step. Returns logits (T, B, A), values (T, B) and the
     interaction losses of the inner steps. ``detach_critic``: the values are computed on hidden states cut from
     the graph, so the value loss trains the critic alone (the imitation stage: the trunk learns from the oracle).
@@ -286,8 +288,9 @@ def unroll(
     target_vec = model.target_vectors(targets) if targets is not None else None
     k = meta.every_steps if meta is not None else 0
     # with meta-SGD an episode end changes that env's parameters (back to theta): either the segment ends there, or
-    # the rows after it get theta as per-row weights (where those fit in memory: _rows_fit)
-    cut_at_ends = meta is not None and not _rows_fit(model, state, B * k)
+    # the rows after it run again at fresh copies of theta (where the core allows rows at different parameters:
+    # _mixes_rows)
+    cut_at_ends = meta is not None and not _mixes_rows(model, state)
     logits_out, values_out, inner = [], [], []
     h, c, steps, tick = state.h, state.c, state.steps, state.tick
     t0 = 0
@@ -299,32 +302,52 @@ def unroll(
         S = t1 - t0 + 1
         seg_dones = dones[t0:t1 + 1]
         ended = seg_dones[:-1].any(0) if meta is not None and S > 1 else None  # an episode ended before the last step
+        src = rows = None  # (B, S): the env of the virtual batch each (env, step) takes its outputs from; its rows
         if ended is not None and bool(ended.any()):
             # those envs start over from theta inside the segment: fresh copies (the inner step differentiates
-            # with respect to them), used by the rows after the env's last end as per-row weights
+            # with respect to them) for the rows after the env's last end. The segment runs on a virtual batch of
+            # B + E envs: the B envs at their parameters, then the E ended envs again at their fresh copies; each
+            # row takes its outputs from the copy it belongs to (one extra row per ended env's row up to the joint
+            # conv, instead of a weight per row: per-row weights took 6x as long on the fusion conv alone)
             assert state.adapted is not None and meta is not None
-            adapted = _restarted(model, state.adapted, ended, meta, collecting=False)
+            ended_idx = torch.nonzero(ended).flatten()
+            fresh = _fresh(model, len(ended_idx), meta, collecting=False)
+            params = {name: torch.cat([p, fresh[name]]) for name, p in state.adapted.items()}
             after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
             after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
-            params = _row_params(_params(state), _params_of(adapted), after)
+            slot = torch.arange(B, device=dones.device)
+            slot[ended_idx] = B + torch.arange(len(ended_idx), device=dones.device)
+            src = torch.where(after, slot.unsqueeze(1), torch.arange(B, device=dones.device).unsqueeze(1))
+            rows = torch.cat([torch.arange(B * S, device=dones.device),
+                              (ended_idx.unsqueeze(1) * S + torch.arange(S, device=dones.device)).flatten()])
+            cell_params = state.adapted
+            adapted = {name: p[slot] for name, p in params.items()}  # the envs' parameters after the segment
             last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
             seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
             inner_steps = None if state.inner_steps is None else torch.where(
                 ended, torch.zeros_like(state.inner_steps), state.inner_steps)
-            state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
-                                   state.window_p, state.tick, inner_steps)
+            state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
+                                   [*state.window_params, (fresh, ended_idx)], state.window_h, state.window_p,
+                                   state.tick, inner_steps)
         else:
-            params = _params(state)
+            params = cell_params = state.adapted or {}
             seg_steps = steps + S
-        tv = None if target_vec is None else _env_major(target_vec[t0:t1 + 1])
-        gates_x = functional_call(model.core, params, (_env_major(joint[t0:t1 + 1]), tv,
-                                                       _env_major(onehot[t0:t1 + 1])),
-                                  {"part": "input_gates"}).reshape(B, S, -1)
+        tv = None if target_vec is None else _virtual(_env_major(target_vec[t0:t1 + 1]), rows)
+        inputs = (_virtual(_env_major(joint[t0:t1 + 1]), rows), tv, _virtual(_env_major(onehot[t0:t1 + 1]), rows))
+        if src is not None and _mixes_at_joint(model, params):
+            # the layers after the joint conv are not adapted: they run once, on each row's own joint features
+            x = functional_call(model.core, params, inputs, {"part": "joint_features"})
+            x = _own(x.reshape(-1, S, x.shape[-1]), src).reshape(B * S, -1)
+            gates_x = functional_call(model.core, cell_params, (x,), {"part": "gates_from_joint"}).reshape(B, S, -1)
+        else:
+            gates_x = functional_call(model.core, params, inputs, {"part": "input_gates"})
+            gates_x = _own(gates_x.reshape(-1, S, gates_x.shape[-1]), src)
         keep = (~seg_dones).to(h.dtype).unsqueeze(-1)
-        hidden, h, c = functional_call(model.core, params, (gates_x, h, c, keep), {"part": "cells"})
-        logits, values = functional_call(model.core, params, (hidden,), {"part": "heads_out"})
+        hidden, h, c = functional_call(model.core, cell_params, (gates_x, h, c, keep), {"part": "cells"})
+        hidden_v = hidden if src is None else torch.cat([hidden, hidden[ended_idx]])
+        logits, values = (_own(y, src) for y in functional_call(model.core, params, (hidden_v,), {"part": "heads_out"}))
         if detach_critic:
-            values = functional_call(model.core, params, (hidden.detach(),), {"part": "heads_out"})[1]
+            values = _own(functional_call(model.core, params, (hidden_v.detach(),), {"part": "heads_out"})[1], src)
         logits_out.append(logits.transpose(0, 1))
         values_out.append(values.transpose(0, 1))
         tick += S
@@ -332,8 +355,8 @@ def unroll(
             probs = torch.softmax(logits, -1)
             window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
             window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
-            state = RecurrentState(h, c, state.prev_action, seg_steps, state.adapted, window_h, window_p, tick,
-                                   state.inner_steps)
+            state = RecurrentState(h, c, state.prev_action, seg_steps, state.adapted, state.window_params,
+                                   window_h, window_p, tick, state.inner_steps)
             if tick % k == 0:
                 state, loss = _inner_update(model, state, meta, create_graph)
                 if loss is not None:
@@ -344,36 +367,34 @@ def unroll(
     return torch.cat(logits_out), torch.cat(values_out), inner
 
 
-_ROW_PARAMS_MAX_ELEMENTS = 1 << 24
-"""Per-row adapted weights of one segment are built only up to this many elements (64 MB in fp32); beyond it
-(e.g. the LSTM adapted) segments end at episode ends instead."""
+def _virtual(x: Tensor, rows: Tensor | None) -> Tensor:
+    """Env-major rows (B * S, ...) -> the rows of :func:`unroll`'s virtual batch (all of them when ``rows`` is None)."""
+    return x if rows is None else x[rows]
 
 
-def _rows_fit(model: MVFMModel, state: RecurrentState, rows: int) -> bool:
-    """Whether per-row copies of the adapted parameters for ``rows`` rows stay within the bound, and the core
-    applies every adapted weight to its rows alone (PolicyCore; the recurrence's weights never per row)."""
+def _own(y: Tensor, src: Tensor | None) -> Tensor:
+    """The virtual batch's outputs (B + E, S, ...) -> each (env, step)'s own (B, S, ...): ``y[src[b, s], s]``."""
+    return y if src is None else y[src, torch.arange(y.shape[1], device=y.device).unsqueeze(0)]
+
+
+def _mixes_at_joint(model: MVFMModel, params: dict[str, Tensor]) -> bool:
+    """Whether the virtual batch's rows may be selected after the joint conv (PolicyCore's own input path, the
+    layers after it not adapted), so that those layers run on the B envs' rows alone."""
+    from mvfm.rl.model import PolicyCore
+
+    return (getattr(type(model.core), "input_gates", None) is PolicyCore.input_gates
+            and not any(n.startswith(("lstm_input.", "lstm.")) for n in params))
+
+
+def _mixes_rows(model: MVFMModel, state: RecurrentState) -> bool:
+    """Whether a segment may run on rows at different parameters (the B envs and their fresh copies, see
+    :func:`unroll`): the core applies every adapted weight to its rows alone (PolicyCore, the recurrence's weights
+    not adapted); otherwise segments end at episode ends."""
     from mvfm.rl.model import PolicyCore
 
     if state.adapted is None or not isinstance(model.core, PolicyCore):
         return False
-    names = list(state.adapted[0])
-    if any(n.startswith("lstm.") for n in names):
-        return False
-    return rows * sum(state.adapted[0][n].numel() for n in names) <= _ROW_PARAMS_MAX_ELEMENTS
-
-
-def _params_of(adapted: list[dict[str, Tensor]]) -> dict[str, Tensor]:
-    return {name: torch.stack([a[name] for a in adapted]) for name in adapted[0]}
-
-
-def _row_params(before: dict[str, Tensor], after: dict[str, Tensor], is_after: Tensor) -> dict[str, Tensor]:
-    """Per-env parameters (B, ...) -> per env-major row (B * S, ...): ``after``'s where ``is_after[b, s]``."""
-    B, S = is_after.shape
-    out = {}
-    for name, p in before.items():
-        m = is_after.reshape(B, S, *([1] * (p.dim() - 1)))
-        out[name] = torch.where(m, after[name].unsqueeze(1), p.unsqueeze(1)).reshape(B * S, *p.shape[1:])
-    return out
+    return not any(n.startswith("lstm.") for n in state.adapted)
 
 
 def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, create_graph: bool,
@@ -399,28 +420,31 @@ def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, c
         loss = model.interaction(hid, probs, mask).sum()
     if not loss.requires_grad:
         return state, None
-    names = list(state.adapted[0])
-    inputs = [state.adapted[b][n] for b in due for n in names]
+    # the window's rows depend on its start's parameters and on each restart's fresh copies: the gradient of an
+    # env's parameters is the sum of those (each row reads one of them; the others get zero)
+    names = list(state.adapted)
+    inputs = [params[n] for params, _ in state.window_params for n in names]
     grads = torch.autograd.grad(loss, inputs, create_graph=create_graph and not meta.first_order,
                                 allow_unused=True, retain_graph=True)
-    adapted = list(state.adapted)
+    total: dict[str, Tensor] = {}
     gi = iter(grads)
-    for b in due:
-        updated = {}
+    for _, envs in state.window_params:
         for name in names:
             g = next(gi)
-            p = adapted[b][name]
             if g is None:
-                updated[name] = p
                 continue
             if collecting or meta.first_order:
                 g = g.detach()
-            updated[name] = p - meta.lr * g
-            if collecting:
-                updated[name] = updated[name].detach().requires_grad_(True)
-        adapted[b] = updated
+            if envs is not None:
+                g = torch.zeros_like(state.adapted[name]).index_add(0, envs, g)
+            total[name] = total[name] + g if name in total else g
+    adapted = {}
+    for name, p in state.adapted.items():
+        # envs without a step of their current episode in the window have no loss rows: their gradient is zero
+        updated = p - meta.lr * total[name] if name in total else p
+        adapted[name] = updated.detach().requires_grad_(True) if collecting else updated
     inner_steps = state.counted().clone()
     inner_steps[due_t] += 1
-    new = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, state.window_h,
-                         state.window_p, state.tick, inner_steps)
+    new = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted, [(adapted, None)],
+                         state.window_h, state.window_p, state.tick, inner_steps)
     return new, float(loss.detach()) / len(due)

@@ -126,7 +126,9 @@ class MVFMLightning(L.LightningModule):
     # -- optimisation --------------------------------------------------------------------------------
     def configure_optimizers(self):
         params = [p for p in self.model.parameters() if p.requires_grad]
-        return torch.optim.Adam(params, lr=self.cfg.rl.lr)
+        # fused: one kernel over all parameters instead of a loop of small ops (2.5 against 26.5 ms per step for
+        # the LSTM-512 policy's parameter shapes on the EPYC of the learning issue, one thread)
+        return torch.optim.Adam(params, lr=self.cfg.rl.lr, fused=True)
 
     def rollout_loss(self, rollout: Rollout) -> dict[str, torch.Tensor]:
         """Recompute a rollout with gradients (inner meta steps included) and return the A3C loss parts."""

@@ -170,8 +170,8 @@ class PolicyCore(nn.Module):
         self.lstm, self.actor, self.critic = actor_critic(lstm_input_size, hidden_size, num_actions)
 
     def forward(self, *args: Tensor | None, part: str = "step"):
-        """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates``, ``cell``,
-        ``cells``, ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
+        """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates`` (or its two
+        halves ``joint_features`` and ``gates_from_joint``), ``cell``, ``cells``, ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
         return getattr(self, part)(*args)
 
     def step(
@@ -189,10 +189,14 @@ class PolicyCore(nn.Module):
 
         With per-env (batched) weights the N rows must be env-major (all steps of env 0, then env 1, ...).
         """
-        return batched_linear(self.features(joint_map, target_vec, prev_action), self.lstm.weight_ih, self.lstm.bias)
+        return self.gates_from_joint(self.joint_features(joint_map, target_vec, prev_action))
 
     def features(self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor) -> Tensor:
         """The LSTM's input vector ``relu(lstm_input(flatten(joint conv [fused map, target, action])))`` (N, L)."""
+        return F.relu(self.lstm_input(self.joint_features(joint_map, target_vec, prev_action)))
+
+    def joint_features(self, joint_map: Tensor, target_vec: Tensor | None, prev_action: Tensor) -> Tensor:
+        """The flattened joint map ``relu(joint conv [relu(fusion conv), target, action])`` (N, C h w)."""
         x = F.relu(self.fusion(joint_map))
         hh, ww = x.shape[-2:]
         parts = [x]
@@ -201,8 +205,11 @@ class PolicyCore(nn.Module):
             parts.append(t[:, :, None, None].expand(-1, -1, hh, ww))
         a = F.relu(self.action_embed(prev_action))
         parts.append(a[:, :, None, None].expand(-1, -1, hh, ww))
-        x = F.relu(self.joint(torch.cat(parts, 1)))
-        return F.relu(self.lstm_input(x.flatten(1)))
+        return F.relu(self.joint(torch.cat(parts, 1))).flatten(1)
+
+    def gates_from_joint(self, x: Tensor) -> Tensor:
+        """Flattened joint maps (N, C h w) -> the LSTM's input gates ``W_ih relu(lstm_input x) + b`` (N, 4H)."""
+        return batched_linear(F.relu(self.lstm_input(x)), self.lstm.weight_ih, self.lstm.bias)
 
     def cell(self, gates_x: Tensor, h: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         """One recurrent step from precomputed input gates."""

@@ -59,10 +59,10 @@ def test_inner_step_changes_adapted_parameters_not_the_originals():
         assert torch.equal(p, before[n]), f"theta {n} changed"
     for b in range(2):
         for n in ("fusion.weight", "actor.weight"):
-            delta = (state.adapted[b][n] - before[n]).abs().max()
+            delta = (state.adapted[n][b] - before[n]).abs().max()
             assert delta > 1e-4, f"env {b}: {n} not adapted"
     # the two envs saw different inputs, so they adapted differently
-    assert not torch.allclose(state.adapted[0]["actor.weight"], state.adapted[1]["actor.weight"])
+    assert not torch.allclose(state.adapted["actor.weight"][0], state.adapted["actor.weight"][1])
 
 
 def _set(p, idx, value):
@@ -119,9 +119,8 @@ def test_collection_replays_the_same_adaptation_as_training():
     with torch.enable_grad():
         _, collected = _episode(model, maps, meta, create_graph=False, collecting=True)
     _, trained = _episode(model, maps, meta, create_graph=True)
-    for b in range(2):
-        for n, v in collected.adapted[b].items():
-            assert torch.allclose(v, trained.adapted[b][n], atol=1e-12)
+    for n, v in collected.adapted.items():
+        assert torch.allclose(v, trained.adapted[n], atol=1e-12)
 
 
 def test_lstm_cell_matches_torch_and_has_double_backward():
@@ -263,8 +262,9 @@ def test_an_evaluated_meta_agent_reports_each_episodes_inner_steps():
 
 
 def test_unroll_segments_end_at_inner_steps_not_at_episode_ends(monkeypatch):
-    """With meta-SGD on the fusion and actor, an episode end inside a segment does not cut it (the rows after it
-    run at theta); with the LSTM adapted it does."""
+    """With meta-SGD on the fusion and actor, an episode end inside a segment does not cut it (the env's rows run a
+    second time, at theta, for the rows after the end: k extra rows per segment here); with the LSTM adapted it
+    does (no extra rows)."""
     model = ToyModel()
     T, B = 12, 3
     maps = _maps(T, B)
@@ -272,16 +272,16 @@ def test_unroll_segments_end_at_inner_steps_not_at_episode_ends(monkeypatch):
     dones = torch.zeros(T, B, dtype=torch.bool)
     dones[1, 0] = dones[4, 1] = dones[7, 2] = dones[10, 0] = True  # one end inside each segment of k = 3
     calls = []
-    original = PolicyCore.input_gates
+    original = PolicyCore.joint_features
 
     def counted(self, *args):
         calls.append(args[0].shape[0])
         return original(self, *args)
 
-    monkeypatch.setattr(PolicyCore, "input_gates", counted)
-    for modules, segments in ((("fusion", "actor"), T // 3), (("fusion", "lstm"), T // 3 + 4)):
+    monkeypatch.setattr(PolicyCore, "joint_features", counted)
+    for modules, segments, rows in ((("fusion", "actor"), T // 3, T * B + T), (("fusion", "lstm"), T // 3 + 4, T * B)):
         calls.clear()
         meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=modules)
         a3c.unroll(model, maps, None, actions, dones, a3c.initial_state(model, B, meta), meta, create_graph=True)
         assert len(calls) == segments
-        assert sum(calls) == T * B
+        assert sum(calls) == rows
