@@ -163,9 +163,6 @@ def run(args: argparse.Namespace) -> dict:
     overlaps = [o.strip() == "on" for o in args.overlap.split(",")]
     imitations = [o.strip() == "on" for o in getattr(args, "imitation", "off").split(",")]
     torch.set_flush_denormal(True)
-    from mvfm.rl.fit import reuse_freed_memory
-
-    reuse_freed_memory()  # as `mvfm rl fit` does
     tables: dict = {}  # feature tables by frozen-weight fingerprint (``table_fill_s`` is the first config's)
     rows = []
     print(f"{'heads':12} {'meta':4} {'imit':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "

@@ -11,26 +11,6 @@ from mvfm.console import progress_bar, quiet_libraries
 from mvfm.rl.config import FitConfig, to_dict
 
 
-def reuse_freed_memory() -> bool:
-    """Let glibc's malloc serve the learner's large buffers from its heap and keep freed memory there.
-
-    Each update allocates and frees the same 1-8 MB tensors (the LSTM's 512 x 2048 weight gradients, the second
-    order's intermediates) hundreds of times; above glibc's mmap threshold each is a fresh mapping, paid in page
-    faults and zeroing. Raising the threshold to its maximum (32 MiB) and the trim threshold to 1 GiB keeps them
-    in the heap: 318 against 410 ms per meta-SGD update with the static defaults (``runs/prof_meta/ab.py``). The
-    process keeps its peak heap. Returns whether the settings took (False where the C library is not glibc)."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
-    return bool(mallopt(m_mmap_threshold, 32 << 20)) and bool(mallopt(m_trim_threshold, 1 << 30))
-
-
 def run_name(cfg: FitConfig) -> str:
     heads = "+".join(cfg.heads.names) if cfg.heads.names else "none"
     return f"{heads}-{'meta' if cfg.rl.meta else 'a3c'}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -121,7 +101,6 @@ def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
     # Adam's second moments of rarely-used weights decay into denormal floats, which x86 CPUs compute on ~100x
     # slower (measured: a 64^2 meta run fell from ~200 to ~60 env steps/s after 1500 updates); flush them to 0
     torch.set_flush_denormal(True)
-    reuse_freed_memory()
     env = probe_env(cfg.env)
     module = MVFMLightning(to_dict(cfg), env.to_dict())
     if run_dir is None:

@@ -326,20 +326,3 @@ def test_embed_norm_puts_every_block_of_the_joint_map_at_unit_scale_whatever_a_t
         torch.testing.assert_close(flat.mean(1), torch.zeros(3), atol=1e-4, rtol=0)
         torch.testing.assert_close(flat.var(1, unbiased=False), torch.ones(3), atol=2e-2, rtol=0)  # eps 1e-5
     assert raw[:, :5].abs().mean() > 20 * raw[:, 5:].abs().mean()  # the grown block drowns f_im without it
-
-
-def test_reuse_freed_memory_sets_glibc_thresholds_and_degrades_without_glibc(monkeypatch):
-    """`rl fit` and `bench rl` raise glibc's mmap and trim thresholds (mallopt returns 1 for each setting it
-    takes); where the C library cannot be loaded, nothing is raised and False says so."""
-    import ctypes
-    import platform
-
-    from mvfm.rl.fit import reuse_freed_memory
-
-    assert reuse_freed_memory() is (platform.libc_ver()[0] == "glibc")
-
-    def no_libc(*args, **kwargs):
-        raise OSError("no C library here")
-
-    monkeypatch.setattr(ctypes, "CDLL", no_libc)
-    assert reuse_freed_memory() is False
