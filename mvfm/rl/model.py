@@ -171,7 +171,8 @@ class PolicyCore(nn.Module):
 
     def forward(self, *args: Tensor | None, part: str = "step"):
         """``part="step"`` (default): one whole step, see :meth:`step`; else one of ``input_gates`` (or its two
-        halves ``joint_features`` and ``gates_from_joint``), ``cell``, ``cells``, ``heads_out`` (so that ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
+        halves ``joint_features`` and ``gates_from_joint``), ``cell``, ``cells``, ``heads_out`` (so that
+        ``torch.func.functional_call`` can run any part at swapped-in parameters)."""
         return getattr(self, part)(*args)
 
     def step(
