@@ -101,8 +101,7 @@ def initial_state(model: MVFMModel, batch: int, meta: MetaSettings | None, devic
     h, c = model.initial_state(batch, device)
     adapted = None
     if meta is not None:
-        theta = model.adaptable_parameters(meta.modules)
-        adapted = {k: p.detach().unsqueeze(0).repeat(batch, *([1] * p.dim())) for k, p in theta.items()}
+        adapted = {k: v.detach() for k, v in _fresh(model, batch, meta, collecting=False).items()}
     return RecurrentState(h, c, torch.full((batch,), -1, dtype=torch.long, device=device),
                           torch.zeros(batch, dtype=torch.long, device=device), adapted,
                           [] if adapted is None else [(adapted, None)])
@@ -149,7 +148,7 @@ def step(
     parameters stay leaves). Returns logits, value, the new state (previous action not yet set) and stats.
     """
     logits, value, h, c = core_forward(model, joint_map, target_vec, state, detach_theta=collecting)
-    new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted, list(state.window_params),
+    new = RecurrentState(h, c, state.prev_action, state.steps + 1, state.adapted, state.window_params,
                          list(state.window_h), list(state.window_p), state.tick + 1, state.inner_steps)
     stats: dict[str, float] = {}
     if meta is None:
@@ -194,11 +193,16 @@ def _fresh(model: MVFMModel, n: int, meta: MetaSettings, collecting: bool) -> di
     return fresh
 
 
-def _restarted(adapted: dict[str, Tensor], envs: Tensor, fresh: dict[str, Tensor]) -> dict[str, Tensor]:
-    """``adapted`` with the rows ``envs`` replaced by ``fresh`` (differentiable with respect to both)."""
-    batch = next(iter(adapted.values())).shape[0]
+def _slots(batch: int, envs: Tensor) -> Tensor:
+    """Each env's row in ``cat([per-env rows (batch), rows of envs])``: its own, or its row among ``envs``'."""
     slot = torch.arange(batch, device=envs.device)
     slot[envs] = batch + torch.arange(len(envs), device=envs.device)
+    return slot
+
+
+def _restarted(adapted: dict[str, Tensor], envs: Tensor, fresh: dict[str, Tensor]) -> dict[str, Tensor]:
+    """``adapted`` with the rows ``envs`` replaced by ``fresh`` (differentiable with respect to both)."""
+    slot = _slots(next(iter(adapted.values())).shape[0], envs)
     return {k: torch.cat([v, fresh[k]])[slot] for k, v in adapted.items()}
 
 
@@ -291,6 +295,7 @@ def unroll(
     # the rows after it run again at fresh copies of theta (where the core allows rows at different parameters:
     # _mixes_rows)
     cut_at_ends = meta is not None and not _mixes_rows(model, state)
+    at_joint = not cut_at_ends and state.adapted is not None and _mixes_at_joint(model, state.adapted)
     logits_out, values_out, inner = [], [], []
     h, c, steps, tick = state.h, state.c, state.steps, state.tick
     t0 = 0
@@ -315,13 +320,12 @@ def unroll(
             params = {name: torch.cat([p, fresh[name]]) for name, p in state.adapted.items()}
             after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
             after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
-            slot = torch.arange(B, device=dones.device)
-            slot[ended_idx] = B + torch.arange(len(ended_idx), device=dones.device)
+            slot = _slots(B, ended_idx)
             src = torch.where(after, slot.unsqueeze(1), torch.arange(B, device=dones.device).unsqueeze(1))
             rows = torch.cat([torch.arange(B * S, device=dones.device),
                               (ended_idx.unsqueeze(1) * S + torch.arange(S, device=dones.device)).flatten()])
             cell_params = state.adapted
-            adapted = {name: p[slot] for name, p in params.items()}  # the envs' parameters after the segment
+            adapted = {name: p[slot] for name, p in params.items()}  # = _restarted(state.adapted, ended_idx, fresh)
             last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
             seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
             inner_steps = None if state.inner_steps is None else torch.where(
@@ -334,7 +338,7 @@ def unroll(
             seg_steps = steps + S
         tv = None if target_vec is None else _virtual(_env_major(target_vec[t0:t1 + 1]), rows)
         inputs = (_virtual(_env_major(joint[t0:t1 + 1]), rows), tv, _virtual(_env_major(onehot[t0:t1 + 1]), rows))
-        if src is not None and _mixes_at_joint(model, params):
+        if src is not None and at_joint:
             # the layers after the joint conv are not adapted: they run once, on each row's own joint features
             x = functional_call(model.core, params, inputs, {"part": "joint_features"})
             x = _own(x.reshape(-1, S, x.shape[-1]), src).reshape(B * S, -1)
@@ -378,12 +382,13 @@ def _own(y: Tensor, src: Tensor | None) -> Tensor:
 
 
 def _mixes_at_joint(model: MVFMModel, params: dict[str, Tensor]) -> bool:
-    """Whether the virtual batch's rows may be selected after the joint conv (PolicyCore's own input path, the
-    layers after it not adapted), so that those layers run on the B envs' rows alone."""
+    """Where :func:`_mixes_rows` holds: whether the virtual batch's rows may be selected after the joint conv
+    (PolicyCore's own input path, lstm_input not adapted), so that the layers after it run on the B envs' rows
+    alone."""
     from mvfm.rl.model import PolicyCore
 
     return (getattr(type(model.core), "input_gates", None) is PolicyCore.input_gates
-            and not any(n.startswith(("lstm_input.", "lstm.")) for n in params))
+            and not any(n.startswith("lstm_input.") for n in params))
 
 
 def _mixes_rows(model: MVFMModel, state: RecurrentState) -> bool:
@@ -436,8 +441,10 @@ def _inner_update(model: MVFMModel, state: RecurrentState, meta: MetaSettings, c
             if collecting or meta.first_order:
                 g = g.detach()
             if envs is not None:
-                g = torch.zeros_like(state.adapted[name]).index_add(0, envs, g)
-            total[name] = total[name] + g if name in total else g
+                total[name] = (total[name] if name in total else torch.zeros_like(state.adapted[name])).index_add(
+                    0, envs, g)
+            else:
+                total[name] = total[name] + g if name in total else g
     adapted = {}
     for name, p in state.adapted.items():
         # envs without a step of their current episode in the window have no loss rows: their gradient is zero

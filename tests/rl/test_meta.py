@@ -184,6 +184,41 @@ def test_segment_unroll_equals_stepwise_with_episode_ends():
             assert any(a.abs().sum() > 0 for a in g1[1:])  # the interaction loss is meta-learned through them
 
 
+class OwnInputPath(PolicyCore):
+    """A core with its own input path (as SP's): unroll selects each row's copy after the whole path."""
+
+    def input_gates(self, joint_map, target_vec, prev_action):
+        return super().input_gates(joint_map, target_vec, prev_action) * 1.5
+
+
+def test_segment_unroll_equals_stepwise_where_the_core_has_its_own_input_path():
+    model = ToyModel()
+    model.core.__class__ = OwnInputPath
+    meta = a3c.MetaSettings(every_steps=3, lr=0.5, modules=("fusion", "actor"))
+    assert a3c._mixes_rows(model, a3c.initial_state(model, 3, meta))
+    assert not a3c._mixes_at_joint(model, model.adaptable_parameters(meta.modules))
+    T, B = 9, 3
+    maps = _maps(T, B)
+    actions = torch.randint(0, 3, (T, B), generator=torch.Generator().manual_seed(4))
+    dones = torch.zeros(T, B, dtype=torch.bool)
+    dones[1, 0] = dones[4, 1] = dones[4, 2] = dones[7, 0] = True  # ends inside each segment of k = 3
+    state = a3c.initial_state(model, B, meta)
+    s = a3c.attach_to_theta(model, state, meta)
+    ref_logits, ref_values = [], []
+    for t in range(T):
+        lg, v, s, _ = a3c.step(model, maps[t], None, s, meta, create_graph=True)
+        ref_logits.append(lg)
+        ref_values.append(v)
+        s = a3c.reset_done(model, s, actions[t], dones[t], meta, collecting=False)
+    logits, values, _ = a3c.unroll(model, maps, None, actions, dones, state, meta, create_graph=True)
+    assert torch.allclose(logits, torch.stack(ref_logits), atol=1e-10)
+    assert torch.allclose(values, torch.stack(ref_values), atol=1e-10)
+    g1 = torch.autograd.grad(values.sum() + logits[..., 0].sum(), model.core.fusion.weight, retain_graph=True)[0]
+    g2 = torch.autograd.grad(torch.stack(ref_values).sum() + torch.stack(ref_logits)[..., 0].sum(),
+                             model.core.fusion.weight)[0]
+    assert torch.allclose(g1, g2, atol=1e-9) and g1.abs().sum() > 0
+
+
 def test_masked_interaction_loss_is_the_loss_of_the_shorter_window():
     torch.manual_seed(0)
     loss = InteractionLoss(5, 3, channels=4).double()
