@@ -19,6 +19,12 @@ mean label fractions of each cell position (cell L1; their per-cell frequency as
 the mean cell depth of each cell position; det the prior-box predictor (each class's mean box, scored by the
 fraction of training frames that hold the class). Labels are the heads' label spaces (seg: background and
 structure are label 0); class ids of the frames are ProcRoom's.
+
+A cell oracle beside them (:func:`seg_cell_oracle`): a seg head's score maps have a stride (16, f_im's, unless its
+decoder up-samples them), and score maps at stride s, up-sampled bilinearly, resolve little that is smaller than a
+cell. The cell oracle knows the true label fractions of every s x s cell, up-samples them the same way and takes
+the arg-max per pixel: its mIoU figures say what score maps at that stride can reach (a reference, not a strict
+bound: other score values per cell may place the up-sampled boundaries differently).
 """
 
 from __future__ import annotations
@@ -165,6 +171,29 @@ def _batches(arrays: dict[str, np.ndarray]) -> Iterator[dict[str, np.ndarray]]:
 def _box_truth(head, batch: dict[str, np.ndarray]) -> list[dict[str, torch.Tensor]]:
     return head.targets({"boxes": [torch.from_numpy(b) for b in batch["boxes"]],
                          "box_labels": [torch.from_numpy(c) for c in batch["box_classes"]]}, torch.device("cpu"))
+
+
+def seg_cell_oracle(seg, holdout: dict[str, np.ndarray], stride_px: int) -> dict[str, float]:
+    """The pixel figures (``miou_present``, ``miou_targets``, ``miou_objects``) of the cell oracle at score-map
+    stride ``stride_px`` (module docstring) on the held-out frames, in ``seg``'s label space."""
+    labels_all = seg.labels(torch.from_numpy(holdout["semantic"]).long())
+    num_labels = seg.num_classes + 1
+    present = torch.bincount(labels_all[labels_all >= 0].flatten(), minlength=num_labels) > 0
+    accumulator = _Seg(num_labels)
+    for start in range(0, len(labels_all), BATCH):
+        labels = labels_all[start:start + BATCH]
+        fractions = F.avg_pool2d(_onehot(labels, num_labels), stride_px)
+        if stride_px > 1:
+            fractions = F.interpolate(fractions, size=labels.shape[-2:], mode="bilinear", align_corners=False)
+        cells = _cells(_onehot(labels, num_labels))
+        accumulator.update(fractions.argmax(1), cells, cells, labels, torch.ones(len(labels), num_labels, dtype=torch.bool))
+    figures = accumulator.compute(present, target_labels(seg))
+    return {k: figures[k] for k in ("miou_present", "miou_targets", "miou_objects")}
+
+
+def seg_stride_px(seg) -> int:
+    """The stride of a seg head's score maps in frame pixels: f_im's 16, divided by its decoder's up-sampling."""
+    return max(CELL_PX // int(getattr(seg, "output_stride_factor", 1)), 1)
 
 
 def train_priors(heads: dict[str, Any], train: dict[str, np.ndarray]) -> dict[str, Any]:

@@ -282,15 +282,16 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     module.cpu()
     metrics = evaluate(module, datamodule.val_dataloader())
     baselines = trivial_metrics(module, datamodule)
-    holdout = add_navigation_metrics(module, datamodule, metrics, baselines)
+    oracles: dict[str, dict[str, float]] = {}
+    holdout = add_navigation_metrics(module, datamodule, metrics, baselines, oracles)
     exported = export_artifacts(module, run_dir, extra={"run": str(run_dir), "metrics": metrics,
                                                        "recipe": recipe_to_yaml(recipe)})
     latest = update_latest(runs_dir, exported, run_dir)
     summary = {
         "target": target, "heads": head_names, "run_dir": str(run_dir), "resumed_from_step": started_at,
         "global_step": int(trainer.global_step), "dataset": str(datamodule.directory),
-        "metrics": metrics, "trivial": baselines, "holdout": holdout, "exported": exported, "latest": str(latest),
-        "throughput": throughput,
+        "metrics": metrics, "trivial": baselines, "cell_oracle": oracles, "holdout": holdout, "exported": exported,
+        "latest": str(latest), "throughput": throughput,
     }
     if options.show:
         summary["show"] = str(write_show_png(module, datamodule, run_dir / "show.png", recipe.show.num_frames,
@@ -319,6 +320,7 @@ def _log_to_tracker(logger, metrics: dict, baselines: dict, run_dir: Path, summa
 
     flat = {f"heldout/{h}/{k}": v for h, m in metrics.items() for k, v in m.items()}
     flat.update({f"trivial/{h}/{k}": v for h, m in baselines.items() for k, v in m.items()})
+    flat.update({f"cell_oracle/{h}/{k}": v for h, m in (summary.get("cell_oracle") or {}).items() for k, v in m.items()})
     speed = summary.get("throughput") or {}
     flat.update({f"throughput/{k}": float(speed[k]) for k in ("frames_per_s", "fit_seconds", "peak_rss_mb")
                  if isinstance(speed.get(k), (int, float))})
@@ -342,11 +344,17 @@ def print_summary(summary: dict[str, Any], stream=None) -> None:
     if holdout:
         print(f"held-out: {holdout['frames']} frames of {len(holdout['plans'])} plans the heads never saw",
               file=stream)
+    oracles = summary.get("cell_oracle") or {}
     for head, values in summary["metrics"].items():
         trivial = summary["trivial"].get(head, {})
+        oracle = oracles.get(head, {})
         for key, value in values.items():
             base = f"{trivial[key]:.4f}" if key in trivial else "-"
-            print(f"  {head:>6} {key:<24} {value:.4f}   trivial {base}", file=stream)
+            bound = f"   cell oracle {oracle[key]:.4f}" if key in oracle else ""
+            print(f"  {head:>6} {key:<24} {value:.4f}   trivial {base}{bound}", file=stream)
+    if "stride_px" in oracles.get("seg", {}):
+        print(f"  seg cell oracle: the true label fractions of each {oracles['seg']['stride_px']:.0f}-pixel cell of "
+              "the score maps, up-sampled as the head's", file=stream)
     speed = summary.get("throughput") or {}
     if speed.get("frames_per_s"):
         print(f"  trained {speed['steps']} steps of {speed['batch_size']} in {speed['fit_seconds']:.0f} s: "
@@ -382,11 +390,13 @@ def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
     return results
 
 
-def add_navigation_metrics(module, datamodule, metrics: dict, baselines: dict) -> dict[str, Any]:
+def add_navigation_metrics(module, datamodule, metrics: dict, baselines: dict,
+                           oracles: dict | None = None) -> dict[str, Any]:
     """Add :mod:`mvfm.perception.navmetrics`' figures (seg, dep, det heads) to ``metrics`` and ``baselines``,
-    in place; returns the held-out frames and plans they come from (empty when there are none)."""
+    and the seg cell oracle at the head's score-map stride to ``oracles``, in place; returns the held-out frames and
+    plans they come from (empty when there are none)."""
     from mvfm.perception.datamodule import STATISTICS_FRAMES
-    from mvfm.perception.navmetrics import navigation_metrics
+    from mvfm.perception.navmetrics import navigation_metrics, seg_cell_oracle, seg_stride_px
     from mvfm.perception.shards import load_part, load_sample, read_manifest
 
     if not any(name in module.heads for name in ("seg", "dep", "det")):
@@ -400,6 +410,9 @@ def add_navigation_metrics(module, datamodule, metrics: dict, baselines: dict) -
     for name, values in ours.items():
         metrics.setdefault(name, {}).update(values)
         baselines.setdefault(name, {}).update(trivial[name])
+    if oracles is not None and "seg" in ours:
+        stride = seg_stride_px(module.heads["seg"])
+        oracles["seg"] = {"stride_px": float(stride), **seg_cell_oracle(module.heads["seg"], holdout, stride)}
     return {"frames": len(holdout["rgb"]), "plans": rooms}
 
 

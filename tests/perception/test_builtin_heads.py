@@ -24,7 +24,7 @@ def test_seg_maps_procroom_ids_to_objects_plus_background():
             CLASS_ID["background"],
             CLASS_ID["floor"],
             CLASS_ID["wall"],
-            CLASS_ID["ceiling"],
+            CLASS_ID["cell_oracle"],
             CLASS_ID[OBJECT_CLASSES[0]],
             CLASS_ID[OBJECT_CLASSES[-1]],
             len(CLASS_NAMES),
@@ -103,6 +103,37 @@ def test_seg_median_frequency_weights_in_numbers(tmp_path):
     assert "label_counts" not in small("seg").state_dict()  # plain cross-entropy heads keep their keys
     with pytest.raises(ValueError, match="class_weighting"):
         small("seg", class_weighting="inverse")
+
+
+def test_seg_decoder_gives_finer_score_maps_and_one_cached_embedding_per_cell(tmp_path):
+    from mvfm.contracts import check_head
+    from mvfm.perception.head_split import HeadSplit
+    from mvfm.perception.heads import load_head_checkpoint, save_head_checkpoint
+
+    head = small("seg", decoder_channels=(8, 8)).eval()
+    features = torch.randn(2, 16, 3, 5)
+    embedding, predictions = head(features)
+    assert head.output_stride_factor == 4 and predictions["logits"].shape == (2, head.num_classes + 1, 12, 20)
+    assert embedding.shape == (2, 8, 3, 5)
+    pooled = torch.nn.functional.avg_pool2d(predictions["logits"], 4)  # each f_im cell: its 4x4 score pixels
+    assert torch.allclose(embedding, head.embedding(pooled), atol=1e-6)
+    assert torch.allclose(head.embed(features), embedding, atol=1e-6)
+    # only the embedding conv trains with the policy, so the cached trunk is the pooled score maps
+    assert [tuple(p.shape) for p in head.policy_parameters()] == [(8, head.num_classes + 1, 1, 1), (8,)]
+    for p in head.parameters():
+        p.requires_grad_(False)
+    for p in head.policy_parameters():
+        p.requires_grad_(True)
+    split = HeadSplit(head, features)
+    assert split.split_ok and [tuple(t.shape) for t in split.trunk(features)] == [(2, head.num_classes + 1, 3, 5)]
+    save_head_checkpoint(tmp_path / "seg.pt", head)
+    loaded, _ = load_head_checkpoint(tmp_path / "seg.pt")
+    assert loaded.hparams()["decoder_channels"] == (8, 8)
+    assert torch.equal(loaded.embed(features), head.embed(features))
+    assert "decoder.0.1.weight" in head.state_dict() and not any(k.startswith("decoder.") for k in small("seg").state_dict())
+    check_head(type(head), **{**SMALL_HEAD_KWARGS["seg"], "decoder_channels": (8,)})
+    with pytest.raises(ValueError, match="decoder_channels must be positive"):
+        small("seg", decoder_channels=(8, 0))
 
 
 # -- dep -----------------------------------------------------------------------------------------------------

@@ -5,6 +5,15 @@ initialised 1x1 convolution producing C+1 score maps (C object categories + back
 per-pixel softmax is replaced by a pointwise convolution on the score maps that produces the segment
 embedding; the score-map conv and the embedding conv are the two layers trained at policy time.
 
+Score maps at stride 16 limit what a segmentation resolves: up-sampled bilinearly, even the true label fractions
+of each 16 x 16 cell give a low mIoU on small frames (``mvfm.perception.navmetrics`` reports this cell oracle
+beside the head's figures). ``decoder_channels`` adds an up-sampling decoder on f_im alone (each stage:
+x2 bilinear up-sampling, 3x3 conv, BatchNorm, ReLU; DeepLabv3+'s decoder without its low-level skip, which the
+head protocol does not provide): the score maps then come at stride 16 / 2^k. The policy still reads one
+embedding per f_im cell: the score maps average-pooled back to f_im's grid, then the embedding conv. In that
+mode only the embedding conv trains at policy time (the score-map conv runs at the decoder's resolution, so the
+frozen part the policy caches per state stays f_im-sized).
+
 Label space. ``label_space="procroom"`` (default): ``batch["semantic"]`` holds ProcRoom class ids (indices
 into ``mvfm.envs.procroom.catalog.CLASS_NAMES``) and are mapped to head labels with a lookup table: background
 and the structure classes (floor, wall, ceiling) -> 0, ``OBJECT_CLASSES[i]`` -> ``i + 1``;
@@ -46,6 +55,7 @@ class SegHead(Head):
         label_space: Literal["procroom", "contiguous"] = "procroom",
         class_weighting: Literal["none", "median_frequency"] = "none",
         max_class_weight: float = 10.0,
+        decoder_channels: tuple[int, ...] = (),
     ) -> None:
         """Build the head.
 
@@ -63,6 +73,8 @@ class SegHead(Head):
                 ProcRoom frames.
             max_class_weight: upper bound of a median-frequency weight (a class seen in a few pixels would
                 otherwise weigh thousands of times more than the background).
+            decoder_channels: widths of the decoder's up-sampling stages (each halves the stride of the score
+                maps); ``()`` (the default): the score maps are at f_im's stride, as in the paper.
         """
         super().__init__()
         self.lookup: Tensor
@@ -79,7 +91,20 @@ class SegHead(Head):
         self.embedding_channels = embedding_channels
         self.register_buffer("lookup", lookup, persistent=False)
         self.aspp = ASPP(in_channels, list(atrous_rates), out_channels=aspp_channels)
-        self.classifier = nn.Conv2d(aspp_channels, num_classes + 1, kernel_size=1)
+        if any(int(c) < 1 for c in decoder_channels):
+            raise ValueError(f"decoder_channels must be positive widths, got {tuple(decoder_channels)}")
+        stages: list[nn.Module] = []
+        width = aspp_channels
+        for channels in decoder_channels:
+            stages.append(nn.Sequential(
+                nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+                nn.Conv2d(width, int(channels), kernel_size=3, padding=1, bias=False),
+                nn.BatchNorm2d(int(channels)), nn.ReLU(inplace=True)))
+            width = int(channels)
+        self.decoder = nn.Sequential(*stages)
+        self.output_stride_factor = 2 ** len(stages)
+        """How many score-map pixels an f_im cell spans per side (1 without a decoder)."""
+        self.classifier = nn.Conv2d(width, num_classes + 1, kernel_size=1)
         self.embedding = nn.Conv2d(num_classes + 1, embedding_channels, kernel_size=1)
         if class_weighting == "median_frequency":  # only then, so checkpoints of plain heads keep their keys
             self.register_buffer("label_counts", torch.zeros(num_classes + 1, dtype=torch.float64))
@@ -87,16 +112,25 @@ class SegHead(Head):
     def forward(self, features: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """f_im -> (embedding (B, E, h, w), {"logits": (B, C+1, h, w)} at f_im resolution)."""
         _check_batch(self, features)
-        logits = self.classifier(self.aspp(features))
-        return self.embedding(logits), {"logits": logits}
+        logits = self.classifier(self.decoder(self.aspp(features)))
+        return self.embedding(self._cell_scores(logits)), {"logits": logits}
 
     def embed(self, features: Tensor) -> Tensor:
-        """The policy path: ASPP, the score maps and the pointwise embedding conv (no upsampling)."""
+        """The policy path: ASPP, the decoder, the score maps (pooled to f_im's grid) and the embedding conv."""
         _check_batch(self, features)
-        return self.embedding(self.classifier(self.aspp(features)))
+        return self.embedding(self._cell_scores(self.classifier(self.decoder(self.aspp(features)))))
+
+    def _cell_scores(self, logits: Tensor) -> Tensor:
+        """Score maps at f_im resolution: the decoder's average-pooled over each f_im cell."""
+        if self.output_stride_factor == 1:
+            return logits
+        return F.avg_pool2d(logits, self.output_stride_factor)
 
     def policy_parameters(self) -> list[nn.Parameter]:
-        """The paper's two learnable layers at policy time: the score-map conv and the embedding conv."""
+        """The paper's two learnable layers at policy time: the score-map conv and the embedding conv (with a
+        decoder, the embedding conv alone: module docstring)."""
+        if self.output_stride_factor > 1:
+            return list(self.embedding.parameters())
         return [*self.classifier.parameters(), *self.embedding.parameters()]
 
     def labels(self, semantic: Tensor) -> Tensor:

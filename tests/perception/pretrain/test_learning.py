@@ -46,3 +46,5 @@ def test_seg_and_det_beat_majority_class_and_prior_boxes_on_rendered_frames(tmp_
     assert learned["seg"]["miou"] > trivial["seg"]["miou"] + 0.01, (learned["seg"], trivial["seg"])
     assert learned["det"]["map_50"] > trivial["det"]["map_50"] + 0.01, (learned["det"], trivial["det"])
     assert learned["dep"]["abs_rel"] < trivial["dep"]["abs_rel"], (learned["dep"], trivial["dep"])
+    oracle = summary["cell_oracle"]["seg"]  # the true fractions of the 16-px cells of its score maps
+    assert oracle["stride_px"] == 16 and trivial["seg"]["miou_present"] < oracle["miou_present"] < 1.0, oracle

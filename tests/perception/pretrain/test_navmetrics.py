@@ -13,7 +13,7 @@ from torch import nn
 from mvfm.envs.procroom.catalog import CLASS_ID
 from mvfm.perception.datamodule import PretrainDataModule, PretrainDataSpec, ShardStream
 from mvfm.perception.heads import create_head
-from mvfm.perception.navmetrics import navigation_metrics, train_priors
+from mvfm.perception.navmetrics import navigation_metrics, seg_cell_oracle, seg_stride_px, train_priors
 from mvfm.perception.shards import (
     RenderSpec,
     build_dataset,
@@ -105,6 +105,24 @@ def test_trivial_predictors_match_a_hand_computation(tmp_path):
     assert trivial["seg"]["miou_present"] == pytest.approx(float(np.mean(ious)))
     # the majority predictor says nothing of objects
     assert trivial["seg"]["miou_objects"] == 0.0
+
+
+def test_the_seg_cell_oracle_is_exact_at_pixel_stride_and_matches_a_hand_computation_at_the_cell_stride(tmp_path):
+    holdout, _ = _data(tmp_path)
+    seg = create_head("seg", in_channels=8, aspp_channels=8)
+    assert seg_stride_px(seg) == 16 and seg_stride_px(create_head("seg", in_channels=8, aspp_channels=8,
+                                                                  decoder_channels=(8, 8))) == 4
+    assert seg_cell_oracle(seg, holdout, 1) == {"miou_present": pytest.approx(1.0), "miou_targets": pytest.approx(1.0),
+                                            "miou_objects": pytest.approx(1.0)}
+    coarse = seg_cell_oracle(seg, holdout, 16)
+    labels = seg.labels(torch.from_numpy(holdout["semantic"]).long())
+    onehot = F.one_hot(labels.clamp_min(0), seg.num_classes + 1).permute(0, 3, 1, 2).float()
+    guess = F.interpolate(F.avg_pool2d(onehot, 16), size=labels.shape[-2:], mode="bilinear").argmax(1).numpy()
+    truth = labels.numpy()
+    present = np.unique(truth[truth >= 0])
+    ious = [((truth == c) & (guess == c)).sum() / ((truth == c) | (guess == c)).sum() for c in present]
+    assert coarse["miou_present"] == pytest.approx(float(np.mean(ious)))
+    assert coarse["miou_present"] < 1.0 and coarse["miou_objects"] < coarse["miou_present"]
 
 
 def test_held_out_frames_may_come_from_val_plans_but_never_from_test_plans():
