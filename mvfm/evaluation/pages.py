@@ -5,8 +5,9 @@ typed by hand:
 
     data/perception/<name>/metrics.json   a pretraining run's held-out metrics (``mvfm pretrain``), with the
     data/perception/<name>/recipe.yaml    recipe it ran
-    data/pipelines/<name>/pipeline.json   an ``mvfm pipeline`` folder's stage record, and its evaluation
-    data/pipelines/<name>/eval/*.json     reports (``mvfm rl eval``), without the per-episode lists
+    data/pipelines/<name>/pipeline.json   an ``mvfm pipeline`` folder's stage record, the pipeline it ran
+    data/pipelines/<name>/pipeline.yaml   (where the folder has it) and its evaluation reports (``mvfm rl
+    data/pipelines/<name>/eval/*.json     eval``), without the per-episode lists
 
 :func:`add_pretraining` and :func:`add_pipeline` copy a run's files in (``mvfm results --add-pretrain`` /
 ``--add-pipeline``); :func:`write_pages` renders every page from what the data folder holds. Every number on a page
@@ -79,8 +80,8 @@ def add_pretraining(run_dir: str | Path, data: str | Path, name: str) -> Path:
     if "metrics" not in summary or "trivial" not in summary:
         raise ResultsError(f"{metrics} has no metrics/trivial sections: it is not mvfm pretrain's metrics.json")
     folder = Path(data) / "perception" / name
-    keep = {k: summary[k] for k in ("target", "heads", "global_step", "metrics", "trivial", "holdout", "throughput")
-            if k in summary}
+    keep = {k: summary[k] for k in ("target", "heads", "global_step", "metrics", "trivial", "cell_oracle", "holdout",
+                                    "throughput") if k in summary}
     atomic_write_json(folder / "metrics.json", keep, indent=1)
     recipe = run_dir / "recipe.yaml"
     if recipe.is_file():
@@ -110,6 +111,11 @@ def add_pipeline(out: str | Path, data: str | Path, name: str) -> Path:
         body = _object(report, _read_json(report))
         body.pop("episodes", None)
         atomic_write_json(folder / "eval" / report.name, body, indent=1)
+    settings = out / "pipeline.yaml"
+    if settings.is_file():
+        from mvfm.files import atomic_write_text
+
+        atomic_write_text(folder / "pipeline.yaml", settings.read_text())
     return folder
 
 
@@ -130,7 +136,9 @@ def perception_page(data: str | Path) -> str:
              "per-cell mean depth, det the prior-box predictor (each class's mean box at its frequency). "
              "`*_targets` figures are over the navigation-target classes alone, `*_objects` without the background "
              "class; per-cell figures are over the stride-16 cells the ground-truth backbone gives the policy. "
-             "For errors (abs_rel, rmse, L1) lower is better.", ""]
+             "For errors (abs_rel, rmse, L1) lower is better. The cell oracle of a seg mIoU figure knows the true "
+             "label fractions of each cell of the head's score maps (their stride in pixels beside it) and up-samples "
+             "them as the head's are: what score maps at that stride resolve.", ""]
     runs = sorted(p for p in root.glob("*/metrics.json")) if root.is_dir() else []
     if not runs:
         lines.append("No pretraining results yet: `mvfm results --add-pretrain RUN_DIR --name NAME`.")
@@ -151,10 +159,11 @@ def perception_page(data: str | Path) -> str:
                          f"{speed['batch_size']} ({speed['fit_seconds']:.0f} s), peak RSS {speed['peak_rss_mb']:.0f} "
                          f"MB, {speed.get('cpu_model', '?')}, {speed.get('cpu_count', '?')} cores")
         lines += ["; ".join(facts) + ".", "",
-                  "| head | metric | heads | trivial | better than trivial |", "|---|---|---:|---:|---|"]
+                  "| head | metric | heads | trivial | better than trivial | cell oracle |", "|---|---|---:|---:|---|---:|"]
         beaten = total = 0
         for head, values in summary.get("metrics", {}).items():
             trivial = summary.get("trivial", {}).get(head, {})
+            oracle = (summary.get("cell_oracle") or {}).get(head, {})
             for metric, value in values.items():
                 base = trivial.get(metric)
                 verdict = ""
@@ -163,7 +172,9 @@ def perception_page(data: str | Path) -> str:
                     better = mine < theirs if lower_is_better(metric) else mine > theirs
                     verdict = "yes" if better else "**no**"
                     beaten, total = beaten + better, total + 1
-                lines.append(f"| {head} | {metric} | {_fmt(value)} | {_fmt(base)} | {verdict} |")
+                reference = (f"{_fmt(oracle[metric])} (stride {oracle.get('stride_px', 0):.0f})"
+                             if metric in oracle else "")
+                lines.append(f"| {head} | {metric} | {_fmt(value)} | {_fmt(base)} | {verdict} | {reference} |")
         lines += ["", f"Better than the trivial predictor on {beaten} of {total} figures.", ""]
         if int(holdout.get("frames", 0)) < GOAL_FRAMES:
             continue
@@ -197,12 +208,16 @@ def ladder_page(data: str | Path) -> str:
     folders = sorted(p.parent for p in root.glob("*/pipeline.json")) if root.is_dir() else []
     if not folders:
         lines.append("No pipeline results yet: `mvfm results --add-pipeline OUT --name NAME`.")
+    lines += _ladder_tables(folders, Path(data))
     for folder in folders:
         state = _object(folder / "pipeline.json", _read_json(folder / "pipeline.json"))
         reports = {p.stem: _object(p, _read_json(p)) for p in sorted((folder / "eval").glob("*.json"))}
         order = sorted(reports, key=lambda n: (n in ("random",) or n in LADDER_ORDER, n))
         lines += [f"## {folder.name}", "", f"Source: `{folder.relative_to(Path(data).parent)}/` (pipeline.json, "
-                  f"eval/*.json).", ""]
+                  f"{'pipeline.yaml, ' if (folder / 'pipeline.yaml').is_file() else ''}eval/*.json).", ""]
+        recipe = _recipe_line(folder)
+        if recipe:
+            lines += [recipe, ""]
         stages = [f"{stage} {info['seconds'] / 60:.0f} min" for stage, info in state.items()
                   if isinstance(info, dict) and isinstance(info.get("seconds"), (int, float))]
         if stages:
@@ -218,6 +233,70 @@ def ladder_page(data: str | Path) -> str:
                          f"{_pct_ci(overall, 'spl')} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _episode_set(report: dict[str, Any]) -> tuple[str, int, int]:
+    """What a report was evaluated on: (episodes file or split, number of episodes, step limit)."""
+    meta, overall = report.get("metadata", {}), report.get("overall", {})
+    where = str(meta.get("episodes_file") or meta.get("split", ""))
+    return where, int(overall.get("num_episodes", meta.get("num_episodes", 0)) or 0), int(meta.get("max_steps", 0) or 0)
+
+
+def _ladder_tables(folders: list[Path], data: Path) -> list[str]:
+    """One table per set of episodes that several pipelines were evaluated on: each pipeline's trained agent,
+    then the reference agents (from the first pipeline that has them)."""
+    groups: dict[tuple[str, int, int], list[tuple[str, dict[str, Any]]]] = {}
+    references: dict[tuple[str, int, int], dict[str, dict[str, Any]]] = {}
+    for folder in folders:
+        for path in sorted((folder / "eval").glob("*.json")):
+            report = _object(path, _read_json(path))
+            key = _episode_set(report)
+            if path.stem in ("random", "oracle"):
+                references.setdefault(key, {}).setdefault(path.stem, report)
+            else:  # the pipeline's trained agent, named by the folder it was copied to
+                groups.setdefault(key, []).append((folder.name, report))
+    lines: list[str] = []
+    for key, trained in groups.items():
+        if len(trained) < 2:
+            continue
+        where, count, limit = key
+        lines += [f"## The ladder: {count} episodes of {where}, {limit}-step limit", "",
+                  "Every pipeline evaluated on these episodes (sources in its own section below), then the reference "
+                  "agents.", "", "| agent | SR % [95% CI] | SPL % [95% CI] |", "|---|---:|---:|"]
+        for name, report in sorted(trained, key=lambda t: -float(t[1].get("overall", {}).get("success_rate", 0))):
+            lines.append(f"| {name} | {_pct_ci(report.get('overall', {}), 'success_rate')} | "
+                         f"{_pct_ci(report.get('overall', {}), 'spl')} |")
+        for agent in ("oracle", "random"):
+            if agent in references.get(key, {}):
+                overall = references[key][agent].get("overall", {})
+                lines.append(f"| {agent} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} |")
+        lines.append("")
+    return lines
+
+
+def _recipe_line(folder: Path) -> str:
+    """What a pipeline ran, from its ``pipeline.yaml``: the pretraining recipe and the rl fit config, with their
+    overrides ("" when the folder has no pipeline.yaml)."""
+    path = folder / "pipeline.yaml"
+    if not path.is_file():
+        return ""
+    from mvfm.config_files import ConfigFileError, load_yaml_mapping
+
+    try:
+        settings = load_yaml_mapping(path, "pipeline file", "fit: {config: configs/cpu_nav.yaml}")
+    except ConfigFileError as exc:
+        raise ResultsError(f"{exc}; copy it in again with mvfm results --add-pipeline") from None
+    parts = []
+    pre, fit = settings.get("pretrain"), settings.get("fit") or {}
+    if isinstance(pre, dict):
+        parts.append(f"pretraining `{pre.get('recipe')}`" + "".join(f" `{o}`" for o in pre.get("overrides") or []))
+    elif fit.get("pretrained"):
+        parts.append(f"the pretrained stack `{fit['pretrained']}`")
+    else:
+        parts.append("no pretrained heads")
+    policy = f"model `{fit['model']}`" if fit.get("model") else f"heads `{fit.get('heads')}`"
+    parts.append(f"rl fit `{fit.get('config')}` with {policy}" + "".join(f" `{o}`" for o in fit.get("overrides") or []))
+    return "Recipe: " + "; ".join(parts) + "."
 
 
 PAGES = {"perception.md": perception_page, "ladder.md": ladder_page}

@@ -8,6 +8,7 @@ stage does exactly what a user types, into one folder::
     <out>/rl/<name>/        the rl fit run (checkpoints, csv, mlflow_run_id)
     <out>/eval/<agent>.json the evaluation reports (``mvfm rl eval --out``)
     <out>/mlflow.db         every stage's MLflow runs
+    <out>/pipeline.yaml     the resolved pipeline (a folder that ran other settings is refused)
     <out>/pipeline.json     which stages finished (written atomically after each)
 
 Run again after a kill, the pipeline skips the finished stages and resumes the one that was running: pretraining
@@ -54,6 +55,11 @@ class FitStage:
     """Comma-separated heads of the policy (none: f_im only)."""
     config: str = "configs/cpu_nav.yaml"
     """The rl fit config (a path or a packaged name)."""
+    model: str | None = None
+    """A model name (``mvfm models list``, e.g. a3c) instead of ``heads``: ``rl fit --model NAME``."""
+    pretrained: str | None = None
+    """The pretrained stack (a ``latest.json`` or a pretraining run folder) when the pipeline has no pretraining
+    stage; null there: the policy uses no pretrained heads."""
     overrides: list[str] = field(default_factory=list)
     """``key=value`` config overrides."""
 
@@ -103,6 +109,9 @@ def load_pipeline(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     if not pipeline.name or pipeline.name in (".", "..") or "/" in pipeline.name or os.sep in pipeline.name:
         raise PipelineError(f"pipeline key 'name' is {pipeline.name!r}; it names the folder <out>/rl/<name>: give "
                             f"one path component such as nav")
+    if pipeline.pretrain is not None and pipeline.fit.pretrained is not None:
+        raise PipelineError("pipeline keys 'pretrain' and 'fit.pretrained' both name the policy's heads: set "
+                            "pretrain: null to use fit.pretrained, or drop fit.pretrained")
     for agent in pipeline.eval.agents:
         if agent not in ("random", "oracle"):
             raise PipelineError(f"pipeline key 'eval.agents' holds {agent!r}; reference agents are random, oracle")
@@ -152,6 +161,22 @@ def print_eval_table(reports: dict[str, dict], reference: bool = False, stream=N
         print(f" paper (AI2-THOR, not ProcRoom; Table I): {cells} (SR / SPL %)", file=stream)
 
 
+def _record_settings(out: Path, pipeline: Pipeline) -> None:
+    """Write the resolved pipeline to ``<out>/pipeline.yaml`` (what ``mvfm results`` shows beside its figures);
+    a folder that ran other settings is refused, so that its stages are never mixed."""
+    from omegaconf import OmegaConf
+
+    from mvfm.files import atomic_write_text
+
+    text = OmegaConf.to_yaml(OmegaConf.structured(pipeline))
+    path = out / "pipeline.yaml"
+    if path.is_file() and path.read_text() != text:
+        raise PipelineError(f"{out} holds a pipeline run with other settings ({path}): use another --out, or "
+                            f"delete {out} to start again")
+    if not path.is_file():
+        atomic_write_text(path, text)
+
+
 def _state(out: Path) -> dict[str, Any]:
     path = out / "pipeline.json"
     if not path.is_file():
@@ -180,6 +205,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
     """Run (or resume) the pipeline's stages into ``out``; returns the evaluation reports by agent."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    _record_settings(out, pipeline)
     state = _state(out)
     uri = f"sqlite:///{out.resolve() / 'mlflow.db'}"
     timings: dict[str, float] = {}
@@ -200,8 +226,12 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
         if (run_dir / "checkpoints" / "last.ckpt").is_file():
             cmd = ["rl", "fit", "--resume", str(run_dir)]
         else:
-            pretrained = ["--pretrained", str(latest)] if pipeline.pretrain is not None else []
-            cmd = ["rl", "fit", "--heads", f.heads, "--config", f.config, *pretrained,
+            if pipeline.pretrain is not None:
+                pretrained = ["--pretrained", str(latest)]
+            else:
+                pretrained = ["--pretrained", f.pretrained] if f.pretrained else []
+            policy = ["--model", f.model] if f.model else ["--heads", f.heads]
+            cmd = ["rl", "fit", *policy, "--config", f.config, *pretrained,
                    f"trainer.run_dir={out / 'rl'}", f"trainer.run_name={pipeline.name}", f"trainer.mlflow_uri={uri}",
                    *f.overrides]
         run_cli(cmd, what="rl fit")

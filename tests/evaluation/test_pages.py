@@ -17,6 +17,7 @@ def _pretraining_run(tmp_path):
                     "dep": {"abs_rel": 0.25, "delta_1_25": 0.50}},
         "trivial": {"seg": {"miou_present": 0.02, "cell_fraction_l1": 0.35},
                     "dep": {"abs_rel": 0.20, "delta_1_25": 0.50}},
+        "cell_oracle": {"seg": {"stride_px": 16.0, "miou_present": 0.22}},
         "holdout": {"frames": 2048, "plans": ["bedroom_01", "kitchen_02"]},
         "throughput": {"steps": 40, "batch_size": 8, "fit_seconds": 16.0, "frames_per_s": 20.0,
                        "peak_rss_mb": 900.0, "cpu_model": "Test CPU", "cpu_count": 2},
@@ -52,10 +53,10 @@ def test_perception_page_sets_each_figure_beside_its_trivial_predictor(tmp_path)
     assert "run_dir" not in kept and kept["metrics"]["seg"]["miou_present"] == 0.45  # no machine paths kept
     assert (folder / "recipe.yaml").read_text() == "experiment: pretrain-test\n"
     page = perception_page(data)
-    assert "| seg | miou_present | 0.4500 | 0.0200 | yes |" in page
-    assert "| seg | cell_fraction_l1 | 0.3000 | 0.3500 | yes |" in page  # an error: lower wins
-    assert "| dep | abs_rel | 0.2500 | 0.2000 | **no** |" in page
-    assert "| dep | delta_1_25 | 0.5000 | 0.5000 | **no** |" in page  # a tie is no win
+    assert "| seg | miou_present | 0.4500 | 0.0200 | yes | 0.2200 (stride 16) |" in page
+    assert "| seg | cell_fraction_l1 | 0.3000 | 0.3500 | yes |  |" in page  # an error: lower wins
+    assert "| dep | abs_rel | 0.2500 | 0.2000 | **no** |  |" in page
+    assert "| dep | delta_1_25 | 0.5000 | 0.5000 | **no** |  |" in page  # a tie is no win
     assert "Better than the trivial predictor on 2 of 4 figures." in page
     assert "held-out: 2048 frames of 2 plans" in page and "20.0 frames/s" in page and "Test CPU" in page
     assert "| nav | seg miou_present | >= 0.40 | 0.4500 | yes |" in page
@@ -75,6 +76,34 @@ def test_ladder_page_lists_the_agents_with_cis_and_stage_times(tmp_path):
     assert [r.split(" | ")[0] for r in rows] == ["| nav", "| oracle", "| random"]
     assert rows[0] == "| nav | 1200 | test | 200 | 55.0 [52.1, 57.9] | 27.5 [26.1, 28.9] |"
     assert "Wall time: pretrain 30 min, fit 60 min." in page
+
+
+def test_pipelines_on_the_same_episodes_make_one_ladder_with_their_recipes(tmp_path):
+    data = tmp_path / "data"
+    old = _pipeline(tmp_path)
+    (old / "pipeline.yaml").write_text("name: nav\npretrain: {target: all, recipe: pretrain/nav.yaml, overrides: []}\n"
+                                       "fit: {heads: 'det,seg,dep', config: configs/cpu_nav.yaml, model: null, "
+                                       "pretrained: null, overrides: [trainer.max_updates=5000]}\n")
+    add_pipeline(old, data, "old-heads")
+    gt = tmp_path / "runs/gt"
+    (gt / "eval").mkdir(parents=True)
+    (gt / "pipeline.json").write_text(json.dumps({"fit": {"done": True, "seconds": 3000}}))
+    (gt / "pipeline.yaml").write_text("name: gt\npretrain: null\nfit: {heads: none, config: configs/gt_nav.yaml, "
+                                      "model: null, pretrained: null, overrides: []}\n")
+    (gt / "eval/gt.json").write_text(json.dumps(_report(0.7, 0.67, 0.73, 1200)))
+    (gt / "eval/random.json").write_text(json.dumps(_report(0.04, 0.03, 0.05, 1200)))
+    add_pipeline(gt, data, "gt-bound")
+    (gt / "eval/gt.json").write_text(json.dumps(_report(0.6, 0.5, 0.7, 100)))  # other episodes: not this ladder
+    add_pipeline(gt, data, "gt-100")
+    page = ladder_page(data)
+    ladder = page.split("## The ladder: 1200 episodes of test, 200-step limit")[1].split("\n## ")[0]
+    rows = [line.split(" | ")[0] for line in ladder.splitlines() if line.startswith("| ") and "agent" not in line]
+    assert rows == ["| gt-bound", "| old-heads", "| oracle", "| random"]  # by SR, then the references
+    assert "| gt-bound | 70.0 [67.0, 73.0] | 35.0 [33.5, 36.5] |" in ladder
+    assert "| random | 4.0 [3.0, 5.0] |" in ladder  # the reference agent of the first folder by name (gt-100)
+    assert ("Recipe: pretraining `pretrain/nav.yaml`; rl fit `configs/cpu_nav.yaml` with heads `det,seg,dep` "
+            "`trainer.max_updates=5000`.") in page
+    assert "Recipe: no pretrained heads; rl fit `configs/gt_nav.yaml` with heads `none`." in page
 
 
 def test_bad_inputs_name_the_file_and_the_fix(tmp_path):

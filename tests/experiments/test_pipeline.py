@@ -57,6 +57,36 @@ def test_stages_run_in_order_into_one_folder_and_end_with_the_table(tmp_path, mo
     assert " nav " in out and "50.00" in out and "AI2-THOR, not ProcRoom" in out
 
 
+@pytest.mark.parametrize("name, fit_head", [("gt", ["--heads", "none", "--config", "configs/gt_nav.yaml"]),
+                                            ("a3c", ["--model", "a3c", "--config", "configs/cpu_nav.yaml",
+                                                     "--pretrained", "runs/nav/pretrain/latest.json"])])
+def test_the_ladders_pipelines_train_without_pretraining_and_evaluate_on_the_nav_episodes(tmp_path, monkeypatch,
+                                                                                         name, fit_head):
+    fake = FakeCli(tmp_path)
+    monkeypatch.setattr(pl, "run_cli", fake)
+    pl.run_pipeline(pl.load_pipeline(f"configs/pipelines/{name}.yaml"), tmp_path)
+    nav = pl.load_pipeline("configs/pipelines/nav.yaml")
+    assert [c[:2] for c in fake.commands] == [["rl", "fit"], ["rl", "eval"], ["rl", "eval"], ["rl", "eval"]]
+    assert fake.commands[0][2:2 + len(fit_head)] == fit_head
+    assert pl.load_pipeline(f"configs/pipelines/{name}.yaml").eval == nav.eval  # the same episodes as the nav rung
+
+
+def test_a_pipeline_without_pretraining_trains_a_named_model_on_a_given_stack(tmp_path, monkeypatch):
+    fake = FakeCli(tmp_path)
+    monkeypatch.setattr(pl, "run_cli", fake)
+    pipeline = pl.load_pipeline("configs/pipelines/nav.yaml", ["pretrain=null", "fit.model=a3c",
+                                                                "fit.pretrained=runs/nav/pretrain/latest.json"])
+    pl.run_pipeline(pipeline, tmp_path)
+    fit = fake.commands[0]
+    assert fit[:4] == ["rl", "fit", "--model", "a3c"] and "--heads" not in fit
+    assert fit[fit.index("--pretrained") + 1] == "runs/nav/pretrain/latest.json"
+    assert "fit:\n  heads: det,seg,dep\n  config: configs/cpu_nav.yaml\n  model: a3c" in (tmp_path / "pipeline.yaml").read_text()
+    with pytest.raises(pl.PipelineError, match="holds a pipeline run with other settings"):
+        pl.run_pipeline(pl.load_pipeline("configs/pipelines/nav.yaml"), tmp_path)
+    with pytest.raises(pl.PipelineError, match="both name the policy's heads"):
+        pl.load_pipeline("configs/pipelines/nav.yaml", ["fit.pretrained=x/latest.json"])
+
+
 @pytest.mark.parametrize("killed", ["pretrain all", "rl fit"])
 def test_a_killed_stage_resumes_and_finished_stages_are_skipped(tmp_path, monkeypatch, killed):
     fake = FakeCli(tmp_path, fail=killed)
