@@ -105,7 +105,7 @@ def add_pipeline(out: str | Path, data: str | Path, name: str) -> Path:
         raise ResultsError(f"{out / 'eval'} holds no evaluation report: run mvfm pipeline ... --stages eval first")
     folder = Path(data) / "pipelines" / name
     atomic_write_json(folder / "pipeline.json", {k: {kk: vv for kk, vv in v.items() if kk in ("done", "finished",
-                                                 "seconds")} for k, v in state.items() if isinstance(v, dict)},
+                                                 "seconds", "resumed")} for k, v in state.items() if isinstance(v, dict)},
                       indent=1)
     for report in reports:
         body = _object(report, _read_json(report))
@@ -218,7 +218,9 @@ def ladder_page(data: str | Path) -> str:
         recipe = _recipe_line(folder)
         if recipe:
             lines += [recipe, ""]
-        stages = [f"{stage} {info['seconds'] / 60:.0f} min" for stage, info in state.items()
+        stages = [f"{stage} {info['seconds'] / 60:.0f} min" + (" (its last invocation only: resumed after a stop)"
+                                                            if info.get("resumed") else "")
+                  for stage, info in state.items()
                   if isinstance(info, dict) and isinstance(info.get("seconds"), (int, float))]
         if stages:
             lines += ["Wall time: " + ", ".join(stages) + ".", ""]

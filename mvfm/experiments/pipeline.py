@@ -214,16 +214,18 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
         p = pipeline.pretrain
         t = time.perf_counter()
         cmd = ["pretrain", p.target, "--recipe", p.recipe, "--runs-dir", str(out), "--tracking-uri", uri, *p.overrides]
-        if _pretrain_runs(out, p.target):
+        resumed = bool(_pretrain_runs(out, p.target))
+        if resumed:
             cmd += ["--resume"]
         run_cli(cmd, what="pretraining")
         timings["pretrain"] = time.perf_counter() - t
-        _mark(out, state, "pretrain", latest=str(latest), seconds=round(timings["pretrain"]))
+        _mark(out, state, "pretrain", latest=str(latest), seconds=round(timings["pretrain"]), resumed=resumed)
     run_dir = out / "rl" / pipeline.name
     if "fit" in stages and not state.get("fit", {}).get("done"):
         f = pipeline.fit
         t = time.perf_counter()
-        if (run_dir / "checkpoints" / "last.ckpt").is_file():
+        resumed = (run_dir / "checkpoints" / "last.ckpt").is_file()
+        if resumed:
             cmd = ["rl", "fit", "--resume", str(run_dir)]
         else:
             if pipeline.pretrain is not None:
@@ -236,7 +238,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
                    *f.overrides]
         run_cli(cmd, what="rl fit")
         timings["fit"] = time.perf_counter() - t
-        _mark(out, state, "fit", run=str(run_dir), seconds=round(timings["fit"]))
+        _mark(out, state, "fit", run=str(run_dir), seconds=round(timings["fit"]), resumed=resumed)
     reports: dict[str, dict] = {}
     if "eval" in stages:
         e = pipeline.eval

@@ -39,7 +39,7 @@ def _pipeline(tmp_path):
     (out / "eval").mkdir(parents=True)
     (out / "pipeline.json").write_text(json.dumps({
         "pretrain": {"done": True, "seconds": 1800, "latest": "/abs/latest.json"},
-        "fit": {"done": True, "seconds": 3600, "run": "/abs/run"}}))
+        "fit": {"done": True, "seconds": 3600, "run": "/abs/run", "resumed": True}}))
     (out / "eval/random.json").write_text(json.dumps(_report(0.05, 0.04, 0.06, 1200)))
     (out / "eval/oracle.json").write_text(json.dumps(_report(1.0, 1.0, 1.0, 1200)))
     (out / "eval/nav.json").write_text(json.dumps(_report(0.55, 0.521, 0.579, 1200)))
@@ -70,12 +70,12 @@ def test_ladder_page_lists_the_agents_with_cis_and_stage_times(tmp_path):
     folder = add_pipeline(_pipeline(tmp_path), data, "nav")
     assert "episodes" not in json.loads((folder / "eval/nav.json").read_text())
     assert json.loads((folder / "pipeline.json").read_text()) == {
-        "pretrain": {"done": True, "seconds": 1800}, "fit": {"done": True, "seconds": 3600}}
+        "pretrain": {"done": True, "seconds": 1800}, "fit": {"done": True, "seconds": 3600, "resumed": True}}
     page = ladder_page(data)
     rows = [line for line in page.splitlines() if line.startswith("| ") and "episodes" not in line]
     assert [r.split(" | ")[0] for r in rows] == ["| nav", "| oracle", "| random"]
     assert rows[0] == "| nav | 1200 | test | 200 | 55.0 [52.1, 57.9] | 27.5 [26.1, 28.9] |"
-    assert "Wall time: pretrain 30 min, fit 60 min." in page
+    assert "Wall time: pretrain 30 min, fit 60 min (its last invocation only: resumed after a stop)." in page
 
 
 def test_pipelines_on_the_same_episodes_make_one_ladder_with_their_recipes(tmp_path):

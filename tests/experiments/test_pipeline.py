@@ -101,6 +101,10 @@ def test_a_killed_stage_resumes_and_finished_stages_are_skipped(tmp_path, monkey
         assert again[0][:2] == ["pretrain", "all"] and "--resume" in again[0]
     else:
         assert again[0] == ["rl", "fit", "--resume", str(tmp_path / "rl" / "nav")]  # pretraining not repeated
+    state = json.loads((tmp_path / "pipeline.json").read_text())
+    stage = "pretrain" if killed == "pretrain all" else "fit"
+    assert state[stage]["resumed"] is True  # its seconds are those of the resumed invocation only
+    assert all(not state[s]["resumed"] for s in ("pretrain", "fit") if s != stage)
     # a third run repeats nothing: every stage is done and every report exists
     third = len(fake.commands)
     pl.run_pipeline(pipeline, tmp_path)
