@@ -202,10 +202,15 @@ def train_priors(heads: dict[str, Any], train: dict[str, np.ndarray]) -> dict[st
     if "seg" in heads and "semantic" in train:
         seg = heads["seg"]
         labels = seg.labels(torch.from_numpy(train["semantic"]).long())
-        onehot = _onehot(labels, seg.num_classes + 1)
         priors["majority_label"] = int(torch.bincount(labels[labels >= 0].flatten()).argmax())
-        priors["cell_fractions"] = _cells(onehot).mean(0)  # (L, h, w)
-        priors["cell_presence"] = (_cells(onehot) > 0).float().mean(0)
+        fractions = presence = None  # per-cell sums over the frames, a batch of one-hot maps at a time
+        for start in range(0, len(labels), BATCH):
+            cells = _cells(_onehot(labels[start:start + BATCH], seg.num_classes + 1))
+            fractions = cells.sum(0) if fractions is None else fractions + cells.sum(0)
+            presence = (cells > 0).float().sum(0) if presence is None else presence + (cells > 0).float().sum(0)
+        assert fractions is not None and presence is not None, "no training frames to take statistics of"
+        priors["cell_fractions"] = fractions / len(labels)  # (L, h, w)
+        priors["cell_presence"] = presence / len(labels)
     if "dep" in heads and "depth" in train:
         depth = torch.from_numpy(train["depth"]).float()
         priors["cell_mean_depth"] = _cells(depth[:, None])[:, 0].mean(0)  # (h, w)
