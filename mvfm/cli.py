@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pickle
 import pkgutil
 import sys
 import warnings
 
 import mvfm.commands
+from mvfm.console import one_line_warnings, quiet_libraries
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -104,7 +106,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     debug = debug or bool(getattr(args, "traceback", False))
-    from mvfm.console import one_line_warnings, quiet_libraries
 
     one_line_warnings(not debug)
     quiet_libraries()
@@ -130,8 +131,6 @@ is reported as an internal error with its type, and ``--debug`` shows where it c
 
 def error_line(exc: BaseException) -> str:
     """``exc`` as the one line the CLI prints (multi-line messages are joined; the fix stays in it)."""
-    import pickle
-
     message = " ".join(str(exc).split()) or type(exc).__name__
     if isinstance(exc, pickle.UnpicklingError):
         return (f"a file could not be unpickled ({message}): it is truncated, corrupted or not written by mvfm; "

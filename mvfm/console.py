@@ -13,8 +13,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import sys
+import time
 import warnings
 from collections.abc import Iterator
+from pathlib import Path
 from typing import TextIO
 
 QUIET_LOGGERS = ("mlflow.store.db.utils", "alembic.runtime.migration")
@@ -88,8 +90,6 @@ class CountProgress:
 
     def __init__(self, label: str, total: int, verb: str, work: str, stream: TextIO | None = None,
                  every_s: float | None = None, clock=None) -> None:
-        import time
-
         self.label, self.total, self.verb, self.work = label, total, verb, work
         self.stream = stream if stream is not None else sys.stderr
         self.tty = interactive(self.stream)
@@ -147,8 +147,6 @@ _QUIET = _WarningsAndAbove()
 def warning_line(message: Warning | str, category: type[Warning], filename: str, lineno: int) -> str:
     """A warning as mvfm prints it: ``mvfm: warning: <message>`` on one line; one that another library raised
     names its category and where it came from (``(FutureWarning from torch/nn/modules/module.py:123)``)."""
-    from pathlib import Path
-
     text = " ".join(str(message).split())
     path = Path(filename)
     package = Path(__file__).resolve().parent

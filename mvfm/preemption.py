@@ -11,7 +11,9 @@ written in ``on_train_epoch_end``, before Lightning raises its SIGTERM exit, whi
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,8 +28,6 @@ def ignore_in_worker() -> None:
     get it too, and one that dies of it can bring the main process down before :class:`Preemption` has written
     its checkpoint. The main process stops and closes its workers itself, so workers ignore both signals.
     """
-    import signal
-
     for name in SIGNALS:
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
@@ -52,9 +52,6 @@ class Preemption:
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> Preemption:
-        import signal
-        import threading
-
         if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
             for name in SIGNALS:
                 if hasattr(signal, name):
@@ -63,15 +60,11 @@ class Preemption:
         return self
 
     def __exit__(self, *exc) -> None:
-        import signal
-
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous = {}
 
     def _handle(self, signum: int, frame) -> None:
-        import signal
-
         if self.signal_name is None:
             self.signal_name = signal.Signals(signum).name
             print(f"mvfm: {self.signal_name} received: stopping {self.stopping}, writing a checkpoint", file=sys.stderr,

@@ -15,6 +15,7 @@ This module imports torch only when called, so ``mvfm --help`` stays fast.
 
 from __future__ import annotations
 
+import _compat_pickle
 import io
 import mmap
 import os
@@ -22,6 +23,7 @@ import pickle
 import pickletools
 import re
 import struct
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -130,8 +132,6 @@ def globals_holding_code(path: str | os.PathLike) -> list[str]:
     takes its two names from the strings on the stack (pushed, memoized or duplicated before), and one whose names
     are not such strings, or an extension code (``EXT1/2/4``), counts as a global that cannot be checked. A walk
     that stops early (a file cut short) keeps what it found up to there."""
-    import _compat_pickle
-
     import torch
     from torch import _weights_only_unpickler as unpickler
 
@@ -306,8 +306,6 @@ def newest_intact_checkpoint(ckpt_dir: str | os.PathLike, check: Callable[[Path]
     ``last.ckpt`` (a kill during a copy, a full disk) falls back to the one before it, with a warning naming both; a
     file that holds code (possibly crafted) stops the search instead: it is never skipped, so nothing resumes past it
     and overwrites it. ``flag`` starts the messages (``--resume``, ``--checkpoint``)."""
-    import warnings
-
     candidates = checkpoints_newest_first(ckpt_dir)
     if not candidates:
         raise FileNotFoundError(f"{flag}: no checkpoint in {ckpt_dir} to resume from; start the run without "

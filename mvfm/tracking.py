@@ -18,10 +18,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import urllib.error
+import urllib.request
 import warnings
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
+
+from mvfm.files import atomic_write_text
 
 RUN_ID_FILE = "mlflow_run_id"
 """The file in a run folder that holds its MLflow run id."""
@@ -30,6 +36,13 @@ RUN_ID_FILE = "mlflow_run_id"
 def sqlite_path(uri: str) -> Path | None:
     """The database file of a ``sqlite:///`` URI, else None."""
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
+def ensure_sqlite_folder(uri: str) -> None:
+    """Make the folder of a ``sqlite:///`` URI's database file (nothing for any other URI)."""
+    db = sqlite_path(uri)
+    if db is not None and db.parent != Path():
+        db.parent.mkdir(parents=True, exist_ok=True)
 
 
 SERVER_SCHEMES = ("http", "https")
@@ -43,8 +56,6 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
     refuses unless ``MLFLOW_ALLOW_FILE_STORE`` is set), a ``sqlite:///`` file whose folder cannot be made (``create``:
     a command that logs) or that does not exist (not ``create``: a command that only reads, which must not leave an
     empty store behind), or an ``http(s)://`` server that does not answer within 5 s."""
-    from urllib.parse import urlparse
-
     scheme = urlparse(uri).scheme
     fix = "pass a database such as sqlite:///runs/mlflow.db, or a server such as http://127.0.0.1:5000"
     if scheme in ("", "file"):
@@ -71,9 +82,6 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
                              f"({exc.strerror or exc}); {fix}") from None
         return
     if scheme in SERVER_SCHEMES:
-        import urllib.error
-        import urllib.request
-
         try:
             urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=5).close()
         except urllib.error.HTTPError:
@@ -91,8 +99,6 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
 
 def store_lock(uri: str):
     """A context manager that serialises MLflow store set-up between processes (a no-op except for sqlite)."""
-    import contextlib
-
     db = sqlite_path(uri)
     if db is None:
         return contextlib.nullcontext()
@@ -108,9 +114,7 @@ def experiment_client(uri: str, experiment: str, artifact_location: str | None =
     beside its runs, two sweeps) neither fail on the schema nor create the experiment twice."""
     from mlflow.tracking import MlflowClient
 
-    from mvfm.evaluation.report import _ensure_sqlite_folder
-
-    _ensure_sqlite_folder(uri)
+    ensure_sqlite_folder(uri)
     with store_lock(uri):
         client = MlflowClient(tracking_uri=uri)
         exp = client.get_experiment_by_name(experiment)
@@ -187,7 +191,7 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
                 client.update_run(run_id, status="RUNNING")
             new_id = logger.run_id
             assert new_id is not None  # MLFlowLogger.run_id opens (or creates) the run first
-            _write_text(id_file, new_id)
+            atomic_write_text(id_file, new_id)
     return logger
 
 
@@ -214,9 +218,3 @@ def _last_steps(logger) -> dict[str, int]:
         if history:
             out[key] = max(m.step for m in history)
     return out
-
-
-def _write_text(path: Path, text: str) -> None:
-    from mvfm.files import atomic_write_text
-
-    atomic_write_text(path, text)

@@ -13,6 +13,7 @@ slower without native bf16).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
@@ -50,8 +51,6 @@ def cpu_share(before: dict[str, int] | None, after: dict[str, int] | None) -> di
 def cpu_identity() -> dict[str, object]:
     """The processor a benchmark ran on: ``cpu_model`` (/proc/cpuinfo), ``cpu_capability`` (torch's ATen kernel
     level, e.g. AVX2 or AVX512), ``native_bf16`` (AMX-BF16 / AVX512-BF16) and ``cpu_count``."""
-    import os
-
     from mvfm.perception.inference import cpu_capability, cpu_model_name, native_bf16
 
     return {"cpu_model": cpu_model_name(), "cpu_capability": cpu_capability(), "native_bf16": native_bf16(),

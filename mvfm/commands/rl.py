@@ -8,7 +8,7 @@ import os
 import sys
 
 from mvfm.commands import deprecated_debug_flag
-from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest
+from mvfm.perception.latest import resolve_pretrained
 
 FIT_EXAMPLES = """\
 examples:
@@ -122,24 +122,6 @@ def parse_heads(value: str) -> list[str]:
         raise ValueError(f"--heads {value!r} names {', '.join(twice)} more than once: each head is fused once, "
                          f"e.g. --heads {','.join(dict.fromkeys(names))}")
     return names
-
-
-def resolve_pretrained(value: str) -> str:
-    """``--pretrained``: a pretraining run folder, a ``latest.json`` or ``latest`` (runs/pretrain/latest.json). A
-    latest.json with a ``heads`` map stays as it is (each head is found through that map, :func:`mvfm.rl.build.
-    pretrained_files`); an older one that names only its ``run`` becomes that folder."""
-    path = os.path.join("runs", "pretrain", LATEST_FILE) if value == "latest" else value
-    if os.path.isdir(path) or not path.endswith(".json"):
-        return path
-    try:
-        latest = read_latest(path)
-    except (FileNotFoundError, LatestError) as exc:
-        raise type(exc)(f"--pretrained {value}: {exc}") from None
-    if latest is not None and latest.heads and latest.backbone is not None:
-        return path
-    if latest is None or latest.run is None:
-        raise ValueError(f"--pretrained {value}: {path} names no 'run' folder; pass the run folder instead")
-    return str(latest.run)
 
 
 def _curves(args: argparse.Namespace) -> int:

@@ -11,6 +11,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from mvfm.config_files import shipped_file
+from mvfm.envs.procroom.catalog import parse_room_id
 from mvfm.registry import load_attr
 
 EPISODE_SETS: dict[str, str] = {"procroom": "mvfm.envs.procroom.episodes:load_episodes"}
@@ -42,8 +44,6 @@ def register_episode_set(env_name: str, entry_point: str) -> None:
 
 def room_type_of(scene_id: str) -> str:
     """``kitchen_07`` -> ``kitchen`` (ProcRoom ids); other ids lose a trailing ``_<digits>`` if they have one."""
-    from mvfm.envs.procroom.catalog import parse_room_id
-
     try:
         return parse_room_id(scene_id)[0]
     except ValueError:
@@ -94,8 +94,6 @@ def fixed_episodes(env_name: str, split: str, episodes_file: str | None = None) 
         return None
     loader = load_attr(entry)
     if episodes_file is not None:
-        from mvfm.config_files import shipped_file
-
         episodes_file = shipped_file(episodes_file)  # configs/compare_episodes.json from a wheel too
     episodes = list(loader(split) if episodes_file is None else loader(split, path=episodes_file))
     if not episodes:

@@ -20,6 +20,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from mvfm.files import atomic_write_json, atomic_write_text
+
 # The head goals of the perception issue on held-out plans at the RL frame size: (head, metric, bound, higher?).
 HEAD_GOALS: tuple[tuple[str, str, float, bool], ...] = (
     ("seg", "miou_present", 0.40, True),
@@ -67,8 +69,6 @@ def _check_name(name: str) -> None:
 
 def add_pretraining(run_dir: str | Path, data: str | Path, name: str) -> Path:
     """Copy a pretraining run's ``metrics.json`` and ``recipe.yaml`` to ``<data>/perception/<name>/``."""
-    from mvfm.files import atomic_write_json, atomic_write_text
-
     run_dir = Path(run_dir)
     _check_name(name)
     metrics = run_dir / "metrics.json"
@@ -91,8 +91,6 @@ def add_pretraining(run_dir: str | Path, data: str | Path, name: str) -> Path:
 def add_pipeline(out: str | Path, data: str | Path, name: str) -> Path:
     """Copy an ``mvfm pipeline`` folder's ``pipeline.json`` and evaluation reports (without their per-episode
     lists) to ``<data>/pipelines/<name>/``."""
-    from mvfm.files import atomic_write_json
-
     out = Path(out)
     _check_name(name)
     record = out / "pipeline.json"
@@ -225,8 +223,6 @@ PAGES = {"perception.md": perception_page, "ladder.md": ladder_page}
 
 def write_pages(data: str | Path, out: str | Path) -> list[Path]:
     """Render every page from ``data`` into ``out``; returns the files written."""
-    from mvfm.files import atomic_write_text
-
     if not Path(data).is_dir():
         raise ResultsError(f"result data folder {data} does not exist: pass --data (docs/results/data in a checkout)")
     written = []

@@ -8,8 +8,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from mvfm.envs.procroom.catalog import SPLITS, split_of
 from mvfm.evaluation.metrics import Evaluation, Summary
+from mvfm.files import atomic_write_json
 from mvfm.paper import TABLE_I
+from mvfm.tracking import ensure_sqlite_folder, store_lock
 
 DEFAULT_TRACKING_URI = "sqlite:///runs/mlflow.db"
 DEFAULT_EXPERIMENT = "mvfm-eval"
@@ -20,8 +23,6 @@ PAPER_TABLE_I = TABLE_I
 
 def write_json(path: str | os.PathLike, data: Any) -> str:
     """Write ``data`` as JSON to ``path`` atomically (:func:`mvfm.files.atomic_write`)."""
-    from mvfm.files import atomic_write_json
-
     atomic_write_json(path, _jsonable(data), indent=2, allow_nan=False)
     return os.fspath(path)
 
@@ -55,11 +56,9 @@ def log_to_mlflow(
     """Log the metrics (flat names) and parameters of an evaluation as one MLflow run; returns its id."""
     import mlflow
 
-    _ensure_sqlite_folder(tracking_uri)
+    ensure_sqlite_folder(tracking_uri)
     client_uri = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(tracking_uri)
-    from mvfm.tracking import store_lock
-
     try:
         with store_lock(tracking_uri):  # evaluations started at once on a fresh sqlite store create it one at a time
             if mlflow.get_experiment_by_name(experiment) is None:
@@ -74,14 +73,6 @@ def log_to_mlflow(
             return run.info.run_id
     finally:
         mlflow.set_tracking_uri(client_uri)
-
-
-def _ensure_sqlite_folder(tracking_uri: str) -> None:
-    if tracking_uri.startswith("sqlite:///"):
-        db = tracking_uri[len("sqlite:///") :]
-        folder = os.path.dirname(db)
-        if folder:
-            os.makedirs(folder, exist_ok=True)
 
 
 def _artifact_location(tracking_uri: str, experiment: str) -> str | None:
@@ -106,8 +97,6 @@ def _ci(ci: tuple[float, float]) -> str:
 def test_plan(scene_id: str) -> bool:
     """Whether ``scene_id`` is one of the paper's test floor plans, 27-30 of each room type: ProcRoom's
     ``kitchen_27`` .. ``bathroom_30`` or iTHOR's ``FloorPlan27`` .. ``FloorPlan430``."""
-    from mvfm.envs.procroom.catalog import SPLITS, split_of
-
     if scene_id.startswith("FloorPlan") and scene_id[len("FloorPlan"):].isdigit():
         return int(scene_id[len("FloorPlan"):]) % 100 in SPLITS["test"]
     try:

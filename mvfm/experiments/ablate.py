@@ -19,6 +19,7 @@ evaluation; a sweep name that exists with other settings is refused.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import subprocess
@@ -30,7 +31,14 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.checksums import sha256_file
-from mvfm.files import atomic_write_json
+from mvfm.config_files import shipped_file
+from mvfm.console import duration
+from mvfm.evaluation.episodes import evaluation_episodes
+from mvfm.files import RunDirLock, atomic_write_json, folder_name
+from mvfm.perception.latest import resolve_pretrained
+from mvfm.rl.config import load_config
+from mvfm.rl.presets import get_preset
+from mvfm.tracking import check_tracking_uri, experiment_client
 
 SWEEP_FORMAT = 1
 REFERENCE_AGENTS = ("random", "oracle")
@@ -114,9 +122,6 @@ def _git_commit() -> str:
 
 def validate_spec(spec: SweepSpec) -> None:
     """Every model and reference named exists, seeds are unique, the files exist: before anything is started."""
-    from mvfm.files import folder_name
-    from mvfm.rl.presets import get_preset
-
     folder_name(spec.name, "--name", "pass --out PATH, the folder of sweeps")
     if not spec.models:
         raise ValueError("--models is empty: name at least one model (`mvfm models list`)")
@@ -136,8 +141,6 @@ def validate_spec(spec: SweepSpec) -> None:
     if spec.eval_max_steps < 1:
         raise ValueError(f"--eval-max-steps must be >= 1, got {spec.eval_max_steps}")
     # the config and overrides must load for every model, or the sweep would fail hours in
-    from mvfm.rl.config import load_config
-
     for m in spec.models:
         load_config(spec.config, [*get_preset(m).config_overrides(), *spec.overrides])
 
@@ -201,8 +204,6 @@ class SweepProgress:
 
     def summary(self) -> str:
         """``3/7 children done, ETA 1h20m`` (``ETA -`` while unknown)."""
-        from mvfm.console import duration
-
         eta = self.eta_s()
         return f"{self.done}/{self.total} children done, ETA {'-' if eta is None else duration(eta)}"
 
@@ -238,8 +239,6 @@ class Sweep:
     def _experiment_id(self) -> str:
         """The sweep's experiment, created if missing (artifacts inside the sweep folder for a local store), and
         the client, both opened under the store's lock (``mvfm.tracking.experiment_client``)."""
-        from mvfm.tracking import experiment_client
-
         location = None
         if self.tracking_uri.startswith(("sqlite:///", "file:")):  # artifacts inside the sweep folder
             location = (self.dir.resolve() / "mlartifacts").as_uri()
@@ -323,9 +322,6 @@ class Sweep:
         {child name: its status}. After a child fails no new child starts; the running ones finish, then the first
         error is raised (starting the sweep again continues it). The sweep folder is locked while it runs
         (:class:`mvfm.files.RunDirLock`): a second ``mvfm ablate`` of the same sweep fails at once."""
-        from mvfm.files import RunDirLock
-        from mvfm.tracking import check_tracking_uri
-
         check_tracking_uri(self.tracking_uri)  # before the sweep folder is made
         with RunDirLock(self.dir, "sweep folder"):
             return self._run()
@@ -400,8 +396,6 @@ class Sweep:
         if not (self.dir / "sweep.json").is_file():
             raise FileNotFoundError(f"no sweep {self.spec.name!r} in {self.dir.parent} to time: run `mvfm ablate` "
                                     "with these arguments (without --retime-inference) first")
-        from mvfm.files import RunDirLock
-        from mvfm.tracking import check_tracking_uri
 
         check_tracking_uri(self.tracking_uri)
         with RunDirLock(self.dir, "sweep folder"):
@@ -544,9 +538,6 @@ class Sweep:
         return report
 
     def _frame_size(self) -> int | None:
-        from mvfm.rl.config import load_config
-        from mvfm.rl.presets import get_preset
-
         cfg = load_config(self.spec.config, [*get_preset(self.spec.models[0]).config_overrides(),
                                              *self.spec.overrides])
         return cfg.env.frame_size_px
@@ -566,7 +557,6 @@ class Sweep:
     def _time_agent(self, folder: Path) -> float:
         import numpy as np
 
-        from mvfm.evaluation.episodes import evaluation_episodes
         from mvfm.evaluation.runner import eval_env_factory
         from mvfm.rl.agent import load_agent
 
@@ -592,8 +582,6 @@ class Sweep:
         return float(np.median(times[3:]))  # the first steps warm up allocators and caches
 
     def _log_eval(self, run_id: str, folder: Path, report: dict[str, Any], reference: bool) -> None:
-        import math
-
         metrics = {}
         for group, key in (("overall", "all"), ("at_least_min_steps", "l5")):
             summary = report.get(group) or {}
@@ -624,14 +612,11 @@ def spec_from_args(args) -> SweepSpec:
         seeds = [int(s) for s in names(args.seeds)]
     except ValueError:
         raise ValueError(f"--seeds must be comma-separated integers, e.g. 0,1,2 (got {args.seeds!r})") from None
-    from mvfm.config_files import shipped_file
 
     config = shipped_file(args.config) if args.config else None  # configs/compare.yaml from a wheel too
     episodes_file = shipped_file(args.episodes_file) if args.episodes_file else None
     pretrained = None
     if args.pretrained:
-        from mvfm.commands.rl import resolve_pretrained
-
         pretrained = resolve_pretrained(args.pretrained)
     spec = SweepSpec(
         name=args.name, models=names(args.models), seeds=seeds, config=config,

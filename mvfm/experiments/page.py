@@ -13,6 +13,8 @@ import os
 import re
 from typing import Any
 
+from mvfm.files import atomic_write_text
+
 SECTION_KEYS = ("heading", "markdown_table", "images", "text")
 
 _SCRIPT = """
@@ -129,8 +131,6 @@ def write_page(out_dir: str, title: str, sections: list[dict]) -> str:
         f"<title>{html.escape(title)}</title>\n<style>{_STYLE}</style>\n</head>\n<body>\n"
         f"<h1>{html.escape(title)}</h1>\n{body}\n<script>{_SCRIPT}</script>\n</body>\n</html>\n"
     )
-    from mvfm.files import atomic_write_text
-
     path = os.path.join(out_dir, "index.html")
     atomic_write_text(path, page)
     return path

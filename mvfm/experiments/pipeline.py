@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvfm.config_files import find_file, load_structured, read_yaml
+from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
 
 
@@ -95,8 +97,6 @@ STAGES = ("pretrain", "fit", "eval")
 
 def load_pipeline(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Pipeline:
     """A pipeline file (a path or a packaged name such as ``configs/pipelines/nav.yaml``) plus overrides."""
-    from mvfm.config_files import find_file, load_structured, read_yaml
-
     file = find_file("configs", path, PipelineError)
     layer = read_yaml(file, "pipeline file", "fit: {config: configs/cpu_nav.yaml}")
     pipeline = load_structured(Pipeline, [(str(path), layer)], overrides, error=PipelineError)
@@ -166,8 +166,6 @@ def _state(out: Path) -> dict[str, Any]:
 
 
 def _mark(out: Path, state: dict[str, Any], stage: str, **info: Any) -> None:
-    from mvfm.files import atomic_write_json
-
     state[stage] = {"done": True, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **info}
     atomic_write_json(out / "pipeline.json", state, indent=1)
 

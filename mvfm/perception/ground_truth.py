@@ -1,35 +1,25 @@
 """Ground-truth perception: the env's own semantic and depth maps fed to the policy in place of learned heads.
 
 An upper bound that tells a perception problem from a policy problem. The env encodes its ground truth into the
-observation's ``rgb`` frame (ProcRoom ``ground_truth_frames=True``: red = semantic class id, green = depth in
-steps of :data:`DEPTH_STEP_M`), so every fast path that works on frames (offline caches, whole-scene feature
-tables, the evaluation) works unchanged; :class:`GroundTruthBackbone` (``model.backbone=ground_truth``, with
-``--heads none``) decodes a frame into an f_im at the usual stride 16: per cell, the fraction of pixels of each
-class, the mean depth and the nearest depth (metres).
+observation's ``rgb`` frame with :func:`mvfm.envs.ground_truth.encode_ground_truth` (ProcRoom
+``ground_truth_frames=True``: red = semantic class id, green = depth in steps of :data:`DEPTH_STEP_M`), so every
+fast path that works on frames (offline caches, whole-scene feature tables, the evaluation) works unchanged;
+:class:`GroundTruthBackbone` (``model.backbone=ground_truth``, with ``--heads none``) decodes a frame into an f_im
+at the usual stride 16: per cell, the fraction of pixels of each class, the mean depth and the nearest depth
+(metres).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mvfm.envs.ground_truth import DEPTH_STEP_M, encode_ground_truth
+
 GROUND_TRUTH_BACKBONE = "ground_truth"
 """The ``model.backbone`` name of :class:`GroundTruthBackbone`."""
-DEPTH_STEP_M = 0.04
-"""Depth resolution of an encoded frame: 255 steps cover 10.2 m."""
 STRIDE = 16
-
-
-def encode_ground_truth(semantic: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """(H, W) class ids and (H, W) depth in metres -> an (H, W, 3) uint8 frame (red: class, green: depth)."""
-    if semantic.max(initial=0) > 255:
-        raise ValueError("class ids above 255 cannot be encoded in a uint8 frame")
-    out = np.zeros((*semantic.shape, 3), np.uint8)
-    out[..., 0] = semantic
-    out[..., 1] = np.clip(np.rint(np.nan_to_num(depth, nan=0.0) / DEPTH_STEP_M), 0, 255).astype(np.uint8)
-    return out
 
 
 class GroundTruthBackbone(nn.Module):
@@ -53,3 +43,6 @@ class GroundTruthBackbone(nn.Module):
         mean_depth = F.avg_pool2d(depth, STRIDE)
         min_depth = -F.max_pool2d(-depth, STRIDE)
         return torch.cat([fractions, mean_depth, min_depth], 1)
+
+
+__all__ = ["DEPTH_STEP_M", "GROUND_TRUTH_BACKBONE", "GroundTruthBackbone", "encode_ground_truth"]

@@ -116,4 +116,23 @@ def write_latest(path: str | os.PathLike, *, run: str | os.PathLike, backbone: s
     return atomic_write_text(path, json.dumps(latest, indent=1))
 
 
-__all__ = ["LATEST_FILE", "LatestError", "LatestPretrained", "read_latest", "write_latest"]
+def resolve_pretrained(value: str) -> str:
+    """``--pretrained``: a pretraining run folder, a ``latest.json`` or ``latest`` (runs/pretrain/latest.json). A
+    latest.json with a ``heads`` map stays as it is (each head is found through that map, :func:`mvfm.rl.build.
+    pretrained_files`); an older one that names only its ``run`` becomes that folder. ``mvfm rl fit`` and ``mvfm
+    ablate`` resolve their ``--pretrained`` with it."""
+    path = os.path.join("runs", "pretrain", LATEST_FILE) if value == "latest" else value
+    if os.path.isdir(path) or not path.endswith(".json"):
+        return path
+    try:
+        latest = read_latest(path)
+    except (FileNotFoundError, LatestError) as exc:
+        raise type(exc)(f"--pretrained {value}: {exc}") from None
+    if latest is not None and latest.heads and latest.backbone is not None:
+        return path
+    if latest is None or latest.run is None:
+        raise ValueError(f"--pretrained {value}: {path} names no 'run' folder; pass the run folder instead")
+    return str(latest.run)
+
+
+__all__ = ["LATEST_FILE", "LatestError", "LatestPretrained", "read_latest", "resolve_pretrained", "write_latest"]

@@ -13,6 +13,7 @@ writes it).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -21,11 +22,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from mvfm.bench._cpu import cpu_share, read_cpu_times
+from mvfm.bench._cpu import cpu_identity, cpu_share, read_cpu_times
 from mvfm.console import progress_bar, quiet_libraries
-from mvfm.files import atomic_write_text
+from mvfm.files import (
+    RunDirLock,
+    atomic_save,
+    atomic_write_text,
+    claim_run_dir,
+    folder_name,
+    refuse_existing_run,
+    remove_temporaries,
+)
 from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest, write_latest
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
+from mvfm.preemption import Preemption
+from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
+from mvfm.tracking import mlflow_logger
 
 if TYPE_CHECKING:
     from lightning.fabric.connector import _PRECISION_INPUT
@@ -146,7 +158,6 @@ def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: P
         return CSVLogger(str(run_dir), name="logs", version="")
     if uri is None:
         uri = f"sqlite:///{(runs_dir / 'mlflow.db').resolve()}"
-    from mvfm.tracking import mlflow_logger
 
     # <run>/mlflow_run_id: a resume continues that MLflow run, without the steps it redoes and without changing params
     return mlflow_logger(uri, recipe.experiment, run_dir)
@@ -173,8 +184,6 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
     """Pretrain the target's heads; returns a summary (run folder, exported files, metrics vs trivial). The run
     folder is locked (:class:`mvfm.files.RunDirLock`) from the moment it is known (a resume) or claimed (a new run)
     until the run ends."""
-    import contextlib
-
     with contextlib.ExitStack() as held:
         return _pretrain(target, recipe, options, render, held)
 
@@ -184,10 +193,8 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.files import RunDirLock, claim_run_dir, folder_name, refuse_existing_run, remove_temporaries
     from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
     from mvfm.perception.progress import StepsProgressBar, StepStatusLines
-    from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
@@ -258,8 +265,6 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
         plugins=[AtomicCheckpointIO()], enable_progress_bar=progress_bar(t.progress_bar), enable_model_summary=False,
         num_sanity_val_steps=0, default_root_dir=str(run_dir),
     )
-    from mvfm.preemption import Preemption
-
     last = run_dir / "checkpoints" / "last.ckpt"
 
     def save_last() -> Path:
@@ -305,8 +310,6 @@ def fit_throughput(steps: int, batch_size: int, seconds: float, share: dict[str,
     backward of the whole stack, data loading and the in-training validations included), the process's peak RSS
     and the CPU it ran on with the share of it that was busy."""
     import resource
-
-    from mvfm.bench._cpu import cpu_identity
 
     return {"steps": steps, "batch_size": batch_size, "fit_seconds": round(seconds, 3),
             "frames_per_s": round(steps * batch_size / seconds, 2) if seconds > 0 else None,
@@ -455,7 +458,6 @@ def write_show_png(module, datamodule, path: Path, num_frames: int = 4, score_th
     for ax in axes.flat:
         ax.set_axis_off()
     fig.tight_layout()
-    from mvfm.files import atomic_save
 
     path = Path(path)
     try:

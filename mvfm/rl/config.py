@@ -14,9 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvfm import config_files
 from mvfm.config_files import Wording
 from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
+from mvfm.files import folder_name
 from mvfm.paper import SUCCESS_DISTANCE_M
+from mvfm.rl.cores import available_cores
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
 
@@ -284,11 +287,9 @@ class FitConfig:
 
 def _group_file(group: str, name: str):
     """``group=name``: the packaged ``configs/<group>/<name>.yaml`` (:mod:`mvfm.config_files`)."""
-    from mvfm.config_files import packaged, packaged_names
-
-    file = packaged("configs") / group / f"{name}.yaml"
+    file = config_files.packaged("configs") / group / f"{name}.yaml"
     if not file.is_file():
-        choices = packaged_names("configs", group)
+        choices = config_files.packaged_names("configs", group)
         raise ValueError(f"no config {group}={name}: configs/{group}/{name}.yaml does not exist; choose from "
                          f"{', '.join(choices) or '-'} (or set {group}.<key>=value: the defaults need no file)")
     return file
@@ -306,16 +307,14 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
     and default), a value out of range (:func:`validate`). The merging and its errors are the one loader's,
     :func:`mvfm.config_files.load_structured`, in the words of :class:`FitWording`.
     """
-    from mvfm.config_files import find_file, load_structured, load_yaml_mapping
-
     layers: list[tuple[str, dict[str, Any]]] = []
     if config_file is not None:
         path = Path(config_file)
         if path.is_dir():
             raise FileNotFoundError(f"config file {config_file} is a folder, not a YAML file (see configs/ for examples)")
         # a path, else the packaged config of that name (``configs/demo.yaml`` outside a checkout)
-        file = path if path.is_file() else Path(str(find_file("configs", config_file)))
-        data = load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
+        file = path if path.is_file() else Path(str(config_files.find_file("configs", config_file)))
+        data = config_files.load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
         # ``defaults: [{env: procroom_tiny}, {model: tiny}]``: those group files first, the file's own keys over them
         for entry in data.pop("defaults", None) or []:
             if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
@@ -328,7 +327,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
     for item in overrides:
         key, sep, value = item.partition("=")
         steps.append(_group_layer(key, value) if sep and key in GROUPS else item)
-    cfg = load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
+    cfg = config_files.load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
     if str(cfg.trainer.mlflow_uri).lower() == "none":  # the other commands' word for "off" (--tracking-uri none)
         cfg.trainer.mlflow_uri = None
     validate(cfg)
@@ -337,10 +336,9 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
 
 def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:
     """``group=name`` as a layer: the packaged ``configs/<group>/<name>.yaml`` under the key ``group``."""
-    from mvfm.config_files import load_yaml_mapping
-
     file = Path(str(_group_file(group, name)))
-    return f"config {group}={name} ({file})", {group: load_yaml_mapping(file, f"config {group}={name}", "num_envs: 2")}
+    data = config_files.load_yaml_mapping(file, f"config {group}={name}", "num_envs: 2")
+    return f"config {group}={name} ({file})", {group: data}
 
 
 class FitWording(Wording):
@@ -382,7 +380,6 @@ MAX_TIME_FORMAT = re.compile(r"^\d+:\d{1,2}:\d{1,2}:\d{1,2}$")
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
-    from mvfm.rl.cores import available_cores
 
     if cfg.model.arch not in available_cores():
         raise ValueError(f"model.arch: unknown architecture {cfg.model.arch!r}; choose from "
@@ -438,8 +435,6 @@ def validate(cfg: FitConfig) -> None:
     if cfg.trainer.strategy not in ("auto", "ddp"):
         raise ValueError(f"trainer.strategy must be auto or ddp, got {cfg.trainer.strategy!r}")
     if cfg.trainer.run_name is not None:
-        from mvfm.files import folder_name
-
         folder_name(cfg.trainer.run_name, "trainer.run_name", "set trainer.run_dir=PATH, the folder of runs")
 
 

@@ -9,7 +9,12 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.console import progress_bar, quiet_libraries
+from mvfm.files import RunDirLock, claim_run_dir, refuse_existing_run, remove_temporaries
+from mvfm.preemption import Preemption
 from mvfm.rl.config import FitConfig, to_dict
+from mvfm.safe_load import CheckpointLoadError, load_checkpoint, newest_intact_checkpoint, refuse_code_in
+from mvfm.safe_load import checkpoints_newest_first as newest_first
+from mvfm.tracking import mlflow_logger
 
 
 def run_name(cfg: FitConfig) -> str:
@@ -19,8 +24,6 @@ def run_name(cfg: FitConfig) -> str:
 
 def checkpoints_newest_first(run_dir: Path) -> list[Path]:
     """``<run_dir>/checkpoints``: ``last.ckpt``, then the stored checkpoints from the latest update back."""
-    from mvfm.safe_load import checkpoints_newest_first as newest_first
-
     return newest_first(Path(run_dir) / "checkpoints")
 
 
@@ -31,8 +34,6 @@ def check_resumable(ckpt: Path, what: str = "checkpoint to resume from") -> None
     Raises:
         CheckpointLoadError: crafted, truncated, corrupted, or a checkpoint of something else.
     """
-    from mvfm.safe_load import CheckpointLoadError, load_checkpoint
-
     state = load_checkpoint(ckpt, mmap=True, what=what)
     if not (isinstance(state, dict) and isinstance(state.get("mvfm"), dict) and "pytorch-lightning_version" in state):
         raise CheckpointLoadError(ckpt, f"{ckpt} is not an `mvfm rl fit` checkpoint (it has no 'mvfm' and Lightning "
@@ -42,8 +43,6 @@ def check_resumable(ckpt: Path, what: str = "checkpoint to resume from") -> None
 def intact_checkpoint(run_dir: Path, flag: str = "--resume") -> Path:
     """The newest checkpoint of ``run_dir`` that reads back as an ``rl fit`` checkpoint
     (:func:`mvfm.safe_load.newest_intact_checkpoint`); ``flag`` starts the messages (``--resume``, ``--checkpoint``)."""
-    from mvfm.safe_load import newest_intact_checkpoint
-
     what = "checkpoint to resume from" if flag == "--resume" else "checkpoint"
     return newest_intact_checkpoint(Path(run_dir) / "checkpoints", lambda p: check_resumable(p, what), flag)
 
@@ -59,8 +58,6 @@ def resume_target(cfg: FitConfig, resume: str | bool) -> tuple[Path, Path]:
         resume = str(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
     path = Path(resume)
     if path.is_file() or path.suffix == ".ckpt":
-        from mvfm.safe_load import refuse_code_in
-
         check_resumable(path)  # refuse it now, before any set-up
         run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
         refuse_code_in(run_dir / "checkpoints", path)  # the run writes last.ckpt and later ones: never over code
@@ -102,7 +99,6 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     import torch
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.files import RunDirLock, claim_run_dir, refuse_existing_run, remove_temporaries
     from mvfm.perception.lightning import AtomicCheckpointIO
     from mvfm.rl.build import check_env_memory, probe_env
     from mvfm.rl.lightning import MVFMLightning
@@ -143,8 +139,6 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         graph.save(run_dir / "scene_graph.json")
     loggers: list[Any] = []
     if cfg.trainer.mlflow_uri:
-        from mvfm.tracking import mlflow_logger
-
         # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run; trainer.mlflow_run_id
         # (mvfm ablate's child runs) names the run to log into instead
         loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir,
@@ -187,7 +181,6 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         trainer.callbacks.append(StatusLines(  # type: ignore[attr-defined]
             cfg.trainer.log_every_updates, cfg.trainer.max_updates, cfg.trainer.max_env_steps))
     ckpt_dir = run_dir / "checkpoints"
-    from mvfm.preemption import Preemption
 
     # SIGTERM/SIGUSR1: the collector stops at its next env step or table-fill batch, the last update is checkpointed
     preemption = Preemption(trainer, lambda: save_checkpoints(trainer, module, ckpt_dir), module.request_stop,

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from mvfm.checksums import sha256_file, verified_sha256
 from mvfm.envs import contract
 from mvfm.envs.contract import ACTIONS, DONE
+from mvfm.envs.ground_truth import encode_ground_truth
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
 from mvfm.envs.procroom.episodes import Episode
 from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, unpack_state
@@ -84,7 +85,7 @@ class ProcRoomConfig:
     """Rows of the padded ``boxes`` observation."""
     ground_truth_frames: bool = False
     """Replace the observed ``rgb`` by the encoded ground truth (red: semantic class id, green: depth in 4 cm
-    steps; ``mvfm.perception.ground_truth``): the ground-truth-perception upper bound
+    steps; ``mvfm.envs.ground_truth``): the ground-truth-perception upper bound
     (``model.backbone=ground_truth``)."""
     fixed_arrangement: bool = False
     """Always use arrangement 0 of each room (as SAVN's offline data has one arrangement per scene)."""
@@ -400,8 +401,6 @@ class ProcRoomEnv(TaskEnv, gym.Env):
         size = (self.frame_size_px, self.frame_size_px)
         frame = self.renderer.render(scene, x, z, rot, hor, size, outputs or self._outputs)
         if self.ground_truth_frames and "semantic" in frame and "depth" in frame:
-            from mvfm.perception.ground_truth import encode_ground_truth
-
             frame["rgb"] = encode_ground_truth(frame["semantic"], frame["depth"])
         return frame
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from mvfm.envs.procroom.catalog import CLASS_NAMES
+
 THOR_OBJECT_TYPES: tuple[str, ...] = (
     "AlarmClock", "AluminumFoil", "Apple", "ArmChair", "BaseballBat", "BasketBall", "Bathtub", "BathtubBasin",
     "Bed", "Blinds", "Book", "Boots", "Bottle", "Bowl", "Box", "Bread", "ButterKnife", "CD", "Cabinet", "Candle",
@@ -82,8 +84,6 @@ def class_names_for(vocabulary: str, object_types: Iterable[str] = ()) -> tuple[
     if vocabulary == "thor":
         return thor_class_names(object_types)
     if vocabulary == "procroom":
-        from mvfm.envs.procroom.catalog import CLASS_NAMES
-
         return tuple(CLASS_NAMES)
     raise ValueError(f"unknown class_vocabulary {vocabulary!r}; choose from {', '.join(VOCABULARIES)}")
 
