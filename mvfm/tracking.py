@@ -31,6 +31,19 @@ from mvfm.files import atomic_write_text
 
 RUN_ID_FILE = "mlflow_run_id"
 """The file in a run folder that holds its MLflow run id."""
+STORE_FILE = "mlflow.db"
+"""The sqlite database of the default MLflow store, inside the outputs folder (``--runs-dir``, default ``runs``)."""
+
+
+def tracking_uri_in(runs_dir: str | os.PathLike) -> str:
+    """The default MLflow store of the outputs folder ``runs_dir``: ``sqlite:///<runs_dir>/mlflow.db``."""
+    return f"sqlite:///{Path(runs_dir) / STORE_FILE}"
+
+
+DEFAULT_TRACKING_URI = tracking_uri_in("runs")
+"""The MLflow store every command logs to and reads from unless told otherwise: ``sqlite:///runs/mlflow.db``
+(``rl fit``'s ``trainer.mlflow_uri``, ``pretrain``, ``ablate``, ``rl eval``, ``rl curves``, ``report``); a
+command's ``--runs-dir DIR`` moves it to ``DIR/mlflow.db``."""
 
 
 def sqlite_path(uri: str) -> Path | None:
@@ -57,7 +70,7 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
     a command that logs) or that does not exist (not ``create``: a command that only reads, which must not leave an
     empty store behind), or an ``http(s)://`` server that does not answer within 5 s."""
     scheme = urlparse(uri).scheme
-    fix = "pass a database such as sqlite:///runs/mlflow.db, or a server such as http://127.0.0.1:5000"
+    fix = f"pass a database such as {DEFAULT_TRACKING_URI}, or a server such as http://127.0.0.1:5000"
     if scheme in ("", "file"):
         if os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").lower() in ("1", "true"):
             return
@@ -89,7 +102,7 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
         except (urllib.error.URLError, OSError, ValueError) as exc:
             reason = getattr(exc, "reason", exc)
             raise ValueError(f"{option} {uri}: no server answers there ({reason}); start it (`mlflow server "
-                             f"--backend-store-uri sqlite:///runs/mlflow.db --port PORT`), or {fix}") from None
+                             f"--backend-store-uri {DEFAULT_TRACKING_URI} --port PORT`), or {fix}") from None
         return
     if scheme in DATABASE_SCHEMES or scheme in HOSTED_SCHEMES:
         return

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from mvfm.evaluation.report import DEFAULT_TRACKING_URI
 from mvfm.evaluation.runner import EVAL_MAX_STEPS
+from mvfm.tracking import DEFAULT_TRACKING_URI
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -18,6 +18,7 @@ import os
 import time
 
 from mvfm.perception.latest import LATEST_FILE, read_latest
+from mvfm.tracking import tracking_uri_in
 
 FULL_SCALE = """Full scale (hours to days; a GPU helps):
   mvfm pretrain all                                   # pretrain/all.yaml: resnet50, 16k frames of 128^2
@@ -87,7 +88,7 @@ def _demo(args) -> int:
     log: list[str] = []
     t0 = time.perf_counter()
     runs = os.path.join(out, "runs")
-    uri = f"sqlite:///{os.path.abspath(runs)}/mlflow.db"
+    uri = tracking_uri_in(os.path.abspath(runs))
     os.makedirs(runs, exist_ok=True)
     if "sim" in stages:
         print("== 1. the embedded simulator (ProcRoom)")

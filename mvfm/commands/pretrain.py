@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from mvfm.commands import deprecated_debug_flag
+from mvfm.tracking import tracking_uri_in
 
 EPILOG = """\
 examples:
@@ -27,7 +28,7 @@ def _add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-name", metavar="NAME",
                    help="the run folder's name, <runs-dir>/pretrain/NAME (default <target>-<time>); an existing run "
                    "is continued only with --resume")
-    p.add_argument("--tracking-uri", help="MLflow tracking URI (default sqlite:///<runs-dir>/mlflow.db; 'none': off)")
+    p.add_argument("--tracking-uri", help=f"MLflow tracking URI (default {tracking_uri_in('<runs-dir>')}; 'none': off)")
     p.add_argument("--rebuild", action="store_true", help="render the dataset again (fixes a corrupted one)")
     p.add_argument("--keys", action="store_true", help="list every recipe key with its meaning and exit")
     deprecated_debug_flag(p)
@@ -38,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "pretrain", help="pretrain perception heads (seg, dep, det, all, or any installed head)",
         description="Pretrain perception heads with Lightning on a dataset rendered once from ProcRoom's train "
         "floor plans. Writes runs/pretrain/<run>/ (checkpoints, backbone.pt, <head>.pt, metrics.json) and "
-        "runs/pretrain/latest.json; logs to MLflow (sqlite:///<runs-dir>/mlflow.db by default).",
+        f"runs/pretrain/latest.json; logs to MLflow ({tracking_uri_in('<runs-dir>')} by default).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("target", nargs="?", help="seg, dep, det, all (= seg+dep+det jointly) or an installed head name")

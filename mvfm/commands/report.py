@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mvfm.evaluation.report import DEFAULT_TRACKING_URI
+from mvfm.tracking import DEFAULT_TRACKING_URI
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -9,6 +9,7 @@ import sys
 
 from mvfm.commands import deprecated_debug_flag
 from mvfm.perception.latest import resolve_pretrained
+from mvfm.tracking import DEFAULT_TRACKING_URI, tracking_uri_in
 
 FIT_EXAMPLES = """\
 examples:
@@ -49,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "named by trainer.run_name")
     fit.add_argument("--tracking-uri", default=None, metavar="URI",
                      help="MLflow tracking URI, 'none' for no MLflow (the same as trainer.mlflow_uri=URI|null; "
-                          "default sqlite:///runs/mlflow.db)")
+                          f"default {DEFAULT_TRACKING_URI})")
     fit.add_argument("--runs-dir", default=None, metavar="DIR",
                      help="outputs folder, as pretrain's: runs in DIR/rl/<run_name> (trainer.run_dir=DIR/rl) and "
                           "MLflow in sqlite:///DIR/mlflow.db unless --tracking-uri or trainer.mlflow_uri says "
@@ -67,7 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     curves.add_argument("runs", nargs="+", metavar="[LABEL=]RUN_DIR", help="run folders (LABEL names the curve)")
     curves.add_argument("--tracking-uri", action="append", default=None, metavar="URI",
                         help="MLflow tracking URI the runs logged to: once for all, or once per run in their order "
-                             "(default sqlite:///runs/mlflow.db, rl fit's own default)")
+                             f"(default {DEFAULT_TRACKING_URI}, rl fit's own default)")
     curves.add_argument("--out", default="outputs/curves.png", help="PNG file (default outputs/curves.png)")
     curves.set_defaults(handler=_curves)
     from mvfm.evaluation.cli import add_eval_parser
@@ -101,7 +102,7 @@ def fit_overrides(args: argparse.Namespace) -> list[str]:
     if runs_dir is not None:
         out.append(f"trainer.run_dir={os.path.join(runs_dir, 'rl')}")
         if args.tracking_uri is None and not any(o.startswith("trainer.mlflow_uri=") for o in args.overrides):
-            out.append(f"trainer.mlflow_uri=sqlite:///{os.path.join(runs_dir, 'mlflow.db')}")
+            out.append(f"trainer.mlflow_uri={tracking_uri_in(runs_dir)}")
     return out
 
 
@@ -125,7 +126,6 @@ def parse_heads(value: str) -> list[str]:
 
 
 def _curves(args: argparse.Namespace) -> int:
-    from mvfm.evaluation.report import DEFAULT_TRACKING_URI
     from mvfm.experiments.report import read_run_curves, run_curves_png
 
     uris = args.tracking_uri or [DEFAULT_TRACKING_URI]

@@ -28,8 +28,8 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     from mvfm.commands import deprecated_alias
     from mvfm.evaluation.agents import REFERENCE_AGENTS
     from mvfm.evaluation.episodes import DEFAULT_BASE_SEED, SPLITS
-    from mvfm.evaluation.report import DEFAULT_TRACKING_URI
     from mvfm.evaluation.runner import EVAL_MAX_STEPS
+    from mvfm.tracking import DEFAULT_TRACKING_URI
 
     p = rl_subparsers.add_parser(
         "eval",

@@ -12,9 +12,8 @@ from mvfm.envs.procroom.catalog import SPLITS, split_of
 from mvfm.evaluation.metrics import Evaluation, Summary
 from mvfm.files import atomic_write_json
 from mvfm.paper import TABLE_I
-from mvfm.tracking import ensure_sqlite_folder, store_lock
+from mvfm.tracking import DEFAULT_TRACKING_URI, ensure_sqlite_folder, store_lock
 
-DEFAULT_TRACKING_URI = "sqlite:///runs/mlflow.db"
 DEFAULT_EXPERIMENT = "mvfm-eval"
 
 PAPER_TABLE_I = TABLE_I

@@ -30,6 +30,7 @@ from typing import Any
 from mvfm.config_files import find_file, load_structured, read_yaml
 from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
+from mvfm.tracking import tracking_uri_in
 
 
 class PipelineError(ValueError):
@@ -179,7 +180,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     state = _state(out)
-    uri = f"sqlite:///{out.resolve() / 'mlflow.db'}"
+    uri = tracking_uri_in(out.resolve())
     timings: dict[str, float] = {}
     latest = out / "pretrain" / "latest.json"
     if "pretrain" in stages and pipeline.pretrain is not None and not state.get("pretrain", {}).get("done"):

@@ -37,7 +37,7 @@ from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest, write_
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
 from mvfm.preemption import Preemption
 from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
-from mvfm.tracking import mlflow_logger
+from mvfm.tracking import mlflow_logger, tracking_uri_in
 
 if TYPE_CHECKING:
     from lightning.fabric.connector import _PRECISION_INPUT
@@ -157,7 +157,7 @@ def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: P
     if uri is not None and uri.lower() == "none":
         return CSVLogger(str(run_dir), name="logs", version="")
     if uri is None:
-        uri = f"sqlite:///{(runs_dir / 'mlflow.db').resolve()}"
+        uri = tracking_uri_in(runs_dir.resolve())
 
     # <run>/mlflow_run_id: a resume continues that MLflow run, without the steps it redoes and without changing params
     return mlflow_logger(uri, recipe.experiment, run_dir)

@@ -20,6 +20,7 @@ from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
 from mvfm.files import folder_name
 from mvfm.paper import SUCCESS_DISTANCE_M
 from mvfm.rl.cores import available_cores
+from mvfm.tracking import DEFAULT_TRACKING_URI
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
 
@@ -248,8 +249,9 @@ class TrainerConfig:
     """Parent folder of runs; a run writes to <run_dir>/<run_name>."""
     run_name: str | None = None
     """Run folder name (None: derived from heads, meta and a timestamp)."""
-    mlflow_uri: str | None = "sqlite:///runs/mlflow.db"
-    """MLflow tracking URI (null or none: no MLflow logging; ``--tracking-uri`` sets it too)."""
+    mlflow_uri: str | None = DEFAULT_TRACKING_URI
+    """MLflow tracking URI (null or none: no MLflow logging; ``--tracking-uri`` sets it too; default: the one
+    default store, ``mvfm.tracking.DEFAULT_TRACKING_URI``)."""
     experiment: str = "mvfm-rl"
     """MLflow experiment name."""
     mlflow_run_id: str | None = None

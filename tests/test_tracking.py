@@ -1,0 +1,50 @@
+"""The one default MLflow store, :data:`mvfm.tracking.DEFAULT_TRACKING_URI`, used by every command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mvfm import tracking
+from mvfm.cli import build_parser, parse
+from mvfm.tracking import DEFAULT_TRACKING_URI, tracking_uri_in
+
+
+def test_the_default_store_is_runs_mlflow_db():
+    assert DEFAULT_TRACKING_URI == "sqlite:///runs/mlflow.db" == tracking_uri_in("runs")
+    assert tracking_uri_in("out/x") == "sqlite:///out/x/mlflow.db"
+    assert tracking_uri_in(Path("/abs/runs")) == "sqlite:////abs/runs/mlflow.db"
+
+
+@pytest.mark.parametrize("argv", [
+    ["rl", "eval", "--agent", "oracle"],
+    ["ablate", "--models", "A", "--name", "x"],
+    ["report", "x"],
+])
+def test_commands_that_log_or_read_default_to_it(argv):
+    assert parse(build_parser(), argv).tracking_uri == DEFAULT_TRACKING_URI
+
+
+def test_rl_fit_and_its_config_default_to_it():
+    from mvfm.commands.rl import fit_config
+    from mvfm.evaluation.report import DEFAULT_TRACKING_URI as report_default
+    from mvfm.rl.config import TrainerConfig
+
+    assert TrainerConfig().mlflow_uri == DEFAULT_TRACKING_URI == report_default
+    assert fit_config(parse(build_parser(), ["rl", "fit"])).trainer.mlflow_uri == DEFAULT_TRACKING_URI
+    assert fit_config(parse(build_parser(), ["rl", "fit", "--runs-dir", "r"])).trainer.mlflow_uri \
+        == tracking_uri_in("r")
+
+
+def test_pretrain_defaults_to_the_store_of_its_runs_dir(monkeypatch, tmp_path):
+    from mvfm.perception import pretrain
+    from mvfm.perception.recipe import Recipe
+
+    opened = []
+    monkeypatch.setattr(pretrain, "mlflow_logger", lambda uri, experiment, run_dir: opened.append(uri))
+    monkeypatch.chdir(tmp_path)
+    pretrain._make_logger(Recipe(), pretrain.RunOptions(runs_dir="runs"), Path("runs"), tmp_path / "runs" / "r")
+    # the same store as rl fit's default from this folder, named by its absolute path
+    assert tracking.sqlite_path(opened[0]) == (tmp_path / "runs" / "mlflow.db").resolve()
+    assert tracking.sqlite_path(DEFAULT_TRACKING_URI).resolve() == (tmp_path / "runs" / "mlflow.db").resolve()
