@@ -146,18 +146,22 @@ def read_yaml(file: Path | Traversable, what: str = "config file", example: str 
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The attribute docstrings of a dataclass (the string literal under each field)."""
+    """The attribute docstrings of a dataclass (the string literal under each field); a field without one takes
+    the docstring of the same field of the dataclass ``cls.field_docs_from`` names, where it names one (a section
+    that offers another schema's options, such as ``mvfm.rl.config.EnvConfig``)."""
+    source = getattr(cls, "field_docs_from", None)
+    names = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
+    docs = {k: v for k, v in field_docs(source).items() if k in names} if isinstance(source, type) else {}
     try:
         tree = ast.parse(inspect.getsource(cls))
     except (OSError, TypeError):
-        return {}
+        return docs
     body = tree.body[0].body  # type: ignore[attr-defined]
-    docs = {}
     for node, following in zip(body, body[1:]):
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
             if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant):
                 docs[node.target.id] = " ".join(str(following.value.value).split())
-    return docs
+    return {k: v for k, v in docs.items() if k in names or not names}
 
 
 def describe_keys(cls: type, prefix: str = "") -> list[str]:

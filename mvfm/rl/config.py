@@ -12,47 +12,48 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from mvfm import config_files
 from mvfm.config_files import Wording
-from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
+from mvfm.envs.procroom.config import ProcRoomConfig
 from mvfm.files import folder_name
-from mvfm.paper import SUCCESS_DISTANCE_M
 from mvfm.rl.cores import available_cores
 from mvfm.tracking import DEFAULT_TRACKING_URI
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
+_PROCROOM = ProcRoomConfig()
 
 
 @dataclass
 class EnvConfig:
-    """Which environment the agent trains in. Fields the env's constructor does not take are not passed."""
+    """Which environment the agent trains in. Fields the env's constructor does not take are not passed.
+
+    The fields after ``name`` are ProcRoom's options (:class:`mvfm.envs.procroom.config.ProcRoomConfig`), offered to
+    every env that takes them: their defaults and docs are ProcRoom's, except where training sets its own
+    (``frame_size_px``, ``max_steps``, ``offline_cache_dir``, ``fixed_arrangement``, each documented here).
+    """
+
+    field_docs_from: ClassVar[type] = ProcRoomConfig
+    """Where the fields without a docstring of their own take it from (:func:`mvfm.config_files.field_docs`)."""
 
     name: str = "procroom"
     """Registered env name (``mvfm envs list``), e.g. ``procroom`` or ``gym:<id>``."""
-    rooms: list[str] | None = None
-    """Room ids to train in (``kitchen_07``); None: every room of ``split``."""
-    split: str = "train"
-    """Room split when ``rooms`` is None: train, val, test or all."""
+    rooms: list[str] | None = _PROCROOM.rooms
+    split: str = _PROCROOM.split
     frame_size_px: int = 128
-    """Square frame size in pixels (the paper renders 300; 128 keeps CPU training fast)."""
+    """Square frame size in pixels while training (ProcRoom's own default is the paper's 300; 128 keeps CPU
+    training fast)."""
     max_steps: int = 200
-    """Episode step limit while training (evaluation uses the paper's 5000)."""
-    targets: list[str] | None = None
-    """Restrict the target classes (None: every target of the room type)."""
-    step_penalty: float = STEP_PENALTY
-    """Reward of every step but a successful Done (paper IV-B; ``mvfm.envs.task``)."""
-    success_reward: float = SUCCESS_REWARD
-    """Reward of a successful Done, in place of the step penalty (paper IV-B: +4 on success)."""
-    success_distance_m: float = SUCCESS_DISTANCE_M
-    """A Done within this distance of a visible target succeeds."""
-    reward_shaping_scale: float = 0.0
-    """Shaped reward (habitat-lab ObjectNav): add scale x (decrease of the geodesic distance in metres to the
-    nearest success state) to every step. Potential-based, so optimal policies are unchanged; 0: the paper's
-    sparse reward."""
+    """Episode step limit while training (evaluation uses ProcRoom's default, the paper's 5000)."""
+    targets: list[str] | None = _PROCROOM.targets
+    step_penalty: float = _PROCROOM.step_penalty
+    success_reward: float = _PROCROOM.success_reward
+    success_distance_m: float = _PROCROOM.success_distance_m
+    reward_shaping_scale: float = _PROCROOM.reward_shaping_scale
     offline_cache_dir: str | None = "runs/offline_cache"
-    """Offline-graph mode: frames rendered once per state and cached here (None: render every step)."""
+    """Offline-graph mode: frames rendered once per state and cached here (None, ProcRoom's own default: render
+    every step)."""
     fixed_arrangement: bool | None = None
     """One fixed object arrangement per room instead of a random one per episode. None: true in offline-graph mode
     (``offline_cache_dir`` set), whose graphs need a finite set of arrangements, unless ``options`` draws them

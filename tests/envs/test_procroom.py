@@ -48,13 +48,32 @@ def test_registered_as_gymnasium_id():
     assert info["scene_id"] == "bathroom_01"
 
 
-def test_config_dataclass_matches_constructor():
-    sig = inspect.signature(ProcRoomEnv.__init__).parameters
+def test_config_dataclass_is_the_constructor_s_schema():
+    """ProcRoomEnv's keywords are ProcRoomConfig's fields, with its defaults; an unknown one names the valid ones."""
+    sig = inspect.signature(ProcRoomEnv).parameters
     fields = {f.name: f for f in dataclasses.fields(ProcRoomConfig)}
-    assert list(fields) == [n for n in sig if n != "self"]
+    assert list(fields) == list(sig) and all(p.kind is p.KEYWORD_ONLY for p in sig.values())
     for name, f in fields.items():
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        assert list(default) == list(sig[name].default) if isinstance(default, list) else default == sig[name].default
+        assert default == sig[name].default, name
+    assert mvfm.envs.registry.accepted_options(ProcRoomEnv) == list(fields)
+    with pytest.raises(TypeError, match="unknown option 'frame_size'; its options: rooms, split, .*render_mode"):
+        ProcRoomEnv(frame_size=64)
+
+
+def test_an_env_from_its_config_is_the_env_of_its_keywords(tiny_procroom_kwargs):
+    keywords = ProcRoomEnv(**tiny_procroom_kwargs)
+    configured = ProcRoomEnv.from_config(ProcRoomConfig(**tiny_procroom_kwargs))
+    assert keywords.config == configured.config == ProcRoomConfig(**tiny_procroom_kwargs)
+    assert ProcRoomEnv().config == ProcRoomConfig()
+    for seed in (0, 1):
+        (a, info_a), (b, info_b) = keywords.reset(seed=seed), configured.reset(seed=seed)
+        for action in (MOVE_AHEAD, ROTATE_LEFT, LOOK_DOWN):
+            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+            assert info_a == info_b
+            (a, *_, info_a), (b, *_, info_b) = keywords.step(action), configured.step(action)
+    keywords.close()
+    configured.close()
 
 
 def test_splits_are_22_4_4_and_disjoint():

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import shutil
 import tempfile
 from collections import OrderedDict
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -20,84 +20,24 @@ from mvfm.envs import contract
 from mvfm.envs.contract import ACTIONS, DONE
 from mvfm.envs.ground_truth import encode_ground_truth
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
+from mvfm.envs.procroom.config import ProcRoomConfig, keyword_signature, procroom_config
 from mvfm.envs.procroom.episodes import Episode
 from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, unpack_state
 from mvfm.envs.procroom.renderer import MAX_FRAME_SIZE_PX, Renderer, frame_bytes
 from mvfm.envs.procroom.scene import Scene
 from mvfm.envs.procroom.success import success_states
 from mvfm.envs.task import (
-    DEFAULT_MAX_STEPS,
-    STEP_PENALTY,
-    SUCCESS_REWARD,
     EpisodeMeasures,
     NavigationTask,
     TaskEnv,
 )
 from mvfm.files import atomic_write_json
-from mvfm.paper import SUCCESS_DISTANCE_M
 
 CACHE_VERSION = 1
 
 
 class NoReachableTargetError(RuntimeError):
     """An arrangement has no target class with a reachable success state."""
-
-
-@dataclass
-class ProcRoomConfig:
-    """Options of :class:`ProcRoomEnv` (the same names as its keyword arguments)."""
-
-    rooms: list[str] | None = None
-    """Room ids to sample episodes from (e.g. ``[kitchen_07]``); None: every room of ``split``."""
-    split: str = "train"
-    """Floor-plan split when ``rooms`` is None: train (22 per type), val (4), test (4) or all."""
-    room_types: list[str] | None = None
-    """Restrict ``split`` to these room types (kitchen, living_room, bedroom, bathroom)."""
-    frame_size_px: int = 300
-    """Height and width of the observed frames in pixels."""
-    modalities: list[str] = field(default_factory=lambda: ["rgb"])
-    """Observation keys to produce: rgb plus any of depth, semantic, instance, boxes, and target_rgb (the
-    episode's target image: the view from its target-view state, rendered once per episode)."""
-    max_steps: int = DEFAULT_MAX_STEPS
-    """Episode length limit in actions (the paper evaluates with 5000)."""
-    targets: list[str] | None = None
-    """Restrict the sampled target classes to these names."""
-    step_penalty: float = STEP_PENALTY
-    """Reward of every action but a successful Done (paper IV-B; ``mvfm.envs.task``)."""
-    success_reward: float = SUCCESS_REWARD
-    """Reward of a successful Done, in place of the step penalty (paper IV-B: +4 on success)."""
-    success_distance_m: float = SUCCESS_DISTANCE_M
-    """A target instance must be this close (floor distance to its footprint) for Done to succeed."""
-    reward_shaping_scale: float = 0.0
-    """Add scale x (decrease of the geodesic distance to the nearest success state, metres) to every step's
-    reward (habitat-lab ObjectNav's shaping; potential-based). 0: the paper's sparse reward."""
-    min_visible_pixels: int = 10
-    """Unoccluded pixels of one target instance needed, at ``visibility_resolution_px``."""
-    visibility_resolution_px: int = 128
-    """Resolution of the instance render that decides visibility (independent of the frame size)."""
-    fov_deg: float = 90.0
-    """Vertical (= horizontal) field of view in degrees."""
-    camera_height_m: float = 1.5
-    """Camera height above the floor."""
-    agent_radius_m: float = 0.2
-    """Radius of the agent's footprint for collisions."""
-    max_boxes: int = 32
-    """Rows of the padded ``boxes`` observation."""
-    ground_truth_frames: bool = False
-    """Replace the observed ``rgb`` by the encoded ground truth (red: semantic class id, green: depth in 4 cm
-    steps; ``mvfm.envs.ground_truth``): the ground-truth-perception upper bound
-    (``model.backbone=ground_truth``)."""
-    fixed_arrangement: bool = False
-    """Always use arrangement 0 of each room (as SAVN's offline data has one arrangement per scene)."""
-    arrangements_per_room: int = 0
-    """Draw arrangements from a pool of this many per room (0: a fresh arrangement every episode)."""
-    offline_cache_dir: str | None = None
-    """Offline-graph mode: render every state's frames once into this folder and step by lookup."""
-    max_start_steps: int | None = None
-    """Sample only starts at most this many oracle actions from the goal (the nearest starts where none is);
-    None: any start. ``set_max_start_steps`` changes it between episodes (``rl.curriculum_start_steps``)."""
-    render_mode: str | None = None
-    """gymnasium render mode: None or rgb_array."""
 
 
 SCENE_CACHE_SIZE = 128
@@ -147,76 +87,57 @@ class ProcRoomEnv(TaskEnv, gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(
-        self,
-        rooms: list[str] | None = None,
-        split: str = "train",
-        room_types: list[str] | None = None,
-        frame_size_px: int = 300,
-        modalities: list[str] | tuple[str, ...] = ("rgb",),
-        max_steps: int = DEFAULT_MAX_STEPS,
-        targets: list[str] | None = None,
-        step_penalty: float = STEP_PENALTY,
-        success_reward: float = SUCCESS_REWARD,
-        success_distance_m: float = SUCCESS_DISTANCE_M,
-        reward_shaping_scale: float = 0.0,
-        min_visible_pixels: int = 10,
-        visibility_resolution_px: int = 128,
-        fov_deg: float = 90.0,
-        camera_height_m: float = 1.5,
-        agent_radius_m: float = 0.2,
-        max_boxes: int = 32,
-        ground_truth_frames: bool = False,
-        fixed_arrangement: bool = False,
-        arrangements_per_room: int = 0,
-        offline_cache_dir: str | None = None,
-        max_start_steps: int | None = None,
-        render_mode: str | None = None,
-    ) -> None:
+    __signature__ = keyword_signature(ProcRoomConfig)  # what inspect.signature, help() and the env registry read
+
+    def __init__(self, **options: Any) -> None:
+        """Build the env from ``options``, the fields of :class:`ProcRoomConfig` (its defaults for the others);
+        an unknown name raises a TypeError listing the valid ones."""
         super().__init__()
-        self.frame_size_px = contract.validate_frame_size(frame_size_px)
-        self.modalities = contract.validate_modalities(modalities, episode=True)
+        c = self.config = procroom_config(options)
+        self.frame_size_px = contract.validate_frame_size(c.frame_size_px)
+        self.modalities = contract.validate_modalities(c.modalities, episode=True)
+        rooms = c.rooms
         if rooms is None:
-            rooms = room_ids(split, tuple(room_types) if room_types else ("kitchen", "living_room", "bedroom", "bathroom"))
+            rooms = room_ids(c.split, tuple(c.room_types) if c.room_types else ("kitchen", "living_room", "bedroom", "bathroom"))
         if not rooms:
             raise ValueError("rooms is empty: give room ids such as kitchen_07 or a split")
         for r in rooms:
             parse_room_id(r)
         self.rooms = list(rooms)
-        if targets is not None:
-            for t in targets:
+        if c.targets is not None:
+            for t in c.targets:
                 if t not in CLASS_ID or not any(t in ts for ts in TARGETS.values()):
                     raise ValueError(f"unknown target class {t!r}; targets are: {', '.join(sorted({x for v in TARGETS.values() for x in v}))}")
-            if not any(t in TARGETS[parse_room_id(r)[0]] for r in self.rooms for t in targets):
-                raise ValueError(f"none of the targets {targets} occurs in the rooms {self.rooms}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if max_steps < 1:
-            raise ValueError(f"max_steps must be at least 1, got {max_steps}")
-        if offline_cache_dir is not None and not fixed_arrangement and arrangements_per_room <= 0:
+            if not any(t in TARGETS[parse_room_id(r)[0]] for r in self.rooms for t in c.targets):
+                raise ValueError(f"none of the targets {c.targets} occurs in the rooms {self.rooms}")
+        if c.render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {c.render_mode!r}")
+        if c.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {c.max_steps}")
+        if c.offline_cache_dir is not None and not c.fixed_arrangement and c.arrangements_per_room <= 0:
             raise ValueError(
-                f"offline-graph mode (offline_cache_dir={offline_cache_dir}) needs a finite set of arrangements, but "
-                f"fixed_arrangement is False and arrangements_per_room is {arrangements_per_room}: pass "
+                f"offline-graph mode (offline_cache_dir={c.offline_cache_dir}) needs a finite set of arrangements, but "
+                f"fixed_arrangement is False and arrangements_per_room is {c.arrangements_per_room}: pass "
                 "fixed_arrangement=True, arrangements_per_room=N (N > 0) or offline_cache_dir=None (render every step); "
                 "in an `mvfm rl fit` config: env.fixed_arrangement=true, env.options.arrangements_per_room=N or "
                 "env.offline_cache_dir=null"
             )
-        self.targets = list(targets) if targets is not None else None
-        self.task = NavigationTask(float(step_penalty), float(success_reward), float(reward_shaping_scale),
-                                   int(max_steps))
-        self.success_distance_m = float(success_distance_m)
-        self.min_visible_pixels = int(min_visible_pixels)
-        self.visibility_resolution_px = int(visibility_resolution_px)
-        self.agent_radius_m = float(agent_radius_m)
-        self.max_boxes = int(max_boxes)
-        self.fixed_arrangement = bool(fixed_arrangement)
-        self.ground_truth_frames = bool(ground_truth_frames)
-        self.arrangements_per_room = int(arrangements_per_room)
-        self.offline_cache_dir = offline_cache_dir
+        self.targets = list(c.targets) if c.targets is not None else None
+        self.task = NavigationTask(float(c.step_penalty), float(c.success_reward), float(c.reward_shaping_scale),
+                                   int(c.max_steps))
+        self.success_distance_m = float(c.success_distance_m)
+        self.min_visible_pixels = int(c.min_visible_pixels)
+        self.visibility_resolution_px = int(c.visibility_resolution_px)
+        self.agent_radius_m = float(c.agent_radius_m)
+        self.max_boxes = int(c.max_boxes)
+        self.fixed_arrangement = bool(c.fixed_arrangement)
+        self.ground_truth_frames = bool(c.ground_truth_frames)
+        self.arrangements_per_room = int(c.arrangements_per_room)
+        self.offline_cache_dir = c.offline_cache_dir
         self.max_start_steps: int | None = None
-        self.set_max_start_steps(max_start_steps)
-        self.render_mode = render_mode
-        self.renderer = Renderer(fov_deg=fov_deg, camera_height_m=camera_height_m)
+        self.set_max_start_steps(c.max_start_steps)
+        self.render_mode = c.render_mode
+        self.renderer = Renderer(fov_deg=c.fov_deg, camera_height_m=c.camera_height_m)
         self.class_names: tuple[str, ...] = CLASS_NAMES
         self.action_names: tuple[str, ...] = ACTIONS
         self.action_space = spaces.Discrete(len(ACTIONS))
@@ -240,6 +161,11 @@ class ProcRoomEnv(TaskEnv, gym.Env):
         self.paths: ShortestPaths | None = None
         self._state = -1
         self._measures: EpisodeMeasures | None = None
+
+    @classmethod
+    def from_config(cls, config: ProcRoomConfig) -> ProcRoomEnv:
+        """The env of ``config`` (the same env as the keywords of its fields)."""
+        return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(config)})
 
     # -- scenes and shortest paths (cached) --------------------------------------------------------
     def scene_graph(self, room_id: str, arrangement_seed: int) -> tuple[Scene, StateGraph]:
