@@ -10,27 +10,15 @@
 #     --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name cpu88
 # configs/compare_episodes.json: the fixed test episodes (episodes_test.json) of two arrangements of each of the
 # 16 unseen test floor plans, 193 episodes (one table fill per scene and stack, shared by every run).
-env:
-  frame_size_px: 64
-  fixed_arrangement: true
-  reward_shaping_scale: 1.0
-model:
-  backbone: resnet18
-  fuse_backbone: true
-  embed_norm: true
-  hidden_size: 256
-  lstm_input_size: 256
+# Below: only what differs from configs/cpu_nav.yaml.
+defaults:
+  - cpu_nav
 rl:
-  num_envs: 16
-  vector_env: sync
-  torch_threads: 1
-  lr: 0.001
+  meta: true                    # the schema's default: each model's --model sets meta-SGD
   imitation_updates: 900
-  imitation_coef: 0.2
-  feature_table_mb: 12288       # tables held in memory only (D's 88 take 7.9 GiB, A's about 5); stored ones are mapped
   feature_table_dir_mb: 20480   # D's and A's train tables and both models' test-scene tables
 trainer:
   max_updates: 1200
   max_env_steps: 384000
+  max_time: null                # the budget is env steps, not time
   checkpoint_every_updates: 100
-  log_every_updates: 20

@@ -24,7 +24,7 @@ import inspect
 import os
 import re
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
@@ -143,6 +143,49 @@ def read_yaml(file: Path | Traversable, what: str = "config file", example: str 
     """A YAML file (a path or a packaged file) as a plain dict, through :func:`load_yaml_mapping`."""
     data = load_yaml_mapping(file if isinstance(file, (str, os.PathLike)) else str(file), what, example)
     return {str(k): v for k, v in data.items()}
+
+
+def file_layers(kind: Kind, name: str | os.PathLike | Traversable, what: str, example: str,
+                group_layer: Callable[[str, str], tuple[str, dict[str, Any]]] | None = None,
+                label: str | None = None, _chain: tuple[str, ...] = ()) -> list[tuple[str, dict[str, Any]]]:
+    """The layers of a config or recipe file: its ``defaults`` first, in their order, then its own keys.
+
+    A ``defaults`` entry that is a string names a whole file of the same kind, found as ``--config`` and
+    ``--recipe`` find theirs (a path, else a packaged name: ``cpu_nav``, ``configs/cpu_nav.yaml``), whose own
+    ``defaults`` come first in turn; an entry ``{group: name}`` is a group file, read by ``group_layer`` (the rl
+    configs' ``model: tiny``). A file named twice along one chain of defaults is a cycle, refused.
+
+    Args:
+        kind: ``configs`` or ``recipes``.
+        name: the file (a path, a packaged name or a packaged file).
+        what: what the file is, for the messages ("config file", "recipe").
+        example: a short example of the layout, for the message about a top level that is no mapping.
+        group_layer: ``(group, name) -> (source, data)`` for ``{group: name}`` entries; None: none are allowed.
+        label: the source name of the file's own layer in messages (default: ``f"{what} {name}"``).
+    """
+    file = name if not isinstance(name, (str, os.PathLike)) else find_file(kind, name, ConfigFileError)
+    key = str(Path(str(file)).resolve()) if isinstance(file, (str, os.PathLike)) else str(file)
+    if key in _chain:
+        raise ConfigFileError(f"{what} {name}: its defaults name {name} again (a cycle); remove that entry")
+    data = load_yaml_mapping(file if isinstance(file, (str, os.PathLike)) else str(file), what, example)
+    layers: list[tuple[str, dict[str, Any]]] = []
+    entries = data.pop("defaults", None) or []
+    if not isinstance(entries, list):
+        raise ConfigFileError(f"{what} {name}: 'defaults' must be a list (e.g. defaults: [cpu_nav]), got {entries!r}")
+    for entry in entries:
+        if isinstance(entry, str):
+            layers += file_layers(kind, entry, what, example, group_layer, None, (*_chain, key))
+        elif group_layer is not None and isinstance(entry, dict) and len(entry) == 1:
+            (group, value), = entry.items()
+            try:
+                layers.append(group_layer(str(group), str(value)))
+            except ValueError as exc:
+                raise ConfigFileError(f"{what} {name}: {exc}") from None
+        else:
+            kinds = "the name of a whole file (e.g. cpu_nav)" + (" or one 'group: name'" if group_layer else "")
+            raise ConfigFileError(f"{what} {name}: each 'defaults' entry must be {kinds}, got {entry!r}")
+    layers.append((label or f"{what} {name}", data))
+    return layers
 
 
 def field_docs(cls: type) -> dict[str, str]:

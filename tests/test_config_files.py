@@ -6,9 +6,12 @@ same way wherever it came from: a ``defaults`` group file, a ``group=name`` file
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 import mvfm.config_files
+from mvfm.config_files import find_file
 from mvfm.perception.recipe import Recipe, RecipeError, load_recipe
 from mvfm.rl.config import FitConfig, load_config
 
@@ -108,12 +111,58 @@ def test_no_packaged_config_or_recipe_restates_a_default(tmp_path):
     for file in configs:
         data = load_yaml_mapping(str(file))
         groups = tmp_path / f"defaults-of-{file.name}"  # the file's defaults groups alone: what its keys sit on
-        groups.write_text("defaults:\n" + "".join(f"  - {k}: {v}\n" for e in data.pop("defaults", None) or []
-                                                  for k, v in e.items()))
+        groups.write_text("defaults:\n" + "".join(f"  - {e}\n" if isinstance(e, str) else
+                                                  "".join(f"  - {k}: {v}\n" for k, v in e.items())
+                                                  for e in data.pop("defaults", None) or []))
         restated[f"configs/{file.name}"] = _restated(data, dataclasses.asdict(load_config(str(groups))))
     recipes = sorted((f for f in (resources.files("mvfm") / "recipes").iterdir() if f.name.endswith(".yaml")),
                      key=lambda f: f.name)
     for file in recipes:
-        restated[f"pretrain/{file.name}"] = _restated(load_yaml_mapping(str(file)), dataclasses.asdict(Recipe()))
+        data = load_yaml_mapping(str(file))
+        bases = [load_recipe(name) for name in data.pop("defaults", None) or []]  # what its keys sit on
+        restated[f"pretrain/{file.name}"] = _restated(data, dataclasses.asdict(bases[-1] if bases else Recipe()))
     assert len(configs) >= 7 and len(recipes) >= 8
     assert {file: keys for file, keys in restated.items() if keys} == {}
+
+
+BEFORE_COMPOSITION = Path(__file__).parent / "fixtures" / "configs_before_composition"
+"""The hand copies the packaged files were before ``defaults`` could name a whole file (configs/compare.yaml
+copied configs/cpu_nav.yaml, pretrain/{seg,det,dep}.yaml each other)."""
+
+
+def test_compare_yaml_on_cpu_nav_is_the_config_it_was():
+    from mvfm.config_files import load_yaml_mapping
+
+    assert load_yaml_mapping(str(find_file("configs", "compare")))["defaults"] == ["cpu_nav"]
+    assert load_config("configs/compare.yaml") == load_config(str(BEFORE_COMPOSITION / "compare.yaml"))
+    assert load_config("configs/compare.yaml") != load_config("configs/cpu_nav.yaml")
+
+
+@pytest.mark.parametrize("name", ["seg", "det", "dep"])
+def test_one_head_recipes_on_their_shared_file_are_the_recipes_they_were(name):
+    from mvfm.perception.recipe import load_recipe
+
+    assert load_recipe(f"pretrain/{name}.yaml") == load_recipe(BEFORE_COMPOSITION / f"{name}.yaml")
+    assert load_recipe(f"pretrain/{name}.yaml").heads.keys() == {name}
+
+
+def test_defaults_name_whole_files_and_groups_in_their_order(tmp_path):
+    (tmp_path / "base.yaml").write_text("defaults: [tiny]\nrl: {num_envs: 3}\ntrainer: {max_updates: 9}\n")
+    (tmp_path / "top.yaml").write_text(f"defaults:\n  - {tmp_path / 'base.yaml'}\n  - model: tiny\n"
+                                       "trainer: {max_updates: 7}\n")
+    cfg = load_config(str(tmp_path / "top.yaml"))
+    tiny = load_config("tiny")
+    assert cfg.rl.num_envs == 3 and cfg.trainer.max_updates == 7  # a later layer wins, the file's own keys last
+    assert cfg.env == tiny.env and cfg.model.backbone == "resnet18"
+    (tmp_path / "a.yaml").write_text(f"defaults: [{tmp_path / 'b.yaml'}]\n")
+    (tmp_path / "b.yaml").write_text(f"defaults: [{tmp_path / 'a.yaml'}]\n")
+    with pytest.raises(ValueError, match=r"its defaults name .*a\.yaml again \(a cycle\); remove that entry"):
+        load_config(str(tmp_path / "a.yaml"))
+    (tmp_path / "bad.yaml").write_text("defaults: [{modle: tiny}]\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml: a 'defaults' entry 'group: name' needs a group among env, "
+                                         r"model, heads, rl, trainer, got 'modle'; a whole config is named by"):
+        load_config(str(tmp_path / "bad.yaml"))
+    (tmp_path / "missing.yaml").write_text("defaults: [no_such_config]\n")
+    with pytest.raises(ValueError, match="config file no_such_config does not exist, as a path or as a packaged "
+                                         "name; packaged: .*cpu_nav"):
+        load_config(str(tmp_path / "missing.yaml"))

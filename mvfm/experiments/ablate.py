@@ -18,6 +18,7 @@ evaluation; a sweep name that exists with other settings is refused.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -26,6 +27,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,7 +38,7 @@ from mvfm.console import duration
 from mvfm.evaluation.episodes import evaluation_episodes
 from mvfm.files import RunDirLock, atomic_write_json, folder_name
 from mvfm.perception.latest import resolve_pretrained
-from mvfm.rl.config import load_config
+from mvfm.rl.config import FitConfig, load_config, to_dict
 from mvfm.rl.presets import get_preset
 from mvfm.tracking import check_tracking_uri, experiment_client
 
@@ -55,6 +57,10 @@ class SweepSpec:
     seeds: list[int]
     config: str | None = None
     config_sha256: str | None = None
+    """sha256 of the config file's bytes: recorded, not compared (a comment or a rewrite of the file on its
+    ``defaults`` changes it without changing the config)."""
+    config_resolved_sha256: str | None = None
+    """sha256 of the config as it loads (:func:`resolved_config_sha256`): compared when a sweep is started again."""
     pretrained: str | None = None
     overrides: list[str] = field(default_factory=list)
     episodes_file: str | None = None
@@ -80,6 +86,36 @@ class SweepSpec:
         d = asdict(self)
         d.pop("name")
         return d
+
+    def compared(self) -> dict[str, Any]:
+        """The settings a sweep started again must share with its record (:meth:`comparable` but the file's hash)."""
+        d = self.comparable()
+        d.pop("config_sha256")
+        return d
+
+
+REWRITTEN_CONFIGS = {
+    "e9e84424e3d0eaf9e01f2872af75408b231e67153290a05c689472f1c98c0256":
+        "configs/compare.yaml as a hand copy of configs/cpu_nav.yaml, before it was composed on it",
+}
+"""sha256 of packaged config files that were rewritten without changing the config they load (tests/
+test_config_files.py proves each equal): a sweep recorded with one of them and no resolved hash continues."""
+
+
+def resolved_config_sha256(config: str | None) -> str | None:
+    """sha256 of the keys of ``config`` (its ``defaults`` composed) that differ from :class:`FitConfig`'s defaults,
+    as sorted JSON: equal for files that load to the same config, and unchanged when the schema gains a key."""
+    if config is None:
+        return None
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+        return out
+
+    default = flat(to_dict(FitConfig()))
+    loaded = {k: v for k, v in flat(to_dict(load_config(config))).items() if k not in default or default[k] != v}
+    return hashlib.sha256(json.dumps(loaded, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def child_name(model: str, seed: int) -> str:
@@ -250,8 +286,8 @@ class Sweep:
         path = self.dir / "sweep.json"
         if path.is_file():
             state = self._stored_state(path)
-            stored = state["spec"]
-            mine = self.spec.comparable()
+            stored = self._with_resolved_config(state["spec"])
+            mine = self.spec.compared()
             diff = [k for k in mine if stored.get(k) != mine[k]]
             if diff:
                 raise ValueError(f"sweep {self.spec.name!r} in {self.dir} was started with other settings "
@@ -277,6 +313,20 @@ class Sweep:
                  "parent_run_id": parent.info.run_id, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
         atomic_write_json(self.dir / "sweep.json", state)
         return state
+
+    def _with_resolved_config(self, stored: dict[str, Any]) -> dict[str, Any]:
+        """A record written before sweeps compared the resolved config holds only the config file's sha256: the
+        same file, or a packaged file rewritten without changing its config (:data:`REWRITTEN_CONFIGS`), counts
+        as this config; any other is refused by the comparison, naming the file's hashes."""
+        if "config_resolved_sha256" in stored or stored.get("config") != self.spec.config:
+            return stored
+        old = stored.get("config_sha256")
+        if old is not None and old in REWRITTEN_CONFIGS:
+            warnings.warn(f"sweep {self.spec.name!r}: its record names {REWRITTEN_CONFIGS[old]} (sha256 {old[:12]}), "
+                          f"which loads to the same config as {self.spec.config} now; continuing", stacklevel=2)
+        elif old != self.spec.config_sha256:
+            return {**stored, "config_resolved_sha256": f"unknown (file sha256 {old})"}
+        return {**stored, "config_resolved_sha256": self.spec.config_resolved_sha256}
 
     def _stored_state(self, path: Path) -> dict[str, Any]:
         """``sweep.json``, checked to be the record of this sweep (its name and MLflow experiment)."""
@@ -621,6 +671,7 @@ def spec_from_args(args) -> SweepSpec:
     spec = SweepSpec(
         name=args.name, models=names(args.models), seeds=seeds, config=config,
         config_sha256=sha256_file(config) if config and os.path.isfile(config) else None,
+        config_resolved_sha256=resolved_config_sha256(config),
         pretrained=pretrained, overrides=list(args.overrides), episodes_file=episodes_file,
         episodes_sha256=sha256_file(episodes_file) if episodes_file and os.path.isfile(episodes_file) else None,
         split=args.split,

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from mvfm import config_files
-from mvfm.config_files import find_file, packaged, read_yaml
+from mvfm.config_files import find_file, packaged
 from mvfm.envs.procroom.catalog import ROOM_TYPES
 
 ALL_HEADS = ("seg", "dep", "det")
@@ -195,12 +195,13 @@ class Recipe:
 def load_recipe(path: str | Path | Traversable | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
     """Read a recipe (a path, or a packaged name such as ``pretrain/tiny.yaml``; None: the defaults) plus
     ``key=value`` overrides, validated against :class:`Recipe` by the one config loader."""
-    layers = []
+    layers: list[tuple[str, dict[str, Any]]] = []
     if path is not None:
         file = path if not isinstance(path, (str, Path)) else find_file("recipes", path, RecipeError)
         if not file.is_file():
             raise RecipeError(f"recipe {path} does not exist")
-        layers.append((str(path), read_yaml(file, "recipe", "trainer: {max_steps: 100}")))
+        # ``defaults: [one_head]``: a whole recipe (with its own defaults) first, the file's own keys over it
+        layers = config_files.file_layers("recipes", file, "recipe", "trainer: {max_steps: 100}", label=str(path))
     recipe = config_files.load_structured(Recipe, layers, overrides, error=RecipeError)
     validate_recipe(recipe)
     return recipe

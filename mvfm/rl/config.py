@@ -317,15 +317,10 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
             raise FileNotFoundError(f"config file {config_file} is a folder, not a YAML file (see configs/ for examples)")
         # a path, else the packaged config of that name (``configs/demo.yaml`` outside a checkout)
         file = path if path.is_file() else Path(str(config_files.find_file("configs", config_file)))
-        data = config_files.load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
-        # ``defaults: [{env: procroom_tiny}, {model: tiny}]``: those group files first, the file's own keys over them
-        for entry in data.pop("defaults", None) or []:
-            if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
-                raise ValueError(f"config file {path}: each 'defaults' entry must be one 'group: name' with a group "
-                                 f"among {', '.join(GROUPS)}, got {entry!r}")
-            (group, name), = entry.items()
-            layers.append(_group_layer(group, str(name)))
-        layers.append((f"config file {path}", data))
+        # ``defaults: [cpu_nav, {model: tiny}]``: a whole config (with its own defaults) and group files first, in
+        # their order, the file's own keys over them
+        layers += config_files.file_layers("configs", file, "config file", "rl: {num_envs: 2}", _defaults_group,
+                                           f"config file {path}")
     steps: list[str | tuple[str, dict[str, Any]]] = []
     for item in overrides:
         key, sep, value = item.partition("=")
@@ -335,6 +330,14 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         cfg.trainer.mlflow_uri = None
     validate(cfg)
     return cfg
+
+
+def _defaults_group(group: str, name: str) -> tuple[str, dict[str, Any]]:
+    """A ``defaults`` entry ``group: name`` of a config file as a layer (the group among :data:`GROUPS`)."""
+    if group not in GROUPS:
+        raise ValueError(f"a 'defaults' entry 'group: name' needs a group among {', '.join(GROUPS)}, got "
+                         f"{group!r}; a whole config is named by its name alone (e.g. defaults: [cpu_nav])")
+    return _group_layer(group, name)
 
 
 def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:

@@ -556,3 +556,32 @@ def test_report_on_a_store_that_does_not_exist_makes_none(tmp_path, capsys):
         f"mvfm: error: --tracking-uri {uri}: there is no MLflow store there ({tmp_path / 'typo.db'} does not exist); "
         "pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.mlflow_uri of `mvfm rl fit`)")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_sweep_compares_the_config_it_loads_not_the_file_s_bytes(tmp_path):
+    """configs/compare.yaml composed on cpu_nav.yaml loads to the config its hand copy did: a sweep recorded with
+    the copy's file hash (before sweeps recorded the resolved one) continues, with a note; any other file hash, or
+    another resolved config, is refused."""
+    import warnings
+
+    from mvfm.checksums import sha256_file
+    from mvfm.config_files import shipped_file
+    from mvfm.experiments.ablate import REWRITTEN_CONFIGS, resolved_config_sha256
+
+    compare = shipped_file("configs/compare.yaml")
+    before = Path(__file__).parents[1] / "fixtures" / "configs_before_composition" / "compare.yaml"
+    assert sha256_file(before) in REWRITTEN_CONFIGS
+    assert resolved_config_sha256("configs/compare.yaml") == resolved_config_sha256(str(before))
+    assert resolved_config_sha256("configs/compare.yaml") != resolved_config_sha256("configs/cpu_nav.yaml")
+    spec = SweepSpec(name="s", models=["A"], seeds=[0], config=compare, config_sha256=sha256_file(compare),
+                     config_resolved_sha256=resolved_config_sha256(compare))
+    sweep = Sweep(spec, str(tmp_path), "sqlite:///unused.db")
+    old_record = {k: v for k, v in spec.comparable().items() if k != "config_resolved_sha256"}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        upgraded = sweep._with_resolved_config({**old_record, "config_sha256": sha256_file(before)})
+    assert {k: upgraded[k] for k in spec.compared()} == spec.compared()
+    assert f"loads to the same config as {compare} now; continuing" in str(caught[0].message)
+    assert sweep._with_resolved_config(old_record)["config_resolved_sha256"] == spec.config_resolved_sha256
+    other = sweep._with_resolved_config({**old_record, "config_sha256": "0" * 64})
+    assert other["config_resolved_sha256"] == f"unknown (file sha256 {'0' * 64})"
