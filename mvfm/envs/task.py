@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Literal
@@ -290,8 +290,53 @@ class EpisodeMeasures:
         )
 
 
+@dataclass(frozen=True)
+class EpisodeStats:
+    """One finished episode as the task layer measured it: the one record training (the ``episode_*`` info of
+    :class:`mvfm.rl.envs.EpisodeEnv`), the evaluation (:meth:`from_final_info`; its report's
+    :class:`mvfm.evaluation.metrics.EpisodeResult` is a view of it with the episode's identity) and reports read,
+    with what the learner adds (inner steps, the oracle's share)."""
+
+    success: bool
+    """The episode ended with a successful Done (``info["success"]``)."""
+    length: int
+    """Actions taken."""
+    episode_return: float
+    """Sum of the rewards."""
+    spl: float = math.nan
+    """The task layer's SPL term (``info["spl"]``); NaN where SPL is undefined."""
+    inner_steps: float = math.nan
+    """Inner meta-SGD steps taken in the episode; NaN: meta-learning off."""
+    expert_share: float = 0.0
+    """Share of the steps the oracle acted (DAgger); 0: the policy's own episode."""
+
+    def to_stored(self) -> tuple[bool, int, float, float, float, float]:
+        """The positional record a checkpoint keeps (``episodes_recent``; plain values for ``weights_only``)."""
+        return (self.success, self.length, self.episode_return, self.spl, self.inner_steps, self.expert_share)
+
+    @classmethod
+    def from_final_info(cls, info: Mapping[str, Any], *, length: int, episode_return: float, terminated: bool,
+                        inner_steps: float | None = None) -> EpisodeStats:
+        """The record of an episode from the task's info after its last step: a success needs the task's
+        ``success`` and a Done the env accepted (``terminated``; an episode cut at its step limit fails, paper
+        IV-C); SPL is the task's ``spl`` term (SAVN's in actions), 0 for a failure, NaN where it is undefined."""
+        info = with_info_defaults(info)
+        success = bool(info["success"]) and bool(terminated)
+        spl = (float(info["spl"]) if success else 0.0) if info["spl_defined"] else math.nan
+        return cls(success, int(length), float(episode_return), spl,
+                   math.nan if inner_steps is None else float(inner_steps))
+
+    @classmethod
+    def from_stored(cls, record: Sequence[Any]) -> EpisodeStats:
+        """A record of a checkpoint's ``episodes_recent``: (success, length, return[, spl[, inner steps[, oracle
+        share]]]); the fields a shorter record lacks take their defaults."""
+        if len(record) < 3:
+            raise ValueError(f"an episode record has at least (success, length, return), got {tuple(record)!r}")
+        return cls(bool(record[0]), int(record[1]), *(float(v) for v in record[2:6]))
+
+
 __all__ = [
     "DEFAULT_MAX_STEPS", "EVALUATED_INFO_KEYS", "INFO_KEYS", "OPTIONAL_INFO_DEFAULTS", "REQUIRED_INFO_KEYS",
-    "STEP_PENALTY", "SUCCESS_REWARD", "EpisodeMeasures", "NavigationInfo", "NavigationTask", "spl_term",
+    "STEP_PENALTY", "SUCCESS_REWARD", "EpisodeMeasures", "EpisodeStats", "NavigationInfo", "NavigationTask", "spl_term",
     "with_info_defaults",
 ]

@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from mvfm.envs.task import spl_term
+from mvfm.envs.task import EpisodeStats, spl_term
 
 MIN_OPTIMAL_STEPS = 5
 """The paper's (and SAVN's) harder subset: episodes whose optimal path is at least 5 steps."""
@@ -30,7 +30,9 @@ Z_95 = 1.959963984540054
 
 @dataclass(frozen=True)
 class EpisodeResult:
-    """What one evaluation episode came to, as reported by the environment."""
+    """What one evaluation episode came to, as reported by the environment: the task layer's record
+    (:class:`mvfm.envs.task.EpisodeStats`, :meth:`stats`) with the episode's identity and lengths, in the fields of
+    an eval JSON's ``episodes`` (a public format: :meth:`to_dict`)."""
 
     episode_index: int
     scene_id: str
@@ -64,6 +66,23 @@ class EpisodeResult:
         if self.reported_spl is not None:
             return float(self.reported_spl) if self.success else 0.0
         return spl_term(self.success, self.optimal_path_length_m, self.path_length_m)
+
+    @classmethod
+    def from_stats(cls, stats: EpisodeStats, *, episode_index: int, scene_id: str, room_type: str, target_name: str,
+                   optimal_path_length_m: float, path_length_m: float, optimal_steps: int,
+                   inference_time_ms: float = 0.0, spl_defined: bool = True) -> EpisodeResult:
+        """The evaluation's view of the task's record ``stats``: its success, length, return, SPL and inner steps."""
+        return cls(episode_index=episode_index, scene_id=scene_id, room_type=room_type, target_name=target_name,
+                   success=stats.success, optimal_path_length_m=optimal_path_length_m, path_length_m=path_length_m,
+                   optimal_steps=optimal_steps, steps=stats.length, reward=stats.episode_return,
+                   inference_time_ms=inference_time_ms, spl_defined=spl_defined,
+                   inner_steps=None if math.isnan(stats.inner_steps) else int(stats.inner_steps),
+                   reported_spl=None if math.isnan(stats.spl) else stats.spl)
+
+    def stats(self) -> EpisodeStats:
+        """The task layer's record of this episode (what training's curves read for its own episodes)."""
+        return EpisodeStats(self.success, self.steps, self.reward, self.spl,
+                            math.nan if self.inner_steps is None else float(self.inner_steps))
 
     def to_dict(self) -> dict[str, Any]:
         """The episode's record in a report: every field but ``reported_spl``, which ``spl`` carries."""

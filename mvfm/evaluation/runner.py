@@ -9,7 +9,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from mvfm.envs.task import EVALUATED_INFO_KEYS, with_info_defaults
+from mvfm.envs.task import EVALUATED_INFO_KEYS, EpisodeStats, with_info_defaults
 from mvfm.evaluation.agents import Agent
 from mvfm.evaluation.episodes import EvalEpisode, room_type_of
 from mvfm.evaluation.metrics import MIN_OPTIMAL_STEPS, EpisodeResult, Evaluation, evaluate_results
@@ -76,22 +76,20 @@ def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = E
         steps += 1
         reward_sum += float(reward)
     scene_id = str(start["scene_id"])
-    return EpisodeResult(
+    # the task's record; a success needs a Done the env accepted: an episode cut at max_steps fails (paper IV-C)
+    stats = EpisodeStats.from_final_info(info, length=steps, episode_return=reward_sum, terminated=terminated,
+                                         inner_steps=getattr(agent, "inner_steps", None))
+    return EpisodeResult.from_stats(
+        stats,
         episode_index=episode.index,
         scene_id=scene_id,
         room_type=episode.room_type or room_type_of(scene_id),
         target_name=str(start.get("target_name", "")),
-        # Success needs a Done the env accepted: an episode cut at max_steps is a failure (paper IV-C).
-        success=bool(info["success"]) and bool(terminated),
         optimal_path_length_m=float(start["optimal_path_length_m"]),
         path_length_m=float(info["path_length_m"]),
         optimal_steps=int(start["optimal_steps"]),
-        steps=steps,
-        reward=reward_sum,
         inference_time_ms=1000.0 * act_seconds,
         spl_defined=bool(info["spl_defined"]),
-        inner_steps=getattr(agent, "inner_steps", None),
-        reported_spl=float(info["spl"]),  # the task's measure (SAVN: in actions); its default: Eq. 4
     )
 
 

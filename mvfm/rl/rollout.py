@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.utils.data
 
+from mvfm.envs.task import EpisodeStats as EpisodeStats  # the task layer's record, read here
 from mvfm.rl import a3c
 from mvfm.rl.envs import split_observation
 
@@ -428,37 +429,6 @@ class RolloutDataset(torch.utils.data.IterableDataset):
         if self.collector is not None:
             self.collector.venv.close()
             self.collector = None
-
-
-@dataclass(frozen=True)
-class EpisodeStats:
-    """One finished training episode, as the env's task layer measured it (the ``episode_*`` info of
-    :class:`mvfm.rl.envs.EpisodeEnv`), with what the learner adds (inner steps, the oracle's share)."""
-
-    success: bool
-    """The episode ended with a successful Done (``info["success"]``)."""
-    length: int
-    """Actions taken."""
-    episode_return: float
-    """Sum of the rewards."""
-    spl: float = math.nan
-    """The task layer's SPL term (``info["spl"]``); NaN where SPL is undefined."""
-    inner_steps: float = math.nan
-    """Inner meta-SGD steps taken in the episode; NaN: meta-learning off."""
-    expert_share: float = 0.0
-    """Share of the steps the oracle acted (DAgger); 0: the policy's own episode."""
-
-    def to_stored(self) -> tuple[bool, int, float, float, float, float]:
-        """The positional record a checkpoint keeps (``episodes_recent``; plain values for ``weights_only``)."""
-        return (self.success, self.length, self.episode_return, self.spl, self.inner_steps, self.expert_share)
-
-    @classmethod
-    def from_stored(cls, record: Sequence[Any]) -> EpisodeStats:
-        """A record of a checkpoint's ``episodes_recent``: (success, length, return[, spl[, inner steps[, oracle
-        share]]]); the fields a shorter record lacks take their defaults."""
-        if len(record) < 3:
-            raise ValueError(f"an episode record has at least (success, length, return), got {tuple(record)!r}")
-        return cls(bool(record[0]), int(record[1]), *(float(v) for v in record[2:6]))
 
 
 class RollingEpisodes:

@@ -126,3 +126,28 @@ def test_inference_time_is_per_step_and_flat_metrics_are_named():
 def test_empty_set_gives_nan_not_an_error():
     s = summarize([])
     assert s.num_episodes == 0 and math.isnan(s.success_rate) and math.isnan(s.spl)
+
+
+def test_an_episode_result_is_a_view_of_the_task_s_episode_record():
+    """The evaluation produces the task layer's EpisodeStats and reports it with the episode's identity, in the eval
+    JSON's fields: success needs an accepted Done, SPL is the task's term (SAVN's in actions), NaN where undefined."""
+    from mvfm.envs.task import EpisodeStats
+
+    info = {"success": True, "spl": 0.25, "spl_defined": True, "path_length_m": 4.0, "optimal_path_length_m": 2.0,
+            "optimal_steps": 6, "scene_id": "kitchen_27"}
+    stats = EpisodeStats.from_final_info(info, length=12, episode_return=3.9, terminated=True, inner_steps=4)
+    assert stats == EpisodeStats(True, 12, 3.9, 0.25, 4.0)
+    cut = EpisodeStats.from_final_info(info, length=40, episode_return=-0.2, terminated=False)
+    assert not cut.success and cut.spl == 0.0 and math.isnan(cut.inner_steps)
+    undefined = EpisodeStats.from_final_info({**info, "spl_defined": False}, length=3, episode_return=0.0,
+                                             terminated=True)
+    assert math.isnan(undefined.spl)
+    result = EpisodeResult.from_stats(stats, episode_index=7, scene_id="kitchen_27", room_type="kitchen",
+                                      target_name="fridge", optimal_path_length_m=2.0, path_length_m=4.0,
+                                      optimal_steps=6, inference_time_ms=1.5)
+    assert result.stats() == stats
+    assert result.spl == 0.25  # the task's (step-based) term, not l/p = 0.5 from the lengths
+    assert result.to_dict() == {
+        "episode_index": 7, "scene_id": "kitchen_27", "room_type": "kitchen", "target_name": "fridge",
+        "success": True, "optimal_path_length_m": 2.0, "path_length_m": 4.0, "optimal_steps": 6, "steps": 12,
+        "reward": 3.9, "inference_time_ms": 1.5, "spl_defined": True, "inner_steps": 4, "spl": 0.25}
