@@ -163,7 +163,8 @@ def file_layers(kind: Kind, name: str | os.PathLike | Traversable, what: str, ex
         group_layer: ``(group, name) -> (source, data)`` for ``{group: name}`` entries; None: none are allowed.
         label: the source name of the file's own layer in messages (default: ``f"{what} {name}"``).
     """
-    file = name if not isinstance(name, (str, os.PathLike)) else find_file(kind, name, ConfigFileError)
+    file = name if not isinstance(name, (str, os.PathLike)) else \
+        find_file(kind, name if isinstance(name, str) else Path(name), ConfigFileError)
     key = str(Path(str(file)).resolve()) if isinstance(file, (str, os.PathLike)) else str(file)
     if key in _chain:
         raise ConfigFileError(f"{what} {name}: its defaults name {name} again (a cycle); remove that entry")
