@@ -18,18 +18,44 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import urllib.error
+import urllib.request
 import warnings
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
+
+from mvfm.files import atomic_write_text
 
 RUN_ID_FILE = "mlflow_run_id"
 """The file in a run folder that holds its MLflow run id."""
+STORE_FILE = "mlflow.db"
+"""The sqlite database of the default MLflow store, inside the outputs folder (``--runs-dir``, default ``runs``)."""
+
+
+def tracking_uri_in(runs_dir: str | os.PathLike) -> str:
+    """The default MLflow store of the outputs folder ``runs_dir``: ``sqlite:///<runs_dir>/mlflow.db``."""
+    return f"sqlite:///{Path(runs_dir) / STORE_FILE}"
+
+
+DEFAULT_TRACKING_URI = tracking_uri_in("runs")
+"""The MLflow store every command logs to and reads from unless told otherwise: ``sqlite:///runs/mlflow.db``
+(``rl fit``'s ``trainer.mlflow_uri``, ``pretrain``, ``ablate``, ``rl eval``, ``rl curves``, ``report``); a
+command's ``--runs-dir DIR`` moves it to ``DIR/mlflow.db``."""
 
 
 def sqlite_path(uri: str) -> Path | None:
     """The database file of a ``sqlite:///`` URI, else None."""
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
+def ensure_sqlite_folder(uri: str) -> None:
+    """Make the folder of a ``sqlite:///`` URI's database file (nothing for any other URI)."""
+    db = sqlite_path(uri)
+    if db is not None and db.parent != Path():
+        db.parent.mkdir(parents=True, exist_ok=True)
 
 
 SERVER_SCHEMES = ("http", "https")
@@ -43,10 +69,8 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
     refuses unless ``MLFLOW_ALLOW_FILE_STORE`` is set), a ``sqlite:///`` file whose folder cannot be made (``create``:
     a command that logs) or that does not exist (not ``create``: a command that only reads, which must not leave an
     empty store behind), or an ``http(s)://`` server that does not answer within 5 s."""
-    from urllib.parse import urlparse
-
     scheme = urlparse(uri).scheme
-    fix = "pass a database such as sqlite:///runs/mlflow.db, or a server such as http://127.0.0.1:5000"
+    fix = f"pass a database such as {DEFAULT_TRACKING_URI}, or a server such as http://127.0.0.1:5000"
     if scheme in ("", "file"):
         if os.environ.get("MLFLOW_ALLOW_FILE_STORE", "").lower() in ("1", "true"):
             return
@@ -71,9 +95,6 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
                              f"({exc.strerror or exc}); {fix}") from None
         return
     if scheme in SERVER_SCHEMES:
-        import urllib.error
-        import urllib.request
-
         try:
             urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=5).close()
         except urllib.error.HTTPError:
@@ -81,7 +102,7 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
         except (urllib.error.URLError, OSError, ValueError) as exc:
             reason = getattr(exc, "reason", exc)
             raise ValueError(f"{option} {uri}: no server answers there ({reason}); start it (`mlflow server "
-                             f"--backend-store-uri sqlite:///runs/mlflow.db --port PORT`), or {fix}") from None
+                             f"--backend-store-uri {DEFAULT_TRACKING_URI} --port PORT`), or {fix}") from None
         return
     if scheme in DATABASE_SCHEMES or scheme in HOSTED_SCHEMES:
         return
@@ -91,8 +112,6 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
 
 def store_lock(uri: str):
     """A context manager that serialises MLflow store set-up between processes (a no-op except for sqlite)."""
-    import contextlib
-
     db = sqlite_path(uri)
     if db is None:
         return contextlib.nullcontext()
@@ -108,9 +127,7 @@ def experiment_client(uri: str, experiment: str, artifact_location: str | None =
     beside its runs, two sweeps) neither fail on the schema nor create the experiment twice."""
     from mlflow.tracking import MlflowClient
 
-    from mvfm.evaluation.report import _ensure_sqlite_folder
-
-    _ensure_sqlite_folder(uri)
+    ensure_sqlite_folder(uri)
     with store_lock(uri):
         client = MlflowClient(tracking_uri=uri)
         exp = client.get_experiment_by_name(experiment)
@@ -187,7 +204,7 @@ def mlflow_logger(uri: str, experiment: str, run_dir: str | os.PathLike, run_nam
                 client.update_run(run_id, status="RUNNING")
             new_id = logger.run_id
             assert new_id is not None  # MLFlowLogger.run_id opens (or creates) the run first
-            _write_text(id_file, new_id)
+            atomic_write_text(id_file, new_id)
     return logger
 
 
@@ -214,9 +231,3 @@ def _last_steps(logger) -> dict[str, int]:
         if history:
             out[key] = max(m.step for m in history)
     return out
-
-
-def _write_text(path: Path, text: str) -> None:
-    from mvfm.files import atomic_write_text
-
-    atomic_write_text(path, text)

@@ -18,19 +18,29 @@ evaluation; a sweep name that exists with other settings is refused.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
 import shlex
 import subprocess
 import sys
 import threading
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mvfm.checksums import sha256_file
-from mvfm.files import atomic_write_json
+from mvfm.config_files import shipped_file
+from mvfm.console import duration
+from mvfm.evaluation.episodes import evaluation_episodes
+from mvfm.files import RunDirLock, atomic_write_json, folder_name
+from mvfm.perception.latest import resolve_pretrained
+from mvfm.rl.config import FitConfig, load_config, to_dict
+from mvfm.rl.presets import get_preset
+from mvfm.tracking import check_tracking_uri, experiment_client
 
 SWEEP_FORMAT = 1
 REFERENCE_AGENTS = ("random", "oracle")
@@ -47,6 +57,10 @@ class SweepSpec:
     seeds: list[int]
     config: str | None = None
     config_sha256: str | None = None
+    """sha256 of the config file's bytes: recorded, not compared (a comment or a rewrite of the file on its
+    ``defaults`` changes it without changing the config)."""
+    config_resolved_sha256: str | None = None
+    """sha256 of the config as it loads (:func:`resolved_config_sha256`): compared when a sweep is started again."""
     pretrained: str | None = None
     overrides: list[str] = field(default_factory=list)
     episodes_file: str | None = None
@@ -72,6 +86,36 @@ class SweepSpec:
         d = asdict(self)
         d.pop("name")
         return d
+
+    def compared(self) -> dict[str, Any]:
+        """The settings a sweep started again must share with its record (:meth:`comparable` but the file's hash)."""
+        d = self.comparable()
+        d.pop("config_sha256")
+        return d
+
+
+REWRITTEN_CONFIGS = {
+    "e9e84424e3d0eaf9e01f2872af75408b231e67153290a05c689472f1c98c0256":
+        "configs/compare.yaml as a hand copy of configs/cpu_nav.yaml, before it was composed on it",
+}
+"""sha256 of packaged config files that were rewritten without changing the config they load (tests/
+test_config_files.py proves each equal): a sweep recorded with one of them and no resolved hash continues."""
+
+
+def resolved_config_sha256(config: str | None) -> str | None:
+    """sha256 of the keys of ``config`` (its ``defaults`` composed) that differ from :class:`FitConfig`'s defaults,
+    as sorted JSON: equal for files that load to the same config, and unchanged when the schema gains a key."""
+    if config is None:
+        return None
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+        return out
+
+    default = flat(to_dict(FitConfig()))
+    loaded = {k: v for k, v in flat(to_dict(load_config(config))).items() if k not in default or default[k] != v}
+    return hashlib.sha256(json.dumps(loaded, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def child_name(model: str, seed: int) -> str:
@@ -114,9 +158,6 @@ def _git_commit() -> str:
 
 def validate_spec(spec: SweepSpec) -> None:
     """Every model and reference named exists, seeds are unique, the files exist: before anything is started."""
-    from mvfm.files import folder_name
-    from mvfm.rl.presets import get_preset
-
     folder_name(spec.name, "--name", "pass --out PATH, the folder of sweeps")
     if not spec.models:
         raise ValueError("--models is empty: name at least one model (`mvfm models list`)")
@@ -136,8 +177,6 @@ def validate_spec(spec: SweepSpec) -> None:
     if spec.eval_max_steps < 1:
         raise ValueError(f"--eval-max-steps must be >= 1, got {spec.eval_max_steps}")
     # the config and overrides must load for every model, or the sweep would fail hours in
-    from mvfm.rl.config import load_config
-
     for m in spec.models:
         load_config(spec.config, [*get_preset(m).config_overrides(), *spec.overrides])
 
@@ -201,8 +240,6 @@ class SweepProgress:
 
     def summary(self) -> str:
         """``3/7 children done, ETA 1h20m`` (``ETA -`` while unknown)."""
-        from mvfm.console import duration
-
         eta = self.eta_s()
         return f"{self.done}/{self.total} children done, ETA {'-' if eta is None else duration(eta)}"
 
@@ -238,8 +275,6 @@ class Sweep:
     def _experiment_id(self) -> str:
         """The sweep's experiment, created if missing (artifacts inside the sweep folder for a local store), and
         the client, both opened under the store's lock (``mvfm.tracking.experiment_client``)."""
-        from mvfm.tracking import experiment_client
-
         location = None
         if self.tracking_uri.startswith(("sqlite:///", "file:")):  # artifacts inside the sweep folder
             location = (self.dir.resolve() / "mlartifacts").as_uri()
@@ -251,8 +286,8 @@ class Sweep:
         path = self.dir / "sweep.json"
         if path.is_file():
             state = self._stored_state(path)
-            stored = state["spec"]
-            mine = self.spec.comparable()
+            stored = self._with_resolved_config(state["spec"])
+            mine = self.spec.compared()
             diff = [k for k in mine if stored.get(k) != mine[k]]
             if diff:
                 raise ValueError(f"sweep {self.spec.name!r} in {self.dir} was started with other settings "
@@ -278,6 +313,20 @@ class Sweep:
                  "parent_run_id": parent.info.run_id, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
         atomic_write_json(self.dir / "sweep.json", state)
         return state
+
+    def _with_resolved_config(self, stored: dict[str, Any]) -> dict[str, Any]:
+        """A record written before sweeps compared the resolved config holds only the config file's sha256: the
+        same file, or a packaged file rewritten without changing its config (:data:`REWRITTEN_CONFIGS`), counts
+        as this config; any other is refused by the comparison, naming the file's hashes."""
+        if "config_resolved_sha256" in stored or stored.get("config") != self.spec.config:
+            return stored
+        old = stored.get("config_sha256")
+        if old is not None and old in REWRITTEN_CONFIGS:
+            warnings.warn(f"sweep {self.spec.name!r}: its record names {REWRITTEN_CONFIGS[old]} (sha256 {old[:12]}), "
+                          f"which loads to the same config as {self.spec.config} now; continuing", stacklevel=2)
+        elif old != self.spec.config_sha256:
+            return {**stored, "config_resolved_sha256": f"unknown (file sha256 {old})"}
+        return {**stored, "config_resolved_sha256": self.spec.config_resolved_sha256}
 
     def _stored_state(self, path: Path) -> dict[str, Any]:
         """``sweep.json``, checked to be the record of this sweep (its name and MLflow experiment)."""
@@ -323,9 +372,6 @@ class Sweep:
         {child name: its status}. After a child fails no new child starts; the running ones finish, then the first
         error is raised (starting the sweep again continues it). The sweep folder is locked while it runs
         (:class:`mvfm.files.RunDirLock`): a second ``mvfm ablate`` of the same sweep fails at once."""
-        from mvfm.files import RunDirLock
-        from mvfm.tracking import check_tracking_uri
-
         check_tracking_uri(self.tracking_uri)  # before the sweep folder is made
         with RunDirLock(self.dir, "sweep folder"):
             return self._run()
@@ -400,8 +446,6 @@ class Sweep:
         if not (self.dir / "sweep.json").is_file():
             raise FileNotFoundError(f"no sweep {self.spec.name!r} in {self.dir.parent} to time: run `mvfm ablate` "
                                     "with these arguments (without --retime-inference) first")
-        from mvfm.files import RunDirLock
-        from mvfm.tracking import check_tracking_uri
 
         check_tracking_uri(self.tracking_uri)
         with RunDirLock(self.dir, "sweep folder"):
@@ -544,9 +588,6 @@ class Sweep:
         return report
 
     def _frame_size(self) -> int | None:
-        from mvfm.rl.config import load_config
-        from mvfm.rl.presets import get_preset
-
         cfg = load_config(self.spec.config, [*get_preset(self.spec.models[0]).config_overrides(),
                                              *self.spec.overrides])
         return cfg.env.frame_size_px
@@ -566,7 +607,6 @@ class Sweep:
     def _time_agent(self, folder: Path) -> float:
         import numpy as np
 
-        from mvfm.evaluation.episodes import evaluation_episodes
         from mvfm.evaluation.runner import eval_env_factory
         from mvfm.rl.agent import load_agent
 
@@ -592,8 +632,6 @@ class Sweep:
         return float(np.median(times[3:]))  # the first steps warm up allocators and caches
 
     def _log_eval(self, run_id: str, folder: Path, report: dict[str, Any], reference: bool) -> None:
-        import math
-
         metrics = {}
         for group, key in (("overall", "all"), ("at_least_min_steps", "l5")):
             summary = report.get(group) or {}
@@ -624,18 +662,16 @@ def spec_from_args(args) -> SweepSpec:
         seeds = [int(s) for s in names(args.seeds)]
     except ValueError:
         raise ValueError(f"--seeds must be comma-separated integers, e.g. 0,1,2 (got {args.seeds!r})") from None
-    from mvfm.config_files import shipped_file
 
     config = shipped_file(args.config) if args.config else None  # configs/compare.yaml from a wheel too
     episodes_file = shipped_file(args.episodes_file) if args.episodes_file else None
     pretrained = None
     if args.pretrained:
-        from mvfm.commands.rl import resolve_pretrained
-
         pretrained = resolve_pretrained(args.pretrained)
     spec = SweepSpec(
         name=args.name, models=names(args.models), seeds=seeds, config=config,
         config_sha256=sha256_file(config) if config and os.path.isfile(config) else None,
+        config_resolved_sha256=resolved_config_sha256(config),
         pretrained=pretrained, overrides=list(args.overrides), episodes_file=episodes_file,
         episodes_sha256=sha256_file(episodes_file) if episodes_file and os.path.isfile(episodes_file) else None,
         split=args.split,

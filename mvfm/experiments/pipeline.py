@@ -28,7 +28,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvfm.config_files import find_file, load_structured, read_yaml
+from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
+from mvfm.tracking import tracking_uri_in
 
 
 class PipelineError(ValueError):
@@ -101,8 +104,6 @@ STAGES = ("pretrain", "fit", "eval")
 
 def load_pipeline(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Pipeline:
     """A pipeline file (a path or a packaged name such as ``configs/pipelines/nav.yaml``) plus overrides."""
-    from mvfm.config_files import find_file, load_structured, read_yaml
-
     file = find_file("configs", path, PipelineError)
     layer = read_yaml(file, "pipeline file", "fit: {config: configs/cpu_nav.yaml}")
     pipeline = load_structured(Pipeline, [(str(path), layer)], overrides, error=PipelineError)
@@ -191,8 +192,6 @@ def _state(out: Path) -> dict[str, Any]:
 
 
 def _mark(out: Path, state: dict[str, Any], stage: str, **info: Any) -> None:
-    from mvfm.files import atomic_write_json
-
     state[stage] = {"done": True, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **info}
     atomic_write_json(out / "pipeline.json", state, indent=1)
 
@@ -207,7 +206,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
     out.mkdir(parents=True, exist_ok=True)
     _record_settings(out, pipeline)
     state = _state(out)
-    uri = f"sqlite:///{out.resolve() / 'mlflow.db'}"
+    uri = tracking_uri_in(out.resolve())
     timings: dict[str, float] = {}
     latest = out / "pretrain" / "latest.json"
     if "pretrain" in stages and pipeline.pretrain is not None and not state.get("pretrain", {}).get("done"):

@@ -12,43 +12,48 @@ import dataclasses
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from mvfm import config_files
 from mvfm.config_files import Wording
-from mvfm.envs.task import STEP_PENALTY, SUCCESS_REWARD
-from mvfm.paper import SUCCESS_DISTANCE_M
+from mvfm.envs.procroom.config import ProcRoomConfig
+from mvfm.files import folder_name
+from mvfm.rl.cores import available_cores
+from mvfm.tracking import DEFAULT_TRACKING_URI
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
+_PROCROOM = ProcRoomConfig()
 
 
 @dataclass
 class EnvConfig:
-    """Which environment the agent trains in. Fields the env's constructor does not take are not passed."""
+    """Which environment the agent trains in. Fields the env's constructor does not take are not passed.
+
+    The fields after ``name`` are ProcRoom's options (:class:`mvfm.envs.procroom.config.ProcRoomConfig`), offered to
+    every env that takes them: their defaults and docs are ProcRoom's, except where training sets its own
+    (``frame_size_px``, ``max_steps``, ``offline_cache_dir``, ``fixed_arrangement``, each documented here).
+    """
+
+    field_docs_from: ClassVar[type] = ProcRoomConfig
+    """Where the fields without a docstring of their own take it from (:func:`mvfm.config_files.field_docs`)."""
 
     name: str = "procroom"
     """Registered env name (``mvfm envs list``), e.g. ``procroom`` or ``gym:<id>``."""
-    rooms: list[str] | None = None
-    """Room ids to train in (``kitchen_07``); None: every room of ``split``."""
-    split: str = "train"
-    """Room split when ``rooms`` is None: train, val, test or all."""
+    rooms: list[str] | None = _PROCROOM.rooms
+    split: str = _PROCROOM.split
     frame_size_px: int = 128
-    """Square frame size in pixels (the paper renders 300; 128 keeps CPU training fast)."""
+    """Square frame size in pixels while training (ProcRoom's own default is the paper's 300; 128 keeps CPU
+    training fast)."""
     max_steps: int = 200
-    """Episode step limit while training (evaluation uses the paper's 5000)."""
-    targets: list[str] | None = None
-    """Restrict the target classes (None: every target of the room type)."""
-    step_penalty: float = STEP_PENALTY
-    """Reward of every step but a successful Done (paper IV-B; ``mvfm.envs.task``)."""
-    success_reward: float = SUCCESS_REWARD
-    """Reward of a successful Done, in place of the step penalty (paper IV-B: +4 on success)."""
-    success_distance_m: float = SUCCESS_DISTANCE_M
-    """A Done within this distance of a visible target succeeds."""
-    reward_shaping_scale: float = 0.0
-    """Shaped reward (habitat-lab ObjectNav): add scale x (decrease of the geodesic distance in metres to the
-    nearest success state) to every step. Potential-based, so optimal policies are unchanged; 0: the paper's
-    sparse reward."""
+    """Episode step limit while training (evaluation uses ProcRoom's default, the paper's 5000)."""
+    targets: list[str] | None = _PROCROOM.targets
+    step_penalty: float = _PROCROOM.step_penalty
+    success_reward: float = _PROCROOM.success_reward
+    success_distance_m: float = _PROCROOM.success_distance_m
+    reward_shaping_scale: float = _PROCROOM.reward_shaping_scale
     offline_cache_dir: str | None = "runs/offline_cache"
-    """Offline-graph mode: frames rendered once per state and cached here (None: render every step)."""
+    """Offline-graph mode: frames rendered once per state and cached here (None, ProcRoom's own default: render
+    every step)."""
     fixed_arrangement: bool | None = None
     """One fixed object arrangement per room instead of a random one per episode. None: true in offline-graph mode
     (``offline_cache_dir`` set), whose graphs need a finite set of arrangements, unless ``options`` draws them
@@ -245,8 +250,9 @@ class TrainerConfig:
     """Parent folder of runs; a run writes to <run_dir>/<run_name>."""
     run_name: str | None = None
     """Run folder name (None: derived from heads, meta and a timestamp)."""
-    mlflow_uri: str | None = "sqlite:///runs/mlflow.db"
-    """MLflow tracking URI (null or none: no MLflow logging; ``--tracking-uri`` sets it too)."""
+    mlflow_uri: str | None = DEFAULT_TRACKING_URI
+    """MLflow tracking URI (null or none: no MLflow logging; ``--tracking-uri`` sets it too; default: the one
+    default store, ``mvfm.tracking.DEFAULT_TRACKING_URI``)."""
     experiment: str = "mvfm-rl"
     """MLflow experiment name."""
     mlflow_run_id: str | None = None
@@ -284,11 +290,9 @@ class FitConfig:
 
 def _group_file(group: str, name: str):
     """``group=name``: the packaged ``configs/<group>/<name>.yaml`` (:mod:`mvfm.config_files`)."""
-    from mvfm.config_files import packaged, packaged_names
-
-    file = packaged("configs") / group / f"{name}.yaml"
+    file = config_files.packaged("configs") / group / f"{name}.yaml"
     if not file.is_file():
-        choices = packaged_names("configs", group)
+        choices = config_files.packaged_names("configs", group)
         raise ValueError(f"no config {group}={name}: configs/{group}/{name}.yaml does not exist; choose from "
                          f"{', '.join(choices) or '-'} (or set {group}.<key>=value: the defaults need no file)")
     return file
@@ -306,41 +310,41 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
     and default), a value out of range (:func:`validate`). The merging and its errors are the one loader's,
     :func:`mvfm.config_files.load_structured`, in the words of :class:`FitWording`.
     """
-    from mvfm.config_files import find_file, load_structured, load_yaml_mapping
-
     layers: list[tuple[str, dict[str, Any]]] = []
     if config_file is not None:
         path = Path(config_file)
         if path.is_dir():
             raise FileNotFoundError(f"config file {config_file} is a folder, not a YAML file (see configs/ for examples)")
         # a path, else the packaged config of that name (``configs/demo.yaml`` outside a checkout)
-        file = path if path.is_file() else Path(str(find_file("configs", config_file)))
-        data = load_yaml_mapping(file, "config file", "rl: {num_envs: 2}")
-        # ``defaults: [{env: procroom_tiny}, {model: tiny}]``: those group files first, the file's own keys over them
-        for entry in data.pop("defaults", None) or []:
-            if not isinstance(entry, dict) or len(entry) != 1 or next(iter(entry)) not in GROUPS:
-                raise ValueError(f"config file {path}: each 'defaults' entry must be one 'group: name' with a group "
-                                 f"among {', '.join(GROUPS)}, got {entry!r}")
-            (group, name), = entry.items()
-            layers.append(_group_layer(group, str(name)))
-        layers.append((f"config file {path}", data))
+        file = path if path.is_file() else Path(str(config_files.find_file("configs", config_file)))
+        # ``defaults: [cpu_nav, {model: tiny}]``: a whole config (with its own defaults) and group files first, in
+        # their order, the file's own keys over them
+        layers += config_files.file_layers("configs", file, "config file", "rl: {num_envs: 2}", _defaults_group,
+                                           f"config file {path}")
     steps: list[str | tuple[str, dict[str, Any]]] = []
     for item in overrides:
         key, sep, value = item.partition("=")
         steps.append(_group_layer(key, value) if sep and key in GROUPS else item)
-    cfg = load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
+    cfg = config_files.load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
     if str(cfg.trainer.mlflow_uri).lower() == "none":  # the other commands' word for "off" (--tracking-uri none)
         cfg.trainer.mlflow_uri = None
     validate(cfg)
     return cfg
 
 
+def _defaults_group(group: str, name: str) -> tuple[str, dict[str, Any]]:
+    """A ``defaults`` entry ``group: name`` of a config file as a layer (the group among :data:`GROUPS`)."""
+    if group not in GROUPS:
+        raise ValueError(f"a 'defaults' entry 'group: name' needs a group among {', '.join(GROUPS)}, got "
+                         f"{group!r}; a whole config is named by its name alone (e.g. defaults: [cpu_nav])")
+    return _group_layer(group, name)
+
+
 def _group_layer(group: str, name: str) -> tuple[str, dict[str, Any]]:
     """``group=name`` as a layer: the packaged ``configs/<group>/<name>.yaml`` under the key ``group``."""
-    from mvfm.config_files import load_yaml_mapping
-
     file = Path(str(_group_file(group, name)))
-    return f"config {group}={name} ({file})", {group: load_yaml_mapping(file, f"config {group}={name}", "num_envs: 2")}
+    data = config_files.load_yaml_mapping(file, f"config {group}={name}", "num_envs: 2")
+    return f"config {group}={name} ({file})", {group: data}
 
 
 class FitWording(Wording):
@@ -382,7 +386,6 @@ MAX_TIME_FORMAT = re.compile(r"^\d+:\d{1,2}:\d{1,2}:\d{1,2}$")
 def validate(cfg: FitConfig) -> None:
     """Checks OmegaConf's type system cannot express."""
     rl = cfg.rl
-    from mvfm.rl.cores import available_cores
 
     if cfg.model.arch not in available_cores():
         raise ValueError(f"model.arch: unknown architecture {cfg.model.arch!r}; choose from "
@@ -438,8 +441,6 @@ def validate(cfg: FitConfig) -> None:
     if cfg.trainer.strategy not in ("auto", "ddp"):
         raise ValueError(f"trainer.strategy must be auto or ddp, got {cfg.trainer.strategy!r}")
     if cfg.trainer.run_name is not None:
-        from mvfm.files import folder_name
-
         folder_name(cfg.trainer.run_name, "trainer.run_name", "set trainer.run_dir=PATH, the folder of runs")
 
 
