@@ -7,6 +7,16 @@ waits on the rollout collector. :class:`Preemption` installs a handler for both 
 ``trainer.fit`` (Lightning composes its SIGTERM handler with it) that sets ``trainer.should_stop`` and calls the
 caller's ``on_signal`` (``rl fit``: stop the collector at its next env step or table-fill batch); the checkpoint is
 written in ``on_train_epoch_end``, before Lightning raises its SIGTERM exit, which :meth:`Preemption.fit` absorbs.
+
+With several processes (DDP) a signal may reach one rank (the launching process, where Lightning's own launcher
+started the others) or every rank (SLURM, a process group). A rank that stopped alone would leave the others
+waiting in the next collective, so the stop is agreed: the handler only records the signal and calls ``on_signal``
+(``rl fit``: the collector of that rank stops; the update then skips on every rank, ``MVFMLightning.training_step``),
+and at the end of every batch the ranks all-reduce the signal they received (:meth:`Preemption.agree`); once one
+did, every rank sets ``trainer.should_stop`` after that same batch and writes the checkpoint together (Lightning's
+``save_checkpoint`` is collective: rank 0 writes the file). Lightning's own SIGTERM handler broadcasts from inside
+the handler, a collective that the other ranks do not match; with several ranks :class:`Preemption` puts its own
+handler back at ``on_train_start`` (after Lightning installed its own), so that one never runs.
 """
 
 from __future__ import annotations
@@ -47,7 +57,9 @@ class Preemption:
                  stopping: str = "training") -> None:
         self.trainer, self.save, self.on_signal, self.stopping = trainer, save, on_signal, stopping
         self.signal_name: str | None = None
-        """SIGTERM or SIGUSR1 once one arrived, else None."""
+        """SIGTERM or SIGUSR1 once one arrived (at any rank, once agreed), else None."""
+        self._signum = 0
+        """The signal this process received (0: none)."""
         self.checkpoint: Path | None = None
         self._previous: dict[int, Any] = {}
 
@@ -69,16 +81,52 @@ class Preemption:
             signal.signal(signum, handler)
         self._previous = {}
 
+    def _install(self) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
+            for name in SIGNALS:
+                if hasattr(signal, name):
+                    signal.signal(getattr(signal, name), self._handle)
+
     def _handle(self, signum: int, frame) -> None:
         import signal
 
-        if self.signal_name is None:
-            self.signal_name = signal.Signals(signum).name
-            print(f"mvfm: {self.signal_name} received: stopping {self.stopping}, writing a checkpoint", file=sys.stderr,
+        # the trainer's world size is known from its construction on, before the process group exists: a rank of
+        # a DDP run never stops on its own, even when the signal comes while the ranks are still starting
+        world = int(self.trainer.world_size)
+        if not self._signum:
+            self._signum = int(signum)
+            name = signal.Signals(signum).name
+            rank = f" by rank {self.trainer.global_rank} of {world}" if world > 1 else ""
+            print(f"mvfm: {name} received{rank}: stopping {self.stopping}, writing a checkpoint", file=sys.stderr,
                   flush=True)
-        self.trainer.should_stop = True
+            if world == 1:
+                self.signal_name = name
+        if world == 1:  # several ranks stop together, at the batch end they agree on (agree)
+            self.trainer.should_stop = True
         if self.on_signal is not None:
             self.on_signal()
+
+    def agree(self) -> None:
+        """With several ranks: all-reduce the signal each received (a collective: every rank calls it at the same
+        batch end); once any did, every rank stops after this batch. A no-op in a single process."""
+        import torch.distributed as dist
+
+        if int(self.trainer.world_size) == 1 or not (dist.is_available() and dist.is_initialized()):
+            return
+        import signal
+
+        import torch
+
+        code = torch.tensor([self._signum], dtype=torch.int64, device=self.trainer.strategy.root_device)
+        dist.all_reduce(code, op=dist.ReduceOp.MAX)  # SIGTERM (15) wins over SIGUSR1 (10) where both arrived
+        if int(code.item()) and self.signal_name is None:
+            self.signal_name = signal.Signals(int(code.item())).name
+            self.trainer.should_stop = True
+            if not self._signum and self.on_signal is not None:  # a rank the signal did not reach stops too
+                self.on_signal()
 
     def callback(self):
         """The Lightning callback that writes the checkpoint at the end of the stopped epoch."""
@@ -87,6 +135,15 @@ class Preemption:
         preemption = self
 
         class _CheckpointOnPreemption(Callback):
+            def on_train_start(self, trainer, pl_module) -> None:
+                # several ranks: ours again, over the handler Lightning installed in fit (the module docstring); one
+                # process keeps Lightning's too, whose SIGTERM exit also cuts pretraining's validation short
+                if preemption._previous and int(trainer.world_size) > 1:
+                    preemption._install()
+
+            def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+                preemption.agree()
+
             def on_train_epoch_end(self, trainer, pl_module) -> None:
                 if preemption.signal_name is not None and preemption.checkpoint is None:
                     preemption.checkpoint = preemption.save()
@@ -110,7 +167,9 @@ class Preemption:
         """After a preempted fit: the checkpoint (if the epoch end was missed), the MLflow run KILLED, one line."""
         if self.checkpoint is None:
             self.checkpoint = self.save()
-        if mlflow_logger is not None and self.trainer.is_global_zero:
+        if not self.trainer.is_global_zero:  # rank 0 says it, once
+            return
+        if mlflow_logger is not None:
             from lightning.pytorch.loggers import MLFlowLogger
 
             if isinstance(mlflow_logger, MLFlowLogger):

@@ -97,6 +97,28 @@ def _rank() -> int:
     return 0
 
 
+SHARED_RUN_DIR = "MVFM_RL_RUN_DIR"
+"""The environment variable through which rank 0 of a DDP run that Lightning launches (``trainer.devices=N`` in
+one command) hands the run folder it claimed to the ranks it starts: they inherit its environment."""
+
+
+def _launched_ranks() -> int:
+    """How many processes torchrun or srun started for this run (1: none of them, or Lightning launches them)."""
+    for key in ("WORLD_SIZE", "SLURM_NTASKS"):
+        if os.environ.get(key, "").isdigit() and int(os.environ[key]) > 1:
+            return int(os.environ[key])
+    return 1
+
+
+def _check_shared_run_dir(cfg: FitConfig, resume: str | bool) -> None:
+    """Ranks started by torchrun or srun each run this function on their own: they can share a run folder only
+    when it is named (a new run's folder is named by the time it starts, which differs between processes)."""
+    if cfg.trainer.strategy == "ddp" and not resume and not cfg.trainer.run_name and _launched_ranks() > 1 \
+            and SHARED_RUN_DIR not in os.environ:
+        raise ValueError(f"{_launched_ranks()} ranks started by torchrun or srun need one run folder: pass "
+                         "trainer.run_name=NAME (each rank would otherwise name its own after the time it started)")
+
+
 def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict[str, Any]:
     import lightning as L
     import torch
@@ -108,8 +130,11 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     from mvfm.rl.lightning import MVFMLightning
 
     lock = _rank() == 0  # the other ranks of a DDP run write into the folder rank 0 holds
+    _check_shared_run_dir(cfg, resume)
     ckpt_path = None
-    if resume:
+    if not lock and not resume and SHARED_RUN_DIR in os.environ:  # a rank Lightning started: rank 0's folder
+        run_dir = Path(os.environ[SHARED_RUN_DIR])
+    elif resume:
         run_dir, ckpt_path = resume_target(cfg, resume)  # crafted or broken files are refused before any set-up
         if lock:
             held.enter_context(RunDirLock(run_dir))
@@ -138,6 +163,9 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
             refuse_existing_run(run_dir, "trainer.run_name", f"mvfm rl fit --resume {run_dir}")
         remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of an earlier run that was killed before its first checkpoint
     run_dir.mkdir(parents=True, exist_ok=True)
+    if lock and cfg.trainer.strategy == "ddp":  # the ranks Lightning starts in trainer.fit inherit it
+        held.callback(os.environ.pop, SHARED_RUN_DIR, None)
+        os.environ[SHARED_RUN_DIR] = str(run_dir)
     graph = getattr(module.model.core, "graph", None)
     if graph is not None:  # SP: the object-relation graph this run uses (the default one: a file to edit)
         graph.save(run_dir / "scene_graph.json")
@@ -200,6 +228,11 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     elif trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
         # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
         save_checkpoints(trainer, module, ckpt_dir)
+    if trainer.world_size > 1:
+        from mvfm.files import atomic_write_json
+
+        atomic_write_json(run_dir / "ranks" / f"rank-{trainer.global_rank}.json",
+                          {**module.rank_record(), "preempted": preemption.signal_name}, indent=2)
     return {"run_dir": str(run_dir), "updates": trainer.global_step, "env_steps": module.env_steps,
             "episodes": module.episodes.total, "rolling_success_rate": module.episodes.success_rate(),
             "checkpoints": sorted(str(p) for p in (run_dir / "checkpoints").glob("*.ckpt")),

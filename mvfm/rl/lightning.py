@@ -8,6 +8,8 @@ checkpoint, so ``--resume`` continues them.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import sys
 import time
 import warnings
@@ -62,7 +64,7 @@ class StatusLines(L.Callback):
 
     ``rl fit: update 40/400 (10%)  env steps 12,800  1,234 env steps/s  rolling SR 23.0% (last 100 of 311
     episodes)  ETA 5m12s``. The env steps/s are those of the interval; the rolling SR is that of the episodes that
-    ended (the progress bar's); the ETA is the time to the nearest limit (``trainer.max_updates``,
+    ended (the progress bar's); env steps, their rate and the episodes are every rank's (rank 0 prints); the ETA is the time to the nearest limit (``trainer.max_updates``,
     ``max_env_steps`` or ``max_time``, named when it is not the first) at this invocation's mean rate.
     """
 
@@ -72,6 +74,7 @@ class StatusLines(L.Callback):
         self.stream, self.clock = stream, clock
         self._start: tuple[float, int, int] = (clock(), 0, 0)  # time, updates, env steps when this invocation began
         self._last: tuple[float, int] = (clock(), 0)  # time and env steps of the previous line
+        self._printed = -1  # the update of the previous line
 
     def on_train_start(self, trainer, pl_module) -> None:
         now = self.clock()
@@ -79,7 +82,9 @@ class StatusLines(L.Callback):
         self._last = (now, int(pl_module.env_steps))
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step % self.every == 0 and trainer.is_global_zero:
+        # a batch that took no step (the update a preemption skips) repeats no line
+        if trainer.global_step % self.every == 0 and trainer.is_global_zero and trainer.global_step != self._printed:
+            self._printed = int(trainer.global_step)
             print(self.line(trainer, pl_module), file=self.stream or sys.stderr, flush=True)
 
     def line(self, trainer, module) -> str:
@@ -147,6 +152,14 @@ class MVFMLightning(L.LightningModule):
         self._t_last: float | None = None
         self._sps: float | None = None
         self._stop_requested = False
+        self.env_seeds: list[int] = []
+        """The seeds of this rank's envs (set when its collector starts)."""
+        self.rank_env_steps = 0
+        """Env steps this rank collected in this invocation (``env_steps`` counts every rank's)."""
+        self.rank_episodes = 0
+        """Episodes that ended in this rank's envs in this invocation."""
+        self.rollouts_digest = hashlib.sha256()
+        """SHA-256 of the actions, rewards and dones of the rollouts this rank trained on in this invocation."""
 
     # -- data ----------------------------------------------------------------------------------------
     def _collector(self) -> Collector:
@@ -154,7 +167,10 @@ class MVFMLightning(L.LightningModule):
 
         rl = self.cfg.rl
         rank = self.global_rank if self._trainer is not None else 0
-        seed = rl.seed + 1000 * rank
+        # env i of rank r is env r * num_envs + i of the whole run, seeded rl.seed + that index: each rank steps
+        # its own envs (its own episodes, starts and scenes), and rank 0 those of a one-process run
+        seed = rl.seed + rank * rl.num_envs
+        self.env_seeds = [seed + i for i in range(rl.num_envs)]
         venv = make_vector_env(self.env_info.factory(), rl.num_envs, seed, rl.vector_env, rl.start_method)
         use_cache = rl.feature_cache and self.model.frozen_is_constant
         cache = FeatureCache(rl.feature_cache_mb) if use_cache else None
@@ -188,6 +204,20 @@ class MVFMLightning(L.LightningModule):
 
     def on_train_end(self) -> None:
         self.close_collection()
+
+    def rank_record(self) -> dict[str, Any]:
+        """What this rank did in this invocation: its env seeds, env steps, episodes, the digest of the rollouts it
+        trained on and of its trainable parameters (equal on every rank of a DDP run, which all-reduces the
+        gradients; the rollouts differ)."""
+        digest = hashlib.sha256()
+        for name, p in self.model.named_parameters():
+            if p.requires_grad:
+                digest.update(name.encode())
+                digest.update(p.detach().float().cpu().numpy().tobytes())
+        return {"rank": int(self.global_rank), "world_size": self._world(), "pid": os.getpid(),
+                "updates": self._updates_done(),
+                "env_seeds": list(self.env_seeds), "env_steps": self.rank_env_steps, "episodes": self.rank_episodes,
+                "rollouts_sha256": self.rollouts_digest.hexdigest(), "parameters_sha256": digest.hexdigest()}
 
     # -- optimisation --------------------------------------------------------------------------------
     def configure_optimizers(self):
@@ -245,8 +275,39 @@ class MVFMLightning(L.LightningModule):
         span = rl.curriculum_end_steps - rl.curriculum_start_steps
         return int(rl.curriculum_start_steps + span * update // max(1, rl.curriculum_updates - 1))
 
+    def _world(self) -> int:
+        return int(self.trainer.world_size) if self._trainer is not None else 1
+
+    def share(self, rollout: Rollout | None) -> tuple[int, list[EpisodeStats]] | None:
+        """(env steps, finished episodes) of this update's rollouts on every rank, in rank order; None where a
+        rank has no rollout (its collection was stopped by a preemption signal), when every rank skips the update.
+
+        With several ranks this is a collective (``all_gather_object``) at the same point of every update, before
+        the backward pass whose gradients DDP all-reduces: a rank without a rollout cannot join that all-reduce.
+        """
+        mine = None if rollout is None else (rollout.env_steps, [e.to_stored() for e in rollout.episodes])
+        if self._world() == 1:
+            return None if rollout is None else (rollout.env_steps, list(rollout.episodes))
+        import torch.distributed as dist
+
+        everyone: list[Any] = [None] * self._world()
+        dist.all_gather_object(everyone, mine)
+        if any(part is None for part in everyone):
+            return None
+        return (sum(steps for steps, _ in everyone),
+                [EpisodeStats.from_stored(e) for _, episodes in everyone for e in episodes])
+
     def training_step(self, dataloader_iter):
-        rollout, _, _ = next(dataloader_iter)
+        try:
+            rollout, _, _ = next(dataloader_iter)
+        except StopIteration:  # this rank's collection was stopped (request_stop)
+            rollout = None
+        shared = self.share(rollout)
+        if shared is None:  # every rank skips this update and stops: the last completed one is checkpointed
+            self.request_stop()
+            self.trainer.should_stop = True
+            return None
+        assert rollout is not None  # share() returns None for a missing rollout
         opt = self.optimizers()
         passes = self.cfg.rl.imitation_epochs if self._imitating(rollout) else 1
         for p in range(passes):
@@ -263,12 +324,16 @@ class MVFMLightning(L.LightningModule):
                 self._dataset.collector.expert_prob = self.imitation_beta(self._updates_done() + 1) or 0.0
                 self._dataset.collector.max_start_steps = self.max_start_steps(self._updates_done() + 1)
             self._dataset.publish(self.model)
-        world = self.trainer.world_size if self._trainer is not None else 1
-        self.env_steps += rollout.env_steps * world
-        self.episodes.extend(rollout.episodes)
+        steps, episodes = shared  # every rank's: the counters, the rolling SR and the logged rate are the run's
+        self.env_steps += steps
+        self.episodes.extend(episodes)
+        self.rank_env_steps += rollout.env_steps
+        self.rank_episodes += len(rollout.episodes)
+        for part in (rollout.actions, rollout.rewards, rollout.dones):
+            self.rollouts_digest.update(part.numpy().tobytes())
         now = time.perf_counter()
         if self._t_last is not None:  # env steps/s over the whole update (collection + learning), smoothed
-            sps = rollout.env_steps * world / max(now - self._t_last, 1e-9)
+            sps = steps / max(now - self._t_last, 1e-9)
             self._sps = sps if self._sps is None else 0.8 * self._sps + 0.2 * sps
         self._t_last = now
         logs = {"env_steps": float(self.env_steps)}

@@ -145,17 +145,31 @@ def test_feature_cache_is_bounded():
 
 @pytest.mark.slow
 def test_ddp_two_cpu_processes(tmp_path):
+    """Two ranks (gloo) in one run folder, each stepping its own envs; DDP keeps their parameters identical."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "mvfm.cli", *_fit_args(tmp_path, "--heads", "none", "--no-meta"),
-           "trainer.max_updates=2", "trainer.devices=2", "trainer.strategy=ddp", "rl.num_envs=1",
-           "rl.vector_env=sync"]
-    out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    # no trainer.run_name: rank 0 names the folder and the rank it starts writes into that one
+    args = [a for a in _fit_args(tmp_path / "runs", "--heads", "none", "--no-meta") if a != "trainer.run_name=run"]
+    cmd = [sys.executable, "-m", "mvfm.cli", *args, "trainer.max_updates=3", "trainer.devices=2",
+           "trainer.strategy=ddp", "rl.num_envs=2", "rl.vector_env=sync", "trainer.log_every_updates=1"]
+    out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout[out.stdout.index("{"):])
-    assert result["world_size"] == 2 and result["updates"] == 2
-    assert result["env_steps"] == 2 * 8 * 1 * 2  # updates x rollout steps x envs x ranks
-    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
-    assert ckpt["global_step"] == 2
+    run_dir = Path(result["run_dir"])
+    assert [p for p in (tmp_path / "runs").iterdir()] == [run_dir]
+    assert result["world_size"] == 2 and result["updates"] == 3
+    assert result["env_steps"] == 3 * 8 * 2 * 2  # updates x rollout steps x envs x ranks
+    ranks = [json.loads((run_dir / "ranks" / f"rank-{r}.json").read_text()) for r in (0, 1)]
+    assert [r["env_seeds"] for r in ranks] == [[0, 1], [2, 3]]  # rl.seed + the env's index in the whole run
+    assert ranks[0]["rollouts_sha256"] != ranks[1]["rollouts_sha256"], "both ranks trained on the same rollouts"
+    assert ranks[0]["parameters_sha256"] == ranks[1]["parameters_sha256"], "the ranks' parameters diverged"
+    assert [r["updates"] for r in ranks] == [3, 3] and [r["env_steps"] for r in ranks] == [48, 48]
+    # the counters are the run's: every rank's env steps and episodes
+    assert result["episodes"] == ranks[0]["episodes"] + ranks[1]["episodes"]
+    status = [line.split("  ")[:2] for line in out.stderr.splitlines() if line.startswith("rl fit: update ")]
+    assert status == [[f"rl fit: update {u}/3 ({100 * u / 3:.0f}%)", f"env steps {32 * u}"] for u in (1, 2, 3)]
+    ckpt = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == 3 and ckpt["mvfm"]["env_steps"] == 96
+    assert ckpt["mvfm"]["episodes_total"] == result["episodes"]
 
 
 def test_pretrained_folder_is_loaded(tmp_path):

@@ -263,3 +263,65 @@ def test_sigusr1_during_a_feature_table_fill_checkpoints_and_exits_0(tmp_path):
     assert "mvfm: preempted by SIGUSR1 at update 0: wrote " in err
     assert torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 0
     assert not _sidecars(tables), "an abandoned fill must not be stored"
+
+
+def _ddp_records(run_dir: Path, proc: subprocess.Popen, timeout_s: float = 300) -> tuple[list[dict], str]:
+    """The two ranks' records (``ranks/rank-R.json``, written after the last checkpoint) and rank 0's stderr, once
+    rank 0 exited 0. Rank 1 is a process that rank 0 started (Lightning's launcher): its record shows that it got
+    past the checkpoint too. The deadlines only guard against a deadlock."""
+    import json
+
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        _, err = proc.communicate()
+        raise AssertionError(f"rank 0 still running {timeout_s} s after the signal: {err[-3000:]}") from None
+    assert proc.returncode == 0, err[-3000:]
+    files = [run_dir / "ranks" / f"rank-{r}.json" for r in (0, 1)]
+    deadline = time.monotonic() + timeout_s
+    while not files[1].is_file():  # rank 1 writes its record as rank 0 writes its own
+        assert time.monotonic() < deadline, f"rank 1 wrote no record: {err[-3000:]}"
+        time.sleep(0.1)
+    return [json.loads(f.read_text()) for f in files], err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("who", ["launcher", "every rank"])
+def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume_continues(tmp_path, who):
+    """Two ranks (gloo): SIGTERM to the launching process alone (rank 0, which started rank 1) or to every rank (as
+    SLURM and a process group signal do) stops both after the same update; rank 0 writes the checkpoint, neither
+    deadlocks, and a DDP --resume continues from it."""
+    log = tmp_path / "steps.log"
+    ddp = ("trainer.devices=2", "trainer.strategy=ddp", "rl.num_envs=1")
+    proc = _start(tmp_path, *ddp, f"env.options={{step_delay_s: 0.05, step_log: {log}}}")
+    # 8 steps per rank and rollout: two updates done, the third under way
+    _wait_for(proc, lambda: log.is_file() and log.read_text().count("\n") >= 2 * (2 * 8) + 4, "third rollout", 600)
+    if who == "launcher":
+        os.kill(proc.pid, signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGTERM)
+    run_dir = tmp_path / "run"
+    ranks, err = _ddp_records(run_dir, proc)
+    step = ranks[0]["updates"]
+    assert step >= 2 and [r["updates"] for r in ranks] == [step, step]
+    assert [r["preempted"] for r in ranks] == ["SIGTERM", "SIGTERM"]
+    assert ranks[0]["parameters_sha256"] == ranks[1]["parameters_sha256"]
+    received = [line for line in err.splitlines() if line.startswith("mvfm: SIGTERM received by rank ")]
+    assert len(received) == (1 if who == "launcher" else 2), err[-3000:]
+    preempted = [line for line in err.splitlines() if line.startswith("mvfm: preempted by SIGTERM at update ")]
+    assert len(preempted) == 1 and preempted[0].startswith(f"mvfm: preempted by SIGTERM at update {step}: wrote ")
+    ckpts = run_dir / "checkpoints"
+    state = torch.load(ckpts / "last.ckpt", weights_only=True)
+    assert state["global_step"] == step and state["mvfm"]["env_steps"] == step * 16  # 8 steps x 1 env x 2 ranks
+    assert (ckpts / f"env_steps={step * 16}-update={step}.ckpt").is_file()
+    if who != "launcher":
+        return  # one resume under DDP is enough
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    resumed = subprocess.run([sys.executable, "-m", "mvfm.cli", *_fit(tmp_path, "--resume", *ddp,
+                                                                       f"trainer.max_updates={step + 2}")],
+                             cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    state = torch.load(ckpts / "last.ckpt", weights_only=True)
+    assert state["global_step"] == step + 2 and state["mvfm"]["env_steps"] == (step + 2) * 16
+    assert all(int(s["step"]) == step + 2 for s in state["optimizer_states"][0]["state"].values())
