@@ -234,7 +234,7 @@ class TrainerConfig:
     max_updates: int = 100_000
     """Stop after this many optimizer updates (across resumes)."""
     max_env_steps: int | None = None
-    """Stop after this many env steps on this rank (None: no limit)."""
+    """Stop after this many env steps, every rank's under DDP (None: no limit)."""
     max_time: str | None = None
     """Stop cleanly after this wall-clock training time, "DD:HH:MM:SS" (Lightning's max_time), and store the final
     checkpoint (a kill or Ctrl-C keeps only the checkpoints already written). The time of earlier invocations of a
@@ -255,11 +255,11 @@ class TrainerConfig:
     accelerator: str = "cpu"
     """Lightning accelerator: cpu, gpu, auto."""
     devices: int = 1
-    """Devices (processes) per node; each rank runs its own env workers."""
+    """Devices (processes) per node; each rank runs its own env workers, seeded by their index in the whole run."""
     num_nodes: int = 1
     """Nodes for multi-node DDP."""
     strategy: str = "auto"
-    """Lightning strategy: auto or ddp (gloo on CPU)."""
+    """Lightning strategy: auto or ddp (gloo on CPU; docs/training.md, Several processes)."""
     log_every_updates: int = 10
     """Log metrics every N updates; where the progress bar is not shown (a log file), also print a status line
     (updates, env steps, env steps/s, rolling SR, ETA)."""

@@ -225,8 +225,10 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         module.close_collection()
         preemption.finish(loggers[0] if cfg.trainer.mlflow_uri else None, f"mvfm rl fit --resume {run_dir}",
                           f"update {trainer.global_step}")
-    elif trainer.global_step % cfg.trainer.checkpoint_every_updates or not (ckpt_dir / "last.ckpt").is_file():
-        # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective
+    elif trainer.strategy.broadcast(bool(trainer.global_step % cfg.trainer.checkpoint_every_updates
+                                         or not (ckpt_dir / "last.ckpt").is_file())):
+        # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective, so
+        # every rank follows rank 0, which sees the checkpoints (another node may not share the folder)
         save_checkpoints(trainer, module, ckpt_dir)
     if trainer.world_size > 1:
         from mvfm.files import atomic_write_json
@@ -249,7 +251,8 @@ def save_checkpoints(trainer, module, ckpt_dir: Path) -> Path:
 
 
 class StopAtEnvSteps:
-    """Stop training once this rank's module has counted ``max_env_steps`` env steps."""
+    """Stop training once the module has counted ``max_env_steps`` env steps (every rank's: the ranks share their
+    counts at each update, so all of them stop after the same one)."""
 
     def __new__(cls, max_env_steps: int):
         from lightning.pytorch.callbacks import Callback

@@ -3,7 +3,9 @@
 Each ``training_step`` pulls one rollout from the ``RolloutDataset`` (through ``dataloader_iter``, so the rollout
 is collected with the newest parameters), recomputes it with gradients (the inner meta-SGD steps included) and
 takes one Adam step on the navigation loss. Counters (updates, env steps, finished episodes) live in the
-checkpoint, so ``--resume`` continues them.
+checkpoint, so ``--resume`` continues them. Under DDP every rank collects from its own envs, the ranks exchange
+their env steps and episodes once per update (:meth:`MVFMLightning.share`, so the counters are the whole run's)
+and DDP all-reduces the gradients.
 """
 
 from __future__ import annotations

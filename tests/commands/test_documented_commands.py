@@ -68,12 +68,26 @@ def command_lines(text: str, where: str, in_code_blocks: bool = True) -> list[tu
             continue
         while tokens and (tokens[0] == "$" or re.fullmatch(r"[A-Z_][A-Z0-9_]*=\S*", tokens[0])):
             tokens = tokens[1:]
+        tokens = launched(tokens)
         if not tokens or tokens[0] != "mvfm":
             continue
         choices = [t.removesuffix("...").split("|") if "|" in t and "=" not in t and "://" not in t
                    else [t.removesuffix("...")] for t in tokens[1:]]
         out.extend((f"{where}:{start}", list(argv)) for argv in itertools.product(*choices))
     return out
+
+
+def launched(tokens: list[str]) -> list[str]:
+    """The ``mvfm`` command of a launcher's line: ``torchrun [options] -m mvfm.cli ARGS`` and ``srun [options] mvfm
+    ARGS`` are ``mvfm ARGS``; an srun line with a shell variable for an argument (``$RESUME``) is skipped, since
+    what it expands to is the job script's."""
+    if tokens[:1] == ["torchrun"] and "-m" in tokens:
+        at = tokens.index("-m")
+        return ["mvfm", *tokens[at + 2:]] if tokens[at + 1:at + 2] == ["mvfm.cli"] else tokens
+    if tokens[:1] == ["srun"] and "mvfm" in tokens and all(t.startswith("-") for t in tokens[1:tokens.index("mvfm")]):
+        rest = tokens[tokens.index("mvfm"):]
+        return rest if not any(t.startswith("$") for t in rest) else []
+    return tokens
 
 
 def documented_commands() -> list[tuple[str, list[str]]]:
@@ -240,3 +254,11 @@ def test_continuations_alternatives_and_comments_are_read_as_a_shell_would():
            "    rl.num_envs=2   # two envs\nmvfm bench sim|heads\npython -m something\n```\n"
     assert command_lines(text, "x.md") == [("x.md:3", ["rl", "fit", "--heads", "none", "rl.num_envs=2"]),
                                            ("x.md:5", ["bench", "sim"]), ("x.md:5", ["bench", "heads"])]
+
+
+def test_a_launchers_line_is_read_as_the_mvfm_command_it_starts():
+    text = "```bash\ntorchrun --nproc-per-node 2 -m mvfm.cli rl fit trainer.devices=2 \\\n    trainer.run_name=x\n" \
+           "srun --kill-on-bad-exit=1 mvfm rl fit trainer.devices=4\nsrun mvfm rl fit $RESUME trainer.devices=4\n" \
+           "torchrun -m other.cli rl fit\n```\n"
+    assert command_lines(text, "x.md") == [("x.md:2", ["rl", "fit", "trainer.devices=2", "trainer.run_name=x"]),
+                                           ("x.md:4", ["rl", "fit", "trainer.devices=4"])]

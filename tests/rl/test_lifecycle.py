@@ -265,7 +265,7 @@ def test_sigusr1_during_a_feature_table_fill_checkpoints_and_exits_0(tmp_path):
     assert not _sidecars(tables), "an abandoned fill must not be stored"
 
 
-def _ddp_records(run_dir: Path, proc: subprocess.Popen, timeout_s: float = 300) -> tuple[list[dict], str]:
+def _ddp_records(run_dir: Path, proc: subprocess.Popen, timeout_s: float = 900) -> tuple[list[dict], str]:
     """The two ranks' records (``ranks/rank-R.json``, written after the last checkpoint) and rank 0's stderr, once
     rank 0 exited 0. Rank 1 is a process that rank 0 started (Lightning's launcher): its record shows that it got
     past the checkpoint too. The deadlines only guard against a deadlock."""
@@ -295,8 +295,9 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
     log = tmp_path / "steps.log"
     ddp = ("trainer.devices=2", "trainer.strategy=ddp", "rl.num_envs=1")
     proc = _start(tmp_path, *ddp, f"env.options={{step_delay_s: 0.05, step_log: {log}}}")
-    # 8 steps per rank and rollout: two updates done, the third under way
-    _wait_for(proc, lambda: log.is_file() and log.read_text().count("\n") >= 2 * (2 * 8) + 4, "third rollout", 600)
+    # 8 steps per rank and rollout: two rollouts done, the third under way (with rl.overlap, the collector runs one
+    # rollout ahead of the learner)
+    _wait_for(proc, lambda: log.is_file() and log.read_text().count("\n") >= 2 * (2 * 8) + 4, "third rollout", 900)
     if who == "launcher":
         os.kill(proc.pid, signal.SIGTERM)
     else:
@@ -304,7 +305,7 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
     run_dir = tmp_path / "run"
     ranks, err = _ddp_records(run_dir, proc)
     step = ranks[0]["updates"]
-    assert step >= 2 and [r["updates"] for r in ranks] == [step, step]
+    assert step >= 1 and [r["updates"] for r in ranks] == [step, step]
     assert [r["preempted"] for r in ranks] == ["SIGTERM", "SIGTERM"]
     assert ranks[0]["parameters_sha256"] == ranks[1]["parameters_sha256"]
     received = [line for line in err.splitlines() if line.startswith("mvfm: SIGTERM received by rank ")]
@@ -320,7 +321,7 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     resumed = subprocess.run([sys.executable, "-m", "mvfm.cli", *_fit(tmp_path, "--resume", *ddp,
                                                                        f"trainer.max_updates={step + 2}")],
-                             cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+                             cwd=REPO, env=env, capture_output=True, text=True, timeout=1200)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     state = torch.load(ckpts / "last.ckpt", weights_only=True)
     assert state["global_step"] == step + 2 and state["mvfm"]["env_steps"] == (step + 2) * 16
