@@ -92,3 +92,16 @@ def test_the_imitation_stage_shows_the_policys_own_sr():
     module.episodes.extend([_episode(True, oracle_share=0.4), _episode(False), _episode(True)])
     assert "rolling SR 66.7% (last 3 episodes)  imitation stage (oracle share 0.50, SR of the policy alone 50.0%)" \
         in status.line(trainer, module)
+
+
+def test_a_batch_that_took_no_step_repeats_no_line():
+    """The update a preemption skips (on every rank, under DDP) ends a batch without an optimizer step."""
+    clock, out = _Clock(), io.StringIO()
+    status = StatusLines(every=2, max_updates=10, stream=out, clock=clock)
+    trainer, module = _run()
+    status.on_train_start(trainer, module)
+    for update in (1, 2, 2):
+        clock.now += 1.0
+        trainer.global_step, module.env_steps = update, 16 * update
+        status.on_train_batch_end(trainer, module, None, None, 0)
+    assert [line.split("  ")[0] for line in out.getvalue().splitlines()] == ["rl fit: update 2/10 (20%)"]
