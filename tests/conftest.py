@@ -30,6 +30,7 @@ SLOWEST_FILES = (
     "tests/bench/test_bench_rl.py",
     "tests/rl/test_targets.py",
     "tests/experiments/test_ablate.py",
+    "tests/experiments/test_ablate_launchers.py",
     "tests/rl/test_feature_tables.py",
     "tests/evaluation/test_eval_runner.py",
     "tests/envs/test_procroom.py",

@@ -13,7 +13,9 @@ Every stage runs the real CLI in a subprocess (what a user would type, and a cra
 each), taken in the order of :meth:`SweepSpec.children`, and share the feature tables on disk (a table that two
 children need at once is filled by one while the other waits on its lock). Started
 again, a sweep skips finished children, resumes a child from its last checkpoint, and re-runs a missing
-evaluation; a sweep name that exists with other settings is refused.
+evaluation; a sweep name that exists with other settings is refused. With a launcher
+(:mod:`mvfm.experiments.launchers`: ``--launcher ray`` or ``slurm``) the same children, each run by
+:meth:`Sweep._child` as here, are Ray tasks or SLURM jobs instead of threads of the sweep's process.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.checksums import sha256_file
+from mvfm.experiments.launchers import FAILED_MARKER, ChildOutcome, ChildTask, Launcher
 from mvfm.files import atomic_write_json
 
 SWEEP_FORMAT = 1
@@ -211,22 +214,36 @@ class Sweep:
     """A sweep folder and its MLflow experiment (``run`` does the work; safe to call again after a kill)."""
 
     def __init__(self, spec: SweepSpec, out_dir: str, tracking_uri: str, experiment: str | None = None,
-                 python: str = sys.executable, log=print, jobs: int = 1, clock=time.monotonic) -> None:
+                 python: str | None = None, log=print, jobs: int = 1, clock=time.monotonic,
+                 launcher: Launcher | None = None) -> None:
         if jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {jobs}")
         self.spec = spec
         self.jobs = jobs
+        """Children at once in this process (``launcher`` None)."""
+        self.launcher = launcher
+        """Where the children run: None, in this process (``jobs`` threads); else Ray tasks or SLURM jobs."""
         self._lock = threading.RLock()
         """Held for everything but the subprocess stages: the MLflow client, status files, in-process timing."""
         self.dir = Path(out_dir) / spec.name
         self.tracking_uri = tracking_uri
         self.experiment = experiment or f"ablate-{spec.name}"
         self.python = python
+        """The interpreter of the stages' ``python -m mvfm.cli``; None: the one running the child."""
         self.log = log
         self.clock = clock
         self._client = None
         self.progress: SweepProgress | None = None
         """Child k of N and the ETA of the sweep :meth:`run` runs."""
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The sweep as a launcher's worker gets it: its settings, without this process's MLflow client, lock,
+        progress or launcher."""
+        return {**self.__dict__, "_lock": None, "_client": None, "progress": None, "launcher": None}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.RLock()
 
     # -- MLflow ----------------------------------------------------------------------------------
     @property
@@ -319,14 +336,16 @@ class Sweep:
                              f"--tracking-uri it was started with")
 
     def run(self) -> dict[str, Any]:
-        """Run (or continue) every child, ``jobs`` at a time in the order of :meth:`SweepSpec.children`; returns
-        {child name: its status}. After a child fails no new child starts; the running ones finish, then the first
+        """Run (or continue) every child, ``jobs`` at a time in the order of :meth:`SweepSpec.children` (or every
+        unfinished child through the launcher, which places them); returns {child name: its status}. After a child fails no new child starts; the running ones finish, then the first
         error is raised (starting the sweep again continues it). The sweep folder is locked while it runs
         (:class:`mvfm.files.RunDirLock`): a second ``mvfm ablate`` of the same sweep fails at once."""
         from mvfm.files import RunDirLock
         from mvfm.tracking import check_tracking_uri
 
         check_tracking_uri(self.tracking_uri)  # before the sweep folder is made
+        if self.launcher is not None:
+            self.launcher.check()  # its package and engine, too
         with RunDirLock(self.dir, "sweep folder"):
             return self._run()
 
@@ -336,8 +355,26 @@ class Sweep:
         self.client.update_run(parent, status="RUNNING")
         children = self.spec.children()
         self.progress = self._progress(children)
+        (self.dir / FAILED_MARKER).unlink(missing_ok=True)
         statuses: dict[str, Any] = {}
         errors: list[BaseException] = []
+        if self.launcher is None:
+            self._run_here(state, children, statuses, errors)
+        else:
+            self._launch(self.launcher, state, children, statuses, errors)
+        if errors:
+            raise errors[0]
+        statuses = {child_name(m, s): statuses[child_name(m, s)] for m, s in children}
+        self.client.set_terminated(parent, "FINISHED")
+        self.log(f"sweep {self.spec.name}: {len(statuses)} runs finished under MLflow experiment "
+                 f"{self.experiment!r} (parent run {parent}); `mvfm report {self.experiment} --tracking-uri "
+                 f"{self.tracking_uri}` writes Table I and the figures")
+        return statuses
+
+    def _run_here(self, state: dict[str, Any], children: list[tuple[str, int]], statuses: dict[str, Any],
+                  errors: list[BaseException]) -> None:
+        """The children in this process, ``jobs`` threads each taking the next child in sweep order."""
+        task = ChildTask(self, state, remote=False)
         pending = list(children)
 
         def worker() -> None:
@@ -346,14 +383,13 @@ class Sweep:
                     if errors or not pending:
                         return
                     model, seed = pending.pop(0)
-                try:
-                    status = self._child(state, model, seed)
-                except BaseException as exc:  # noqa: BLE001 -- re-raised below, after the running children end
-                    with self._lock:
-                        errors.append(exc)
-                    return
+                outcome = task(model, seed)
                 with self._lock:
-                    statuses[child_name(model, seed)] = status
+                    if outcome.error is not None:  # re-raised by run, after the running children end
+                        errors.append(outcome.error)
+                        return
+                    if outcome.status is not None:
+                        statuses[outcome.name] = outcome.status
 
         if self.jobs == 1:
             worker()
@@ -363,14 +399,44 @@ class Sweep:
                 t.start()
             for t in threads:
                 t.join()
-        if errors:
-            raise errors[0]
-        statuses = {child_name(m, s): statuses[child_name(m, s)] for m, s in children}
-        self.client.set_terminated(parent, "FINISHED")
-        self.log(f"sweep {self.spec.name}: {len(statuses)} runs finished under MLflow experiment "
-                 f"{self.experiment!r} (parent run {parent}); `mvfm report {self.experiment} --tracking-uri "
-                 f"{self.tracking_uri}` writes Table I and the figures")
-        return statuses
+
+    def _launch(self, launcher: Launcher, state: dict[str, Any], children: list[tuple[str, int]],
+                statuses: dict[str, Any], errors: list[BaseException]) -> None:
+        """The unfinished children through ``launcher``; this process skips the finished ones, then reports each
+        child that ends and the sweep's progress."""
+        progress = self.progress
+        assert progress is not None
+        todo = []
+        for model, seed in children:
+            name = child_name(model, seed)
+            path = self.dir / name / "status.json"
+            status = read_child_status(path) if path.is_file() else {}
+            if status.get("stage") == "finished":
+                statuses[name] = status
+                self.log(f"[{name}] {progress.child(name)} finished before: skipped")
+            else:
+                todo.append((model, seed))
+        if not todo:
+            return
+        progress.jobs = launcher.parallelism(len(todo))
+        self.log(f"sweep {self.spec.name}: {len(todo)} children through --launcher {launcher.name}")
+
+        def on_outcome(outcome: ChildOutcome) -> None:
+            if outcome.error is not None:
+                errors.append(outcome.error)
+                self.log(f"[{outcome.name}] {progress.child(outcome.name)} failed: {outcome.error}")
+                return
+            if outcome.status is None:  # not started: a child had failed
+                return
+            statuses[outcome.name] = outcome.status
+            for stage in ("fit", "eval"):
+                if isinstance(outcome.status.get(f"{stage}_s"), (int, float)):
+                    progress.stage_s[stage].append(float(outcome.status[f"{stage}_s"]))
+            progress.child_done(outcome.name)
+            self.log(f"[{outcome.name}] {progress.child(outcome.name)} finished; sweep {self.spec.name}: "
+                     f"{progress.summary()}")
+
+        launcher.run(ChildTask(self, state, remote=True), todo, on_outcome, self.dir, self.log)
 
     def _progress(self, children: list[tuple[str, int]]) -> SweepProgress:
         """The progress of a sweep that starts now: the stages left of each child and the stage times its finished
@@ -431,8 +497,9 @@ class Sweep:
             self.log(f"sweep {state['name']}: no finished trained run to time")
         return out
 
-    def _child(self, state: dict[str, Any], model: str, seed: int) -> dict[str, Any]:
-        """One child's stages; only the subprocesses (fit, eval) run outside the sweep's lock."""
+    def _child(self, state: dict[str, Any], model: str, seed: int, summary: bool = True) -> dict[str, Any]:
+        """One child's stages; only the subprocesses (fit, eval) run outside the sweep's lock. ``summary``: its last
+        line has the sweep's progress (False where a launcher's worker runs it: the sweep process reports that)."""
         name = child_name(model, seed)
         folder = self.dir / name
         status_path = folder / "status.json"
@@ -484,7 +551,8 @@ class Sweep:
             self.client.set_tag(run_id, "mvfm.status", "finished")
             self.client.set_terminated(run_id, "FINISHED")
             progress.child_done(name)
-            self.log(f"[{name}] {child} finished; sweep {self.spec.name}: {progress.summary()}")
+            self.log(f"[{name}] {child} finished" + (f"; sweep {self.spec.name}: {progress.summary()}" if summary
+                                                     else ""))
         return status
 
     def _command(self, args: list[str], log_path: Path, name: str, what: str) -> None:
@@ -494,7 +562,7 @@ class Sweep:
         with open(log_path, "a") as logf:
             logf.write(f"\n$ {line}\n")
             logf.flush()
-            proc = subprocess.run([self.python, "-m", "mvfm.cli", *args], stdout=logf, stderr=subprocess.STDOUT,
+            proc = subprocess.run([self.python or sys.executable, "-m", "mvfm.cli", *args], stdout=logf, stderr=subprocess.STDOUT,
                                   env={**os.environ, "PYTHONUNBUFFERED": "1"})
         if proc.returncode != 0:
             tail = "".join(open(log_path).readlines()[-5:]).strip()
