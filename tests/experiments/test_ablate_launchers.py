@@ -114,8 +114,15 @@ def ray_instance():
     import logging
 
     ray = pytest.importorskip("ray", reason="--launcher ray needs ray: pip install 'mvfm[cluster]'")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
-             logging_level=logging.WARNING, log_to_driver=False)
+    for attempt in (1, 2):  # Ray gives its raylet a fixed 30 s to register, which a loaded machine can miss
+        try:
+            ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+                     logging_level=logging.WARNING, log_to_driver=False)
+            break
+        except Exception as exc:
+            ray.shutdown()
+            if attempt == 2 or "timed out during startup" not in str(exc):
+                raise
     yield ray
     ray.shutdown()
 
