@@ -9,7 +9,9 @@ taken from the sweep folder except, for Fig. 4 and 5, the checkpoints the childr
 - ``ablation.md`` / ``ablation.csv``: models A-D (and any other model of the sweep) against A: the difference of
   SR and SPL with a 95% confidence interval from a paired bootstrap over episodes (every model runs the same
   episodes; each episode's score is averaged over the model's seeds first);
-- ``fig3_learning_curves.png``: rolling training SR and SPL vs env steps, mean over seeds, shaded min-max;
+- ``fig3_learning_curves.png``: rolling training SR and SPL vs env steps, mean over seeds, shaded min-max, a dotted
+  line where the imitation stage ends, points of a rolling rate over fewer than ``MIN_CURVE_EPISODES`` episodes left
+  out;
 - ``fig4_trajectories.png`` and ``fig5_frames.png`` (mvfm/experiments/figures.py) and ``index.html``.
 """
 
@@ -43,6 +45,9 @@ class ChildRun:
     checkpoint: str | None = None
     curve: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     """metric -> [(env steps, value)] of the learning curve."""
+    imitation_end_env_steps: float | None = None
+    """Env steps where the run's imitation stage (``rl.imitation_updates``) ended; None: no stage, or the run
+    stopped inside it."""
 
     def episode_scores(self) -> dict[int, tuple[float, float]]:
         """episode index -> (success, SPL)."""
@@ -96,7 +101,8 @@ def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> 
             report = _read_eval_artifact(Path(path), run.info.run_id, tags, experiment)
             os.remove(path)
             children.append(ChildRun(run.info.run_id, tags["mvfm.model"], int(tags["mvfm.seed"]), report,
-                                     tags.get("mvfm.checkpoint"), _curve(client, run.info.run_id)))
+                                     tags.get("mvfm.checkpoint"), _curve(client, run.info.run_id, run.data.params),
+                                     imitation_end_env_steps(client, run.info.run_id, run.data.params)))
     if not children:
         raise LookupError(f"sweep {parent.data.tags.get('mvfm.sweep')!r} of {experiment!r} has no finished run yet")
     models = parent.data.params.get("models", "").split(",")
@@ -151,15 +157,57 @@ POLICY_CURVES = {"train/rolling_success_rate": "train/rolling_policy_success_rat
 part of the others, which would show the oracle's success as the policy's)."""
 
 
-def _curve(client, run_id: str) -> dict[str, list[tuple[float, float]]]:
-    """Learning-curve metrics against env steps (joined on the logging step)."""
+MIN_CURVE_EPISODES = 20
+"""Learning curves leave out the points of a rolling rate over fewer finished episodes than this: the first updates
+of a run, and the policy-only rate of a DAgger stage where few episodes are the policy's alone (a rate over three
+episodes is 0% or 100%)."""
+
+EPISODE_COUNTS = {"train/rolling_success_rate": "train/rolling_episodes", "train/rolling_spl": "train/rolling_episodes",
+                  "train/rolling_policy_success_rate": "train/rolling_policy_episodes",
+                  "train/rolling_policy_spl": "train/rolling_policy_episodes"}
+"""The metric that counts the episodes each rolling rate was taken over (``mvfm rl fit`` logs both)."""
+
+
+def _curve(client, run_id: str, params: dict[str, str] | None = None) -> dict[str, list[tuple[float, float]]]:
+    """Learning-curve metrics against env steps (joined on the logging step), without the points of a rate over
+    fewer than ``MIN_CURVE_EPISODES`` episodes. The count is the run's ``EPISODE_COUNTS`` metric; a run that did
+    not log it gives ``min(train/episodes, trainer.rolling_episodes)`` for every rate; a point whose count is not
+    known at all is kept."""
     steps = {m.step: m.value for m in client.get_metric_history(run_id, "train/env_steps")}
+    window = float((params or {}).get("trainer.rolling_episodes") or 100)
+    finished = {m.step: min(m.value, window) for m in client.get_metric_history(run_id, "train/episodes")}
+    counts: dict[str, dict[int, float]] = {}
     out = {}
     for key in ("train/rolling_success_rate", "train/rolling_spl", *POLICY_CURVES.values()):
-        points = [(steps[m.step], m.value) for m in client.get_metric_history(run_id, key) if m.step in steps]
+        count_key = EPISODE_COUNTS[key]
+        if count_key not in counts:
+            counts[count_key] = {m.step: m.value for m in client.get_metric_history(run_id, count_key)} or finished
+        count = counts[count_key]
+        points = [(steps[m.step], m.value) for m in client.get_metric_history(run_id, key)
+                  if m.step in steps and count.get(m.step, MIN_CURVE_EPISODES) >= MIN_CURVE_EPISODES]
         if points:
             out[key] = sorted(points)
     return out
+
+
+def imitation_end_env_steps(client, run_id: str, params: dict[str, str]) -> float | None:
+    """Env steps at the end of the run's imitation stage: ``rl.imitation_updates`` (a run parameter) on the run's
+    ``train/env_steps`` against updates; None without a stage or where the run's log ends before it."""
+    try:
+        updates = int(float(params.get("rl.imitation_updates") or 0))
+    except ValueError:
+        return None
+    if updates <= 0:
+        return None
+    history = sorted((m.step, m.value) for m in client.get_metric_history(run_id, "train/env_steps"))
+    if not history or updates > history[-1][0]:
+        return None
+    if len(history) == 1:
+        return float(history[0][1]) * updates / max(history[0][0], 1)
+    x, y = np.asarray(history, dtype=float).T
+    if updates < x[0]:  # before the first logged update: the constant env steps per update of the run
+        return float(y[0] + (updates - x[0]) * (y[-1] - y[0]) / (x[-1] - x[0]))
+    return float(np.interp(updates, x, y))
 
 
 # -- Table I ---------------------------------------------------------------------------------------
@@ -272,8 +320,8 @@ def _csv(rows: list[dict[str, Any]]) -> str:
 
 
 def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) -> str:
-    """Rolling training SR and SPL vs env steps per model: mean over seeds, shaded between min and max (the legend
-    and a caption say so)."""
+    """Rolling training SR and SPL vs env steps per model: mean over seeds, shaded between min and max, a dotted
+    vertical line where the imitation stage ends (the legend and a caption say so)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -281,19 +329,24 @@ def learning_curves_png(result: SweepResult, out_path: str, points: int = 50) ->
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for model, runs in result.by_model().items():
+        ends = [r.imitation_end_env_steps for r in runs if r.imitation_end_env_steps is not None]
         for ax, key, label in ((axes[0], "train/rolling_success_rate", "SR"), (axes[1], "train/rolling_spl", "SPL")):
             curves = [np.array(r.curve.get(POLICY_CURVES[key]) or r.curve[key]) for r in runs if r.curve.get(key)]
             if not curves:
                 continue
-            end = min(c[-1, 0] for c in curves)
-            grid = np.linspace(0, end, points)
+            start, end = max(c[0, 0] for c in curves), min(c[-1, 0] for c in curves)
+            grid = np.linspace(start, end, points)
             ys = np.stack([np.interp(grid, c[:, 0], 100 * c[:, 1]) for c in curves])
             line, = ax.plot(grid, ys.mean(0), label=f"{model}: mean of {len(curves)} seeds")
             ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2,
                             label=f"{model}: min-max over seeds" if len(curves) > 1 else None)
+            if ends:
+                ax.axvline(float(np.mean(ends)), color=line.get_color(), ls=":", lw=1.5,
+                           label=f"{model}: imitation ends")
             ax.set_ylabel(f"training {label} (%)")
     fig.text(0.01, 0.01, "Rolling SR and SPL of the training episodes the policy acted in alone; line: mean over "
-             "seeds, band: min to max over seeds.", fontsize=7, ha="left", va="bottom")
+             "seeds, band: min to max over seeds, dotted: end of the imitation stage; points of a rate over fewer "
+             f"than {MIN_CURVE_EPISODES} episodes left out.", fontsize=7, ha="left", va="bottom")
     return _save_curves(fig, axes, ("Success rate while training (Fig. 3)", "SPL while training (Fig. 3)"), out_path,
                         bottom_in=0.35)
 
@@ -428,7 +481,10 @@ class RunCurves:
     train: dict[str, list[tuple[float, float]]]
     """``train/rolling_*`` metrics against env steps, as :func:`_curve` reads them from the run's MLflow run."""
     evaluation: list[dict[str, float]] = field(default_factory=list)
-    """Rows of ``<run>/eval/sweep.csv`` (`mvfm rl eval --sweep`): step, success_rate, spl (fractions)."""
+    """Rows of ``<run>/eval/sweep.csv`` (`mvfm rl eval --sweep`): step, success_rate, spl (fractions) and, where
+    known, their 95% intervals (``success_rate_ci95_low`` / ``_high``, ``spl_ci95_low`` / ``_high``)."""
+    imitation_end_env_steps: float | None = None
+    """Env steps where the run's imitation stage ended (:func:`imitation_end_env_steps`)."""
 
 
 def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | None = None) -> RunCurves:
@@ -459,17 +515,39 @@ def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | 
     if sweep.is_file():
         try:
             with open(sweep, newline="") as f:
-                rows = [{k: float(r[k]) for k in ("step", "success_rate", "spl")} for r in csv.DictReader(f)]
+                rows = [_sweep_row(r) for r in csv.DictReader(f)]
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{sweep} is not a sweep.csv of `mvfm rl eval --sweep` (needs numeric step, success_rate "
                              f"and spl columns: {exc!r}); write it again with `mvfm rl eval --sweep {run_dir}`") from exc
-    return RunCurves(label or run_dir.name, _curve(client, run_id), sorted(rows, key=lambda r: r["step"]))
+    params = client.get_run(run_id).data.params
+    return RunCurves(label or run_dir.name, _curve(client, run_id, params), sorted(rows, key=lambda r: r["step"]),
+                     imitation_end_env_steps(client, run_id, params))
+
+
+def _sweep_row(row: dict[str, str]) -> dict[str, float]:
+    """One sweep.csv row: step, success_rate and spl, and the 95% interval of the success rate (its
+    ``success_rate_ci95_*`` columns, else Wilson's from ``num_episodes``; none where neither is there)."""
+    out = {k: float(row[k]) for k in ("step", "success_rate", "spl")}
+    if row.get("success_rate_ci95_low") and row.get("success_rate_ci95_high"):
+        out["success_rate_ci95_low"] = float(row["success_rate_ci95_low"])
+        out["success_rate_ci95_high"] = float(row["success_rate_ci95_high"])
+    elif row.get("num_episodes"):
+        from mvfm.evaluation.metrics import wilson_interval
+
+        n = int(float(row["num_episodes"]))
+        out["success_rate_ci95_low"], out["success_rate_ci95_high"] = wilson_interval(round(out["success_rate"] * n), n)
+    for key in ("spl_ci95_low", "spl_ci95_high"):
+        if row.get(key):
+            out[key] = float(row[key])
+    return out
 
 
 def run_curves_png(runs: list[RunCurves], out_path: str) -> str:
     """SR and SPL vs env steps of each run: the rolling training curve of the episodes the policy acted in alone
-    (``train/rolling_policy_*`` where logged, else ``train/rolling_*``) and, where the run has one, the evaluation
-    of every checkpoint (`mvfm rl eval --sweep`, dashed with markers)."""
+    (``train/rolling_policy_*`` where logged, else ``train/rolling_*``; points of a rate over fewer than
+    ``MIN_CURVE_EPISODES`` episodes left out), a dotted line where the imitation stage ends and, where the run has
+    one, the evaluation of every checkpoint (`mvfm rl eval --sweep`, dashed with markers and 95% intervals: Wilson's
+    for the success rate, the evaluation's bootstrap for SPL)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -477,17 +555,30 @@ def run_curves_png(runs: list[RunCurves], out_path: str) -> str:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for run in runs:
+        color = None
         for ax, key, column in ((axes[0], "train/rolling_success_rate", "success_rate"),
                                 (axes[1], "train/rolling_spl", "spl")):
             points = run.train.get(POLICY_CURVES[key]) or run.train.get(key)
             if points:
-                line, = ax.plot([p[0] for p in points], [100 * p[1] for p in points], label=f"{run.label}: training")
+                line, = ax.plot([p[0] for p in points], [100 * p[1] for p in points], label=f"{run.label}: training",
+                                color=color)
                 color = line.get_color()
-            else:
-                color = None
             if run.evaluation:
-                ax.plot([r["step"] for r in run.evaluation], [100 * r[column] for r in run.evaluation], "o--",
-                        color=color, label=f"{run.label}: checkpoints (rl eval --sweep)")
+                x = [r["step"] for r in run.evaluation]
+                y = [100 * r[column] for r in run.evaluation]
+                interval = all(f"{column}_ci95_low" in r for r in run.evaluation)
+                yerr = (np.array([[y_ - 100 * r[f"{column}_ci95_low"], 100 * r[f"{column}_ci95_high"] - y_]
+                                  for y_, r in zip(y, run.evaluation)]).T.clip(min=0) if interval else None)
+                drawn = ax.errorbar(x, y, yerr=yerr, fmt="o--", color=color, capsize=3,
+                                    label=f"{run.label}: checkpoints (rl eval --sweep)"
+                                          + (", 95% CI" if interval else ""))
+                color = drawn.lines[0].get_color()
+            if run.imitation_end_env_steps is not None:
+                ax.axvline(run.imitation_end_env_steps, color=color, ls=":", lw=1.5,
+                           label=f"{run.label}: imitation ends")
     axes[0].set_ylabel("SR (%)")
     axes[1].set_ylabel("SPL (%)")
-    return _save_curves(fig, axes, ("Success rate (%)", "SPL (%)"), out_path)
+    fig.text(0.01, 0.01, f"Training: rolling rate of the episodes the policy acted in alone (points over fewer than "
+             f"{MIN_CURVE_EPISODES} episodes left out); checkpoints: evaluation with 95% intervals (SR: Wilson); "
+             "dotted: end of the imitation stage.", fontsize=7, ha="left", va="bottom")
+    return _save_curves(fig, axes, ("Success rate (%)", "SPL (%)"), out_path, bottom_in=0.35)

@@ -282,6 +282,8 @@ class MVFMLightning(L.LightningModule):
                             "train/rolling_spl": self.episodes.spl(),
                             "train/rolling_episode_length": self.episodes.mean_length(),
                             "train/episodes": float(self.episodes.total), "train/env_steps_per_s": logs["sps"],
+                            "train/rolling_episodes": float(self.episodes.count()),
+                            "train/rolling_policy_episodes": float(self.episodes.policy_count()),
                             "train/env_steps": float(self.env_steps)})
             metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
             policy_sr, policy_spl = self.episodes.policy_success_rate(), self.episodes.policy_spl()

@@ -475,6 +475,14 @@ class RollingEpisodes:
     def success_rate(self) -> float:
         return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
 
+    def count(self) -> int:
+        """Finished episodes in the window (what the rolling rates are taken over)."""
+        return len(self.episodes)
+
+    def policy_count(self) -> int:
+        """Episodes in the window the policy acted in alone (what the policy-only rates are taken over)."""
+        return len(self._policy_acted())
+
     def mean_length(self) -> float:
         return float(np.mean([e.length for e in self.episodes])) if self.episodes else 0.0
 

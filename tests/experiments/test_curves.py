@@ -135,3 +135,62 @@ def test_curves_name_a_missing_run_folder_and_leave_no_store_behind(tmp_path, ca
         "exist); pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.mlflow_uri of "
         "`mvfm rl fit`)")
     assert not (tmp_path / "other.db").exists()
+
+
+def test_points_of_a_handful_of_episodes_are_left_out_and_imitation_end_is_read_from_the_config(tmp_path):
+    import mlflow
+
+    from mvfm.experiments.report import MIN_CURVE_EPISODES, read_run_curves
+
+    uri = f"sqlite:///{tmp_path}/a.db"
+    run_dir = _logged_run(tmp_path, "a", uri, [1.0, 0.25, 0.5, 0.4])
+    client = mlflow.MlflowClient(uri)
+    run_id = (run_dir / "mlflow_run_id").read_text().strip()
+    for i, n in enumerate([3, MIN_CURVE_EPISODES - 1, MIN_CURVE_EPISODES, 100]):
+        client.log_metric(run_id, "train/rolling_policy_episodes", n, step=i)
+    client.log_metric(run_id, "train/episodes", 2, step=0)  # the all-episode rate: min(total, window) as its count
+    client.log_metric(run_id, "train/episodes", 500, step=1)
+    client.log_param(run_id, "rl.imitation_updates", "2")
+    curves = read_run_curves(run_dir, uri)
+    assert curves.train["train/rolling_policy_success_rate"] == [(960.0, 0.5), (1280.0, 0.4)]
+    assert curves.train["train/rolling_spl"] == [(640.0, 0.125), (960.0, 0.25), (1280.0, 0.2)]  # step 0: 2 episodes
+    assert curves.imitation_end_env_steps == 960.0  # env steps logged at update 2
+
+    other = _logged_run(tmp_path, "b", uri, [0.1])
+    assert read_run_curves(other, uri).imitation_end_env_steps is None  # no imitation stage
+
+
+def test_run_curves_mark_imitation_end_and_give_checkpoints_wilson_intervals(tmp_path, monkeypatch):
+    from mvfm.evaluation.metrics import wilson_interval
+    from mvfm.experiments import report
+
+    rows = [{"step": "100000", "checkpoint": "x", "num_episodes": "40", "success_rate": "0.25", "spl": "0.1"}]
+    evaluation = [report._sweep_row(r) for r in rows]
+    low, high = wilson_interval(10, 40)
+    assert (evaluation[0]["success_rate_ci95_low"], evaluation[0]["success_rate_ci95_high"]) == (low, high)
+    run = report.RunCurves("nav", {"train/rolling_success_rate": [(0.0, 0.1), (200_000.0, 0.5)],
+                                   "train/rolling_spl": [(0.0, 0.0), (200_000.0, 0.2)]}, evaluation, 50_000.0)
+    fig = _figure_of(lambda: report.run_curves_png([run], str(tmp_path / "c.png")), monkeypatch)
+    sr = fig.axes[0]
+    labels = [t.get_text() for t in sr.get_legend().get_texts()]
+    assert sorted(labels) == ["nav: checkpoints (rl eval --sweep), 95% CI", "nav: imitation ends", "nav: training"]
+    assert [tuple(line.get_xdata()) for line in sr.get_lines() if line.get_linestyle() == ":"] == [(50_000.0, 50_000.0)]
+    (bars,) = [c for c in sr.collections if c.get_segments()]  # the error bar of the one checkpoint
+    (segment,) = bars.get_segments()
+    assert segment[:, 1].tolist() == pytest.approx([100 * low, 100 * high])
+    assert any(f"fewer than {report.MIN_CURVE_EPISODES} episodes" in t.get_text() for t in fig.texts)
+
+
+def test_fig_3_marks_where_imitation_ends(tmp_path, monkeypatch):
+    from mvfm.experiments import report
+
+    curve = {"train/rolling_success_rate": [(0.0, 0.1), (2_000_000.0, 0.6)],
+             "train/rolling_spl": [(0.0, 0.05), (2_000_000.0, 0.3)]}
+    children = [report.ChildRun(f"r{s}", "D", s, {}, curve=curve, imitation_end_env_steps=500_000.0) for s in (0, 1)]
+    fig = _figure_of(lambda: report.learning_curves_png(report.SweepResult("e", "p", "t", ["D"], children),
+                                                        str(tmp_path / "fig3.png")), monkeypatch)
+    for ax in fig.axes[:2]:
+        assert [tuple(line.get_xdata()) for line in ax.get_lines() if line.get_linestyle() == ":"] == [
+            (500_000.0, 500_000.0)]
+    assert "D: imitation ends" in [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any("dotted: end of the imitation stage" in t.get_text() for t in fig.texts)
