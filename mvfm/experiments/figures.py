@@ -29,6 +29,10 @@ STRIP_CELL_IN = 2.0
 """Fig. 5: width and height of one picture of the strip."""
 STRIP_TITLE_IN = 0.6
 """Fig. 5: height of the strip's title band."""
+STRIP_LEGEND_IN = 0.7
+"""Fig. 5: height of the band under the strip that holds the class legend (strips with a class-map row)."""
+STRIP_COLORBAR_IN = 0.8
+"""Fig. 5: width of the band right of the strip that holds the depth colour bar (strips with a depth row)."""
 DEFAULT_STRIP_STEPS = 5
 """Fig. 5: steps shown when none are chosen (evenly spaced over the episode)."""
 PATH_OFFSET_M = 0.04
@@ -38,17 +42,19 @@ returned paths are exact."""
 
 @dataclass
 class _Recorder:
-    """The env as :func:`run_episode` sees it, keeping every info, action and (optionally) observed frame."""
+    """The env as :func:`run_episode` sees it, keeping every info, action and (optionally) observed frame with the
+    ground truth of its view (where the env has ``ground_truth()``, as ProcRoom)."""
 
     env: Any
     keep_frames: bool = False
     infos: list[dict[str, Any]] = field(default_factory=list)
     actions: list[int] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
+    truths: list[dict[str, np.ndarray]] = field(default_factory=list)
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.infos, self.actions, self.frames = [info], [], []
+        self.infos, self.actions, self.frames, self.truths = [info], [], [], []
         self._keep(obs)
         return obs, info
 
@@ -62,6 +68,8 @@ class _Recorder:
     def _keep(self, obs: Any) -> None:
         if self.keep_frames:
             self.frames.append(np.array(obs["rgb"] if isinstance(obs, dict) else obs))
+            truth = getattr(getattr(self.env, "unwrapped", self.env), "ground_truth", None)
+            self.truths.append(truth() if callable(truth) else {})
 
     def __getattr__(self, name: str) -> Any:  # oracle_action, scene, unwrapped, ...
         return getattr(self.env, name)
@@ -224,14 +232,19 @@ def _strip_steps(steps: list[int] | None, episode_steps: int) -> list[int]:
     return [int(s) for s in steps]
 
 
-def head_previews(backbone: Any, heads: Any, frame: np.ndarray) -> dict[str, dict[str, np.ndarray] | None]:
-    """Each head's :meth:`~mvfm.perception.head.Head.preview` of one (H, W, 3) uint8 frame, by head name.
+def head_panels(backbone: Any, heads: Any, frame: np.ndarray, truth: dict[str, np.ndarray] | None = None
+                ) -> dict[str, list[tuple[str, str, np.ndarray]]]:
+    """Each head's pictures of one (H, W, 3) uint8 frame as ``(title, kind, picture)``, by head name: the
+    head's :meth:`~mvfm.perception.head.Head.preview_panels` (kind ``mask``, ``depth`` or ``boxes``; a
+    ground-truth panel first where ``truth`` holds what the head compares with), or for a head that only has
+    ``preview``, its pictures with kind ``image``.
 
     Args:
         backbone: the feature extractor the heads were trained on (:class:`~mvfm.perception.backbone.Backbone`:
             ``normalize`` and ``forward``), e.g. ``agent.model.backbone`` or a pretraining run's backbone.pt.
         heads: name -> head (``agent.model.heads``); empty: ``{}``.
         frame: the frame.
+        truth: the frame's ground truth (``semantic`` class ids, ``depth`` metres), or None.
     """
     import torch
 
@@ -243,12 +256,59 @@ def head_previews(backbone: Any, heads: Any, frame: np.ndarray) -> dict[str, dic
     # the mixed layers as the policy's bf16 path does
     low = next((p.dtype for p in params if p.dtype in (torch.bfloat16, torch.float16)), None)
     rgb = torch.as_tensor(np.ascontiguousarray(frame), device=device)[None]
-    out = {}
+    out: dict[str, list[tuple[str, str, np.ndarray]]] = {}
     with torch.no_grad(), torch.autocast(device.type, dtype=low or torch.bfloat16, enabled=low is not None):
         f_im = backbone(backbone.normalize(rgb))
         for name, head in heads.items():
-            out[name] = head.eval().preview(f_im, frame)
+            head.eval()
+            if hasattr(head, "preview_panels"):
+                out[name] = head.preview_panels(f_im, frame, truth)
+            else:
+                out[name] = [(title, "image", picture) for title, picture in (head.preview(f_im, frame) or {}).items()]
     return out
+
+
+def head_previews(backbone: Any, heads: Any, frame: np.ndarray, truth: dict[str, np.ndarray] | None = None
+                  ) -> dict[str, dict[str, np.ndarray] | None]:
+    """Each head's :meth:`~mvfm.perception.head.Head.preview` of one (H, W, 3) uint8 frame, by head name
+    (:func:`head_panels` without the kinds; None for a head without pictures)."""
+    return {name: {title: picture for title, _, picture in panels} or None
+            for name, panels in head_panels(backbone, heads, frame, truth).items()}
+
+
+def _strip_rows(head_names: list[str], panels: list[dict[str, list[tuple[str, str, np.ndarray]]]]
+                ) -> list[tuple[str, str, int]]:
+    """The strip's rows after the frame: ``(row name, head, index of the head's panel)``: per head a ground-truth
+    row where a shown step has a ground-truth panel, then its prediction (the head's last panel)."""
+    rows: list[tuple[str, str, int]] = []
+    for name in head_names:
+        truth = any(len(p.get(name, [])) > 1 and "ground truth" in p[name][0][0] for p in panels)
+        if truth:
+            rows.append((f"{name}: ground truth", name, 0))
+        rows.append((name, name, -1))
+    return rows
+
+
+def _class_legend(fig, heads: Any, shown: list[tuple[str, str, np.ndarray]], height_in: float) -> None:
+    """Under the strip: a patch per class that a shown class-map picture holds, in its colour, named."""
+    from matplotlib.patches import Patch
+
+    from mvfm.perception.preview import label_colors
+
+    handles, seen = [], set()
+    for name, kind, picture in shown:
+        names = list(getattr(heads[name], "class_names", None) or [])
+        if kind != "mask" or not names:
+            continue
+        colors = label_colors(names)
+        present = {tuple(c) for c in np.unique(picture.reshape(-1, 3), axis=0)}
+        for label, color in zip(names, colors):
+            if tuple(color) in present and label not in seen:
+                seen.add(label)
+                handles.append(Patch(facecolor=color / 255.0, edgecolor="k", lw=0.5, label=label))
+    if handles:
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 8), fontsize=7, frameon=False,
+                   bbox_to_anchor=(0.5, 0.02 / height_in), title="classes in the class maps", title_fontsize=7)
 
 
 def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps: list[int] | None = None,
@@ -256,25 +316,35 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
     """Paper Fig. 5: the agent's frames at chosen steps of an episode, each with its heads' predictions.
 
     One column per chosen step (titled with the step and the action taken there), one row for the observed
-    frame and one per perception head of the agent (its :meth:`~mvfm.perception.head.Head.preview`; a head
-    without one shows an empty panel). A model without heads (A3C, SAVN) gets only the frame row.
+    frame and per perception head of the agent a row of its prediction (its
+    :meth:`~mvfm.perception.head.Head.preview`; a head without one shows an empty panel), after a row of the
+    ground truth it is compared with where the env gives it (ProcRoom's ``ground_truth()``: class ids and depth of
+    the view; the seg and dep heads draw them). A strip with a class map gets a legend of the classes shown under
+    it, one with a depth map a colour bar in metres on its right. A model without heads (A3C, SAVN) gets only the
+    frame row.
 
     Args:
         checkpoint: an ``mvfm rl fit`` checkpoint.
         episode: the episode to play.
-        out_path: the PNG to write: (columns x ``STRIP_CELL_IN``) by (rows x ``STRIP_CELL_IN`` +
-            ``STRIP_TITLE_IN``) inches at ``FIGURE_DPI``.
+        out_path: the PNG to write: (columns x ``STRIP_CELL_IN``, + ``STRIP_COLORBAR_IN`` with a depth row) by
+            (rows x ``STRIP_CELL_IN`` + ``STRIP_TITLE_IN``, + ``STRIP_LEGEND_IN`` with a class-map row) inches at
+            ``FIGURE_DPI``.
         steps: steps to show (0 = the start frame, before the first action); None: ``DEFAULT_STRIP_STEPS``
             evenly spaced over the episode.
         env_name, max_steps, seed: as :func:`trajectories_png`.
 
     Returns:
-        ``{"steps": [...], "actions": [action name at each shown step], "rows": ["rgb", *head names],
-        "success": bool, "episode_steps": int, "size_px": [width, height]}``.
+        ``{"steps": [...], "actions": [action name at each shown step], "rows": ["rgb", *row names],
+        "success": bool, "episode_steps": int, "size_px": [width, height]}``; a head's rows are
+        ``"<head>: ground truth"`` (where there is one) and ``"<head>"``.
     """
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
     from mvfm.envs.contract import ACTIONS
+    from mvfm.envs.procroom.viz import DEPTH_COLORMAP
+    from mvfm.perception.preview import DEPTH_PICTURE_MAX_M
 
     play = _play(checkpoint, "agent", episode, env_name, max_steps, seed, keep_frames=True)
     play.env.close()
@@ -283,26 +353,44 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
     actions = [names[play.record.actions[s]] for s in shown]
     model = getattr(play.agent, "model", None)
     head_names = list(getattr(model, "heads", None) or {})
-    rows = ["rgb", *head_names]
-    previews = [head_previews(model.backbone, model.heads, play.record.frames[s])
-                if model is not None and head_names else {} for s in shown]  # head names come from the model
+    panels = [head_panels(model.backbone, model.heads, play.record.frames[s], play.record.truths[s] or None)
+              if model is not None and head_names else {} for s in shown]  # head names come from the model
+    head_rows = _strip_rows(head_names, panels)
+    rows = ["rgb", *(r[0] for r in head_rows)]
+
+    drawn: list[tuple[str, str, np.ndarray]] = []  # (head, kind, picture) of every picture drawn
+    grid: list[list[tuple[str, str, np.ndarray] | None]] = []
+    for _, head, index in head_rows:
+        cells = []
+        for c in range(len(shown)):
+            mine = panels[c].get(head, [])
+            if index == 0:
+                cell = mine[0] if len(mine) > 1 and "ground truth" in mine[0][0] else None
+            else:
+                cell = mine[-1] if mine else None
+            cells.append(cell)
+            if cell is not None:
+                drawn.append((head, cell[1], cell[2]))
+        grid.append(cells)
+    legend = any(kind == "mask" for _, kind, _ in drawn)
+    colorbar = any(kind == "depth" for _, kind, _ in drawn)
 
     cols = len(shown)
-    fig = Figure(figsize=(cols * STRIP_CELL_IN, len(rows) * STRIP_CELL_IN + STRIP_TITLE_IN))
+    width_in = cols * STRIP_CELL_IN + (STRIP_COLORBAR_IN if colorbar else 0.0)
+    height_in = len(rows) * STRIP_CELL_IN + STRIP_TITLE_IN + (STRIP_LEGEND_IN if legend else 0.0)
+    fig = Figure(figsize=(width_in, height_in))
     axes = fig.subplots(len(rows), cols, squeeze=False)
     for c, s in enumerate(shown):
         axes[0, c].imshow(play.record.frames[s])
         axes[0, c].set_title(f"step {s}: {actions[c]}", fontsize=8)
-        for r, name in enumerate(head_names, start=1):
-            pictures = previews[c].get(name) or {}
-            if pictures:
-                title, picture = next(iter(pictures.items()))
-                axes[r, c].imshow(picture)
-            else:
-                title = f"{name}: no preview"
-            if c == 0:
-                axes[r, c].text(-0.08, 0.5, title, transform=axes[r, c].transAxes, rotation=90, ha="right",
-                                va="center", fontsize=8)
+    for r, ((_, head, _), cells) in enumerate(zip(head_rows, grid), start=1):
+        title = f"{head}: no preview"
+        for c, cell in enumerate(cells):
+            if cell is not None:
+                axes[r, c].imshow(cell[2])
+                title = title if title != f"{head}: no preview" else cell[0]
+        axes[r, 0].text(-0.08, 0.5, title, transform=axes[r, 0].transAxes, rotation=90, ha="right", va="center",
+                        fontsize=8)
     axes[0, 0].text(-0.08, 0.5, "observed frame", transform=axes[0, 0].transAxes, rotation=90, ha="right",
                     va="center", fontsize=8)
     for ax in axes.flat:
@@ -310,14 +398,24 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
         ax.set_yticks([])
     start = play.record.infos[0]
     verdict = "success" if play.result.success else "failure"
-    height_in = len(rows) * STRIP_CELL_IN + STRIP_TITLE_IN
     fig.suptitle(f"{getattr(play.agent, 'name', 'agent')} - {start.get('scene_id', '')}, target "
                  f"{start.get('target_name', '')}: {verdict} in {play.result.steps} steps", fontsize=9,
                  y=1 - 0.06 / height_in, va="top")
-    width_in = cols * STRIP_CELL_IN
-    fig.subplots_adjust(left=0.3 / width_in, right=1 - 0.05 / width_in, bottom=0.05 / height_in, wspace=0.05,
-                        hspace=0.14,
+    right = 1 - ((STRIP_COLORBAR_IN if colorbar else 0.0) + 0.05) / width_in
+    bottom = ((STRIP_LEGEND_IN if legend else 0.0) + 0.05) / height_in
+    fig.subplots_adjust(left=0.3 / width_in, right=right, bottom=bottom, wspace=0.05, hspace=0.14,
                         top=1 - STRIP_TITLE_IN / height_in)
+    if colorbar:
+        depth_axes = [axes[r, -1] for r, cells in enumerate(grid, start=1)
+                      if any(cell is not None and cell[1] == "depth" for cell in cells)]
+        low = min(ax.get_position().y0 for ax in depth_axes)
+        high = max(ax.get_position().y1 for ax in depth_axes)
+        cax = fig.add_axes((1 - (STRIP_COLORBAR_IN - 0.1) / width_in, low, 0.12 / width_in, high - low))
+        bar = fig.colorbar(ScalarMappable(Normalize(0.0, DEPTH_PICTURE_MAX_M), cmap=DEPTH_COLORMAP), cax=cax)
+        bar.set_label("depth (m)", fontsize=8)
+        bar.ax.tick_params(labelsize=7)
+    if legend:
+        _class_legend(fig, model.heads, drawn, height_in)
     size = _save(fig, out_path)
     return {"steps": shown, "actions": actions, "rows": rows, "success": bool(play.result.success),
             "episode_steps": int(play.result.steps), "size_px": list(size)}

@@ -161,25 +161,38 @@ class Head(nn.Module, metaclass=abc.ABCMeta):
         """Parameters trained with the policy (the pointwise embedding conv by default)."""
         return list(self.embedding.parameters())
 
-    def preview(self, features: Tensor, frame: np.ndarray) -> dict[str, np.ndarray] | None:
+    def preview(self, features: Tensor, frame: np.ndarray, truth: dict[str, np.ndarray] | None = None
+                ) -> dict[str, np.ndarray] | None:
         """Pictures of the predictions on one frame, for figures (``mvfm.experiments.figures``): the panels of
-        :meth:`show_panels` for a batch holding only the frame, drawn by :func:`mvfm.perception.preview.panel_picture`.
+        :meth:`show_panels` for a batch holding the frame (and ``truth``), drawn by
+        :func:`mvfm.perception.preview.panel_picture`.
 
         Not a hook of its own: a head implements ``show_panels`` (a head that overrides ``preview`` still works).
 
         Args:
             features: f_im of the frame, (1, C_in, h, w) (under bf16 autocast for a model with bf16 frozen weights).
             frame: the frame itself, (H, W, 3) uint8.
+            truth: ground truth of the frame by batch key (``semantic``: (H, W) class ids, ``depth``: (H, W)
+                metres), for the ground-truth panels of the heads that draw them; None: predictions only.
 
         Returns:
             ``{title: (H', W', 3) uint8 image}``, or None: the head has no panels. Called under ``torch.no_grad()``
             with the head in eval mode.
         """
-        rgb = torch.as_tensor(np.ascontiguousarray(frame), device=features.device).permute(2, 0, 1)[None].float()
-        panels = self.show_panels(self.forward(features)[1], {"rgb": rgb})
-        names = tuple(getattr(self, "class_names", ()) or ())
-        pictures = {title: panel_picture(kind, data[0], frame, names) for title, kind, data in panels}
+        pictures = {title: picture for title, _, picture in self.preview_panels(features, frame, truth)}
         return pictures or None
+
+    def preview_panels(self, features: Tensor, frame: np.ndarray, truth: dict[str, np.ndarray] | None = None
+                       ) -> list[tuple[str, str, np.ndarray]]:
+        """:meth:`preview`'s pictures as ``(title, kind, picture)``, ``kind`` the :meth:`show_panels` kind (``mask``,
+        ``depth``, ``boxes``), so that a figure can add a legend or a colour bar."""
+        rgb = torch.as_tensor(np.ascontiguousarray(frame), device=features.device).permute(2, 0, 1)[None].float()
+        batch: dict[str, Any] = {"rgb": rgb}
+        for key, value in (truth or {}).items():
+            batch[key] = torch.as_tensor(np.ascontiguousarray(value), device=features.device)[None]
+        panels = self.show_panels(self.forward(features)[1], batch)
+        names = tuple(getattr(self, "class_names", ()) or ())
+        return [(title, kind, panel_picture(kind, data[0], frame, names)) for title, kind, data in panels]
 
     def hparams(self) -> dict[str, Any]:
         """Constructor keyword arguments that rebuild this head (recorded at construction; stored in checkpoints)."""

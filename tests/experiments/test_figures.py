@@ -42,25 +42,72 @@ def test_trajectories_refuse_duplicate_labels_and_missing_checkpoints(room_episo
         figures.trajectories_png([("mine", None)], room_episodes[0], str(tmp_path / "a.png"))
 
 
-def _strip_layout(columns: int, rows: int) -> tuple[int, int]:
-    return (round(columns * figures.STRIP_CELL_IN * figures.FIGURE_DPI),
-            round((rows * figures.STRIP_CELL_IN + figures.STRIP_TITLE_IN) * figures.FIGURE_DPI))
+def _strip_layout(columns: int, rows: int, bands: bool = False) -> tuple[int, int]:
+    """The strip's size in pixels; ``bands``: with the class legend under it and the depth colour bar beside it."""
+    return (round((columns * figures.STRIP_CELL_IN + bands * figures.STRIP_COLORBAR_IN) * figures.FIGURE_DPI),
+            round((rows * figures.STRIP_CELL_IN + figures.STRIP_TITLE_IN + bands * figures.STRIP_LEGEND_IN)
+                  * figures.FIGURE_DPI))
 
 
-def test_frame_strip_has_a_column_per_step_and_a_row_per_head(tiny_checkpoints, room_episodes, tmp_path):
+HEAD_ROWS = ["rgb", "det", "seg: ground truth", "seg", "dep: ground truth", "dep"]
+
+
+def test_frame_strip_has_a_column_per_step_and_rows_of_truth_and_prediction_per_head(tiny_checkpoints, room_episodes,
+                                                                                    tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    saved = []
+    save = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, *a, **k: saved.append(self) or save(self, *a, **k))
     out = tmp_path / "fig5.png"
     result = figures.frame_strip_png(tiny_checkpoints["det,seg,dep"], room_episodes[0], str(out), max_steps=12)
     n = result["episode_steps"]
-    assert result["rows"] == ["rgb", "det", "seg", "dep"]
+    assert result["rows"] == HEAD_ROWS
     assert len(result["steps"]) == min(figures.DEFAULT_STRIP_STEPS, n) and result["steps"][0] == 0
     assert result["steps"][-1] == n - 1 and len(result["actions"]) == len(result["steps"])
-    assert _png_size(out) == tuple(result["size_px"]) == _strip_layout(len(result["steps"]), 4)
+    assert _png_size(out) == tuple(result["size_px"]) == _strip_layout(len(result["steps"]), 6, bands=True)
+
+    fig = saved[-1]
+    (legend,) = fig.legends  # the classes of the class maps, named
+    from mvfm.envs.procroom.catalog import CLASS_ID
+
+    names = [t.get_text() for t in legend.get_texts()]
+    assert names and set(names) <= {"background", *CLASS_ID}
+    (bar,) = [ax for ax in fig.axes if ax.get_ylabel() == "depth (m)"]  # the colour bar, in metres from 0
+    from mvfm.perception.preview import DEPTH_PICTURE_MAX_M
+
+    assert bar.get_ylim() == (0.0, DEPTH_PICTURE_MAX_M)
+    labels = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert "seg: ground truth" in labels and "dep: ground truth (m)" in labels
 
     chosen = [n - 1, 0]
     again = figures.frame_strip_png(tiny_checkpoints["det,seg,dep"], room_episodes[0], str(out), steps=chosen,
                                     max_steps=12)
     assert again["steps"] == chosen and again["actions"] == [result["actions"][-1], result["actions"][0]]
-    assert _png_size(out) == _strip_layout(2, 4)
+    assert _png_size(out) == _strip_layout(2, 6, bands=True)
+
+
+def test_the_ground_truth_row_shows_the_views_true_classes(tiny_checkpoints):
+    import numpy as np
+
+    from mvfm.perception.preview import label_colors
+    from mvfm.rl.agent import load_agent
+
+    model = load_agent(tiny_checkpoints["det,seg,dep"]).model
+    frame = np.zeros((64, 64, 3), dtype=np.uint8)
+    seg = model.heads["seg"]
+    semantic = np.zeros((64, 64), dtype=np.int64)
+    ids = np.flatnonzero(seg.lookup.cpu().numpy() > 0)
+    semantic[:, 32:] = ids[0]  # the right half: the head's first class after background
+    depth = np.full((64, 64), 2.0, dtype=np.float32)
+    panels = figures.head_panels(model.backbone, model.heads, frame, {"semantic": semantic, "depth": depth})
+    (title, kind, truth), _ = panels["seg"]
+    colors = label_colors(list(seg.class_names))
+    label = int(seg.lookup[ids[0]])
+    assert (title, kind) == ("seg: ground truth", "mask")
+    assert (truth[:, 32:] == colors[label]).all() and (truth[:, :32] == colors[0]).all()
+    assert [p[0] for p in panels["dep"]] == ["dep: ground truth (m)", "dep: prediction (m)"]
+    assert [p[0] for p in panels["det"]] == ["det: prediction"]  # det's truth is boxes: not given here
 
 
 def test_strip_steps_default_to_evenly_spaced_and_must_lie_in_the_episode():
@@ -73,7 +120,7 @@ def test_strip_steps_default_to_evenly_spaced_and_must_lie_in_the_episode():
 def test_frame_strip_of_a_model_without_heads_shows_only_the_frames(tiny_checkpoints, room_episodes, tmp_path):
     out = tmp_path / "fig5.png"
     result = figures.frame_strip_png(tiny_checkpoints["none"], room_episodes[1], str(out), steps=[0], max_steps=5)
-    assert result["rows"] == ["rgb"]
+    assert result["rows"] == ["rgb"]  # no head: no legend, no colour bar
     assert _png_size(out) == _strip_layout(1, 1)
 
 

@@ -388,6 +388,14 @@ class ProcRoomEnv(TaskEnv, gym.Env):
         """Class id of each instance id of the current scene (index 0: nothing)."""
         return self._loaded()[0].instance_classes
 
+    def ground_truth(self) -> dict[str, np.ndarray]:
+        """What the current view holds, for figures: ``semantic`` (H, W) class ids and ``depth`` (H, W) metres of
+        the observed frame (rendered from the true scene, whatever the observation modalities)."""
+        scene, graph, _ = self._loaded()
+        frame = self.renderer.render(scene, *graph.pose(self._state), (self.frame_size_px, self.frame_size_px),
+                                     ("semantic", "depth"))
+        return {"semantic": np.asarray(frame["semantic"]), "depth": np.asarray(frame["depth"], np.float32)}
+
     @property
     def state(self) -> int:
         return self._state
