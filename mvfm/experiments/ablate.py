@@ -265,8 +265,11 @@ class Sweep:
             return state
         self.dir.mkdir(parents=True, exist_ok=True)
         exp_id = self._experiment_id()
+        from mvfm.perception.inference import cpu_model_name
+
         parent = self.client.create_run(exp_id, run_name=self.spec.name, tags={
-            "mvfm.sweep": self.spec.name, "mvfm.role": "parent", "mvfm.git_commit": _git_commit()})
+            "mvfm.sweep": self.spec.name, "mvfm.role": "parent", "mvfm.git_commit": _git_commit(),
+            "mvfm.cpu": cpu_model_name()})
         for key, value in {"models": ",".join(self.spec.models), "seeds": ",".join(map(str, self.spec.seeds)),
                            "config": self.spec.config or "", "overrides": " ".join(self.spec.overrides)[:500],
                            "pretrained": self.spec.pretrained or "",

@@ -13,7 +13,7 @@ import os
 import re
 from typing import Any
 
-SECTION_KEYS = ("heading", "markdown_table", "images", "text")
+SECTION_KEYS = ("heading", "facts", "text", "markdown_table", "caption", "images", "captions")
 
 _SCRIPT = """
 (function () {
@@ -46,6 +46,10 @@ th { background: #eee; }
 td.num, th.num { text-align: right; }
 td.center, th.center { text-align: center; }
 figure { margin: 1em 0; }
+figcaption, p.caption { font-size: 0.9em; color: #444; }
+dl.facts { display: grid; grid-template-columns: max-content auto; gap: 0.2em 1em; }
+dl.facts dt { font-weight: bold; }
+dl.facts dd { margin: 0; }
 img { max-width: 100%; }
 """
 
@@ -96,20 +100,29 @@ def _section_html(section: dict[str, Any]) -> str:
     unknown = sorted(set(section) - set(SECTION_KEYS))
     if unknown:
         raise ValueError(f"unknown section keys {unknown}; a section has {', '.join(SECTION_KEYS)}")
+    images = [str(i) for i in section.get("images") or []]
+    captions = [str(c) for c in section.get("captions") or []]
+    if captions and len(captions) != len(images):
+        raise ValueError(f"captions must give one caption per image ({len(images)} images, {len(captions)} captions)")
     parts = []
     if section.get("heading"):
         parts.append(f"<h2>{html.escape(str(section['heading']))}</h2>")
+    if section.get("facts"):
+        facts = "".join(f"<dt>{html.escape(str(k))}</dt><dd>{html.escape(str(v))}</dd>" for k, v in section["facts"])
+        parts.append(f'<dl class="facts">{facts}</dl>')
     if section.get("text"):
         parts.append(_text_html(str(section["text"])))
     if section.get("markdown_table"):
         parts.append(markdown_table_html(str(section["markdown_table"])))
-    for image in section.get("images") or []:
-        image = str(image)
+    if section.get("caption"):
+        parts.append(f'<p class="caption">{html.escape(str(section["caption"]))}</p>')
+    for i, image in enumerate(images):
         if os.path.isabs(image) or "://" in image:
             raise ValueError(f"images are linked by a path relative to the page's folder, got {image!r}")
         src = html.escape(image.replace(os.sep, "/"), quote=True)
+        caption = html.escape(captions[i]) + f" ({src})" if captions else src
         parts.append(f'<figure><img src="{src}" alt="{src}" data-loaded="">'
-                     f"<figcaption>{src}</figcaption></figure>")
+                     f"<figcaption>{caption}</figcaption></figure>")
     return "<section>\n" + "\n".join(parts) + "\n</section>"
 
 
@@ -119,9 +132,11 @@ def write_page(out_dir: str, title: str, sections: list[dict]) -> str:
     Args:
         out_dir: the page's folder (created); image paths are relative to it.
         title: the page's title and top heading.
-        sections: dicts with any of ``heading`` (str), ``text`` (str; blank lines separate paragraphs),
-            ``markdown_table`` (a GitHub-markdown table, shown as an HTML ``<table>``) and ``images``
-            (paths relative to ``out_dir``), shown in that order.
+        sections: dicts with any of ``heading`` (str), ``facts`` ((label, value) pairs, shown as a list of
+            definitions), ``text`` (str; blank lines separate paragraphs), ``markdown_table`` (a GitHub-markdown
+            table, shown as an HTML ``<table>``; ``---:`` columns right-aligned), ``caption`` (str, under the
+            table), ``images`` (paths relative to ``out_dir``) and ``captions`` (one str per image), shown in that
+            order.
     """
     body = "\n".join(_section_html(s) for s in sections)
     page = (

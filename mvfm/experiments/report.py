@@ -6,13 +6,15 @@ taken from the sweep folder except, for Fig. 4 and 5, the checkpoints the childr
 
 - ``table1.md`` / ``table1.csv``: SPL and SR (all episodes and L >= 5) and inference ms per step, mean +- std
   over seeds (sample std; 0 with one seed), per model, and the reference agents;
-- ``ablation.md`` / ``ablation.csv``: models A-D (and any other model of the sweep) against A: the difference of
+- ``ablation.md`` / ``ablation.csv``: models B-D (and any other model of the sweep) against A: the difference of
   SR and SPL with a 95% confidence interval from a paired bootstrap over episodes (every model runs the same
   episodes; each episode's score is averaged over the model's seeds first);
 - ``fig3_learning_curves.png``: rolling training SR and SPL vs env steps, mean over seeds, shaded min-max, a dotted
   line where the imitation stage ends, points of a rolling rate over fewer than ``MIN_CURVE_EPISODES`` episodes left
   out;
-- ``fig4_trajectories.png`` and ``fig5_frames.png`` (mvfm/experiments/figures.py) and ``index.html``.
+- ``fig4_trajectories.png`` and ``fig5_frames.png`` (mvfm/experiments/figures.py);
+- ``index.html``: a header of what was run (config, budget, episodes, seeds, commit, CPU, date), the finding in
+  words, the tables with captions (numbers right-aligned) and the paper's Table I beside them, the figures.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ class SweepResult:
     name: str
     models: list[str]
     children: list[ChildRun]
+    info: dict[str, str] = field(default_factory=dict)
+    """What was run, for the page's header (:data:`SWEEP_INFO` keys; ``-`` where the store does not say)."""
 
     def by_model(self) -> dict[str, list[ChildRun]]:
         out: dict[str, list[ChildRun]] = {}
@@ -106,7 +110,45 @@ def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> 
     if not children:
         raise LookupError(f"sweep {parent.data.tags.get('mvfm.sweep')!r} of {experiment!r} has no finished run yet")
     models = parent.data.params.get("models", "").split(",")
-    return SweepResult(experiment, parent.info.run_id, parent.data.tags.get("mvfm.sweep", ""), models, children)
+    trained = [r for r in runs if r.data.tags.get("mvfm.checkpoint") or "trainer.max_updates" in r.data.params]
+    info = sweep_info(parent.data.params, parent.data.tags, parent.info.start_time,
+                      trained[0].data.params if trained else {}, children)
+    return SweepResult(experiment, parent.info.run_id, parent.data.tags.get("mvfm.sweep", ""), models, children, info)
+
+
+SWEEP_INFO = ("config", "overrides", "budget", "episodes", "seeds", "commit", "cpu", "date")
+"""The header of the report page: what was run, with which budget, on which episodes, code, machine and day."""
+
+
+def sweep_info(params: dict[str, str], tags: dict[str, str], start_time_ms: int | None, child_params: dict[str, str],
+               children: list[ChildRun]) -> dict[str, str]:
+    """:data:`SWEEP_INFO` of a sweep: from its parent run (params ``config``, ``overrides``, ``seeds``,
+    ``episodes_file``, ``eval_max_steps``; tags ``mvfm.git_commit``, ``mvfm.cpu``; its start time), a trained
+    child's ``rl fit`` parameters (``trainer.max_updates`` / ``max_env_steps`` / ``max_time``, the rollout size)
+    and the children's evaluation JSON (episode count and split)."""
+    import datetime
+
+    budget = []
+    if child_params.get("trainer.max_updates") not in (None, "", "None"):
+        budget.append(f"{child_params['trainer.max_updates']} updates")
+        if child_params.get("rl.num_envs") and child_params.get("rl.rollout_steps"):
+            budget[-1] += f" of {child_params['rl.num_envs']} envs x {child_params['rl.rollout_steps']} steps"
+    for key, unit in (("trainer.max_env_steps", "env steps"), ("trainer.max_time", "")):
+        if child_params.get(key) not in (None, "", "None"):
+            budget.append(f"at most {child_params[key]} {unit}".strip())
+    meta = children[0].report.get("metadata", {}) if children else {}
+    count = children[0].report.get("overall", {}).get("num_episodes") if children else None
+    where = params.get("episodes_file") or meta.get("episodes_file") or f"split {meta.get('split', 'test')}"
+    steps = params.get("eval_max_steps") or meta.get("max_steps")
+    episodes = f"{count} episodes ({where})" if count is not None else where
+    if steps:
+        episodes += f", at most {steps} steps each"
+    date = (datetime.datetime.fromtimestamp(start_time_ms / 1000, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+            if start_time_ms else "")
+    info = {"config": params.get("config") or "the built-in defaults", "overrides": params.get("overrides", ""),
+            "budget": ", ".join(budget), "episodes": episodes, "seeds": params.get("seeds", ""),
+            "commit": tags.get("mvfm.git_commit", "")[:12], "cpu": tags.get("mvfm.cpu", ""), "date": date}
+    return {k: (v or "-") for k, v in info.items()}
 
 
 def _read_eval_artifact(path: Path, run_id: str, tags: dict[str, str], experiment: str) -> dict[str, Any]:
@@ -244,7 +286,7 @@ def _pm(mean: float, std: float, digits: int = 2) -> str:
 
 def table1_markdown(rows: list[dict[str, Any]]) -> str:
     lines = ["| Model | SPL (%) | SR (%) | SPL L≥5 (%) | SR L≥5 (%) | Inference (ms/step) | Seeds | Episodes |",
-             "|---|---|---|---|---|---|---|---|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['model']} | {_pm(r['spl'], r['spl_std'])} | {_pm(r['sr'], r['sr_std'])} | "
                      f"{_pm(r['spl_l5'], r['spl_l5_std'])} | {_pm(r['sr_l5'], r['sr_l5_std'])} | "
@@ -277,13 +319,16 @@ def _per_episode(runs: list[ChildRun]) -> dict[int, tuple[float, float]]:
 
 
 def ablation_rows(result: SweepResult, baseline: str = "A") -> list[dict[str, Any]]:
-    """Every trained model against ``baseline`` on the same episodes: differences of SR and SPL with CIs."""
+    """Every other model against ``baseline`` on the same episodes: differences of SR and SPL with CIs (the
+    baseline's own row, a difference of 0 to itself, is left out)."""
     groups = result.by_model()
     if baseline not in groups:
         return []
     base = _per_episode(groups[baseline])
     rows = []
     for model, runs in groups.items():
+        if model == baseline:
+            continue
         mine = _per_episode(runs)
         common = sorted(set(base) & set(mine))
         a = np.array([base[i] for i in common])
@@ -298,7 +343,7 @@ def ablation_rows(result: SweepResult, baseline: str = "A") -> list[dict[str, An
 
 def ablation_markdown(rows: list[dict[str, Any]], baseline: str = "A") -> str:
     lines = [f"| Model | SR (%) | ΔSR vs {baseline} [95% CI] | SPL (%) | ΔSPL vs {baseline} [95% CI] | Episodes |",
-             "|---|---|---|---|---|---|"]
+             "|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['model']} | {r['sr']:.2f} | {r['d_sr']:+.2f} [{r['d_sr_low']:+.2f}, {r['d_sr_high']:+.2f}] | "
                      f"{r['spl']:.2f} | {r['d_spl']:+.2f} [{r['d_spl_low']:+.2f}, {r['d_spl_high']:+.2f}] | "
@@ -399,7 +444,7 @@ def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | 
     files["fig3"] = learning_curves_png(result, str(out / "fig3_learning_curves.png"))
     if figures:
         files.update(_episode_figures(result, out, log))
-    files["index.html"] = _page(result, out, files)
+    files["index.html"] = _page(result, out, files, rows, abl)
     log(f"report of sweep {result.name!r} ({len(result.children)} runs) in {out}:")
     log(table1_markdown(rows))
     if abl:
@@ -453,21 +498,92 @@ def _eval_episode(report: dict[str, Any], index: int):
     raise LookupError(f"episode {index} is not in the evaluation's episode set any more")
 
 
-def _page(result: SweepResult, out: Path, files: dict[str, str]) -> str:
+def finding_text(rows: list[dict[str, Any]], ablation: list[dict[str, Any]], baseline: str = "A") -> str:
+    """The sweep's result in words: the best trained model's SR and SPL, the reference agents', and for every
+    model against ``baseline`` whether its 95% interval of the SR difference excludes 0."""
+    from mvfm.evaluation.agents import REFERENCE_AGENTS
+
+    trained = [r for r in rows if r["model"] not in REFERENCE_AGENTS and math.isfinite(r["sr"])]
+    if not trained:
+        return "No trained model has finished yet."
+    best = max(trained, key=lambda r: r["sr"])
+    seeds = f"{best['seeds']} seed{'s' if best['seeds'] != 1 else ''}"
+    parts = [f"Of the trained models, {best['model']} succeeds most often: SR {best['sr']:.1f}% ± {best['sr_std']:.1f} "
+             f"(SPL {best['spl']:.1f}%), mean ± std over {seeds} on {best['episodes']} episodes."]
+    refs = [f"{r['model']} {r['sr']:.1f}%" for r in rows if r["model"] in REFERENCE_AGENTS]
+    if refs:
+        parts.append(f"For scale, the reference agents' SR: {', '.join(refs)}.")
+    for r in ablation:
+        low, high = r["d_sr_low"], r["d_sr_high"]
+        verdict = ("better than" if low > 0 else "worse than" if high < 0
+                   else "not clearly different from (the interval includes 0)")
+        parts.append(f"{r['model']} is {verdict} {baseline}: ΔSR {r['d_sr']:+.1f} points [{low:+.1f}, {high:+.1f}].")
+    return " ".join(parts)
+
+
+def paper_table_markdown() -> str:
+    """The paper's Table I (:data:`mvfm.paper.TABLE_I`) as a markdown table, numbers right-aligned."""
+    from mvfm.paper import TABLE_I
+
+    lines = ["| Method (paper) | SPL (%) | SR (%) | Inference (ms/step) |", "|---|---:|---:|---:|"]
+    lines += [f"| {r.method} | {r.spl_pct:.2f} | {r.success_rate_pct:.2f} | {1000 * r.seconds_per_step:.0f} |"
+              for r in TABLE_I]
+    return "\n".join(lines) + "\n"
+
+
+def _on_test_plans(result: SweepResult) -> bool:
+    """Every evaluated episode of the sweep is in an unseen test floor plan (where the paper's numbers are the
+    comparison the paper makes)."""
+    from mvfm.evaluation.report import test_plan
+
+    episodes = [e for c in result.children for e in c.report.get("episodes", [])]
+    return bool(episodes) and all(test_plan(str(e.get("scene_id", ""))) for e in episodes)
+
+
+def _page(result: SweepResult, out: Path, files: dict[str, str], rows: list[dict[str, Any]],
+          abl: list[dict[str, Any]]) -> str:
+    """``index.html``: what was run, the finding in words, the tables with captions and the paper's Table I beside
+    (episodes in unseen test plans only), the figures with captions."""
+    info = {k: result.info.get(k, "-") for k in SWEEP_INFO}
+    facts = [("sweep", f"{result.name} (MLflow experiment {result.experiment})"),
+             ("models", ", ".join(m for m in result.by_model())), *info.items()]
     sections: list[dict[str, Any]] = [
+        {"heading": "What was run", "facts": facts},
+        {"heading": "Finding", "text": finding_text(rows, abl)},
         {"heading": "Table I", "markdown_table": (out / "table1.md").read_text(),
-         "text": "Mean ± std over seeds; SR and SPL in percent on the sweep's evaluation episodes."}]
+         "caption": "SPL and SR in percent on the sweep's evaluation episodes (all, and those whose shortest path is "
+                    "at least 5 steps), inference time per step of the whole model; mean ± sample std over seeds "
+                    "(± 0 with one seed)."}]
+    if _on_test_plans(result):
+        sections.append({"heading": "The paper's Table I, for reference", "markdown_table": paper_table_markdown(),
+                         "caption": "AI2-THOR's numbers on the paper's own test episodes, inference on a GTX 1080 Ti: "
+                                    "ProcRoom's rooms and this machine differ, so they frame the numbers above "
+                                    "rather than equal them."})
+    else:
+        sections.append({"heading": "The paper's Table I",
+                         "text": "Not shown: the sweep's episodes are not all in unseen test floor plans, where the "
+                                 "paper's numbers (AI2-THOR) were measured."})
     if "ablation.md" in files:
         sections.append({"heading": "Ablation: differences to A", "markdown_table": (out / "ablation.md").read_text(),
-                         "text": "Paired bootstrap over episodes (scores averaged over seeds), 95% intervals."})
-    for key, heading in (("fig3", "Fig. 3: learning curves"), ("fig4", "Fig. 4: trajectories"),
-                         ("fig5", "Fig. 5: egocentric frames and head predictions")):
+                         "caption": "Each model minus A on the same episodes (each episode's score averaged over "
+                                    "the model's seeds first), in percentage points, with a 95% interval from a "
+                                    f"paired bootstrap over episodes ({BOOTSTRAP_SAMPLES:,} resamples). An interval "
+                                    "that excludes 0 is a difference the episodes support."})
+    captions = {
+        "fig3": ("Fig. 3: learning curves", "Rolling SR and SPL of the training episodes the policy acted in alone "
+                 "against env steps; line: mean over seeds, band: min to max over seeds, dotted: end of the "
+                 f"imitation stage; points of a rate over fewer than {MIN_CURVE_EPISODES} episodes left out."),
+        "fig4": ("Fig. 4: trajectories", "The two best trained models and the shortest-path oracle on one "
+                 "evaluation episode (where the two differ in success): start arrow, target stars, each path and "
+                 "how it ended."),
+        "fig5": ("Fig. 5: egocentric frames and head predictions", "The best model's frames at evenly spaced steps "
+                 "of the same episode, with the ground truth and each perception head's prediction.")}
+    for key, (heading, caption) in captions.items():
         if key in files:
-            sections.append({"heading": heading, "images": [os.path.basename(files[key])]})
+            sections.append({"heading": heading, "images": [os.path.basename(files[key])], "captions": [caption]})
     from mvfm.experiments.page import write_page
 
     return write_page(str(out), f"mvfm report: {result.name} ({result.experiment})", sections)
-
 
 
 # -- learning curves of single runs (mvfm rl curves) -----------------------------------------------------------

@@ -404,7 +404,38 @@ def test_report_tables_equal_the_runs_evaluation_json(finished):
     assert Path(files["table1.csv"]).read_text().splitlines()[0].startswith("model,seeds,episodes,spl,spl_std")
     assert Path(files["fig3"]).stat().st_size > 1000 and Path(files["index.html"]).is_file()
     ablation = Path(files["ablation.md"]).read_text()
-    assert "| A | " in ablation and "+0.00 [+0.00, +0.00]" in ablation  # A against itself
+    assert "| A | " not in ablation and "| a3c | " in ablation  # every model against A, not A against itself
+    assert [r["model"] for r in report.ablation_rows(report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db"))
+            ] == ["a3c", "random", "oracle"]
+
+
+def test_report_page_says_what_was_run_and_what_it_found(finished):
+    import re
+
+    from mvfm.paper import TABLE_I
+
+    tmp_path = finished[1]
+    out = tmp_path / "page"
+    files = report.write_report("ablate-t", f"sqlite:///{tmp_path}/mlflow.db", str(out), figures=False,
+                                log=lambda *_: None)
+    result = report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db")
+    assert result.info["seeds"] == "0,1" and result.info["config"] == "the built-in defaults"
+    assert result.info["episodes"] == "12 episodes (split test), at most 200 steps each"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", result.info["date"])
+    from mvfm.perception.inference import cpu_model_name
+
+    assert result.info["cpu"] == cpu_model_name() and result.info["commit"] != ""
+    page = Path(files["index.html"]).read_text()
+    for label in ("config", "budget", "episodes", "commit", "cpu", "date"):
+        assert f"<dt>{label}</dt>" in page
+    rows = {r["model"]: r for r in report.table1_rows(result)}
+    best = max(("a3c", "A"), key=lambda m: rows[m]["sr"])
+    assert f"Of the trained models, {best} succeeds most often: SR {rows[best]['sr']:.1f}%" in page
+    assert "a3c is " in page and " A: ΔSR " in page  # each model's difference to A, in words
+    assert '<td class="num">' in page and "<th class=\"num\">SR (%)</th>" in page  # numbers right-aligned
+    assert f"<td>{TABLE_I[-1].method}</td><td class=\"num\">{TABLE_I[-1].spl_pct:.2f}</td>" in page
+    assert "AI2-THOR" in page and page.count('<p class="caption">') >= 3
+    assert "<figcaption>Rolling SR and SPL of the training episodes" in page
 
 
 def test_paired_bootstrap_interval():

@@ -116,3 +116,18 @@ def test_page_refuses_what_it_cannot_show(tmp_path):
         write_page(str(tmp_path), "t", [{"images": ["/abs/fig.png"]}])
     with pytest.raises(ValueError, match="unknown section keys"):
         write_page(str(tmp_path), "t", [{"heading": "x", "image": "fig.png"}])
+
+
+def test_facts_captions_and_right_aligned_numbers(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    image = _png(site / "fig3.png", 3)
+    page = open(write_page(str(site), "t", [
+        {"heading": "What was run", "facts": [("config", "configs/compare.yaml"), ("cpu", "<x86>")]},
+        {"markdown_table": TABLE, "caption": "Mean ± std over seeds."},
+        {"images": [image], "captions": ["Fig. 3: SR while training."]}]), encoding="utf-8").read()
+    assert '<dl class="facts"><dt>config</dt><dd>configs/compare.yaml</dd><dt>cpu</dt><dd>&lt;x86&gt;</dd></dl>' in page
+    assert '<td class="num">10.1 ± 1.0</td>' in page and '<p class="caption">Mean ± std over seeds.</p>' in page
+    assert "<figcaption>Fig. 3: SR while training. (fig3.png)</figcaption>" in page
+    with pytest.raises(ValueError, match="one caption per image"):
+        write_page(str(site), "t", [{"images": [image], "captions": ["a", "b"]}])
