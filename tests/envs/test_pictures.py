@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import matplotlib
 import numpy as np
+import pytest
 import torch
 
 from mvfm.envs.procroom.viz import DEPTH_COLORMAP, colorize_depth
@@ -102,3 +103,41 @@ def test_an_oracle_walk_s_frames_carry_their_step_and_action(tmp_path):
     assert saved.shape == (64 + 12, 64, 3) and np.array_equal(saved[:64], first)  # the frame, untouched, above
     assert saved[64:].max() == 255  # white letters in the band
     assert not np.array_equal(captioned(first, "step 0 -> MoveAhead"), captioned(first, "step 0 -> RotateLeft"))
+
+
+def _codec(path) -> str:
+    import imageio_ffmpeg
+
+    frames = imageio_ffmpeg.read_frames(str(path))
+    meta = next(frames)  # ffmpeg's description of the stream
+    frames.close()
+    return meta["codec"]
+
+
+def test_walk_videos_are_h264_that_browsers_play(tmp_path):
+    import imageio_ffmpeg
+
+    from mvfm.envs.procroom.viz import write_video
+
+    frames = [np.full((77, 65, 3), 30 * i, np.uint8) for i in range(5)]  # odd sizes: padded for yuv420p
+    path = write_video(frames, str(tmp_path / "walk.mp4"), fps=5)
+    reader = imageio_ffmpeg.read_frames(path)
+    meta = next(reader)
+    decoded = [np.frombuffer(f, np.uint8).reshape(78, 66, 3) for f in reader]
+    assert meta["codec"] == "h264" and meta["pix_fmt"].startswith("yuv420p") and meta["size"] == (66, 78)
+    assert len(decoded) == 5 and abs(int(decoded[4][:77, :65].mean()) - 120) <= 2
+    assert [p.name for p in tmp_path.iterdir()] == ["walk.mp4"]  # no temporary file left
+
+
+def test_without_imageio_ffmpeg_a_walk_video_is_mp4v_with_one_warning(tmp_path, monkeypatch):
+    import sys
+
+    from mvfm.envs.procroom.viz import write_video
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # `import imageio_ffmpeg` raises ImportError
+    frames = [np.full((64, 64, 3), 30 * i, np.uint8) for i in range(3)]
+    with pytest.warns(RuntimeWarning, match="imageio-ffmpeg is not installed") as caught:
+        write_video(frames, str(tmp_path / "walk.mp4"))
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    monkeypatch.undo()
+    assert _codec(tmp_path / "walk.mp4") == "mpeg4"

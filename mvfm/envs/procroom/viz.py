@@ -123,7 +123,49 @@ def render_sheet(env, out_path: str) -> str:
 
 
 def write_video(frames: Sequence[np.ndarray], path: str, fps: int = 5) -> str:
-    """Write RGB frames as an mp4 (OpenCV, mp4v)."""
+    """Write RGB frames as an H.264 mp4 (yuv420p, which browsers play) through imageio-ffmpeg's ffmpeg, written
+    atomically; frames of an odd size are padded by one black row or column. Without imageio-ffmpeg: OpenCV's
+    MPEG-4 Part 2 (mp4v), with a one-line warning."""
+    if not frames:
+        raise ValueError(f"no frame to write to {path}")
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        import warnings
+
+        warnings.warn(f"imageio-ffmpeg is not installed: {path} is MPEG-4 Part 2, which browsers do not play; "
+                      "`pip install imageio-ffmpeg` writes H.264", RuntimeWarning, stacklevel=2)
+        return _write_mp4v(frames, path, fps)
+    import tempfile
+
+    h, w = frames[0].shape[:2]
+    even_h, even_w = h + h % 2, w + w % 2  # yuv420p halves both sizes
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp.mp4", dir=folder)
+    mask = os.umask(0)
+    os.umask(mask)
+    os.fchmod(fd, 0o666 & ~mask)  # as a plain open() would (mkstemp's 0600 hides it from other users)
+    os.close(fd)
+    try:
+        writer = imageio_ffmpeg.write_frames(tmp, (even_w, even_h), fps=fps, codec="libx264", pix_fmt_in="rgb24",
+                                             pix_fmt_out="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
+                                             output_params=["-movflags", "+faststart"])
+        writer.send(None)  # start ffmpeg
+        for f in frames:
+            padded = np.zeros((even_h, even_w, 3), np.uint8)
+            padded[:h, :w] = f[..., :3]
+            writer.send(padded)
+        writer.close()
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def _write_mp4v(frames: Sequence[np.ndarray], path: str, fps: int) -> str:
+    """OpenCV's mp4v writer (MPEG-4 Part 2): :func:`write_video` without imageio-ffmpeg."""
     import cv2
 
     h, w = frames[0].shape[:2]
