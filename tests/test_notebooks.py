@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -42,3 +44,27 @@ def test_walkthrough_runs_top_to_bottom(tmp_path, monkeypatch):
     assert "| oracle | 1 | 100.0 ± 0.0 | 100.0 ± 0.0 |" in text  # Table I, read back from MLflow
     assert "| mvfm[det+seg+dep]@2 | 1 |" in text and "| random | 1 |" in text  # the policy is named by load_agent
     assert os.path.getsize(tmp_path / "fig4_trajectories.png") > 10_000
+
+
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:work|tmp|home|root|Users)/[^\s\"'\\]*")
+"""An absolute path of the machine that ran a notebook (its checkout, a temporary folder, a home)."""
+
+
+@pytest.mark.parametrize("notebook", sorted(p.name for p in (REPO / "notebooks").glob("*.ipynb")))
+def test_stored_outputs_carry_no_absolute_path_of_the_machine_that_ran_them(notebook):
+    nb = json.loads((REPO / "notebooks" / notebook).read_text(encoding="utf-8"))
+    found = []
+    for i, cell in enumerate(nb["cells"]):
+        for out in cell.get("outputs", []):
+            texts = [out.get("text", "")] + [v for k, v in out.get("data", {}).items() if k.startswith("text/")]
+            for text in texts:
+                found += [(i, m) for m in MACHINE_PATH.findall("".join(text) if isinstance(text, list) else text)]
+    assert not found, (f"{notebook} stores absolute paths of the machine that ran it (cell, path): {found[:3]}; run it "
+                       "with a WORK_DIR relative to the repository, or write the paths relative to it")
+
+
+def test_the_path_scan_finds_machine_paths_and_not_relative_ones():
+    assert MACHINE_PATH.findall("wrote /work/wt13r/outputs/x.pt and outputs/walkthrough/y.pt") == [
+        "/work/wt13r/outputs/x.pt"]
+    assert MACHINE_PATH.findall('"/tmp/pytest-1/a.json", sqlite:////home/u/m.db') == ["/tmp/pytest-1/a.json",
+                                                                                     "/home/u/m.db"]
