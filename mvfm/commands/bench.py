@@ -38,8 +38,12 @@ def _runner(name, module):
         share = cpu_share(before, read_cpu_times())
         identity = cpu_identity()
         if isinstance(result, dict):
+            from datetime import datetime, timezone
+
+            result.setdefault("benchmark", name)
             result["cpu_share"] = share
             result.update(identity)  # cpu_model, cpu_capability, native_bf16, cpu_count
+            result["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         print(describe(share))
         print(describe_cpu(identity))
         os.makedirs(args.out, exist_ok=True)

@@ -138,9 +138,30 @@ def _demo(args) -> int:
         print(f"\nunseen test rooms, {args.unseen_episodes} episodes:")
         print_eval_table(unseen, reference=True)
         _verdict(seen, unseen)
-    print(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min; outputs in {out}")
+    minutes = (time.perf_counter() - t0) / 60
+    _write_record(out, args, minutes)
+    print(f"\ndemo finished in {minutes:.1f} min; outputs in {out}")
     print("\n" + FULL_SCALE)
     return 0
+
+
+def _write_record(out: str, args, minutes: float) -> str:
+    """``<out>/demo.json``: what ran (stages, updates, episode counts), on which code and CPU, when, how long; the
+    record ``mvfm results --add-demo`` copies beside the eval reports."""
+    from datetime import datetime, timezone
+
+    from mvfm.bench._cpu import cpu_identity
+    from mvfm.experiments.ablate import _git_commit
+    from mvfm.files import atomic_write_json
+
+    identity = cpu_identity()
+    record = {"stages": args.stages, "updates": args.updates, "episodes": args.episodes,
+              "unseen_episodes": args.unseen_episodes, "minutes": round(minutes, 2), "commit": _git_commit()[:12],
+              "cpu_model": identity["cpu_model"], "cpu_count": identity["cpu_count"],
+              "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+    path = os.path.join(out, "demo.json")
+    atomic_write_json(path, record, indent=1)
+    return path
 
 
 def _evaluate(agents, episode_args, tag: str, out: str, uri: str, log: list[str]) -> dict:

@@ -9,6 +9,8 @@ examples:
   mvfm results                                                  # regenerate docs/results/{perception,ladder}.md
   mvfm results --add-pretrain runs/nav/pretrain/all-20261223-182035 --name nav    # copy a run's metrics in
   mvfm results --add-pipeline runs/nav --name nav               # copy a pipeline's stage times and eval reports
+  mvfm results --add-demo outputs/demo --name demo-1            # copy a demo run's eval reports and demo.json
+  mvfm results --add-bench outputs/bench/sim.json --name sim    # copy a benchmark's JSON (it records its CPU)
 """
 
 
@@ -16,9 +18,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "results", help="regenerate docs/results pages from the result files under docs/results/data",
         description="Write docs/results/perception.md (held-out metrics of pretraining runs beside their trivial "
-        "predictors, and the head goals) and docs/results/ladder.md (pipelines' agents with 95%% CIs and stage "
-        "times) from the result files under --data. --add-pretrain / --add-pipeline first copy a run's result "
-        "files there (metrics.json and recipe.yaml; pipeline.json and eval/*.json without per-episode lists).",
+        "predictors, and the head goals), docs/results/ladder.md (pipelines' agents with 95%% CIs and stage "
+        "times), docs/results/demo.md (demo runs' agents in the seen room and unseen rooms) and "
+        "docs/results/benchmarks.md (bench results with their CPU) from the result files under --data; "
+        "figures without a result file (--data/earlier/<page>) follow under their own heading. --add-pretrain / "
+        "--add-pipeline / --add-demo / --add-bench first copy a run's result files there (metrics.json and "
+        "recipe.yaml; pipeline.json and eval/*.json without per-episode lists; a demo's eval/seen_*.json, "
+        "eval/test_*.json and demo.json; a bench JSON).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--data", default="docs/results/data", help="the result files' folder (default: "
@@ -26,19 +32,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="docs/results", help="where the pages go (default: docs/results)")
     p.add_argument("--add-pretrain", metavar="RUN_DIR", help="copy this pretraining run's result files in first")
     p.add_argument("--add-pipeline", metavar="OUT", help="copy this mvfm pipeline folder's result files in first")
+    p.add_argument("--add-demo", metavar="OUT", help="copy this mvfm demo --out folder's result files in first")
+    p.add_argument("--add-bench", metavar="FILE", help="copy this mvfm bench result JSON in first")
     p.add_argument("--name", help="the name the added run gets under --data (required with --add-*)")
     p.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from mvfm.evaluation.pages import ResultsError, add_pipeline, add_pretraining, write_pages
+    from mvfm.evaluation.pages import (
+        ResultsError,
+        add_bench,
+        add_demo,
+        add_pipeline,
+        add_pretraining,
+        write_pages,
+    )
 
-    if (args.add_pretrain or args.add_pipeline) and not args.name:
-        raise ResultsError("--add-pretrain and --add-pipeline need --name NAME (the folder under --data)")
-    if args.add_pretrain:
-        print(f"copied {add_pretraining(args.add_pretrain, args.data, args.name)}")
-    if args.add_pipeline:
-        print(f"copied {add_pipeline(args.add_pipeline, args.data, args.name)}")
+    adds = [(flag, value, add) for flag, value, add in (
+        ("--add-pretrain", args.add_pretrain, add_pretraining), ("--add-pipeline", args.add_pipeline, add_pipeline),
+        ("--add-demo", args.add_demo, add_demo), ("--add-bench", args.add_bench, add_bench)) if value]
+    if len(adds) > 1:
+        raise ResultsError(f"give one of {', '.join(f for f, _, _ in adds)} at a time (each takes its own --name)")
+    if adds and not args.name:
+        raise ResultsError(f"{adds[0][0]}: the --add-* options need --name NAME (what the added run is called "
+                           "under --data)")
+    for _, value, add in adds:
+        print(f"copied {add(value, args.data, args.name)}")
     for path in write_pages(args.data, args.out):
         print(f"wrote {path}")
     return 0

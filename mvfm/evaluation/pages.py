@@ -1,4 +1,5 @@
-"""Result pages generated from result files: ``mvfm results`` writes ``docs/results/{perception,ladder}.md``.
+"""Result pages generated from result files: ``mvfm results`` writes ``docs/results/{perception,ladder,demo,
+benchmarks}.md``.
 
 The pages are regenerated from the files under a data folder (``docs/results/data`` in the repository), never
 typed by hand:
@@ -7,10 +8,15 @@ typed by hand:
     data/perception/<name>/recipe.yaml    recipe it ran
     data/pipelines/<name>/pipeline.json   an ``mvfm pipeline`` folder's stage record, and its evaluation
     data/pipelines/<name>/eval/*.json     reports (``mvfm rl eval``), without the per-episode lists
+    data/demos/<name>/demo.json           an ``mvfm demo --out`` folder's record (code, CPU, date, minutes), and
+    data/demos/<name>/eval/*.json         its evaluation reports (seen_*, test_*), without the per-episode lists
+    data/bench/<name>.json                an ``mvfm bench ...`` result as it wrote it (with its CPU)
+    data/earlier/<page>.md                measurements of a page that have no result file: shown under their own
+                                          heading, :data:`EARLIER_HEADING`, after the generated part
 
-:func:`add_pretraining` and :func:`add_pipeline` copy a run's files in (``mvfm results --add-pretrain`` /
-``--add-pipeline``); :func:`write_pages` renders every page from what the data folder holds. Every number on a page
-names the file it comes from.
+:func:`add_pretraining`, :func:`add_pipeline`, :func:`add_demo` and :func:`add_bench` copy a run's files in (``mvfm
+results --add-pretrain`` / ``--add-pipeline`` / ``--add-demo`` / ``--add-bench``); :func:`write_pages` renders every
+page from what the data folder holds. Every number in a generated part names the file it comes from.
 """
 
 from __future__ import annotations
@@ -111,6 +117,47 @@ def add_pipeline(out: str | Path, data: str | Path, name: str) -> Path:
         body.pop("episodes", None)
         atomic_write_json(folder / "eval" / report.name, body, indent=1)
     return folder
+
+
+def add_demo(out: str | Path, data: str | Path, name: str) -> Path:
+    """Copy an ``mvfm demo --out`` folder's evaluation reports (``eval/seen_*.json``, ``eval/test_*.json``, without
+    their per-episode lists; not the episode files) and its ``demo.json`` record to ``<data>/demos/<name>/``."""
+    from mvfm.files import atomic_write_json
+
+    out = Path(out)
+    _check_name(name)
+    reports = sorted(p for p in (out / "eval").glob("*.json")
+                     if p.name.startswith(("seen_", "test_")) and not p.stem.endswith("_episodes"))
+    if not reports:
+        raise ResultsError(f"{out / 'eval'} holds no seen_*.json or test_*.json report: name the --out folder of a "
+                           "finished mvfm demo (its eval stage writes them)")
+    folder = Path(data) / "demos" / name
+    for report in reports:
+        body = _object(report, _read_json(report))
+        body.pop("episodes", None)
+        atomic_write_json(folder / "eval" / report.name, body, indent=1)
+    record = out / "demo.json"
+    if record.is_file():
+        atomic_write_json(folder / "demo.json", _object(record, _read_json(record)), indent=1)
+    return folder
+
+
+def add_bench(path: str | Path, data: str | Path, name: str) -> Path:
+    """Copy an ``mvfm bench ...`` result (``<--out>/<benchmark>.json``) to ``<data>/bench/<name>.json``."""
+    from mvfm.files import atomic_write_json
+
+    path = Path(path)
+    _check_name(name)
+    if not path.is_file():
+        raise ResultsError(f"{path} is not a file: name the JSON an mvfm bench run wrote (outputs/bench/<name>.json)")
+    result = _object(path, _read_json(path))
+    if "cpu_model" not in result:
+        raise ResultsError(f"{path} records no cpu_model: it is not a result of mvfm bench (which records the CPU "
+                           "it ran on); run the benchmark again")
+    result.setdefault("benchmark", path.stem)
+    target = Path(data) / "bench" / f"{name}.json"
+    atomic_write_json(target, result, indent=1)
+    return target
 
 
 # -- pages ------------------------------------------------------------------------------------------------------
@@ -220,7 +267,162 @@ def ladder_page(data: str | Path) -> str:
     return "\n".join(lines)
 
 
-PAGES = {"perception.md": perception_page, "ladder.md": ladder_page}
+EARLIER_HEADING = "## Earlier measurements, no result file in the repository"
+"""The heading above a page's ``data/earlier/<page>.md``: figures typed from runs whose files were not kept."""
+
+
+def _earlier(data: str | Path, page: str) -> list[str]:
+    """The page's earlier measurements (``data/earlier/<page>``) under :data:`EARLIER_HEADING`, or nothing."""
+    path = Path(data) / "earlier" / page
+    if not path.is_file():
+        return []
+    return [EARLIER_HEADING, "", f"Source: `{path.relative_to(Path(data).parent)}`, typed from the runs' printed "
+            "output; their result files were not kept, so these figures cannot be regenerated or traced to a file.",
+            "", path.read_text().strip(), ""]
+
+
+def _reports_table(reports: dict[str, dict[str, Any]]) -> list[str]:
+    lines = ["| agent | episodes | step limit | SR % [95% CI] | SPL % [95% CI] | ms/step |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name, rep in reports.items():
+        meta, overall = rep.get("metadata", {}), rep.get("overall", {})
+        ms = rep.get("inference_time_ms_per_step")
+        lines.append(f"| {meta.get('agent', name)} | {overall.get('num_episodes', 'n/a')} | "
+                     f"{meta.get('max_steps', 'n/a')} | {_pct_ci(overall, 'success_rate')} | "
+                     f"{_pct_ci(overall, 'spl')} | {_fmt(ms, 2)} |")
+    return lines
+
+
+def _beats_random(reports: dict[str, dict[str, Any]]) -> str | None:
+    """Whether the trained agent's 95% CI of SR lies above the random agent's (the demo's verdict line)."""
+    trained = next((r for n, r in reports.items() if n not in ("oracle", "random")), None)
+    if trained is None or "random" not in reports:
+        return None
+    mine, theirs = trained.get("overall", {}), reports["random"].get("overall", {})
+    low = (mine.get("success_rate_ci95") or [math.nan])[0]
+    high = (theirs.get("success_rate_ci95") or [math.nan, math.nan])[1]
+    if not all(isinstance(v, (int, float)) for v in (low, high)):
+        return None
+    return "beats the random agent (the 95% CIs of SR do not overlap)" if low > high else \
+        "does not clearly beat the random agent (the 95% CIs of SR overlap)"
+
+
+def demo_page(data: str | Path) -> str:
+    """``demo.md``: each ``mvfm demo`` run's agents in the room it trained in and in unseen rooms, with 95% CIs."""
+    root = Path(data) / "demos"
+    lines = ["# `make demo`: measured runs", "",
+             "Generated by `mvfm results` from the files named under each run; do not edit by hand.", "",
+             "`make demo` runs `mvfm demo --out outputs/demo`: the simulator stage, pretraining of the three heads, "
+             "`mvfm rl fit --heads det,seg,dep --config configs/demo.yaml` on one room (an imitation stage, then "
+             "A3C), and `mvfm rl eval` of the trained agent, the random agent and the oracle, on new episodes in "
+             "the room it trained in (**seen room**, `eval/seen_*.json`) and on the first fixed test episodes of "
+             "unseen rooms (**unseen rooms**, `eval/test_*.json`). A run's files come in with `mvfm results "
+             "--add-demo OUT --name NAME`. SR and SPL in %, 95% CIs over episodes.", ""]
+    folders = sorted(p.parent.parent for p in root.glob("*/eval/*.json")) if root.is_dir() else []
+    folders = sorted(set(folders))
+    if not folders:
+        lines += ["No demo results yet: `mvfm results --add-demo outputs/demo --name NAME`.", ""]
+    summary = []
+    for folder in folders:
+        record = _object(folder / "demo.json", _read_json(folder / "demo.json")) if (folder / "demo.json").is_file() \
+            else {}
+        lines += [f"## {folder.name}", "", f"Source: `{folder.relative_to(Path(data).parent)}/` ("
+                  + ("demo.json, " if record else "") + "eval/*.json).", ""]
+        facts = [f"{label} {record[key]}" for key, label in (("commit", "code"), ("date", "date"),
+                                                               ("cpu_model", "CPU"), ("cpu_count", "cores"),
+                                                               ("updates", "rl fit updates"))
+                 if record.get(key) not in (None, "")]
+        if isinstance(record.get("minutes"), (int, float)):
+            facts.append(f"the demo's own clock {record['minutes']:.1f} min")
+        lines += [("; ".join(facts) + "." if facts else "This run has no demo.json: its code, CPU, date and time "
+                   "are not recorded."), ""]
+        row = [folder.name]
+        for prefix, label in (("seen", "Seen room"), ("test", "Unseen rooms")):
+            reports = {p.stem[len(prefix) + 1:]: _object(p, _read_json(p))
+                       for p in sorted((folder / "eval").glob(f"{prefix}_*.json"))}
+            reports = dict(sorted(reports.items(), key=lambda kv: (kv[0] in ("oracle", "random"), kv[0])))
+            if not reports:
+                row.append("n/a")
+                continue
+            first = next(iter(reports.values())).get("metadata", {})
+            where = first.get("episodes_file") or f"split {first.get('split', 'n/a')}"
+            lines += [f"{label}: {where}.", "", *_reports_table(reports), ""]
+            verdict = _beats_random(reports)
+            if verdict:
+                lines += [f"The trained agent {verdict}.", ""]
+            trained = next((r for n, r in reports.items() if n not in ("oracle", "random")), None)
+            row.append(_pct_ci(trained.get("overall", {}), "success_rate") if trained else "n/a")
+        summary.append(row)
+    if len(summary) > 1:
+        lines += ["## All runs", "", "| run | seen room SR % [95% CI] | unseen rooms SR % [95% CI] |",
+                  "|---|---:|---:|", *(f"| {' | '.join(r)} |" for r in summary), ""]
+    lines += _earlier(data, "demo.md")
+    return "\n".join(lines)
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return _fmt(value, 1 if abs(value) >= 100 else 3)
+    if isinstance(value, (list, tuple)):
+        return ", ".join(str(v) for v in value)
+    return "n/a" if value is None else str(value)
+
+
+def _plain(value: Any) -> bool:
+    """A value one table cell can show (a number, a string, a list of them)."""
+    if isinstance(value, list):
+        return all(not isinstance(v, (dict, list)) for v in value)
+    return not isinstance(value, dict)
+
+
+def benchmarks_page(data: str | Path) -> str:
+    """``benchmarks.md``: each ``mvfm bench`` result's settings, the CPU it ran on and its rows."""
+    root = Path(data) / "bench"
+    lines = ["# Benchmarks", "", "Generated by `mvfm results` from the files named under each benchmark; do not edit by "
+             "hand.", "",
+             "`mvfm bench sim|heads|rl|...` writes its result to `<--out>/<name>.json` with the CPU it ran on (model, "
+             "torch's CPU capability, cores) and the CPU share it had (busy / idle / stolen by the hypervisor, from "
+             "/proc/stat: timings taken under steal or beside other jobs are inflated). A result comes in with `mvfm "
+             "results --add-bench FILE --name NAME`. Speed targets live in `mvfm bench`, never in timed tests.", ""]
+    files = sorted(root.glob("*.json")) if root.is_dir() else []
+    if not files:
+        lines += ["No benchmark results yet: `mvfm results --add-bench outputs/bench/sim.json --name NAME`.", ""]
+    hidden = {"rows", "cpu_share", "cpu_model", "cpu_capability", "native_bf16", "cpu_count", "benchmark", "date",
+              "commit"}
+    for path in files:
+        result = _object(path, _read_json(path))
+        lines += [f"## {path.stem}: `mvfm bench {result.get('benchmark', '?')}`", "",
+                  f"Source: `{path.relative_to(Path(data).parent)}`.", ""]
+        cpu = (f"CPU: {result.get('cpu_model', 'n/a')}, {result.get('cpu_count', 'n/a')} cores, torch CPU capability "
+               f"{result.get('cpu_capability', 'n/a')}, native bf16 {_cell(result.get('native_bf16'))}")
+        share = result.get("cpu_share")
+        if isinstance(share, dict):
+            cpu += (f"; CPU share while it ran: busy {100 * share.get('busy_fraction', math.nan):.0f}%, idle "
+                    f"{100 * share.get('idle_fraction', math.nan):.0f}%, stolen "
+                    f"{100 * share.get('steal_fraction', math.nan):.0f}%")
+        for key in ("date", "commit"):
+            if result.get(key):
+                cpu += f"; {key} {result[key]}"
+        lines += [cpu + ".", ""]
+        settings = [f"{k} {_cell(v)}" for k, v in result.items() if k not in hidden and _plain(v)]
+        if settings:
+            lines += ["Settings and totals: " + "; ".join(settings) + ".", ""]
+        rows = [r for r in result.get("rows") or [] if isinstance(r, dict)]
+        if rows:
+            columns = list(dict.fromkeys(k for r in rows for k, v in r.items() if not isinstance(v, (dict, list))))
+            numeric = [all(isinstance(r.get(c), (int, float)) and not isinstance(r.get(c), bool) for r in rows
+                           if r.get(c) is not None) for c in columns]
+            lines += ["| " + " | ".join(columns) + " |",
+                      "|" + "|".join("---:" if n else "---" for n in numeric) + "|",
+                      *("| " + " | ".join(_cell(r.get(c)) for c in columns) + " |" for r in rows), ""]
+    lines += _earlier(data, "benchmarks.md")
+    return "\n".join(lines)
+
+
+PAGES = {"perception.md": perception_page, "ladder.md": ladder_page, "demo.md": demo_page,
+         "benchmarks.md": benchmarks_page}
 
 
 def write_pages(data: str | Path, out: str | Path) -> list[Path]:

@@ -100,3 +100,122 @@ def test_cli_regenerates_both_pages(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     assert main([*argv, "--add-pipeline", str(tmp_path)]) == 1  # --name missing: one error line
     assert "need --name" in capsys.readouterr().err
+
+
+def _demo_out(tmp_path):
+    out = tmp_path / "outputs/demo"
+    (out / "eval").mkdir(parents=True)
+    (out / "eval/seen_episodes.json").write_text(json.dumps({"episodes": []}))  # the episodes, not a report
+    for prefix, n in (("seen", 100), ("test", 20)):
+        for agent, sr, lo, hi in (("mvfm", 0.92, 0.85, 0.959), ("random", 0.0, 0.0, 0.037), ("oracle", 1.0, 0.963, 1.0)):
+            rep = _report(sr, lo, hi, n)
+            rep["metadata"]["agent"] = "mvfm[det+seg+dep]@1000" if agent == "mvfm" else agent
+            rep["inference_time_ms_per_step"] = 2.5
+            (out / f"eval/{prefix}_{agent}.json").write_text(json.dumps(rep))
+    (out / "demo.json").write_text(json.dumps({"commit": "abc123", "cpu_model": "Test CPU", "cpu_count": 2,
+                                               "date": "2026-12-23", "minutes": 6.25, "updates": 1000}))
+    return out
+
+
+def _bench_file(tmp_path):
+    path = tmp_path / "outputs/bench/rl.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({
+        "benchmark": "rl", "backbone": "resnet18", "vector_env": "sync", "rows": [
+            {"heads": "det,seg,dep", "meta": True, "frame_size_px": 64, "env_steps_per_s": 716.4},
+            {"heads": "det,seg,dep", "meta": False, "frame_size_px": 64, "env_steps_per_s": 1135.5}],
+        "peak_rss_mb": 1637.46, "cpu_share": {"busy_fraction": 0.99, "idle_fraction": 0.0, "steal_fraction": 0.01},
+        "cpu_model": "AMD EPYC", "cpu_capability": "AVX2", "native_bf16": False, "cpu_count": 2,
+        "date": "2026-12-23 22:00 UTC"}))
+    return path
+
+
+def test_demo_page_shows_each_run_from_its_files(tmp_path):
+    from mvfm.evaluation.pages import add_demo, demo_page
+
+    data = tmp_path / "data"
+    folder = add_demo(_demo_out(tmp_path), data, "run-1")
+    assert sorted(p.name for p in (folder / "eval").iterdir()) == [
+        "seen_mvfm.json", "seen_oracle.json", "seen_random.json", "test_mvfm.json", "test_oracle.json",
+        "test_random.json"]  # not the episode file
+    assert "episodes" not in json.loads((folder / "eval/seen_mvfm.json").read_text())
+    page = demo_page(data)
+    assert "Source: `data/demos/run-1/` (demo.json, eval/*.json)." in page
+    assert "code abc123; date 2026-12-23; CPU Test CPU; cores 2; rl fit updates 1000; the demo's own clock 6.2 min." in page
+    rows = [line for line in page.splitlines() if line.startswith("| mvfm")]
+    assert rows == ["| mvfm[det+seg+dep]@1000 | 100 | 200 | 92.0 [85.0, 95.9] | 46.0 [42.5, 47.9] | 2.50 |",
+                    "| mvfm[det+seg+dep]@1000 | 20 | 200 | 92.0 [85.0, 95.9] | 46.0 [42.5, 47.9] | 2.50 |"]
+    assert page.count("The trained agent beats the random agent") == 2
+    # a second run adds a table of all runs; a run without demo.json says so
+    second = _demo_out(tmp_path / "b")
+    (second / "demo.json").unlink()
+    add_demo(second, data, "run-2")
+    page = demo_page(data)
+    assert "| run-1 | 92.0 [85.0, 95.9] | 92.0 [85.0, 95.9] |" in page and "| run-2 |" in page
+    assert "This run has no demo.json" in page
+
+
+def test_benchmarks_page_shows_each_result_with_its_cpu(tmp_path):
+    from mvfm.evaluation.pages import add_bench, benchmarks_page
+
+    data = tmp_path / "data"
+    target = add_bench(_bench_file(tmp_path), data, "rl-meta")
+    assert target == data / "bench/rl-meta.json"
+    page = benchmarks_page(data)
+    assert "## rl-meta: `mvfm bench rl`" in page and "Source: `data/bench/rl-meta.json`." in page
+    assert ("CPU: AMD EPYC, 2 cores, torch CPU capability AVX2, native bf16 no; CPU share while it ran: busy 99%, "
+            "idle 0%, stolen 1%; date 2026-12-23 22:00 UTC.") in page
+    assert "Settings and totals: backbone resnet18; vector_env sync; peak_rss_mb 1637.5." in page
+    assert "| heads | meta | frame_size_px | env_steps_per_s |" in page and "|---|---|---:|---:|" in page
+    assert "| det,seg,dep | yes | 64 | 716.4 |" in page and "| det,seg,dep | no | 64 | 1135.5 |" in page
+    (tmp_path / "nocpu.json").write_text(json.dumps({"rows": []}))
+    with pytest.raises(ResultsError, match="records no cpu_model: it is not a result of mvfm bench"):
+        add_bench(tmp_path / "nocpu.json", data, "x")
+    with pytest.raises(ResultsError, match="holds no seen_"):
+        from mvfm.evaluation.pages import add_demo
+
+        add_demo(tmp_path, data, "x")
+
+
+def test_earlier_measurements_come_under_their_own_heading(tmp_path):
+    from mvfm.evaluation.pages import EARLIER_HEADING, benchmarks_page, demo_page
+
+    data = tmp_path / "data"
+    (data / "earlier").mkdir(parents=True)
+    (data / "earlier/demo.md").write_text("### Nine runs\n\n| run | SR |\n|---|---|\n| 1 | 87.0 |\n")
+    page = demo_page(data)
+    generated, earlier = page.split(EARLIER_HEADING)
+    assert "87.0" not in generated and "| 1 | 87.0 |" in earlier
+    assert "`data/earlier/demo.md`" in earlier and "cannot be regenerated" in earlier
+    assert EARLIER_HEADING not in benchmarks_page(data)  # only the page whose file exists
+
+
+def test_the_repositorys_pages_regenerate_byte_identically_from_their_data(tmp_path):
+    """docs/results/*.md as committed are what `mvfm results` writes from docs/results/data."""
+    from pathlib import Path
+
+    from mvfm.evaluation.pages import PAGES, write_pages
+
+    repo = Path(__file__).resolve().parents[2]
+    written = write_pages(repo / "docs/results/data", tmp_path)
+    assert sorted(p.name for p in written) == sorted(PAGES)
+    for path in written:
+        assert path.read_bytes() == (repo / "docs/results" / path.name).read_bytes(), (
+            f"docs/results/{path.name} differs from its data: run `mvfm results`")
+
+
+def test_every_number_of_the_demo_page_is_in_the_file_it_names(tmp_path):
+    """Each SR of a generated demo table is the success_rate of the eval JSON of that run, prefix and agent."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    page = (repo / "docs/results/demo.md").read_text().split("## Earlier measurements")[0]
+    runs = sorted((repo / "docs/results/data/demos").iterdir())
+    assert runs, "docs/results/data/demos holds a demo run"
+    for run in runs:
+        for report in sorted((run / "eval").glob("*.json")):
+            body = json.loads(report.read_text())
+            overall = body["overall"]
+            lo, hi = overall["success_rate_ci95"]
+            cell = f"{100 * overall['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+            assert f"| {body['metadata']['agent']} | {overall['num_episodes']} | " in page and cell in page, report
