@@ -27,6 +27,23 @@ class HelpFormatter(argparse.HelpFormatter):
             return "".join(indent + line for line in text.splitlines(keepends=True))
         return super()._fill_text(text, width, indent)
 
+    def _format_action_invocation(self, action: argparse.Action) -> str:
+        if getattr(action, "value_hidden", False):  # --meta / --no-meta: its old value spelling stays out of help
+            return ", ".join(action.option_strings)
+        return super()._format_action_invocation(action)
+
+    def _format_args(self, action: argparse.Action, default_metavar: str) -> str:
+        if getattr(action, "value_hidden", False):
+            return ""
+        return super()._format_args(action, default_metavar)
+
+    def _format_usage(self, usage, actions, groups, prefix) -> str:
+        text = super()._format_usage(usage, actions, groups, prefix)
+        for action in actions:
+            if getattr(action, "value_hidden", False):
+                text = text.replace(f"{action.option_strings[0]} ]", f"{action.option_strings[0]}]")
+        return text
+
     def _get_help_string(self, action: argparse.Action) -> str | None:
         help_ = action.help or ""
         default = action.default

@@ -160,10 +160,10 @@ def test_a_run_name_from_an_environment_variable_is_checked_once_resolved(tmp_pa
 
 
 def test_a_sweep_name_stays_in_its_folder(tmp_path, capsys):
-    line = _fail(capsys, "ablate", "--models", "a3c", "--seeds", "0", "--name", "../escape", "--out",
-                 str(tmp_path / "sweeps"), "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db")
+    line = _fail(capsys, "ablate", "--models", "a3c", "--seeds", "0", "--name", "../escape", "--runs-dir",
+                 str(tmp_path), "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db")
     assert line == _not_a_folder_name("--name", "../escape", "it is a path, with '/'",
-                                      "pass --out PATH, the folder of sweeps")
+                                      "pass --runs-dir DIR (sweeps in DIR/ablate)")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 

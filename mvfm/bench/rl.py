@@ -28,12 +28,12 @@ from mvfm.bench._memory import folder_mb, peak_rss_mb, rss_mb
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from mvfm.commands import deprecated_alias
+    from mvfm.commands import deprecated_alias, switch_option
 
     p.add_argument("--env", default="procroom", help="env name (default procroom in offline-graph mode)")
     p.add_argument("--rooms", default="bathroom_01", help="comma-separated room ids")
     p.add_argument("--heads", default="none;det,seg,dep", help="';'-separated head sets ('none' = baseline)")
-    p.add_argument("--meta", default="off,on", help="meta-SGD settings to run: off,on")
+    switch_option(p, "meta", [False, True], "meta-SGD")
     p.add_argument("--frame-sizes-px", default="128,224", help="comma-separated frame heights and widths in pixels")
     p.add_argument("--num-envs", default="1,2,10", help="env worker counts")
     p.add_argument("--backbone", default="resnet18", help="timm backbone of the frozen feature extractor")
@@ -44,17 +44,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(async) or in the learner process (sync), as rl.vector_env")
     p.add_argument("--precision", default="fp32", choices=("fp32", "bf16"),
                    help="model.frozen_precision: storage of the frozen backbone and head trunks")
-    p.add_argument("--overlap", default="on", help="collector thread overlapping the learner: on, off or on,off")
-    p.add_argument("--feature-table", default="on", choices=("on", "off"),
-                   help="whole-scene feature tables in offline-graph mode (off: per-state LRU cache only)")
+    switch_option(p, "overlap", [True], "the collector thread overlapping the learner")
+    switch_option(p, "feature-table", True, "whole-scene feature tables in offline-graph mode (off: per-state LRU "
+                  "cache only)")
     p.add_argument("--offline-cache-dir", default="runs/offline_cache",
                    help="offline-graph frame cache of ProcRoom (env.offline_cache_dir)")
     p.add_argument("--feature-table-dir", default=None,
                    help="rl.feature_table_dir: load/persist the feature tables there, memory-mapped (default: none, "
                         "every run fills them and holds them in memory, so table_fill_s is the fill time)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
-    p.add_argument("--imitation", default="off", help="the imitation stage (DAgger, beta 0.5, cross-entropy to the "
-                   "oracle): off, on or off,on")
+    switch_option(p, "imitation", [False], "the imitation stage (DAgger, beta 0.5, cross-entropy to the oracle)")
     deprecated_alias(p, "--sizes", "--frame-sizes-px")
     deprecated_alias(p, "--cache-dir", "--offline-cache-dir")
     p.add_argument("--quick", action="store_true",
@@ -70,7 +69,7 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
         f"env.offline_cache_dir={args.offline_cache_dir}", f"model.backbone={args.backbone}",
         f"heads.names=[{','.join(names)}]", f"rl.meta={str(meta).lower()}", f"rl.num_envs={num_envs}",
         f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null", f"rl.overlap={str(overlap).lower()}",
-        f"rl.feature_table={str(getattr(args, 'feature_table', 'on') == 'on').lower()}",
+        f"rl.feature_table={str(_settings(getattr(args, 'feature_table', True))[-1]).lower()}",
         f"model.frozen_precision={getattr(args, 'precision', 'fp32')}",
         f"rl.feature_table_dir={getattr(args, 'feature_table_dir', None) or 'null'}",
     ]
@@ -174,6 +173,16 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
     }
 
 
+def _settings(value: bool | list[bool] | str) -> list[bool]:
+    """The on/off settings to run: the switch's list (``--meta --no-meta``), one bool, or ``"on,off"`` text."""
+    if isinstance(value, str):
+        parts = [v.strip() for v in value.split(",")]
+        if any(v not in ("on", "off") for v in parts):
+            raise ValueError(f"on/off settings must be on, off or on,off; got {value!r}")
+        return [v == "on" for v in parts]
+    return list(value) if isinstance(value, (list, tuple)) else [bool(value)]
+
+
 def run(args: argparse.Namespace) -> dict:
     import torch
 
@@ -181,11 +190,11 @@ def run(args: argparse.Namespace) -> dict:
     if args.quick:
         args.frame_sizes_px, args.num_envs, args.warmup, args.updates, args.inference_steps = "64", "2", 2, 2, 5
     heads_sets = [h.strip() for h in args.heads.split(";") if h.strip()]
-    metas = [m.strip() == "on" for m in args.meta.split(",")]
+    metas = _settings(args.meta)
     sizes = [int(s) for s in args.frame_sizes_px.split(",")]
     envs = [int(n) for n in args.num_envs.split(",")]
-    overlaps = [o.strip() == "on" for o in args.overlap.split(",")]
-    imitations = [o.strip() == "on" for o in getattr(args, "imitation", "off").split(",")]
+    overlaps = _settings(args.overlap)
+    imitations = _settings(getattr(args, "imitation", [False]))
     torch.set_flush_denormal(True)
     tables: dict = {}  # feature tables by frozen-weight fingerprint (``table_fill_s`` is the first config's)
     rows = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 from mvfm.evaluation.report import DEFAULT_TRACKING_URI
 from mvfm.evaluation.runner import EVAL_MAX_STEPS
@@ -25,12 +26,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides applied to every model")
     p.add_argument("--models", required=True, help="comma-separated model names (`mvfm models list`)")
     p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (rl.seed of each run; default 0,1,2)")
-    p.add_argument("--name", required=True, help="sweep name: its folder <out>/<name> and its MLflow parent run")
+    p.add_argument("--name", required=True, help="sweep name: its folder <runs-dir>/ablate/<name> and its MLflow "
+                   "parent run")
     p.add_argument("--config", default=None, help="the rl fit config YAML every model trains with")
     p.add_argument("--pretrained", default=None, help="pretrained heads (as `mvfm rl fit --pretrained`)")
-    p.add_argument("--out", default="runs/ablate", help="parent folder of sweeps (default runs/ablate)")
-    p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI,
-                   help=f"MLflow tracking URI (default {DEFAULT_TRACKING_URI}; or http://127.0.0.1:PORT)")
+    p.add_argument("--runs-dir", default=None, metavar="DIR",
+                   help="outputs folder, as pretrain's and rl fit's: sweeps in DIR/ablate/<name>, MLflow in "
+                        "sqlite:///DIR/mlflow.db unless --tracking-uri says otherwise (default: runs)")
+    p.add_argument("--out", dest="sweeps_dir", default=None, metavar="SWEEPS_DIR", action=_DeprecatedOut,
+                   help="deprecated: the parent folder of sweeps itself (use --runs-dir: its ablate/ folder)")
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow tracking URI (default sqlite:///<runs-dir>/mlflow.db, {DEFAULT_TRACKING_URI} without "
+                        "--runs-dir; or http://127.0.0.1:PORT)")
     p.add_argument("--experiment", default=None, help="MLflow experiment name (default ablate-<name>)")
     p.add_argument("--episodes-file", default=None, help="evaluation episode file (default: the --split set)")
     p.add_argument("--split", default="test", choices=("test", "val"), help="fixed episode set (default test)")
@@ -51,11 +58,34 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_ablate)
 
 
+class _DeprecatedOut(argparse.Action):
+    """``--out SWEEPS_DIR``, the old spelling: the sweeps' parent folder itself, with a one-line note."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        import sys
+
+        print(f"mvfm: warning: {option_string} is deprecated: use --runs-dir (sweeps in <runs-dir>/ablate/<name>)",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def sweeps_folder(args: argparse.Namespace) -> tuple[str, str]:
+    """The sweeps' parent folder and the tracking URI of ``mvfm ablate``'s arguments."""
+    if args.sweeps_dir is not None and args.runs_dir is not None:
+        raise ValueError("give --runs-dir only (--out is its deprecated spelling for the sweeps' folder itself)")
+    if args.sweeps_dir is not None:
+        return args.sweeps_dir, args.tracking_uri or DEFAULT_TRACKING_URI
+    runs = args.runs_dir or "runs"
+    uri = args.tracking_uri or (f"sqlite:///{runs}/mlflow.db" if args.runs_dir else DEFAULT_TRACKING_URI)
+    return os.path.join(runs, "ablate"), uri
+
+
 def _ablate(args: argparse.Namespace) -> int:
     from mvfm.experiments.ablate import Sweep, spec_from_args
 
     spec = spec_from_args(args)
-    sweep = Sweep(spec, args.out, args.tracking_uri, args.experiment, jobs=args.jobs)
+    folder, uri = sweeps_folder(args)
+    sweep = Sweep(spec, folder, uri, args.experiment, jobs=args.jobs)
     if args.retime_inference:
         sweep.retime()
     else:

@@ -117,7 +117,7 @@ def validate_spec(spec: SweepSpec) -> None:
     from mvfm.files import folder_name
     from mvfm.rl.presets import get_preset
 
-    folder_name(spec.name, "--name", "pass --out PATH, the folder of sweeps")
+    folder_name(spec.name, "--name", "pass --runs-dir DIR (sweeps in DIR/ablate)")
     if not spec.models:
         raise ValueError("--models is empty: name at least one model (`mvfm models list`)")
     if len(set(spec.models)) != len(spec.models) or len(set(spec.seeds)) != len(spec.seeds):

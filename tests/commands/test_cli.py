@@ -197,3 +197,47 @@ def test_one_evaluation_step_limit_everywhere():
     for function in (runner.run_episode, runner.run_evaluation, runner.run_evaluation_parallel,
                      sweep.checkpoint_evaluator):
         assert inspect.signature(function).parameters["max_steps"].default == 200, function
+
+
+@pytest.mark.parametrize(("argv", "settings", "note"), [
+    ([], {"meta": [False, True], "overlap": [True], "imitation": [False], "feature_table": True}, ""),
+    (["--meta"], {"meta": [True]}, ""),
+    (["--no-meta", "--meta", "--no-overlap", "--imitation", "--no-feature-table"],
+     {"meta": [False, True], "overlap": [False], "imitation": [True], "feature_table": False}, ""),
+    (["--meta", "on,off"], {"meta": [True, False]}, "mvfm: warning: --meta on,off is deprecated: use --meta --no-meta\n"),
+    (["--overlap", "off"], {"overlap": [False]}, "mvfm: warning: --overlap off is deprecated: use --no-overlap\n"),
+    (["--feature-table", "off"], {"feature_table": False},
+     "mvfm: warning: --feature-table off is deprecated: use --no-feature-table\n"),
+], ids=["defaults", "one", "new-spellings", "old-list", "old-one", "old-single"])
+def test_bench_rl_switches_are_on_off_flags_and_the_old_values_still_work(argv, settings, note, capsys):
+    from mvfm.bench.rl import _settings
+    from mvfm.cli import build_parser, parse
+
+    args = parse(build_parser(), ["bench", "rl", *argv])
+    assert {k: getattr(args, k) for k in settings} == settings
+    assert capsys.readouterr().err == note
+    assert _settings(args.meta) == list(args.meta) and _settings("off,on") == [False, True]
+
+
+def test_bench_rl_switch_values_other_than_on_off_are_refused(capsys):
+    from mvfm.cli import main
+
+    for argv, message in ((["--meta", "yes"], "--meta takes no value: give --meta (on), --no-meta (off), or both"),
+                          (["--feature-table", "on,off"], "--feature-table takes no value")):
+        with pytest.raises(SystemExit) as stop:
+            main(["bench", "rl", *argv])
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_ablate_takes_runs_dir_as_pretrain_and_rl_fit_and_out_still_works(capsys):
+    from mvfm.cli import build_parser, parse
+    from mvfm.commands.ablate import sweeps_folder
+
+    base = ["ablate", "--models", "A", "--name", "t"]
+    args = parse(build_parser(), [*base, "--runs-dir", "runs/x"])
+    assert sweeps_folder(args) == ("runs/x/ablate", "sqlite:///runs/x/mlflow.db") and capsys.readouterr().err == ""
+    assert sweeps_folder(parse(build_parser(), base)) == ("runs/ablate", "sqlite:///runs/mlflow.db")
+    args = parse(build_parser(), [*base, "--out", "sweeps", "--tracking-uri", "sqlite:///m.db"])
+    assert sweeps_folder(args) == ("sweeps", "sqlite:///m.db")
+    assert capsys.readouterr().err == ("mvfm: warning: --out is deprecated: use --runs-dir (sweeps in "
+                                       "<runs-dir>/ablate/<name>)\n")

@@ -219,3 +219,20 @@ def test_every_number_of_the_demo_page_is_in_the_file_it_names(tmp_path):
             lo, hi = overall["success_rate_ci95"]
             cell = f"{100 * overall['success_rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
             assert f"| {body['metadata']['agent']} | {overall['num_episodes']} | " in page and cell in page, report
+
+
+def test_the_demo_records_what_ran_where_and_add_demo_copies_it(tmp_path):
+    import argparse
+
+    from mvfm.commands.demo import _write_record
+    from mvfm.evaluation.pages import add_demo, demo_page
+    from mvfm.perception.inference import cpu_model_name
+
+    out = _demo_out(tmp_path)
+    (out / "demo.json").unlink()
+    args = argparse.Namespace(stages="sim,pretrain,fit,eval", updates=1000, episodes=100, unseen_episodes=20)
+    record = json.loads(open(_write_record(str(out), args, 6.254)).read())
+    assert record["minutes"] == 6.25 and record["updates"] == 1000 and record["cpu_model"] == cpu_model_name()
+    assert len(record["date"]) == 10 and record["commit"]
+    add_demo(out, tmp_path / "data", "run")
+    assert f"CPU {cpu_model_name()}" in demo_page(tmp_path / "data")

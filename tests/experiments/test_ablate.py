@@ -347,14 +347,14 @@ def test_a_malformed_sweep_record_is_one_line_naming_it(tmp_path, capsys, text, 
     from mvfm.cli import main
     from tests.crafted import one_line_error
 
-    record = tmp_path / "sweeps" / "t" / "sweep.json"
+    record = tmp_path / "ablate" / "t" / "sweep.json"
     record.parent.mkdir(parents=True)
     record.write_text(text)
-    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--out", str(tmp_path / "sweeps"),
+    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--runs-dir", str(tmp_path),
                  "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]) == 1
     assert one_line_error(capsys.readouterr().err) == (
         f"mvfm: error: {record} {problem}: it is the record this sweep folder keeps; restore it, or start the sweep "
-        f"under a new --name (a fresh folder under {tmp_path / 'sweeps'})")
+        f"under a new --name (a fresh folder under {tmp_path / 'ablate'})")
     assert not (tmp_path / "mlflow.db").exists()
 
 
@@ -536,13 +536,13 @@ def test_a_bad_tracking_uri_is_one_line_before_the_sweep_starts(tmp_path, capsys
     port = _closed_port()
     uri = uri.format(tmp=tmp_path, port=port)
     started = time.monotonic()
-    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--out", str(tmp_path / "sweeps"),
+    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--runs-dir", str(tmp_path),
                  "--tracking-uri", uri]) == 1
     line = one_line_error(capsys.readouterr().err)
     assert line.startswith(f"mvfm: error: --tracking-uri {uri}"), line
     assert problem.format(tmp=tmp_path) in line, line
     assert time.monotonic() - started < 30  # MLflow's own client retries an unreachable server for minutes
-    assert not (tmp_path / "sweeps").exists() and not (tmp_path / "store").exists()
+    assert not (tmp_path / "ablate").exists() and not (tmp_path / "store").exists()
 
 
 @pytest.mark.parametrize("text,problem", [
