@@ -414,7 +414,7 @@ def frame_strip_png(checkpoint: str, episode: EvalEpisode, out_path: str, steps:
         bar = fig.colorbar(ScalarMappable(Normalize(0.0, DEPTH_PICTURE_MAX_M), cmap=DEPTH_COLORMAP), cax=cax)
         bar.set_label("depth (m)", fontsize=8)
         bar.ax.tick_params(labelsize=7)
-    if legend:
+    if legend and model is not None:  # a class map comes only from a model with heads
         _class_legend(fig, model.heads, drawn, height_in)
     size = _save(fig, out_path)
     return {"steps": shown, "actions": actions, "rows": rows, "success": bool(play.result.success),
