@@ -161,7 +161,7 @@ def _git_commit() -> str:
 
 def validate_spec(spec: SweepSpec) -> None:
     """Every model and reference named exists, seeds are unique, the files exist: before anything is started."""
-    folder_name(spec.name, "--name", "pass --out PATH, the folder of sweeps")
+    folder_name(spec.name, "--name", "pass --runs-dir DIR (sweeps in DIR/ablate)")
     if not spec.models:
         raise ValueError("--models is empty: name at least one model (`mvfm models list`)")
     if len(set(spec.models)) != len(spec.models) or len(set(spec.seeds)) != len(spec.seeds):
@@ -317,8 +317,11 @@ class Sweep:
             return state
         self.dir.mkdir(parents=True, exist_ok=True)
         exp_id = self._experiment_id()
+        from mvfm.perception.inference import cpu_model_name
+
         parent = self.client.create_run(exp_id, run_name=self.spec.name, tags={
-            "mvfm.sweep": self.spec.name, "mvfm.role": "parent", "mvfm.git_commit": _git_commit()})
+            "mvfm.sweep": self.spec.name, "mvfm.role": "parent", "mvfm.git_commit": _git_commit(),
+            "mvfm.cpu": cpu_model_name()})
         for key, value in {"models": ",".join(self.spec.models), "seeds": ",".join(map(str, self.spec.seeds)),
                            "config": self.spec.config or "", "overrides": " ".join(self.spec.overrides)[:500],
                            "pretrained": self.spec.pretrained or "",

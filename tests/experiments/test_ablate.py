@@ -347,14 +347,14 @@ def test_a_malformed_sweep_record_is_one_line_naming_it(tmp_path, capsys, text, 
     from mvfm.cli import main
     from tests.crafted import one_line_error
 
-    record = tmp_path / "sweeps" / "t" / "sweep.json"
+    record = tmp_path / "ablate" / "t" / "sweep.json"
     record.parent.mkdir(parents=True)
     record.write_text(text)
-    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--out", str(tmp_path / "sweeps"),
+    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--runs-dir", str(tmp_path),
                  "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"]) == 1
     assert one_line_error(capsys.readouterr().err) == (
         f"mvfm: error: {record} {problem}: it is the record this sweep folder keeps; restore it, or start the sweep "
-        f"under a new --name (a fresh folder under {tmp_path / 'sweeps'})")
+        f"under a new --name (a fresh folder under {tmp_path / 'ablate'})")
     assert not (tmp_path / "mlflow.db").exists()
 
 
@@ -404,7 +404,38 @@ def test_report_tables_equal_the_runs_evaluation_json(finished):
     assert Path(files["table1.csv"]).read_text().splitlines()[0].startswith("model,seeds,episodes,spl,spl_std")
     assert Path(files["fig3"]).stat().st_size > 1000 and Path(files["index.html"]).is_file()
     ablation = Path(files["ablation.md"]).read_text()
-    assert "| A | " in ablation and "+0.00 [+0.00, +0.00]" in ablation  # A against itself
+    assert "| A | " not in ablation and "| a3c | " in ablation  # every model against A, not A against itself
+    assert [r["model"] for r in report.ablation_rows(report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db"))
+            ] == ["a3c", "random", "oracle"]
+
+
+def test_report_page_says_what_was_run_and_what_it_found(finished):
+    import re
+
+    from mvfm.paper import TABLE_I
+
+    tmp_path = finished[1]
+    out = tmp_path / "page"
+    files = report.write_report("ablate-t", f"sqlite:///{tmp_path}/mlflow.db", str(out), figures=False,
+                                log=lambda *_: None)
+    result = report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db")
+    assert result.info["seeds"] == "0,1" and result.info["config"] == "the built-in defaults"
+    assert result.info["episodes"] == "12 episodes (split test), at most 200 steps each"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", result.info["date"])
+    from mvfm.perception.inference import cpu_model_name
+
+    assert result.info["cpu"] == cpu_model_name() and result.info["commit"] != ""
+    page = Path(files["index.html"]).read_text()
+    for label in ("config", "budget", "episodes", "commit", "cpu", "date"):
+        assert f"<dt>{label}</dt>" in page
+    rows = {r["model"]: r for r in report.table1_rows(result)}
+    best = max(("a3c", "A"), key=lambda m: rows[m]["sr"])
+    assert f"Of the trained models, {best} succeeds most often: SR {rows[best]['sr']:.1f}%" in page
+    assert "a3c is " in page and " A: ΔSR " in page  # each model's difference to A, in words
+    assert '<td class="num">' in page and "<th class=\"num\">SR (%)</th>" in page  # numbers right-aligned
+    assert f"<td>{TABLE_I[-1].method}</td><td class=\"num\">{TABLE_I[-1].spl_pct:.2f}</td>" in page
+    assert "AI2-THOR" in page and page.count('<p class="caption">') >= 3
+    assert "<figcaption>Rolling SR and SPL of the training episodes" in page
 
 
 def test_paired_bootstrap_interval():
@@ -505,13 +536,13 @@ def test_a_bad_tracking_uri_is_one_line_before_the_sweep_starts(tmp_path, capsys
     port = _closed_port()
     uri = uri.format(tmp=tmp_path, port=port)
     started = time.monotonic()
-    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--out", str(tmp_path / "sweeps"),
+    assert main(["ablate", "--models", "a3c", "--seeds", "0", "--name", "t", "--runs-dir", str(tmp_path),
                  "--tracking-uri", uri]) == 1
     line = one_line_error(capsys.readouterr().err)
     assert line.startswith(f"mvfm: error: --tracking-uri {uri}"), line
     assert problem.format(tmp=tmp_path) in line, line
     assert time.monotonic() - started < 30  # MLflow's own client retries an unreachable server for minutes
-    assert not (tmp_path / "sweeps").exists() and not (tmp_path / "store").exists()
+    assert not (tmp_path / "ablate").exists() and not (tmp_path / "store").exists()
 
 
 @pytest.mark.parametrize("text,problem", [
