@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "results", help="regenerate docs/results pages from the result files under docs/results/data",
         description="Write docs/results/perception.md (held-out metrics of pretraining runs beside their trivial "
-        "predictors, and the head goals), docs/results/ladder.md (pipelines' agents with 95%% CIs and stage "
+        "predictors, and the head goals), docs/results/ladder.md (pipelines' agents with 95% CIs and stage "
         "times), docs/results/demo.md (demo runs' agents in the seen room and unseen rooms) and "
         "docs/results/benchmarks.md (bench results with their CPU) from the result files under --data; "
         "figures without a result file (--data/earlier/<page>) follow under their own heading. --add-pretrain / "
