@@ -248,18 +248,21 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
                   "--quiet"]
         agents = [(pipeline.name, ["--checkpoint", str(run_dir)]), *((a, ["--agent", a]) for a in e.agents)]
         t = time.perf_counter()
+        evaluated = False
         for name, agent in agents:
             report = out / "eval" / f"{name}.json"
             if not report.is_file():
                 run_cli(["rl", "eval", *agent, *common, "--out", str(report)], what=f"evaluation of {name}")
+                evaluated = True
             try:
                 reports[name] = json.loads(report.read_text())
             except (OSError, ValueError) as exc:
                 raise PipelineError(f"evaluation report {report} is unreadable ({exc}); delete it to evaluate "
                                     f"{name} again") from None
         timings["eval"] = time.perf_counter() - t
-        _mark(out, state, "eval", reports={n: str(out / "eval" / f"{n}.json") for n in reports},
-              seconds=round(timings["eval"]))
+        if evaluated or not state.get("eval", {}).get("done"):  # a rerun that evaluated nothing keeps the record
+            _mark(out, state, "eval", reports={n: str(out / "eval" / f"{n}.json") for n in reports},
+                  seconds=round(timings["eval"]))
         where = e.episodes_file or f"{e.split} split"
         print(f"\n{pipeline.name}: {where}, {e.max_steps}-step limit")
         print_eval_table(reports, reference=not e.episodes_file and e.split == "test")

@@ -105,10 +105,11 @@ def test_a_killed_stage_resumes_and_finished_stages_are_skipped(tmp_path, monkey
     stage = "pretrain" if killed == "pretrain all" else "fit"
     assert state[stage]["resumed"] is True  # its seconds are those of the resumed invocation only
     assert all(not state[s]["resumed"] for s in ("pretrain", "fit") if s != stage)
-    # a third run repeats nothing: every stage is done and every report exists
+    # a third run repeats nothing: every stage is done and every report exists, and the record stays as it was
     third = len(fake.commands)
+    recorded = (tmp_path / "pipeline.json").read_text()
     pl.run_pipeline(pipeline, tmp_path)
-    assert fake.commands[third:] == []
+    assert fake.commands[third:] == [] and (tmp_path / "pipeline.json").read_text() == recorded
 
 
 def test_evaluation_reports_are_kept_and_a_broken_one_is_named(tmp_path, monkeypatch):
