@@ -28,10 +28,9 @@ heads:
     rois_per_image: 64
     position_sensitive_size: 3
 trainer:
-  max_steps: 1000
+  max_steps: 4000
   learning_rate: 0.002
-  val_every_n_steps: 1000
-  checkpoint_every_n_steps: 250
+  val_every_n_steps: 4000
   log_every_n_steps: 25
   accelerator: cpu
   num_threads: 2
