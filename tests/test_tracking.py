@@ -23,7 +23,13 @@ def test_the_default_store_is_runs_mlflow_db():
     ["report", "x"],
 ])
 def test_commands_that_log_or_read_default_to_it(argv):
-    assert parse(build_parser(), argv).tracking_uri == DEFAULT_TRACKING_URI
+    args = parse(build_parser(), argv)
+    if argv[0] == "ablate":  # resolved with --runs-dir (its store is <runs-dir>/mlflow.db when that is given)
+        from mvfm.commands.ablate import sweeps_folder
+
+        assert args.tracking_uri is None and sweeps_folder(args)[1] == DEFAULT_TRACKING_URI
+        return
+    assert args.tracking_uri == DEFAULT_TRACKING_URI
 
 
 def test_rl_fit_and_its_config_default_to_it():

@@ -743,7 +743,7 @@ def spec_from_args(args) -> SweepSpec:
     spec = SweepSpec(
         name=args.name, models=names(args.models), seeds=seeds, config=config,
         config_sha256=sha256_file(config) if config and os.path.isfile(config) else None,
-        config_resolved_sha256=resolved_config_sha256(config),
+        config_resolved_sha256=resolved_config_sha256(config) if config and os.path.isfile(config) else None,
         pretrained=pretrained, overrides=list(args.overrides), episodes_file=episodes_file,
         episodes_sha256=sha256_file(episodes_file) if episodes_file and os.path.isfile(episodes_file) else None,
         split=args.split,

@@ -116,6 +116,12 @@ def test_every_argument_has_help_that_shows_its_default():
             missing.append(f"mvfm {command} {name}")
             continue
         default = action.default
+        if type(action).__name__ == "_Switch":  # --NAME/--no-NAME: the default in the switch's own words
+            if "(default on)" not in action.help and "(default off)" not in action.help and \
+                    f"(default --{action.dest.replace('_', '-')}" not in action.help and \
+                    f"(default --no-{action.dest.replace('_', '-')}" not in action.help:
+                no_default.append(f"mvfm {command} {name} (default {default})")
+            continue
         if default is None or default is False or default == [] or default == "==SUPPRESS==":  # an old spelling's
             continue
         shown = " ".join(map(str, default)) if isinstance(default, list) else str(default)

@@ -112,8 +112,10 @@ def _sweep_three_times(tmp_path: Path, launcher) -> None:
 def ray_instance():
     """One local Ray instance for the module (starting one takes most of a minute on 2 loaded cores)."""
     import logging
+    import signal
 
     ray = pytest.importorskip("ray", reason="--launcher ray needs ray: pip install 'mvfm[cluster]'")
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)}
     for attempt in (1, 2):  # Ray gives its raylet a fixed 30 s to register, which a loaded machine can miss
         try:
             ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
@@ -128,6 +130,8 @@ def ray_instance():
                             "machine is too loaded for Ray")
     yield ray
     ray.shutdown()
+    for signum, handler in handlers.items():  # ray.init installs its own; later tests in this process expect ours
+        signal.signal(signum, handler)
 
 
 def test_a_sweep_through_ray_runs_skips_and_resumes_as_local(ray_instance, tmp_path):

@@ -24,7 +24,7 @@ def test_seg_maps_procroom_ids_to_objects_plus_background():
             CLASS_ID["background"],
             CLASS_ID["floor"],
             CLASS_ID["wall"],
-            CLASS_ID["cell_oracle"],
+            CLASS_ID["ceiling"],
             CLASS_ID[OBJECT_CLASSES[0]],
             CLASS_ID[OBJECT_CLASSES[-1]],
             len(CLASS_NAMES),
