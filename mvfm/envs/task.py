@@ -292,10 +292,11 @@ class EpisodeMeasures:
 
 @dataclass(frozen=True)
 class EpisodeStats:
-    """One finished episode as the task layer measured it: the one record training (the ``episode_*`` info of
-    :class:`mvfm.rl.envs.EpisodeEnv`), the evaluation (:meth:`from_final_info`; its report's
-    :class:`mvfm.evaluation.metrics.EpisodeResult` is a view of it with the episode's identity) and reports read,
-    with what the learner adds (inner steps, the oracle's share)."""
+    """The statistics of one finished episode, taken from the task layer's final ``info``.
+
+    Training reads it as the ``episode_*`` info of :class:`mvfm.rl.envs.EpisodeEnv`; the evaluation builds it
+    with :meth:`from_final_info`, and its :class:`mvfm.evaluation.metrics.EpisodeResult` adds the episode's
+    identity. The learner fills in its own fields: inner meta-SGD steps and the oracle's share of the actions."""
 
     success: bool
     """The episode ended with a successful Done (``info["success"]``)."""

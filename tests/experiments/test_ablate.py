@@ -38,6 +38,17 @@ def _fake_report(model: str, seed: int, n: int = 12) -> dict:
     return report_dict(evaluate_results(results), {"agent": model, "max_steps": 10})
 
 
+def write_stage_outputs(log_path, name: str, what: str) -> None:
+    """What a child's stage leaves in its folder: a checkpoint after ``fit``, a report after ``eval``."""
+    folder = Path(log_path).parent
+    if what == "fit":
+        (folder / "checkpoints").mkdir(exist_ok=True)
+        (folder / "checkpoints" / "last.ckpt").write_bytes(b"ckpt")
+    else:
+        model, seed = name.rsplit("-s", 1)
+        (folder / "eval.json").write_text(json.dumps(_fake_report(model, int(seed))))
+
+
 class FakeStages(Sweep):
     """The sweep with its subprocess stages faked (and optionally failing once at one child)."""
 
@@ -49,13 +60,7 @@ class FakeStages(Sweep):
         if self.fail_at == f"{name}:{what}":
             type(self).fail_at = None
             raise RuntimeError(f"[{name}] {what} failed (simulated)")
-        folder = Path(log_path).parent
-        if what == "fit":
-            (folder / "checkpoints").mkdir(exist_ok=True)
-            (folder / "checkpoints" / "last.ckpt").write_bytes(b"ckpt")
-        else:
-            model, seed = name.rsplit("-s", 1)
-            (folder / "eval.json").write_text(json.dumps(_fake_report(model, int(seed))))
+        write_stage_outputs(log_path, name, what)
 
     def _inference_ms(self, folder):
         return 12.5

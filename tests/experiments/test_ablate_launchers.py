@@ -16,7 +16,7 @@ import pytest
 
 from mvfm.experiments.ablate import SweepSpec
 from mvfm.experiments.launchers import RayLauncher, RayOptions, SlurmLauncher, SlurmOptions
-from tests.experiments.test_ablate import FakeStages, _fake_report
+from tests.experiments.test_ablate import FakeStages, _fake_report, write_stage_outputs
 
 
 class RecordedStages(FakeStages):
@@ -31,13 +31,7 @@ class RecordedStages(FakeStages):
                                 "resume": "--resume" in args}) + "\n")
         if self.fail_at == f"{name}:{what}":
             raise RuntimeError(f"[{name}] {what} failed (simulated)")
-        folder = Path(log_path).parent
-        if what == "fit":
-            (folder / "checkpoints").mkdir(exist_ok=True)
-            (folder / "checkpoints" / "last.ckpt").write_bytes(b"ckpt")
-        else:
-            model, seed = name.rsplit("-s", 1)
-            (folder / "eval.json").write_text(json.dumps(_fake_report(model, int(seed))))
+        write_stage_outputs(log_path, name, what)
 
 
 def _calls(sweep_dir: Path) -> list[dict]:
