@@ -123,6 +123,23 @@ def add_pipeline(out: str | Path, data: str | Path, name: str) -> Path:
     return folder
 
 
+def add_eval(report: str | Path, data: str | Path, name: str) -> Path:
+    """Copy one ``mvfm rl eval`` report (without its per-episode list) to ``<data>/evals/<name>.json``: an agent
+    evaluated outside a pipeline, for instance on episodes that are not shipped. It joins the ladder of the
+    episodes it was evaluated on, named ``name`` (a reference agent keeps its own name)."""
+    report = Path(report)
+    _check_name(name)
+    if not report.is_file():
+        raise ResultsError(f"{report} is not a file: name the report JSON mvfm rl eval wrote (its --out)")
+    body = _object(report, _read_json(report))
+    if not isinstance(body.get("metadata"), dict) or not isinstance(body.get("overall"), dict):
+        raise ResultsError(f"{report} has no metadata/overall sections: it is not an mvfm rl eval report")
+    body.pop("episodes", None)
+    target = Path(data) / "evals" / f"{name}.json"
+    atomic_write_json(target, body, indent=1)
+    return target
+
+
 def add_demo(out: str | Path, data: str | Path, name: str) -> Path:
     """Copy an ``mvfm demo --out`` folder's evaluation reports (``eval/seen_*.json``, ``eval/test_*.json``, without
     their per-episode lists; not the episode files) and its ``demo.json`` record to ``<data>/demos/<name>/``."""
@@ -307,6 +324,16 @@ def _ladder_tables(folders: list[Path], data: Path) -> list[str]:
                 references.setdefault(key, {}).setdefault(path.stem, report)
             else:  # the pipeline's trained agent, named by the folder it was copied to
                 groups.setdefault(key, []).append((folder.name, report))
+    singles: dict[tuple[str, int, int], list[str]] = {}
+    for path in sorted((data / "evals").glob("*.json")):
+        report = _object(path, _read_json(path))
+        key = _episode_set(report)
+        agent = str(report.get("metadata", {}).get("agent", ""))
+        singles.setdefault(key, []).append(f"`{path.relative_to(data.parent)}`")
+        if agent in ("random", "oracle"):
+            references.setdefault(key, {})[agent] = report
+        else:
+            groups.setdefault(key, []).append((path.stem, report))
     lines: list[str] = []
     for key, trained in groups.items():
         if len(trained) < 2:
@@ -314,7 +341,11 @@ def _ladder_tables(folders: list[Path], data: Path) -> list[str]:
         where, count, limit = key
         lines += [f"## The ladder: {count} episodes of {where}, {limit}-step limit", "",
                   "Every pipeline evaluated on these episodes (sources in its own section below), then the reference "
-                  "agents.", "", "| agent | SR % [95% CI] | SPL % [95% CI] |", "|---|---:|---:|"]
+                  "agents.", ""]
+        if key in singles:
+            lines += ["Evaluations outside a pipeline (`mvfm results --add-eval`): " + ", ".join(singles[key]) + ".",
+                      ""]
+        lines += ["| agent | SR % [95% CI] | SPL % [95% CI] |", "|---|---:|---:|"]
         for name, report in sorted(trained, key=lambda t: -float(t[1].get("overall", {}).get("success_rate", 0))):
             lines.append(f"| {name} | {_pct_ci(report.get('overall', {}), 'success_rate')} | "
                          f"{_pct_ci(report.get('overall', {}), 'spl')} |")

@@ -5,7 +5,14 @@ import json
 import pytest
 
 from mvfm.cli import main
-from mvfm.evaluation.pages import ResultsError, add_pipeline, add_pretraining, ladder_page, perception_page
+from mvfm.evaluation.pages import (
+    ResultsError,
+    add_eval,
+    add_pipeline,
+    add_pretraining,
+    ladder_page,
+    perception_page,
+)
 
 
 def _pretraining_run(tmp_path):
@@ -104,6 +111,31 @@ def test_pipelines_on_the_same_episodes_make_one_ladder_with_their_recipes(tmp_p
     assert ("Recipe: pretraining `pretrain/nav.yaml`; rl fit `configs/cpu_nav.yaml` with heads `det,seg,dep` "
             "`trainer.max_updates=5000`.") in page
     assert "Recipe: no pretrained heads; rl fit `configs/gt_nav.yaml` with heads `none`." in page
+
+
+def test_evaluations_outside_a_pipeline_join_the_ladder_of_their_episodes(tmp_path):
+    data = tmp_path / "data"
+    add_pipeline(_pipeline(tmp_path), data, "nav")
+    other = {"split": "test", "episodes_file": "runs/indep_test.json", "max_steps": 200, "num_episodes": 400}
+    for name, agent, sr in (("nav", "mvfm[det+seg+dep]@5000", 0.4), ("gt", "a3c@9000", 0.7),
+                            ("random-indep", "random", 0.01)):
+        report = _report(sr, sr - 0.05, sr + 0.05, 400)
+        report["metadata"] = {**other, "agent": agent}
+        (tmp_path / f"{name}.json").write_text(json.dumps(report))
+        target = add_eval(tmp_path / f"{name}.json", data, name)
+        assert target == data / "evals" / f"{name}.json" and "episodes" not in json.loads(target.read_text())
+    page = ladder_page(data)
+    ladder = page.split("## The ladder: 400 episodes of runs/indep_test.json, 200-step limit")[1].split("\n## ")[0]
+    rows = [line.split(" | ")[0] for line in ladder.splitlines() if line.startswith("| ") and "agent" not in line]
+    assert rows == ["| gt", "| nav", "| random"]  # a reference agent is named as such, after the trained ones
+    assert "| gt | 70.0 [65.0, 75.0] | 35.0 [32.5, 37.5] |" in ladder
+    assert "`data/evals/gt.json`" in ladder and "`data/evals/random-indep.json`" in ladder
+    assert "## The ladder: 1200 episodes" not in page  # one pipeline alone on the shipped episodes: no ladder
+    (tmp_path / "bad.json").write_text(json.dumps({"overall": {}}))
+    with pytest.raises(ResultsError, match="has no metadata/overall sections: it is not an mvfm rl eval report"):
+        add_eval(tmp_path / "bad.json", data, "bad")
+    with pytest.raises(ResultsError, match="is not a file: name the report JSON mvfm rl eval wrote"):
+        add_eval(tmp_path / "missing.json", data, "missing")
 
 
 def test_bad_inputs_name_the_file_and_the_fix(tmp_path):
