@@ -6,7 +6,7 @@ import argparse
 
 EPILOG = """\
 examples:
-  mvfm results                                                  # regenerate docs/results/{perception,ladder}.md
+  mvfm results --readme README.md                               # regenerate docs/results/*.md and README's table
   mvfm results --add-pretrain runs/nav/pretrain/all-20261223-182035 --name nav    # copy a run's metrics in
   mvfm results --add-pipeline runs/nav --name nav               # copy a pipeline's stage times and eval reports
   mvfm results --add-eval runs/indep/gt.json --name gt          # copy one rl eval report (outside a pipeline)
@@ -21,7 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Write docs/results/perception.md (held-out metrics of pretraining runs beside their trivial "
         "predictors, and the head goals), docs/results/ladder.md (pipelines' agents with 95% CIs and stage "
         "times), docs/results/demo.md (demo runs' agents in the seen room and unseen rooms) and "
-        "docs/results/benchmarks.md (bench results with their CPU) from the result files under --data; "
+        "docs/results/benchmarks.md (bench results with their CPU) from the result files under --data, and with "
+        "--readme the results table between a README's markers; "
         "figures without a result file (--data/earlier/<page>) follow under their own heading. --add-pretrain / "
         "--add-pipeline / --add-eval / --add-demo / --add-bench first copy a run's result files there (metrics.json "
         "and recipe.yaml; pipeline.json and eval/*.json without per-episode lists; one rl eval report, which joins "
@@ -31,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default="docs/results/data", help="the result files' folder (default: "
                    "docs/results/data)")
     p.add_argument("--out", default="docs/results", help="where the pages go (default: docs/results)")
+    p.add_argument("--readme", metavar="FILE", help="also rewrite the results table between the markers of this "
+                   "file (in a checkout: README.md)")
     p.add_argument("--add-pretrain", metavar="RUN_DIR", help="copy this pretraining run's result files in first")
     p.add_argument("--add-pipeline", metavar="OUT", help="copy this mvfm pipeline folder's result files in first")
     p.add_argument("--add-eval", metavar="REPORT", help="copy this mvfm rl eval report JSON in first")
@@ -42,6 +45,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from mvfm.evaluation.pages import (
+        README_BEGIN,
+        README_END,
         ResultsError,
         add_bench,
         add_demo,
@@ -49,6 +54,7 @@ def _run(args: argparse.Namespace) -> int:
         add_pipeline,
         add_pretraining,
         write_pages,
+        write_readme_table,
     )
 
     options = (("--add-pretrain", args.add_pretrain, add_pretraining),
@@ -64,4 +70,9 @@ def _run(args: argparse.Namespace) -> int:
         print(f"copied {add(value, args.data, args.name)}")
     for path in write_pages(args.data, args.out):
         print(f"wrote {path}")
+    if args.readme and write_readme_table(args.readme, args.data):
+        print(f"wrote the results table of {args.readme}")
+    elif args.readme:
+        raise ResultsError(f"{args.readme} has no results table markers: put the lines {README_BEGIN!r} and "
+                           f"{README_END!r} where the table goes")
     return 0

@@ -535,6 +535,103 @@ def benchmarks_page(data: str | Path) -> str:
     return "\n".join(lines)
 
 
+README_BEGIN = ("<!-- results table: written by mvfm results --readme from docs/results/data; do not edit by "
+                "hand -->")
+README_END = "<!-- end of the results table -->"
+"""The markers between which ``mvfm results --readme FILE`` writes :func:`readme_table`."""
+
+
+def _pipeline_name(folder: Path) -> str:
+    """The ``name`` a pipeline folder's ``pipeline.yaml`` gives (its folder name where it has none)."""
+    path = folder / "pipeline.yaml"
+    if path.is_file():
+        from mvfm.config_files import ConfigFileError, load_yaml_mapping
+
+        try:
+            name = load_yaml_mapping(path, "pipeline file", "name: nav").get("name")
+        except ConfigFileError as exc:
+            raise ResultsError(f"{exc}; copy it in again with mvfm results --add-pipeline") from None
+        if isinstance(name, str) and name:
+            return name
+    return folder.name
+
+
+def readme_table(data: str | Path, base: str | Path | None = None) -> str:
+    """The README's results table: the newest demo run, the best learned-perception pipeline and the ground-truth
+    bound (the pipeline named ``gt``) on the shipped test episodes, with the reference agents of those episodes
+    and the paper's MVFM row; every row links the file it comes from (relative to ``base``, the README's folder;
+    default: the data folder's parent)."""
+    import os
+
+    data = Path(data)
+    base = Path(base) if base is not None else data.parent
+    rows: list[str] = []
+
+    def row(what: str, report: dict[str, Any], source: Path) -> None:
+        overall, meta = report.get("overall", {}), report.get("metadata", {})
+        episodes = f"{overall.get('num_episodes', meta.get('num_episodes', 'n/a'))} of " + str(
+            meta.get("episodes_file") or meta.get("split", "n/a"))
+        rows.append(f"| {what} | {episodes} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} | "
+                    f"[{source.name}]({Path(os.path.relpath(source, base)).as_posix()}) |")
+
+    demos = sorted((data / "demos").glob("*/eval/seen_mvfm*.json"), key=lambda p: p.parent.parent.name)
+    if demos:
+        newest = demos[-1]
+        row(f"`make demo` ({newest.parent.parent.name}), seen room", _object(newest, _read_json(newest)), newest)
+        unseen = newest.with_name(newest.name.replace("seen_", "test_", 1))
+        if unseen.is_file():
+            row("`make demo`, unseen rooms", _object(unseen, _read_json(unseen)), unseen)
+    best: tuple[float, str, dict[str, Any], Path] | None = None
+    bound: tuple[dict[str, Any], Path] | None = None
+    references: dict[str, tuple[dict[str, Any], Path]] = {}
+    for record in sorted((data / "pipelines").glob("*/pipeline.json")):
+        folder = record.parent
+        for path in sorted((folder / "eval").glob("*.json")):
+            report = _object(path, _read_json(path))
+            where, count, _ = _episode_set(report)
+            if where != "test" or report.get("metadata", {}).get("episodes_file"):
+                continue  # the shipped test episodes only
+            if path.stem in ("random", "oracle"):
+                references.setdefault(path.stem, (report, path))
+            elif _pipeline_name(folder) == "gt":
+                bound = (report, path)
+            else:
+                sr = float(report.get("overall", {}).get("success_rate", 0.0))
+                if best is None or sr > best[0]:
+                    best = (sr, folder.name, report, path)
+    if best is not None:
+        row(f"best learned-perception pipeline ({best[1]})", best[2], best[3])
+    if bound is not None:
+        row("ground-truth perception (the bound)", *bound)
+    for agent in ("random", "oracle"):
+        if agent in references:
+            row(f"{agent} agent", *references[agent])
+    from mvfm.paper import table_i_row
+
+    paper = table_i_row("MVFM (paper)")
+    rows.append(f"| MVFM, the paper's Table I (AI2-THOR, its own test episodes: not comparable) | n/a | "
+                f"{paper.success_rate_pct:.2f} | {paper.spl_pct:.2f} | the paper |")
+    if len(rows) == 1:
+        return "No results yet: `mvfm results --add-pipeline OUT --name NAME` (or `--add-demo`) copies a run in."
+    return "\n".join(["| run | episodes | SR % [95% CI] | SPL % [95% CI] | result file |",
+                      "|---|---|---:|---:|---|", *rows])
+
+
+def write_readme_table(readme: str | Path, data: str | Path) -> bool:
+    """Replace the block between :data:`README_BEGIN` and :data:`README_END` of ``readme`` with
+    :func:`readme_table`; False (nothing written) where the file lacks the markers."""
+    path = Path(readme)
+    text = path.read_text() if path.is_file() else ""
+    if README_BEGIN not in text or README_END not in text.split(README_BEGIN, 1)[1]:
+        return False
+    head, rest = text.split(README_BEGIN, 1)
+    tail = rest.split(README_END, 1)[1]
+    new = f"{head}{README_BEGIN}\n{readme_table(data, path.parent)}\n{README_END}{tail}"
+    if new != text:
+        atomic_write_text(path, new)
+    return True
+
+
 PAGES = {"perception.md": perception_page, "ladder.md": ladder_page, "demo.md": demo_page,
          "benchmarks.md": benchmarks_page}
 

@@ -12,6 +12,7 @@ from mvfm.evaluation.pages import (
     add_pretraining,
     ladder_page,
     perception_page,
+    write_readme_table,
 )
 
 
@@ -263,6 +264,41 @@ def test_the_repositorys_pages_regenerate_byte_identically_from_their_data(tmp_p
     for path in written:
         assert path.read_bytes() == (repo / "docs/results" / path.name).read_bytes(), (
             f"docs/results/{path.name} differs from its data: run `mvfm results`")
+    from mvfm.evaluation.pages import README_BEGIN, README_END, readme_table
+
+    block = (repo / "README.md").read_text().split(README_BEGIN + "\n", 1)[1].split("\n" + README_END, 1)[0]
+    assert block == readme_table(repo / "docs/results/data", repo), (
+        "README.md's results table differs from docs/results/data: run `mvfm results --readme README.md`")
+
+
+def test_the_readme_table_takes_each_row_from_its_file_and_keeps_the_rest(tmp_path):
+    from mvfm.evaluation.pages import README_BEGIN, README_END
+
+    data = tmp_path / "docs/results/data"
+    add_pipeline(_pipeline(tmp_path), data, "nav")
+    gt = tmp_path / "runs/gt"
+    (gt / "eval").mkdir(parents=True)
+    (gt / "pipeline.json").write_text(json.dumps({"fit": {"done": True, "seconds": 3000}}))
+    (gt / "pipeline.yaml").write_text("name: gt\npretrain: null\nfit: {heads: none, config: configs/gt_nav.yaml}\n")
+    (gt / "eval/gt.json").write_text(json.dumps(_report(0.7, 0.67, 0.73, 1200)))
+    add_pipeline(gt, data, "bound")
+    weaker = _pipeline(tmp_path / "w")
+    (weaker / "eval/nav.json").write_text(json.dumps(_report(0.3, 0.27, 0.33, 1200)))
+    add_pipeline(weaker, data, "old")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\n{README_BEGIN}\nstale\n{README_END}\n\n## Install\n")
+    assert write_readme_table(readme, data)
+    text = readme.read_text()
+    assert text.startswith(f"# title\n\n{README_BEGIN}\n| run |") and text.endswith(f"{README_END}\n\n## Install\n")
+    assert "stale" not in text
+    assert ("| best learned-perception pipeline (nav) | 1200 of test | 55.0 [52.1, 57.9] | 27.5 [26.1, 28.9] | "
+            "[nav.json](docs/results/data/pipelines/nav/eval/nav.json) |") in text  # the best of nav and old
+    assert "| ground-truth perception (the bound) | 1200 of test | 70.0 [67.0, 73.0] |" in text
+    assert "| random agent | 1200 of test | 5.0 [4.0, 6.0] |" in text and "(old)" not in text
+    assert "| 43.21 | 18.25 | the paper |" in text
+    readme.write_text("# no markers\n")
+    assert not write_readme_table(readme, data) and readme.read_text() == "# no markers\n"
+    assert main(["results", "--data", str(data), "--out", str(tmp_path / "pages"), "--readme", str(readme)]) == 1
 
 
 def test_every_number_of_the_demo_page_is_in_the_file_it_names(tmp_path):
