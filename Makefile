@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[dev,highway,cluster]' $(foreach p,$(PLUGINS),-e $(p))
+	$(PY) -m pip install -q -e '.[dev,highway,cluster,onnx,openvino]' $(foreach p,$(PLUGINS),-e $(p))
 	touch $@
 
 install: $(STAMP)

@@ -9,6 +9,9 @@ import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# model.frozen_engine=auto means eager in the tests (and the processes they start), so that their tables do not
+# depend on which engine a calibration found fastest; tests/rl/test_frozen_engines.py tests auto itself.
+os.environ.setdefault("MVFM_FROZEN_ENGINE", "eager")
 
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1:

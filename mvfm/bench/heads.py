@@ -25,12 +25,17 @@ eager's:
 - ``eager``: PyTorch as above (always measured: the reference);
 - ``compile``: ``torch.compile`` of the prepared stack (inductor; its compile time is ``engine_build_s``);
 - ``onnxruntime``: the prepared stack exported to ONNX (``torch.onnx.export``, TorchScript exporter, opset 17)
-  and run by ONNX Runtime's CPU provider with ``--threads`` intra-op threads (``pip install 'mvfm[onnx]'``).
+  and run by ONNX Runtime's CPU provider with ``--threads`` intra-op threads (``pip install 'mvfm[onnx]'``);
+- ``openvino``: the same ONNX export compiled by OpenVINO for its CPU plugin, fp32 inference precision,
+  ``--threads`` threads (``pip install 'mvfm[openvino]'``).
 
-An engine that is not installed, or fails to build, is named in ``engines_unavailable`` with the reason, and the
-run goes on. An engine is within tolerance where its error is at most ``ENGINE_TOLERANCE``; the JSON names the
-fastest engine within tolerance per configuration (the largest interleaved speed-up; eager's is 1). The table
-fill and ``rl eval`` keep eager PyTorch: this only measures the alternatives.
+The engines are those of :mod:`mvfm.perception.engines`, which the table fill and ``rl eval`` run the frozen stack
+on (``model.frozen_engine``). An engine that is not installed, or fails to build, is named in
+``engines_unavailable`` with the reason, and the run goes on. An engine is within tolerance where its error is at
+most ``ENGINE_TOLERANCE``; the JSON names the fastest engine within tolerance per configuration (the largest
+interleaved speed-up; eager's is 1), and, as ``fill_engine``, the one the fill's ``model.frozen_engine=auto``
+picks by the same rule among the measured engines it calibrates (``AUTO_ENGINES``: ONNX Runtime and OpenVINO;
+the fill calibrates on its own stack and batch, so pass those engines and the fill's batch to compare).
 
 The paper's Table I inference times (seconds per step, GTX 1080 Ti, whole model incl. the LSTM policy) are
 printed beside for reference, with the target of this platform: the full resnet50 stack with all three heads
@@ -47,12 +52,10 @@ from collections.abc import Callable
 from typing import Any, cast
 
 from mvfm.paper import TABLE_I
+from mvfm.perception.engines import AUTO_ENGINES, ENGINE_TOLERANCE, ENGINES
 
 PAPER_TABLE_I_S_PER_STEP: dict[str, float] = {row.method: row.seconds_per_step for row in TABLE_I}
 """Table I of the paper (:data:`mvfm.paper.TABLE_I`): inference time per step in seconds on a GTX 1080 Ti."""
-ENGINES = ("eager", "compile", "onnxruntime")
-ENGINE_TOLERANCE = 1e-3
-"""Largest relative L2 error of an engine's stack output against eager PyTorch's for it to count as equal."""
 TARGET = {"backbone": "resnet50", "size_px": 224, "batch": 1, "threads": 2, "stack_ms_per_frame": 150.0}
 PAPER_HEADS = ("seg", "dep", "det")
 
@@ -176,6 +179,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from mvfm.perception.backbone import Backbone
+    from mvfm.perception.engines import installed
     from mvfm.perception.heads import create_head
     from mvfm.perception.inference import input_dtype, resolve_precision
 
@@ -192,6 +196,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if len(engines) > 1 and args.precision != "fp32":
         raise ValueError("--engines compares fp32 stacks: use it with --precision fp32")
     unavailable: dict[str, str] = {}
+    fill_candidates = tuple(e for e in AUTO_ENGINES if e in engines and installed(e))
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(args.threads)
     rows: list[dict[str, Any]] = []
@@ -259,6 +264,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "engines_unavailable": unavailable,
         "engine_tolerance": ENGINE_TOLERANCE,
         "fastest_engine_within_tolerance": _fastest(rows),
+        "fill_engine_candidates": fill_candidates,
+        "fill_engine": _fastest(rows, fill_candidates),
         "paper_table_I_s_per_step": PAPER_TABLE_I_S_PER_STEP,
         "target": target,
         "note": "CPU timings; the machine may be shared, so numbers are noisy (medians reported)",
@@ -283,41 +290,13 @@ def _stack_module(backbone, heads: dict):
     return Stack().eval()
 
 
-def _engine(name: str, stack, images, threads: int) -> Callable[[], Any]:
-    """A call of the stack on ``images`` by engine ``name`` (built here: exported or compiled), returning a tensor."""
-    import torch
-
-    if name == "compile":
-        compiled = torch.compile(stack)
-        with torch.inference_mode():
-            compiled(images)  # compiles
-        return lambda: compiled(images)
-    if name == "onnxruntime":
-        import os
-        import tempfile
-
-        import onnxruntime
-
-        with tempfile.TemporaryDirectory() as folder:
-            path = os.path.join(folder, "stack.onnx")
-            with torch.inference_mode():
-                torch.onnx.export(stack, (images,), path, dynamo=False, opset_version=17, input_names=["images"],
-                                  output_names=["features"])
-            options = onnxruntime.SessionOptions()
-            options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-            session = onnxruntime.InferenceSession(path, options, providers=["CPUExecutionProvider"])
-        feed = {"images": images.contiguous().numpy()}
-        return lambda: torch.from_numpy(session.run(None, feed)[0])
-    raise ValueError(f"unknown engine {name!r}")
-
-
 def _measure_engines(engines: list[str], backbone, heads: dict, images, args: argparse.Namespace,
                      unavailable: dict[str, str]) -> list[tuple]:
     """Rows of the fp32 stack on each engine: (component, times, GFLOP, None, {engine, build time, error vs
     eager}); an engine that cannot be built is recorded in ``unavailable`` and skipped."""
-    import warnings
-
     import torch
+
+    from mvfm.perception.engines import EngineUnavailable, build, interleaved_ms, relative_error
 
     stack = _stack_module(backbone, heads)
     with torch.inference_mode():
@@ -329,39 +308,23 @@ def _measure_engines(engines: list[str], backbone, heads: dict, images, args: ar
             continue
         start = time.perf_counter()
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # the exporters' deprecation and tracer notes
-                call = _engine(name, stack, images, args.threads)
-        except ImportError as exc:
-            unavailable[name] = f"not installed ({exc}); pip install 'mvfm[onnx]'" if name == "onnxruntime" else str(exc)
+            call = build(name, stack, images, args.threads)
+        except EngineUnavailable as exc:
+            unavailable[name] = str(exc)
             continue
         except Exception as exc:  # an engine that cannot take this stack must not stop the benchmark
             unavailable[name] = f"{type(exc).__name__}: {exc}"
             continue
         build_s = time.perf_counter() - start
         with torch.inference_mode():
-            out = call().float()
-            err = float((out - reference).norm() / reference.norm().clamp_min(1e-12))
-            eager_ms, times = _interleaved(lambda: stack(images), call, args.repeats, args.warmup)
+            err = relative_error(call(images), (reference,))
+            eager_ms, times = interleaved_ms(lambda: stack(images), lambda c=call: c(images), args.repeats,
+                                             args.warmup)
         rows.append(("stack", times, gflops, None, {
             "engine": name, "engine_build_s": build_s, "rel_error_vs_eager": err,
             "eager_median_ms_interleaved": statistics.median(eager_ms),
             "speedup_vs_eager": statistics.median(eager_ms) / statistics.median(times)}))
     return rows
-
-
-def _interleaved(eager, other, repeats: int, warmup: int) -> tuple[list[float], list[float]]:
-    """Times in ms of ``eager`` and ``other``, one call of each in turn, so that both meet the same load of a
-    shared machine and their ratio is one of like with like."""
-    for _ in range(warmup):
-        eager(), other()
-    times: tuple[list[float], list[float]] = ([], [])
-    for _ in range(repeats):
-        for fn, out in ((eager, times[0]), (other, times[1])):
-            start = time.perf_counter()
-            fn()
-            out.append((time.perf_counter() - start) * 1e3)
-    return times
 
 
 def _versus_eager(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -379,18 +342,23 @@ def _versus_eager(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _fastest(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def _fastest(rows: list[dict[str, Any]], candidates: tuple[str, ...] | None = None) -> list[dict[str, Any]]:
     """Per configuration, the engine with the largest speed-up over eager (each measured interleaved with eager, so
-    ratios, not the times of separate windows, are compared) among those within tolerance."""
-    best: dict[tuple, dict[str, Any]] = {}
+    ratios, not the times of separate windows, are compared) among those within tolerance and in ``candidates``
+    (default: every engine measured), by the rule the fill's ``auto`` applies (:func:`mvfm.perception.engines.pick`)."""
+    from mvfm.perception.engines import pick
+
+    stacks: dict[tuple, dict[str, dict[str, Any]]] = {}
     for r in rows:
-        if r["component"] != "stack" or not r["within_tolerance"] or r["speedup_vs_eager"] is None:
-            continue
-        key = (r["backbone"], r["stage"], r["size_px"], r["batch"])
-        if key not in best or r["speedup_vs_eager"] > best[key]["speedup_vs_eager"]:
-            best[key] = r
-    return [{"backbone": k[0], "stage": k[1], "size_px": k[2], "batch": k[3], "engine": r["engine"],
-             "median_ms": r["median_ms"], "speedup_vs_eager": r["speedup_vs_eager"]} for k, r in best.items()]
+        if r["component"] == "stack" and r["speedup_vs_eager"] is not None:
+            stacks.setdefault((r["backbone"], r["stage"], r["size_px"], r["batch"]), {})[r["engine"]] = r
+    out = []
+    for k, measured in stacks.items():
+        r = measured.get(pick(measured, candidates))
+        if r is not None:
+            out.append({"backbone": k[0], "stage": k[1], "size_px": k[2], "batch": k[3], "engine": r["engine"],
+                        "median_ms": r["median_ms"], "speedup_vs_eager": r["speedup_vs_eager"]})
+    return out
 
 
 def _prepare(backbone, heads: dict, probe_images, args: argparse.Namespace):
@@ -456,6 +424,10 @@ def _print(result: dict[str, Any]) -> None:
         if len(result["engines"]) > 1:
             print(f"fastest within {result['engine_tolerance']:.0e} of eager, {f['backbone']} {f['stage']} "
                   f"{f['size_px']}px batch {f['batch']}: {f['engine']} ({f['speedup_vs_eager']:.2f}x eager)")
+    candidates = ", ".join(result["fill_engine_candidates"]) or "none measured"
+    for f in result["fill_engine"]:
+        print(f"the fill's auto engine (model.frozen_engine=auto, among {candidates}), {f['backbone']} "
+              f"{f['stage']} {f['size_px']}px batch {f['batch']}: {f['engine']} ({f['speedup_vs_eager']:.2f}x eager)")
     print("\npaper Table I, inference time per step (GTX 1080 Ti, whole model):")
     print("  " + ", ".join(f"{k} {v:.2f} s" for k, v in result["paper_table_I_s_per_step"].items()))
     t = result["target"]

@@ -58,6 +58,12 @@ class MVFMAgent:
         self.table_steps = 0
         """Steps whose frozen features came from a feature table (the rest were computed from the frame)."""
         self._episode_parts: tuple | None = None
+        from mvfm.rl.features import FrozenEngine
+
+        # the engine of the frames computed here (not looked up): a policy whose backbone or trunks trained with it
+        # has no frozen stack to hand to an engine
+        self.frozen_engine = FrozenEngine(config.model.frozen_engine if model.frozen_is_constant else "eager",
+                                          device=device)
         if "target_f_im" in model.episode_inputs:  # TDRL: the evaluation env must render the target image
             self.modalities = ("rgb", "target_rgb")
 
@@ -65,7 +71,8 @@ class MVFMAgent:
         """Offline-graph envs (``info["frame_table"]``): look the frozen features up in whole-scene tables, as in
         training (filled once per scene, or loaded from ``disk_dir`` where a run already filled them), instead of
         running the backbone and head trunks every step. The actions are those of the computed features up to
-        float16 rounding of the stored features (training saw the same rounding). ``disk_dir`` is bounded by the
+        float16 rounding of the stored features (training saw the same rounding); the tables are filled on the
+        checkpoint's ``model.frozen_engine``, as are the frames computed here. ``disk_dir`` is bounded by the
         checkpoint's ``rl.feature_table_dir_mb``, so that an evaluation keeps the tables its run, and the other runs
         sharing the folder, rely on."""
         if not self.model.frozen_is_constant:
@@ -73,7 +80,9 @@ class MVFMAgent:
         from mvfm.rl.features import FeatureTable
 
         self.feature_table = FeatureTable(self.model, max_megabytes, device=self.device, disk_dir=disk_dir,
-                                          disk_megabytes=self.config.rl.feature_table_dir_mb)
+                                          disk_megabytes=self.config.rl.feature_table_dir_mb,
+                                          engine=self.config.model.frozen_engine)
+        self.frozen_engine.record_dir = self.feature_table.engine.record_dir
 
     def reset(self, obs: dict[str, Any] | np.ndarray, info: dict[str, Any]) -> None:
         """New episode: zero LSTM state, no previous action, adaptation back to theta.
@@ -151,7 +160,7 @@ class MVFMAgent:
         if rgb is None:
             raise ValueError(f"{self.name} reads the target image: the env must observe 'target_rgb' (the evaluator "
                              "asks for the agent's modalities) or report target_frame_index with feature tables")
-        return self.model.frozen_features(rgb)
+        return self.frozen_engine.features(self.model, rgb)
 
 
 def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0,

@@ -88,6 +88,12 @@ class ModelConfig:
     frozen_precision: str = "fp32"
     """Storage precision of the frozen backbone and head trunks: fp32, or bf16 (the convolutions run on AMX /
     AVX-512-BF16 units; a CPU without them falls back to fp32 with a warning; mvfm.perception.inference)."""
+    frozen_engine: str = "auto"
+    """Engine the frozen backbone and head trunks run on when tables are filled and in ``rl eval``
+    (mvfm.perception.engines): auto (the fastest within 1e-3 relative L2 of eager on this CPU, calibrated once
+    per stack, input shape, threads and CPU, and recorded; eager where no optional engine is installed), eager
+    (PyTorch: tables bit for bit as without engines), onnxruntime (``pip install 'mvfm[onnx]'``), openvino
+    (``pip install 'mvfm[openvino]'``) or compile (torch.compile). fp32 stacks on the CPU only; others run eager."""
     fuse_backbone: bool = False
     """Concatenate f_im itself to the head embeddings before the fusion conv (a deviation from the paper's
     Algorithm 1, which fuses the head embeddings only), for heads pretrained briefly on a CPU, whose embeddings
@@ -398,6 +404,10 @@ def validate(cfg: FitConfig) -> None:
                          f"got {cfg.model.backbone_stage!r}")
     if cfg.model.frozen_precision not in ("fp32", "bf16"):
         raise ValueError(f"model.frozen_precision must be fp32 or bf16, got {cfg.model.frozen_precision!r}")
+    from mvfm.perception.engines import CHOICES
+
+    if cfg.model.frozen_engine not in CHOICES:
+        raise ValueError(f"model.frozen_engine must be one of {', '.join(CHOICES)}, got {cfg.model.frozen_engine!r}")
     if rl.torch_threads < 0:
         raise ValueError(f"rl.torch_threads must be 0 (torch's default) or a positive count, got {rl.torch_threads}")
     if rl.num_envs < 1:

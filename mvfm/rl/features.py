@@ -102,7 +102,7 @@ class FeatureTable:
     """
 
     def __init__(self, model, max_megabytes: float, batch: int = 64, device="cpu", disk_dir: str | None = None,
-                 disk_megabytes: float = 8192, progress: bool = True) -> None:
+                 disk_megabytes: float = 8192, progress: bool = True, engine: str = "eager") -> None:
         self.model = model
         self.max_bytes = int(max_megabytes * 2**20)
         self.batch = batch
@@ -124,9 +124,16 @@ class FeatureTable:
             self.f_im_store = TableStore(os.path.join(disk_dir, "f_im"), disk_megabytes)
         self.f_im_loaded = 0
         """f_im tables read from the store instead of running the backbone (another head set filled them)."""
+        record_dir = os.path.join(disk_dir, "engines") if disk_dir is not None else None
+        self.engine = FrozenEngine(engine, record_dir, self.device)
+        """The engine the frozen stack fills tables on (``model.frozen_engine``; chosen at the first fill)."""
+        self.table_engines: dict[str, int] = {}
+        """Tables brought into use, by the engine that filled them (loaded ones: the one their key names)."""
         self._filler: MVFMModel | None = None
         """The BatchNorm-folded copy of the model that fills tables (made at the first fill)."""
         self._folds = 0
+        self._f_im_engine = "eager"
+        """The engine of the f_im table read or filled last."""
         self._fingerprint: str | None = None
         self.stop: threading.Event | None = None
         """Set (by a SIGTERM/SIGUSR1 handler) to abandon a fill between two batches: :class:`Preempted` is raised."""
@@ -188,21 +195,33 @@ class FeatureTable:
             f_im, stored, sidecar = self._f_im(path, frames, whole_table=True)
             parts = (f_im if sidecar is not None else f_im.to(self.device),)
             if stored:
-                self._say_loaded(path, frames, "the f_im tables", t0)
+                self._say_loaded(path, frames, "the f_im tables", t0, self._f_im_engine)
             else:
                 self.computed += 1
+            self._count_engine(self._f_im_engine)
         else:
             from mvfm.rl.tables import FILL_RECIPE_SHARED_F_IM
 
             precision = getattr(self.model, "frozen_precision", "fp32")
-            stem, key = self.store.key(self.fingerprint(), precision, path, frames.shape, fill=FILL_RECIPE_SHARED_F_IM)
-            with self.store.lock(stem):
-                loaded = self.store.load(stem, key, getattr(self, "_part_shapes", None))
-                if loaded is not None:
-                    parts, sidecar = loaded, self.store.sidecar(stem)
-                    self._say_loaded(path, frames, str(sidecar), t0)
+
+            def key(engine: str) -> tuple[str, dict]:
+                assert self.store is not None
+                return self.store.key(self.fingerprint(), precision, path, frames.shape, fill=FILL_RECIPE_SHARED_F_IM,
+                                      engine=engine)
+
+            with self.store.lock(key("eager")[0]):  # eager's stem locks the scene's table on every engine
+                for engine in self.engine.readable():
+                    stem, ingredients = key(engine)
+                    loaded = self.store.load(stem, ingredients, getattr(self, "_part_shapes", None))
+                    if loaded is not None:
+                        parts, sidecar = loaded, self.store.sidecar(stem)
+                        self._say_loaded(path, frames, str(sidecar), t0, engine)
+                        break
                 else:
-                    parts, sidecar = self._compute(path, frames, self.store, stem, key)
+                    engine = self._choose(frames)
+                    stem, ingredients = key(engine)
+                    parts, sidecar = self._compute(path, frames, self.store, stem, ingredients)
+            self._count_engine(engine)
         self._tables[path] = _Entry(parts, 0 if sidecar is not None else _nbytes(parts), sidecar)
         while self.bytes > self.max_bytes:  # in-memory tables, least recently used first, never the one in use
             victim = next((p for p, e in self._tables.items() if e.held and p != path), None)
@@ -220,40 +239,67 @@ class FeatureTable:
             if entry.sidecar is not None and not entry.sidecar.exists():
                 del self._tables[path]
 
-    def _say_loaded(self, path: str, frames: np.ndarray, source: str, t0: float) -> None:
-        """Count a table read from disk instead of filled, with its progress line."""
+    def _say_loaded(self, path: str, frames: np.ndarray, source: str, t0: float, engine: str = "eager") -> None:
+        """Count a table read from disk instead of filled, with its progress line (naming an engine other than
+        eager that filled it)."""
         self.loaded += 1
         if self.progress:  # once per table and source: every agent of a parallel evaluation loads the same ones
             from mvfm.console import once
 
+            by = "" if engine == "eager" else f" (filled on {engine})"
             once(f"feature table {path} {source}", f"feature table {os.path.basename(os.path.dirname(path))}: "
-                 f"{frames.shape[0]} states loaded from {source} in {time.perf_counter() - t0:.1f} s")
+                 f"{frames.shape[0]} states loaded from {source}{by} in {time.perf_counter() - t0:.1f} s")
+
+    def _count_engine(self, engine: str) -> None:
+        self.table_engines[engine] = self.table_engines.get(engine, 0) + 1
+
+    def _fill_model(self) -> MVFMModel:
+        """The BatchNorm-folded copy of the model that fills tables (made once)."""
+        if self._filler is None:
+            from mvfm.rl.tables import fill_model
+
+            self._filler, self._folds = fill_model(self.model)
+        return self._filler
+
+    def _choose(self, frames: np.ndarray) -> str:
+        """The engine tables are filled on (chosen once, on a batch of ``frames``: :class:`FrozenEngine`)."""
+        if self.engine.engine is None:
+            rows = np.arange(self.batch) % frames.shape[0]  # a full batch, whatever the scene's size
+            threads = torch.get_num_threads()
+            torch.set_num_threads(max(threads, fill_threads()))  # what the fill runs with
+            try:
+                self.engine.choose(self._fill_model(), torch.from_numpy(np.array(frames[rows])).to(self.device),
+                                   self.fingerprint(), max(threads, fill_threads()))
+            finally:
+                torch.set_num_threads(threads)
+        assert self.engine.engine is not None
+        return self.engine.engine
 
     def _compute(self, path: str, frames: np.ndarray, store=None, stem: str = "", key=None
                  ) -> tuple[tuple[torch.Tensor, ...], Path | None]:
         """All frames through the frozen part with BatchNorm folded (a progress line on stderr), float16; stored
         in ``store`` when given and mapped from there (:meth:`_keep`). A model with trunks reads the scene's f_im
         table (:meth:`_f_im`). Returns the parts and the sidecar they are mapped from (None: in memory)."""
-        from mvfm.rl.tables import fill_model
-
         t0 = time.perf_counter()
-        if self._filler is None:
-            self._filler, self._folds = fill_model(self.model)
-        filler = self._filler
+        filler = self._fill_model()
+        run = self.engine
+        self._choose(frames)
         name = os.path.basename(os.path.dirname(path))
         if self.model.frozen_is_f_im:
             entry, progress = self._batched(name, frames.shape[0],
-                                            lambda a, b: filler.frozen_features(self._rgb(frames, a, b)))
+                                            lambda a, b: run.trunks(filler, run.backbone(filler, self._rgb(frames, a, b))))
+            f_im_engine = run.engine
         else:
             f_im, stored, _ = self._f_im(path, frames)
             self.f_im_loaded += int(stored)
+            f_im_engine = self._f_im_engine
             dtype = getattr(filler, "_frozen_dtype", torch.float32)
             entry, progress = self._batched(name, frames.shape[0],
-                                            lambda a, b: filler.frozen_from_f_im(f_im[a:b].to(self.device, dtype)))
+                                            lambda a, b: run.trunks(filler, f_im[a:b].to(self.device, dtype)))
         note, saved = "", None
         if store is not None:
             info = {"frames_path": os.path.abspath(path), "fill_s": time.perf_counter() - t0,
-                    "batchnorms_folded": self._folds}
+                    "batchnorms_folded": self._folds, **run.info(f_im_engine)}
             entry, saved = self._keep(store, stem, key, entry, info)
             note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound, or the folder is not writable)"
         if progress is not None:
@@ -280,20 +326,22 @@ class FeatureTable:
         backbone filled it) rather than being computed (and stored), and the sidecar it is mapped from (None: in
         memory). It is the whole table of an f_im-only model (a3c, savn, tdrl; ``whole_table``: its progress line
         names the scene alone, as every table's) and the input of a model's head trunks."""
-        from mvfm.rl.tables import F_IM_RECIPE, fill_model
+        from mvfm.rl.tables import F_IM_RECIPE
 
         store = self.f_im_store
         name = ("" if whole_table else "f_im ") + os.path.basename(os.path.dirname(path))  # its progress line
 
-        def compute() -> tuple[torch.Tensor, Path | None]:
-            if self._filler is None:
-                self._filler, self._folds = fill_model(self.model)
-            filler = self._filler
+        def compute(stem: str = "", key: dict | None = None) -> tuple[torch.Tensor, Path | None]:
+            filler = self._fill_model()
+            run = self.engine
+            self._choose(frames)
             (f_im,), progress = self._batched(name, frames.shape[0],
-                                              lambda a, b: (filler.frozen_backbone(self._rgb(frames, a, b)),))
+                                              lambda a, b: (run.backbone(filler, self._rgb(frames, a, b)),))
+            self._f_im_engine = run.engine
             note, saved = "", None
             if store is not None:
-                (f_im,), saved = self._keep(store, stem, key, (f_im,), {"frames_path": os.path.abspath(path)})
+                info = {"frames_path": os.path.abspath(path), **run.info()}
+                (f_im,), saved = self._keep(store, stem, key, (f_im,), info)
                 note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound)"
             if progress is not None:
                 progress.close(note)
@@ -302,12 +350,20 @@ class FeatureTable:
         if store is None:
             return compute()[0], False, None
         precision = getattr(self.model, "frozen_precision", "fp32")
-        stem, key = store.key(f_im_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE)
-        with store.lock(stem):
-            loaded = store.load(stem, key)
-            if loaded is not None:
-                return loaded[0], True, store.sidecar(stem)
-            f_im, saved = compute()
+
+        def key(engine: str) -> tuple[str, dict]:
+            assert store is not None
+            return store.key(f_im_fingerprint(self.model), precision, path, frames.shape, fill=F_IM_RECIPE,
+                             engine=engine)
+
+        with store.lock(key("eager")[0]):  # eager's stem locks the scene's f_im table on every engine
+            for engine in self.engine.readable():
+                stem, ingredients = key(engine)
+                loaded = store.load(stem, ingredients)
+                if loaded is not None:
+                    self._f_im_engine = engine
+                    return loaded[0], True, store.sidecar(stem)
+            f_im, saved = compute(*key(self._choose(frames)))
             return f_im, False, saved
 
     def _rgb(self, frames: np.ndarray, start: int, stop: int) -> torch.Tensor:
@@ -360,6 +416,134 @@ class FeatureTable:
         return part.index_select(0, idx.to(part.device)).to(self.device, torch.float32)
 
 
+class FrozenEngine:
+    """The engine a model's frozen stack runs on (``model.frozen_engine``: :mod:`mvfm.perception.engines`).
+
+    ``eager`` runs the model's own ``frozen_backbone`` / ``frozen_from_f_im`` (the tables of today, bit for bit).
+    Another request is resolved at the first batch (:meth:`choose`): ``auto`` calibrates the stack (backbone and
+    head trunks as one module) on that batch or reads the recorded choice; a named engine is built and checked
+    against eager. The backbone and the trunks are then each built on the chosen engine (the fill runs them apart:
+    the trunks read the scene's float16 f_im table). Engines other than eager run fp32 stacks on the CPU only: a
+    bf16 stack or another device runs eager (a named engine there is an error). A named engine that is not
+    installed is an error at construction, naming the extra to install.
+
+    Tables filled on an engine other than eager are keyed by it (:meth:`mvfm.rl.tables.TableStore.key`) and name
+    it in their sidecar. A run on eager reads eager's tables only; a run on ``auto`` or a named engine reads a
+    stored table of any engine (:meth:`readable`, eager's first): each is within
+    :data:`~mvfm.perception.engines.ENGINE_TOLERANCE` of eager's (checked when the engine was chosen), the same
+    order as the float16 rounding every table has, so such a run may mix tables of several engines;
+    :attr:`FeatureTable.table_engines` counts them."""
+
+    def __init__(self, requested: str = "eager", record_dir: str | None = None, device="cpu") -> None:
+        from mvfm.perception import engines
+
+        self.requested = engines.resolve_request(requested)
+        if self.requested in engines.EXTRAS and not engines.installed(self.requested):
+            raise engines.EngineUnavailable(f"model.frozen_engine={self.requested}: {self.requested} is not "
+                                            f"installed; {engines.install_hint(self.requested)} (or use "
+                                            "model.frozen_engine=auto)")
+        self.record_dir = record_dir
+        self.device = torch.device(device)
+        self.engine: str | None = "eager" if self.requested == "eager" else None
+        """The engine in use (None until :meth:`choose`)."""
+        self.selection = None
+        """What :func:`mvfm.perception.engines.select` returned (None: eager without selecting)."""
+        self._calls: dict[str, Any] = {}
+
+    def readable(self) -> list[str]:
+        """The engines whose stored tables this run reads, in the order it looks for them."""
+        from mvfm.perception.engines import ENGINES
+
+        return ["eager"] if self.requested == "eager" else list(ENGINES)
+
+    def _usable(self, model) -> bool:
+        fp32 = getattr(model, "_frozen_dtype", torch.float32) == torch.float32
+        if fp32 and self.device.type == "cpu":
+            return True
+        if self.requested != "auto":
+            raise ValueError(f"model.frozen_engine={self.requested} runs fp32 stacks on the CPU; this one is "
+                             f"{getattr(model, 'frozen_precision', 'fp32')} on {self.device}: use auto or eager")
+        return False
+
+    def choose(self, model, rgb: torch.Tensor, fingerprint: str, threads: int) -> str:
+        """Resolve the engine on a batch of (B, H, W, 3) uint8 frames and build the stack on it (once)."""
+        if self.engine is not None:
+            return self.engine
+        if not self._usable(model):
+            self.engine = "eager"
+            return self.engine
+        import warnings
+
+        from mvfm.perception.engines import build, select
+
+        with torch.inference_mode():
+            x = model.backbone.normalize(rgb).float()
+            f_im = model.backbone(x).to(torch.float16).float()  # what the fill's trunks read
+        self.selection = select(self.requested, _FrozenPart(model, "stack"), x, fingerprint, threads, self.record_dir)
+        engine = self.selection.engine
+        if engine != "eager":
+            try:
+                self._calls["stack"] = self.selection.call
+                self._calls["backbone"] = build(engine, _FrozenPart(model, "backbone"), x, threads)
+                if not model.frozen_is_f_im:
+                    self._calls["trunks"] = build(engine, _FrozenPart(model, "trunks"), f_im, threads)
+            except Exception as exc:
+                if self.requested != "auto":
+                    raise
+                warnings.warn(f"frozen engine {engine} failed to build a part of the stack ({type(exc).__name__}: "
+                              f"{exc}); using eager", stacklevel=2)
+                engine, self._calls = "eager", {}
+        self.engine = engine
+        return engine
+
+    def backbone(self, model, rgb: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 3) uint8 frames -> f_im (``model.frozen_backbone`` on eager)."""
+        if self.engine in (None, "eager"):
+            return model.frozen_backbone(rgb)
+        return self._calls["backbone"](model.backbone.normalize(rgb).float())[0]
+
+    def trunks(self, model, f_im: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """f_im -> the frozen features (``model.frozen_from_f_im`` on eager)."""
+        if self.engine in (None, "eager") or model.frozen_is_f_im:
+            return model.frozen_from_f_im(f_im)
+        return self._calls["trunks"](f_im)
+
+    def features(self, model, rgb: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(B, H, W, 3) uint8 frames -> the frozen features in one call of the stack (``model.frozen_features``
+        on eager; the engine is chosen on the first call's frames)."""
+        if self.engine is None:
+            self.choose(model, rgb, frozen_fingerprint(model), torch.get_num_threads())
+        if self.engine == "eager":
+            return model.frozen_features(rgb)
+        return self._calls["stack"](model.backbone.normalize(rgb).float())
+
+    def info(self, f_im_engine: str | None = None) -> dict[str, Any]:
+        """What a table's sidecar records of the engine that filled it."""
+        from mvfm.perception.engines import version
+
+        engine = self.engine or "eager"
+        out: dict[str, Any] = {"engine": engine, "engine_version": version(engine), "engine_requested": self.requested}
+        if f_im_engine is not None:
+            out["f_im_engine"] = f_im_engine
+        return out
+
+
+class _FrozenPart(torch.nn.Module):
+    """A part of a model's frozen stack as a module of one tensor, for the engines: ``backbone`` (normalised frames
+    -> f_im), ``trunks`` (f_im -> the frozen features) or ``stack`` (both)."""
+
+    def __init__(self, model, part: str) -> None:
+        super().__init__()
+        self.model, self.part = model, part
+
+    def forward(self, x: torch.Tensor):
+        if self.part == "backbone":
+            return self.model.backbone(x)
+        if self.part == "trunks":
+            return self.model.frozen_from_f_im(x)
+        return self.model.frozen_from_f_im(self.model.backbone(x))
+
+
 def fill_threads() -> int:
     """Threads of a table fill: every core, or ``OMP_NUM_THREADS`` where it is set (a share of a shared machine:
     more threads than cores, with other processes busy, spin against each other and are slower than one)."""
@@ -407,4 +591,4 @@ def _table_rows(path: str) -> int:
     return int(np.load(path, mmap_mode="r").shape[0])
 
 
-__all__ = ["FeatureCache", "FeatureTable", "Preempted", "f_im_fingerprint", "frozen_fingerprint"]
+__all__ = ["FeatureCache", "FeatureTable", "FrozenEngine", "Preempted", "f_im_fingerprint", "frozen_fingerprint"]

@@ -179,7 +179,7 @@ class MVFMLightning(L.LightningModule):
         table = None
         if rl.feature_table and self.model.frozen_is_constant:
             table = FeatureTable(self.model, rl.feature_table_mb, device=self.device, disk_dir=rl.feature_table_dir,
-                                 disk_megabytes=rl.feature_table_dir_mb)
+                                 disk_megabytes=rl.feature_table_dir_mb, engine=self.cfg.model.frozen_engine)
         gen = torch.Generator().manual_seed(seed)
         collector = Collector(self.model, venv, self.meta, rl.rollout_steps, cache, self.device, gen, table)
         collector.expert_prob = self.imitation_beta(self._updates_done()) or 0.0

@@ -10,7 +10,9 @@ On-disk format, in one folder (``rl.feature_table_dir``), per table ``<scene>-<k
   ``(N, ...)`` (row ``j``: the state in row ``j`` of the frame table), read with ``allow_pickle=False``;
 - ``<scene>-<key>.json``: the sidecar, written last (an entry without it does not exist): format and version,
   the key's ingredients (frozen-weights fingerprint, precision, fill recipe, the frame table's sha256 and
-  shape), and for each part its file, shape, dtype, size in bytes, sha256 and stamp (:func:`part_stamp`).
+  shape, and the engine that filled it where it is not eager: :class:`mvfm.rl.features.FrozenEngine`), the
+  engine and its version, and for each part its file, shape, dtype, size in bytes, sha256 and stamp
+  (:func:`part_stamp`).
 
 Models with head trunks compute them from the scene's f_im table, stored the same way in ``<folder>/f_im/``
 (keyed by the backbone's fingerprint, its own bound of the same size), so head sets on one backbone run the
@@ -177,14 +179,17 @@ class TableStore:
         self._disabled = False
 
     # -- keys ----------------------------------------------------------------------------------------
-    def key(self, fingerprint: str, precision: str, frames_path: str, frames_shape, fill: str = FILL_RECIPE
-            ) -> tuple[str, dict]:
-        """(file stem, key ingredients) of the table of ``frames_path`` computed by the given frozen stack."""
+    def key(self, fingerprint: str, precision: str, frames_path: str, frames_shape, fill: str = FILL_RECIPE,
+            engine: str = "eager") -> tuple[str, dict]:
+        """(file stem, key ingredients) of the table of ``frames_path`` computed by the given frozen stack on
+        ``engine`` (:mod:`mvfm.perception.engines`; eager's key has no engine entry, as before engines existed)."""
         ingredients = {
             "format": FORMAT, "version": VERSION, "fill": fill, "frozen_fingerprint": fingerprint,
             "precision": precision, "frames_sha256": frames_sha256(frames_path, self.folder / "digests"),
             "frames_shape": [int(s) for s in frames_shape],
         }
+        if engine != "eager":
+            ingredients["engine"] = engine
         key = hashlib.sha256(json.dumps(ingredients, sort_keys=True).encode()).hexdigest()[:24]
         scene = re.sub(r"[^A-Za-z0-9_.=+-]", "_", os.path.basename(os.path.dirname(os.path.abspath(frames_path))))
         return f"{scene[:80]}-{key}", ingredients

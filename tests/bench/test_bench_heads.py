@@ -117,19 +117,40 @@ def test_bench_heads_compares_onnxruntime_with_eager_on_the_same_frames(tmp_path
 
 def test_bench_heads_names_an_engine_it_cannot_build_and_goes_on(tmp_path, monkeypatch, capsys):
     from mvfm.bench import heads
+    from mvfm.perception import engines
 
-    def broken(name, stack, images, threads):
-        raise ImportError(f"No module named {name!r}")
-
-    monkeypatch.setattr(heads, "_engine", broken)
-    assert main(["bench", "heads", "--quick", "--threads", "1", "--no-forward", "--engines", "onnxruntime",
+    monkeypatch.setattr(engines, "installed", lambda name: name not in ("onnxruntime", "openvino"))
+    assert main(["bench", "heads", "--quick", "--threads", "1", "--no-forward", "--engines", "onnxruntime,openvino",
                  "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "heads.json").read_text())
     assert [r["engine"] for r in result["rows"]] == ["eager"] * 5
     assert "mvfm[onnx]" in result["engines_unavailable"]["onnxruntime"]
-    assert "engine onnxruntime not measured" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="unknown --engines tensorrt; valid: eager, compile, onnxruntime"):
+    assert "mvfm[openvino]" in result["engines_unavailable"]["openvino"]
+    out = capsys.readouterr().out
+    assert "engine onnxruntime not measured" in out and "engine openvino not measured" in out
+    assert result["fill_engine_candidates"] == [] and result["fill_engine"][0]["engine"] == "eager"
+    with pytest.raises(ValueError, match="unknown --engines tensorrt; valid: eager, compile, onnxruntime, openvino"):
         heads.run(heads_args(tmp_path, engines=["tensorrt"]))
+
+
+def test_bench_heads_compares_openvino_and_names_the_fills_engine(tmp_path, capsys):
+    pytest.importorskip("openvino")
+    pytest.importorskip("onnx")
+    from mvfm.perception.engines import pick
+
+    assert main(["bench", "heads", "--quick", "--threads", "1", "--no-forward", "--heads", "seg",
+                 "--engines", "openvino", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "heads.json").read_text())
+    stacks = {r["engine"]: r for r in result["rows"] if r["component"] == "stack"}
+    assert set(stacks) == {"eager", "openvino"} and result["engines_unavailable"] == {}
+    assert stacks["openvino"]["rel_error_vs_eager"] < 1e-5 and stacks["openvino"]["within_tolerance"]
+    assert stacks["openvino"]["engine_build_s"] > 0 and stacks["openvino"]["speedup_vs_eager"] > 0
+    # the fill's choice follows the calibration's rule on these measurements
+    assert result["fill_engine_candidates"] == ["openvino"]
+    (fill,) = result["fill_engine"]
+    assert fill["engine"] == pick(stacks, ["openvino"])
+    assert f"the fill's auto engine (model.frozen_engine=auto, among openvino), resnet18 conv5 64px batch 1: " \
+           f"{fill['engine']}" in capsys.readouterr().out
 
 
 def heads_args(tmp_path, **overrides):
