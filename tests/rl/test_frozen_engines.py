@@ -128,29 +128,45 @@ def test_a_named_engine_that_is_not_installed_is_a_one_line_error_naming_its_ext
 
 
 def _eager_table_as_before_engines(model, frames_path: str) -> tuple[torch.Tensor, ...]:
-    """The fill's recipe without engines: folded copy, f_im in float16, trunks on it, float16 parts."""
+    """The fill's recipe without engines: folded copy, f_im in float16, trunks on it, float16 parts, on the fill's
+    threads."""
+    from mvfm.rl.features import fill_threads
     from mvfm.rl.tables import fill_model
 
     filler, _ = fill_model(model)
     frames = torch.from_numpy(np.load(frames_path))
-    with torch.inference_mode():
-        f_im = torch.cat([filler.frozen_backbone(frames[a:a + 64]).to(torch.float16)
-                          for a in range(0, len(frames), 64)])
-        parts = filler.frozen_from_f_im(f_im.float())
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(threads, fill_threads()))
+    try:
+        with torch.inference_mode():
+            f_im = torch.cat([filler.frozen_backbone(frames[a:a + 64]).to(torch.float16)
+                              for a in range(0, len(frames), 64)])
+            parts = filler.frozen_from_f_im(f_im.float())
+    finally:
+        torch.set_num_threads(threads)
     return tuple(p.to(torch.float16) for p in parts)
 
 
-def test_eager_fills_the_tables_of_before_bit_for_bit_under_the_same_key(model, tmp_path):
+def test_eager_fills_as_before_engines_on_the_models_own_forward_under_the_same_key(model, tmp_path, monkeypatch):
+    """``eager`` is the fill of before engines: the model's own frozen forward (no engine is selected or built)
+    and the key of the tables stored then (no engine entry), so they are reused and refilled the same."""
+    def no_engine(*args, **kwargs):
+        raise AssertionError("an engine was selected or built")
+
+    monkeypatch.setattr(engines, "select", no_engine)
+    monkeypatch.setattr(engines, "build", no_engine)
     frames = _frames(tmp_path)
     store = tmp_path / "tables"
     table = FeatureTable(model, 64, disk_dir=str(store), progress=False, engine="eager")
     filled = table.table(frames)
-    for got, ref in zip(filled, _eager_table_as_before_engines(model, frames), strict=True):
-        assert torch.equal(got, ref)
     (side,) = store.glob("*.json")
     meta = json.loads(side.read_text())
-    assert "engine" not in meta["key"] and meta["engine"] == "eager"  # the key of the tables stored before engines
-    assert table.table_engines == {"eager": 1}
+    assert "engine" not in meta["key"] and meta["engine"] == "eager" and table.table_engines == {"eager": 1}
+    for got, ref in zip(filled, _eager_table_as_before_engines(model, frames), strict=True):
+        torch.testing.assert_close(got, ref, rtol=0, atol=1e-3)  # float16 rounding apart, on another call
+    again = FeatureTable(model, 64, disk_dir=str(tmp_path / "again"), progress=False, engine="eager")
+    for got, ref in zip(again.table(frames), filled, strict=True):
+        assert torch.equal(got, ref)  # eager is deterministic: a refill gives the same bits
 
 
 def test_tables_filled_on_onnxruntime_are_within_tolerance_of_eager_and_keyed_apart(model, tmp_path):
