@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
+    from mvfm.perception.engines import Selection
     from mvfm.rl.model import MVFMModel
 
 
@@ -337,9 +338,10 @@ class FeatureTable:
             self._choose(frames)
             (f_im,), progress = self._batched(name, frames.shape[0],
                                               lambda a, b: (run.backbone(filler, self._rgb(frames, a, b)),))
-            self._f_im_engine = run.engine
+            self._f_im_engine = run.engine or "eager"
             note, saved = "", None
             if store is not None:
+                assert key is not None  # given with the store
                 info = {"frames_path": os.path.abspath(path), **run.info()}
                 (f_im,), saved = self._keep(store, stem, key, (f_im,), info)
                 note = f", saved to {saved}" if saved is not None else ", not saved (over the disk bound)"
@@ -446,7 +448,7 @@ class FrozenEngine:
         self.device = torch.device(device)
         self.engine: str | None = "eager" if self.requested == "eager" else None
         """The engine in use (None until :meth:`choose`)."""
-        self.selection = None
+        self.selection: Selection | None = None
         """What :func:`mvfm.perception.engines.select` returned (None: eager without selecting)."""
         self._calls: dict[str, Any] = {}
 
