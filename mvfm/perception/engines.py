@@ -41,6 +41,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -343,7 +344,7 @@ def calibrate(module: nn.Module, example: Tensor, eager: Callable[[Tensor], tupl
         build_s = time.perf_counter() - start
         with torch.inference_mode():
             error = relative_error(call(example), reference)
-            eager_ms, engine_ms = interleaved_ms(lambda: eager(example), lambda c=call: c(example), repeats, warmup)
+            eager_ms, engine_ms = interleaved_ms(partial(eager, example), partial(call, example), repeats, warmup)
         measured[name] = {"version": version(name), "build_s": build_s, "rel_error_vs_eager": error,
                           "eager_median_ms": statistics.median(eager_ms), "median_ms": statistics.median(engine_ms),
                           "speedup_vs_eager": statistics.median(eager_ms) / statistics.median(engine_ms),
