@@ -24,8 +24,9 @@ eager's:
 
 - ``eager``: PyTorch as above (always measured: the reference);
 - ``compile``: ``torch.compile`` of the prepared stack (inductor; its compile time is ``engine_build_s``);
-- ``onnxruntime``: the prepared stack exported to ONNX (``torch.onnx.export``, TorchScript exporter, opset 17)
-  and run by ONNX Runtime's CPU provider with ``--threads`` intra-op threads (``pip install 'mvfm[onnx]'``);
+- ``onnxruntime``: the prepared stack exported to ONNX (``torch.onnx.export``, TorchScript exporter, opset 17) at
+  the measured batch and frame size, and run by ONNX Runtime's CPU provider with ``--threads`` intra-op threads
+  (``pip install 'mvfm[onnx]'``);
 - ``openvino``: the same ONNX export compiled by OpenVINO for its CPU plugin, fp32 inference precision,
   ``--threads`` threads (``pip install 'mvfm[openvino]'``).
 
@@ -49,6 +50,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any, cast
 
 from mvfm.paper import TABLE_I
@@ -318,7 +320,7 @@ def _measure_engines(engines: list[str], backbone, heads: dict, images, args: ar
         build_s = time.perf_counter() - start
         with torch.inference_mode():
             err = relative_error(call(images), (reference,))
-            eager_ms, times = interleaved_ms(lambda: stack(images), lambda c=call: c(images), args.repeats,
+            eager_ms, times = interleaved_ms(partial(stack, images), partial(call, images), args.repeats,
                                              args.warmup)
         rows.append(("stack", times, gflops, None, {
             "engine": name, "engine_build_s": build_s, "rel_error_vs_eager": err,
@@ -354,10 +356,10 @@ def _fastest(rows: list[dict[str, Any]], candidates: tuple[str, ...] | None = No
             stacks.setdefault((r["backbone"], r["stage"], r["size_px"], r["batch"]), {})[r["engine"]] = r
     out = []
     for k, measured in stacks.items():
-        r = measured.get(pick(measured, candidates))
-        if r is not None:
-            out.append({"backbone": k[0], "stage": k[1], "size_px": k[2], "batch": k[3], "engine": r["engine"],
-                        "median_ms": r["median_ms"], "speedup_vs_eager": r["speedup_vs_eager"]})
+        best = measured.get(pick(measured, candidates))
+        if best is not None:
+            out.append({"backbone": k[0], "stage": k[1], "size_px": k[2], "batch": k[3], "engine": best["engine"],
+                        "median_ms": best["median_ms"], "speedup_vs_eager": best["speedup_vs_eager"]})
     return out
 
 

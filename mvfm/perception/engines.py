@@ -4,12 +4,17 @@ An engine runs a frozen fp32 module (one tensor in, one tensor or a tuple of ten
 
 - ``eager``: PyTorch itself (the reference every other engine is checked against);
 - ``compile``: ``torch.compile`` (inductor);
-- ``onnxruntime``: the module exported to ONNX (``torch.onnx.export``, TorchScript exporter, opset 17, the batch
-  axis dynamic) and run by ONNX Runtime's CPU provider (``pip install 'mvfm[onnx]'``);
+- ``onnxruntime``: the module exported to ONNX (``torch.onnx.export``, TorchScript exporter, opset 17) at the
+  shape of the batch it is built on and run by ONNX Runtime's CPU provider (``pip install 'mvfm[onnx]'``);
 - ``openvino``: the same ONNX export read by OpenVINO and compiled for its CPU plugin with fp32 inference precision
   (OpenVINO would otherwise run bf16 on CPUs with AMX) (``pip install 'mvfm[openvino]'``).
 
 :func:`build` makes a call of the module on one engine; ``mvfm bench heads --engines`` times them side by side.
+The ONNX engines run one static input shape per exported graph (a dynamic batch axis leaves shapes the exporter
+cannot fold, e.g. the output size of the depth head's adaptive pooling, which is f_im's own): a call of another
+batch size runs in slices of the built batch, the last one padded with copies of its last row and the padding's
+outputs dropped (rows of a frozen stack in eval mode do not interact); a call of another frame size exports a graph
+for that shape too (:class:`FixedBatchCall`).
 :func:`select` is what the feature-table fill and ``rl eval`` use (``model.frozen_engine``): ``eager`` runs
 PyTorch; a named engine is built and checked against eager on the first batch (its relative L2 error at most
 :data:`ENGINE_TOLERANCE`, else a one-line error); ``auto`` calibrates on first use: it times eager and each
@@ -109,24 +114,103 @@ def relative_error(out: Sequence[Tensor], reference: Sequence[Tensor]) -> float:
 
 
 def _export_onnx(module: nn.Module, example: Tensor, path: str) -> list[str]:
-    """``module`` exported to ONNX at ``path`` with a dynamic batch axis; returns the output names."""
+    """``module`` exported to ONNX at ``path`` at ``example``'s shape (static); returns the output names."""
     import torch
 
     with torch.inference_mode():
         n_out = len(_as_tuple(module(example)))
     outputs = [f"output{i}" for i in range(n_out)]
-    axes = {name: {0: "batch"} for name in ["input", *outputs]}
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore")  # the exporter's deprecation and tracer notes
         torch.onnx.export(module, (example,), path, dynamo=False, opset_version=17, input_names=["input"],
-                          output_names=outputs, dynamic_axes=axes)
+                          output_names=outputs)
     return outputs
+
+
+def _onnx_session(name: str, module: nn.Module, example: Tensor, threads: int
+                  ) -> Callable[[Tensor], tuple[Tensor, ...]]:
+    """``module`` exported at ``example``'s shape and compiled by engine ``name`` (onnxruntime or openvino): a call
+    of inputs of exactly that shape."""
+    import torch
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "stack.onnx")
+        _export_onnx(module, example, path)
+        if name == "onnxruntime":
+            import onnxruntime
+
+            options = onnxruntime.SessionOptions()
+            options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+            session = onnxruntime.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+
+            def run_onnxruntime(x: Tensor) -> tuple[Tensor, ...]:
+                return tuple(torch.from_numpy(o) for o in session.run(None, {"input": x.numpy()}))
+
+            return run_onnxruntime
+        import openvino
+
+        core = openvino.Core()
+        compiled_model = core.compile_model(core.read_model(path), "CPU", {
+            "INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": "f32"})
+
+        def run_openvino(x: Tensor) -> tuple[Tensor, ...]:
+            result = compiled_model(x.numpy(), share_outputs=False)
+            return tuple(torch.from_numpy(result[o]) for o in compiled_model.outputs)
+
+        return run_openvino
+
+
+class FixedBatchCall:
+    """A module on an ONNX engine (onnxruntime or openvino), one static-shape graph per input shape: inputs of any
+    batch size run in slices of ``batch`` rows (the last padded with copies of its last row, whose outputs are
+    dropped); a graph is exported and compiled on the first input of each frame shape."""
+
+    def __init__(self, name: str, module: nn.Module, example: Tensor, threads: int) -> None:
+        self.name, self.module, self.threads = name, module, threads
+        self.batch = int(example.shape[0])
+        """The batch of every graph (that of the example it was built on)."""
+        if self.batch < 1:
+            raise ValueError(f"engine {name}: cannot build on an empty batch")
+        self.sessions: dict[tuple[int, ...], Callable[[Tensor], tuple[Tensor, ...]]] = {}
+        """The compiled graph of each input shape (batch included)."""
+        self._session(self._input(example[: self.batch]))
+
+    def _input(self, x: Tensor) -> Tensor:
+        return x.detach().float().contiguous()
+
+    def _session(self, x: Tensor) -> Callable[[Tensor], tuple[Tensor, ...]]:
+        shape = tuple(int(s) for s in x.shape)
+        if shape not in self.sessions:
+            self.sessions[shape] = _onnx_session(self.name, self.module, x, self.threads)
+        return self.sessions[shape]
+
+    def __call__(self, x: Tensor) -> tuple[Tensor, ...]:
+        import torch
+
+        x, rows = self._input(x), int(x.shape[0])
+        if rows == 0:
+            raise ValueError(f"engine {self.name}: an empty batch")
+        parts: list[tuple[Tensor, ...]] = []
+        for start in range(0, rows, self.batch):
+            chunk = x[start:start + self.batch]
+            n = int(chunk.shape[0])
+            if n < self.batch:
+                chunk = torch.cat([chunk, chunk[-1:].expand(self.batch - n, *chunk.shape[1:])]).contiguous()
+            out = self._session(chunk)(chunk)
+            if any(o.shape[0] != self.batch for o in out):
+                raise ValueError(f"engine {self.name}: an output of the stack is not batched along its first axis "
+                                 f"({[tuple(o.shape) for o in out]} for a batch of {self.batch})")
+            parts.append(tuple(o[:n] for o in out))
+        if len(parts) == 1:
+            return parts[0]
+        return tuple(torch.cat(outputs) for outputs in zip(*parts))
 
 
 def build(name: str, module: nn.Module, example: Tensor, threads: int) -> Callable[[Tensor], tuple[Tensor, ...]]:
     """A call of the frozen fp32 ``module`` on engine ``name``, built (exported, compiled) on ``example``: it takes
-    a batch of any size shaped like ``example`` otherwise and returns float32 CPU tensors. Raises
-    :class:`EngineUnavailable` when the engine's package is not installed."""
+    a batch of any size shaped like ``example`` otherwise and returns float32 CPU tensors (the ONNX engines:
+    :class:`FixedBatchCall`, a graph at ``example``'s batch). Raises :class:`EngineUnavailable` when the engine's
+    package is not installed."""
     import torch
 
     if name not in ENGINES:
@@ -141,32 +225,7 @@ def build(name: str, module: nn.Module, example: Tensor, threads: int) -> Callab
         with torch.inference_mode():
             compiled(example)  # compiles
         return lambda x: _as_tuple(compiled(x))
-    with tempfile.TemporaryDirectory() as folder:
-        path = os.path.join(folder, "stack.onnx")
-        _export_onnx(module, example, path)
-        if name == "onnxruntime":
-            import onnxruntime
-
-            options = onnxruntime.SessionOptions()
-            options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-            session = onnxruntime.InferenceSession(path, options, providers=["CPUExecutionProvider"])
-
-            def run_onnxruntime(x: Tensor) -> tuple[Tensor, ...]:
-                feed = {"input": x.detach().float().contiguous().numpy()}
-                return tuple(torch.from_numpy(o) for o in session.run(None, feed))
-
-            return run_onnxruntime
-        import openvino
-
-        core = openvino.Core()
-        compiled_model = core.compile_model(core.read_model(path), "CPU", {
-            "INFERENCE_NUM_THREADS": threads, "INFERENCE_PRECISION_HINT": "f32"})
-
-        def run_openvino(x: Tensor) -> tuple[Tensor, ...]:
-            result = compiled_model(x.detach().float().contiguous().numpy(), share_outputs=False)
-            return tuple(torch.from_numpy(result[o]) for o in compiled_model.outputs)
-
-        return run_openvino
+    return FixedBatchCall(name, module, example, threads)
 
 
 def interleaved_ms(eager: Callable[[], Any], other: Callable[[], Any], repeats: int, warmup: int
@@ -364,6 +423,6 @@ def _write_record(path: Path, record: dict[str, Any]) -> None:
 
 
 __all__ = ["AUTO_ENGINES", "CHOICES", "ENGINES", "ENGINE_ENV", "ENGINE_TOLERANCE", "EXTRAS", "EngineUnavailable",
-           "Selection", "build", "calibrate", "choice_key", "choice_record_path", "default_record_dir",
-           "installed", "interleaved_ms", "pick", "read_choice", "relative_error", "resolve_request", "select",
-           "version"]
+           "FixedBatchCall", "Selection", "build", "calibrate", "choice_key", "choice_record_path",
+           "default_record_dir", "installed", "interleaved_ms", "pick", "read_choice", "relative_error",
+           "resolve_request", "select", "version"]

@@ -192,6 +192,7 @@ class FeatureTable:
         sidecar: Path | None = None
         if self.store is None:
             parts, _ = self._compute(path, frames)
+            self._count_engine(self.engine.engine or "eager")
         elif self.model.frozen_is_f_im:  # its table is the scene's f_im table, shared with every head set
             f_im, stored, sidecar = self._f_im(path, frames, whole_table=True)
             parts = (f_im if sidecar is not None else f_im.to(self.device),)

@@ -247,3 +247,113 @@ def test_rl_eval_computes_frames_on_the_checkpoints_engine(model):
     for g, r in zip(got, ref, strict=True):
         assert g.shape == r.shape and _rel(g, r) <= engines.ENGINE_TOLERANCE
     assert FrozenEngine("eager").features(model, rgb)[0].equal(ref[0])  # eager: the model's own forward
+
+
+class _PoolToInput(torch.nn.Module):
+    """Adaptive pooling to the input's own size, as the depth head's embedding does (a dynamic batch axis made
+    this size a shape the ONNX exporter cannot fold)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        torch.manual_seed(0)
+        self.conv = torch.nn.Conv2d(3, 8, 3, padding=1)
+
+    def forward(self, x):
+        up = torch.nn.functional.interpolate(self.conv(x), scale_factor=2, mode="nearest")
+        return torch.nn.functional.adaptive_avg_pool2d(up, x.shape[-2:]), x.mean((1, 2, 3))
+
+
+@pytest.mark.parametrize("name", ["onnxruntime", "openvino"])
+def test_onnx_engines_run_any_batch_in_slices_of_the_built_one_and_export_per_frame_size(name):
+    pytest.importorskip(name)
+    pytest.importorskip("onnx")
+    stack = _PoolToInput().eval().requires_grad_(False)
+    call = engines.build(name, stack, torch.randn(4, 3, 8, 8), threads=1)
+    assert isinstance(call, engines.FixedBatchCall) and call.batch == 4 and list(call.sessions) == [(4, 3, 8, 8)]
+    x = torch.randn(11, 3, 8, 8)  # two full slices and one of 3 rows padded to 4
+    for rows in (1, 4, 11):
+        got = call(x[:rows])
+        with torch.inference_mode():
+            ref = stack(x[:rows])
+        assert [tuple(g.shape) for g in got] == [tuple(r.shape) for r in ref]
+        assert engines.relative_error(got, ref) < 1e-5, rows
+    assert list(call.sessions) == [(4, 3, 8, 8)]  # one graph for every batch size
+    wider = torch.randn(2, 3, 8, 12)
+    with torch.inference_mode():
+        assert engines.relative_error(call(wider), stack(wider)) < 1e-5
+    assert list(call.sessions) == [(4, 3, 8, 8), (4, 3, 8, 12)]
+
+
+def _tiny_model(*overrides: str):
+    cfg = load_config(None, [*TINY, *overrides])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return build_model(cfg, probe_env(cfg.env), warn_random=False)
+
+
+@pytest.fixture(scope="module")
+def paper_model():
+    """resnet18 + the paper's three heads (det, seg, dep: the depth head's embedding pools to f_im's size)."""
+    return _tiny_model("heads.names=[det,seg,dep]")
+
+
+@pytest.fixture(scope="module")
+def a3c_model():
+    """An f_im-only stack (A3C: the backbone alone is frozen)."""
+    return _tiny_model("model.arch=a3c", "heads.names=[]", "rl.meta=false")
+
+
+@pytest.mark.parametrize("name", ["onnxruntime", "openvino"])
+@pytest.mark.parametrize("stack", ["paper_model", "a3c_model"])
+def test_tables_of_three_heads_and_of_f_im_alone_fill_on_each_onnx_engine_within_tolerance(stack, name, tmp_path,
+                                                                                             request):
+    pytest.importorskip(name)
+    pytest.importorskip("onnx")
+    model = request.getfixturevalue(stack)
+    assert model.frozen_is_f_im == (stack == "a3c_model")
+    frames = _frames(tmp_path)  # 24 states: batches of 10, 10 and 4 (padded to 10)
+    table = FeatureTable(model, 64, batch=10, progress=False, engine=name)
+    filled = table.table(frames)
+    assert table.engine.engine == name and table.table_engines == {name: 1}
+    assert table.engine._calls["backbone"].batch == 10
+    eager = _eager_table_as_before_engines(model, frames)
+    assert len(filled) == len(eager)
+    for got, ref in zip(filled, eager, strict=True):
+        assert got.dtype == torch.float16 and got.shape == ref.shape and got.shape[0] == 24
+        assert _rel(got, ref) <= engines.ENGINE_TOLERANCE
+
+
+@pytest.mark.parametrize("stack", ["paper_model", "a3c_model"])
+def test_auto_takes_an_onnx_engine_on_three_heads_and_on_f_im_alone(auto, stack, tmp_path, monkeypatch, request):
+    """Every candidate builds on the stack (none is left out as unavailable), so auto's choice is a measured one."""
+    pytest.importorskip("onnxruntime")
+    model = request.getfixturevalue(stack)
+    frames = _frames(tmp_path)
+    table = FeatureTable(model, 64, batch=16, disk_dir=str(tmp_path / "tables"), progress=False, engine="auto")
+    filled = table.table(frames)
+    selection = table.engine.selection
+    assert selection is not None and selection.calibrated
+    candidates = [n for n in engines.AUTO_ENGINES if engines.installed(n)]
+    assert sorted(selection.measured) == sorted(candidates)
+    for name, measured in selection.measured.items():
+        assert "unavailable" not in measured, (name, measured)
+        assert measured["rel_error_vs_eager"] <= engines.ENGINE_TOLERANCE
+    assert table.engine.engine == engines.pick(selection.measured)
+    for got, ref in zip(filled, _eager_table_as_before_engines(model, frames), strict=True):
+        assert _rel(got, ref) <= engines.ENGINE_TOLERANCE
+
+
+@pytest.mark.parametrize("stack", ["paper_model", "a3c_model"])
+def test_rl_eval_frames_on_an_onnx_engine_match_eager_at_any_batch(stack, request):
+    pytest.importorskip("onnxruntime")
+    model = request.getfixturevalue(stack)
+    run = FrozenEngine("onnxruntime")
+    rgb = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (3, 64, 64, 3), dtype=np.uint8))
+    for rows in (2, 1, 3):  # built on the first call's batch of 2: one row padded, then two slices
+        got = run.features(model, rgb[:rows])
+        with torch.inference_mode():
+            ref = model.frozen_features(rgb[:rows])
+        assert run.engine == "onnxruntime" and len(got) == len(ref)
+        for g, r in zip(got, ref, strict=True):
+            assert g.shape == r.shape and _rel(g, r) <= engines.ENGINE_TOLERANCE
