@@ -334,8 +334,10 @@ class MVFMLightning(L.LightningModule):
         for part in (rollout.actions, rollout.rewards, rollout.dones):
             self.rollouts_digest.update(part.numpy().tobytes())
         now = time.perf_counter()
+        update_s = None  # wall time since the previous update ended (none for an invocation's first)
         if self._t_last is not None:  # env steps/s over the whole update (collection + learning), smoothed
-            sps = steps / max(now - self._t_last, 1e-9)
+            update_s = now - self._t_last
+            sps = steps / max(update_s, 1e-9)
             self._sps = sps if self._sps is None else 0.8 * self._sps + 0.2 * sps
         self._t_last = now
         logs = {"env_steps": float(self.env_steps)}
@@ -352,6 +354,8 @@ class MVFMLightning(L.LightningModule):
                             "train/rolling_episodes": float(self.episodes.count()),
                             "train/rolling_policy_episodes": float(self.episodes.policy_count()),
                             "train/env_steps": float(self.env_steps)})
+            if update_s is not None:  # unsmoothed, for `mvfm bench ddp`
+                metrics["train/update_s"] = update_s
             metrics.update({f"train/{k}": float(v) for k, v in rollout.stats.items()})
             policy_sr, policy_spl = self.episodes.policy_success_rate(), self.episodes.policy_spl()
             if policy_sr is not None:  # the episodes the oracle did not steer (DAgger), i.e. the policy's own skill

@@ -373,7 +373,7 @@ def test_an_env_count_beyond_memory_is_refused_before_any_env_starts_and_leaves_
     assert list(tmp_path.iterdir()) == []  # no run folder
 
 
-TIMED_METRICS = {"train/env_steps_per_s"}
+TIMED_METRICS = {"train/env_steps_per_s", "train/update_s"}
 """The metrics that measure wall-clock time (docs/integrity.md, Determinism): the only ones two seeded runs differ in."""
 
 
