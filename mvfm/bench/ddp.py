@@ -26,19 +26,25 @@ import sys
 import tempfile
 from pathlib import Path
 
-EXAMPLE = ("example: mvfm bench ddp --processes 1,2 --total-envs 4 --per-rank-envs split,same --warmup 5 --updates 20 "
-           "--repeats 3")
+EXAMPLES = """\
+examples:
+  mvfm bench ddp                     # 1 against 2 processes on configs/tiny.yaml, 2 envs in all, no heads
+  mvfm bench ddp --processes 1,2 --total-envs 4 --per-rank-envs split,same --updates 20 --repeats 3
+  mvfm bench ddp --heads det,seg,dep --meta --pretrained latest --total-envs 4
+"""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from mvfm.commands import switch_option
 
-    p.epilog = EXAMPLE
+    p.epilog = EXAMPLES
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides of every run, as rl fit's")
     p.add_argument("--config", default="configs/tiny.yaml", help="rl fit --config; 'none': the config's "
                    "defaults and the overrides alone (default configs/tiny.yaml)")
     p.add_argument("--env", default=None, help="rl fit --env (default: the config's)")
     p.add_argument("--heads", default="none", help="rl fit --heads: comma-separated heads or 'none' (default none)")
+    p.add_argument("--pretrained", default=None, help="rl fit --pretrained: the folder of backbone.pt and the heads' "
+                   "checkpoints, or 'latest' (default: none, freshly initialised weights)")
     switch_option(p, "meta", False, "meta-SGD")
     p.add_argument("--processes", default="1,2", help="comma-separated process counts; 1 is always run (default 1,2)")
     p.add_argument("--total-envs", type=int, default=2, help="envs of the whole run (default 2)")
@@ -61,6 +67,8 @@ def fit_command(args: argparse.Namespace, processes: int, num_envs: int, run_dir
         cmd += ["--config", args.config]
     if args.env:
         cmd += ["--env", args.env]
+    if args.pretrained:
+        cmd += ["--pretrained", args.pretrained]
     total = args.warmup + args.updates
     cmd += [*args.overrides, f"rl.num_envs={num_envs}", f"rl.torch_threads={args.threads}",
             f"trainer.max_updates={total}", "trainer.max_env_steps=null", "trainer.max_time=null",
@@ -157,6 +165,7 @@ def run(args: argparse.Namespace) -> dict:
         print(f"{row['processes']} processes ({row['per_rank_envs']}, {row['num_envs_per_rank']} envs each): "
               f"{row['ratio_vs_1']:.2f}x the env steps/s of 1 process with {rows[0]['total_envs']} envs", flush=True)
     return {"benchmark": "ddp", "config": args.config, "env": args.env, "heads": args.heads, "meta": bool(args.meta),
+            "pretrained": args.pretrained,
             "overrides": list(args.overrides), "rollout_steps": rollout_steps, "total_envs": args.total_envs,
             "warmup_updates": args.warmup, "timed_updates": args.updates, "repeats": args.repeats,
             "torch_threads": args.threads, "rows": rows}

@@ -3,8 +3,9 @@
 The command lines come from the code blocks of README.md, docs/*.md and docs/results/*.md and from the examples in
 every subcommand's ``--help`` epilog. Each one is parsed by the real parser (``mvfm.cli.build_parser``, with
 abbreviated flags refused: a documented flag must be spelt out, or a renamed flag would still match its old
-prefix). Where a handler reads further, that is checked without training: ``rl fit`` and ``ablate`` load their
-config with every override (an unknown key fails), ``pretrain`` loads its recipe with its overrides, the room ids
+prefix). Where a handler reads further, that is checked without training: ``rl fit``, ``ablate`` and ``bench ddp``
+(the ``rl fit`` of each of its runs) load their config with every override (an unknown key fails), ``pretrain``
+loads its recipe with its overrides, the room ids
 and heads named exist, and a path under ``configs/`` or ``pretrain/`` is a file shipped inside the package (so it
 works from a wheel too). The cheap commands (``envs list``, ``heads list|show``, ``models list|show``, ``sim
 rooms``, ``pretrain --keys``, ``--help``) run for real. The test runs in an empty folder, as a user of a wheel would.
@@ -192,6 +193,11 @@ def check_command(argv: list[str]) -> None:
         _check_ablate(args)
     elif command[:1] == ("pretrain",):
         _check_pretrain(args)
+    elif command == ("bench", "ddp"):  # the rl fit every run of it starts
+        from mvfm.bench.ddp import _settings, fit_command
+
+        for processes, _mode, num_envs in _settings(args):
+            _check_fit(parse(build_parser(), fit_command(args, processes, num_envs, "runs/rl", "check")))
     elif command == ("rl", "eval"):
         _env(args.env)
     elif command in {("sim", "render"), ("sim", "walk")}:
