@@ -5,9 +5,8 @@ every subcommand's ``--help`` epilog. Each one is parsed by the real parser (``m
 abbreviated flags refused: a documented flag must be spelt out, or a renamed flag would still match its old
 prefix). Where a handler reads further, that is checked without training: ``rl fit``, ``ablate`` and ``bench ddp``
 (the ``rl fit`` of each of its runs) load their config with every override (an unknown key fails), ``pretrain``
-loads its recipe with its overrides, the room ids
-and heads named exist, and a path under ``configs/`` or ``pretrain/`` is a file shipped inside the package (so it
-works from a wheel too). The cheap commands (``envs list``, ``heads list|show``, ``models list|show``, ``sim
+loads its recipe with its overrides, the room ids and heads named exist, and a path under ``configs/`` or
+``pretrain/`` is a file shipped inside the package (so it works from a wheel too). The cheap commands (``envs list``, ``heads list|show``, ``models list|show``, ``sim
 rooms``, ``pretrain --keys``, ``--help``) run for real. The test runs in an empty folder, as a user of a wheel would.
 """
 
