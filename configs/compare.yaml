@@ -18,7 +18,7 @@ rl:
   imitation_updates: 900
   feature_table_dir_mb: 20480   # D's and A's train tables and both models' test-scene tables
 trainer:
-  max_updates: 1200
+  max_steps: 1200
   max_env_steps: 384000
   max_time: null                # the budget is env steps, not time
-  checkpoint_every_updates: 100
+  checkpoint_every_n_steps: 100

@@ -11,9 +11,9 @@ model:
   backbone: resnet18
 rl:
   vector_env: sync
-  torch_threads: 1
   lr: 0.0005
   feature_table_mb: 8192
 trainer:
-  max_updates: 200000
-  log_every_updates: 20
+  num_threads: 1
+  max_steps: 200000
+  log_every_n_steps: 20

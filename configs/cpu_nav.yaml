@@ -20,7 +20,6 @@ model:
 rl:
   num_envs: 16
   vector_env: sync
-  torch_threads: 1
   meta: false
   lr: 0.001
   imitation_updates: 6000
@@ -28,7 +27,8 @@ rl:
   feature_table_mb: 12288       # bounds tables held in memory only: the 88 plans' 7.9 GiB are memory-mapped from disk
   feature_table_dir_mb: 16384
 trainer:
-  max_updates: 8000
+  num_threads: 1
+  max_steps: 8000
   max_time: "00:01:35:00"
-  checkpoint_every_updates: 250
-  log_every_updates: 20
+  checkpoint_every_n_steps: 250
+  log_every_n_steps: 20

@@ -14,10 +14,10 @@ model:
 rl:
   num_envs: 16
   vector_env: sync
-  torch_threads: 1
   feature_table_mb: 12288
   feature_table_dir_mb: 20480
 trainer:
-  max_updates: 8000
+  num_threads: 1
+  max_steps: 8000
   max_time: "00:01:35:00"
-  log_every_updates: 20
+  log_every_n_steps: 20

@@ -20,11 +20,11 @@ model:
 rl:
   num_envs: 8
   vector_env: sync
-  torch_threads: 1
   meta: false
   lr: 0.002
   imitation_updates: 800
   imitation_coef: 0.5
 trainer:
-  max_updates: 1000
-  checkpoint_every_updates: 250
+  num_threads: 1
+  max_steps: 1000
+  checkpoint_every_n_steps: 250

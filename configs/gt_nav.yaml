@@ -17,14 +17,14 @@ heads:
 rl:
   num_envs: 16
   vector_env: sync
-  torch_threads: 1
   meta: false
   lr: 0.001
   imitation_updates: 400
   imitation_coef: 0.2
   feature_table_mb: 8192
 trainer:
-  max_updates: 200000
+  num_threads: 1
+  max_steps: 200000
   max_time: "00:00:55:00"
-  checkpoint_every_updates: 250
-  log_every_updates: 20
+  checkpoint_every_n_steps: 250
+  log_every_n_steps: 20

@@ -8,5 +8,5 @@ rl:
   num_envs: 2
   lr: 0.0005
 trainer:
-  max_updates: 400
-  checkpoint_every_updates: 100
+  max_steps: 400
+  checkpoint_every_n_steps: 100

@@ -9,7 +9,8 @@ packaged config of that name.
 :func:`load_structured` is the loader both use: the dataclass schema's defaults, then YAML layers, then
 ``key=value`` overrides, each merged with OmegaConf and validated as it arrives, so an unknown key or a wrong
 type names the key, the file or override it came from, and the valid keys with their field docs (the words of those
-messages are a :class:`Wording`: the rl configs keep their own).
+messages are a :class:`Wording`: the rl configs keep their own). A key a schema renamed still loads under its old
+name, with a :class:`DeprecatedKeyWarning` (:func:`rename_keys`).
 
 :func:`load_yaml_mapping` reads every YAML file users write with one-line errors: a syntax error, a top level that
 is not a mapping of sections, or a bad interpolation becomes one :class:`ConfigFileError` (a ``ValueError``, so the
@@ -19,12 +20,14 @@ CLI prints it as one ``mvfm: error:`` line) naming the file, the line and column
 from __future__ import annotations
 
 import ast
+import copy
 import dataclasses
 import inspect
 import os
 import re
 import typing
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
@@ -39,6 +42,10 @@ T = TypeVar("T")
 
 class ConfigFileError(ValueError):
     """A YAML file mvfm could not use, with the file, the place and the fix in its message."""
+
+
+class DeprecatedKeyWarning(FutureWarning):
+    """A config key was written under its old name (a schema's ``renamed_keys``); it is read as the new one."""
 
 
 def load_yaml_mapping(path: str | os.PathLike, what: str = "config file", example: str = "rl: {num_envs: 2}") \
@@ -191,11 +198,15 @@ def file_layers(kind: Kind, name: str | os.PathLike | Traversable, what: str, ex
 
 def field_docs(cls: type) -> dict[str, str]:
     """The attribute docstrings of a dataclass (the string literal under each field); a field without one takes
-    the docstring of the same field of the dataclass ``cls.field_docs_from`` names, where it names one (a section
-    that offers another schema's options, such as ``mvfm.rl.config.EnvConfig``)."""
+    the docstring of the same field in a dataclass it derives from (``mvfm.engine.TrainerConfig``'s shared keys),
+    else of the dataclass ``cls.field_docs_from`` names, where it names one (a section that offers another schema's
+    options, such as ``mvfm.rl.config.EnvConfig``)."""
     source = getattr(cls, "field_docs_from", None)
     names = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
     docs = {k: v for k, v in field_docs(source).items() if k in names} if isinstance(source, type) else {}
+    for base in reversed(cls.__mro__[1:-1] if isinstance(cls, type) else ()):  # inherited fields: their docs
+        if dataclasses.is_dataclass(base):
+            docs.update({k: v for k, v in field_docs(base).items() if k in names})
     try:
         tree = ast.parse(inspect.getsource(cls))
     except (OSError, TypeError):
@@ -276,6 +287,76 @@ def _explain(source: str, exc: Exception, wording: Wording) -> str:
     return f"{source}: {wording.bad_value(full_key, field, reason)}"
 
 
+def renamed_keys(schema: type) -> dict[str, str]:
+    """``schema``'s renamed keys, old dotted name -> new dotted name (its ``renamed_keys`` class attribute)."""
+    return dict(getattr(schema, "renamed_keys", None) or {})
+
+
+def deprecated_key_message(source: str, old: str, new: str) -> str:
+    """The one line that says a config key is written under its old name."""
+    return f"{source}: config key {old} is deprecated: use {new}"
+
+
+def rename_keys(data: Mapping[str, Any], renamed: Mapping[str, str], source: str, *,
+                error: type[Exception] = ValueError, warn: bool = True) -> dict[str, Any]:
+    """A copy of the nested mapping ``data`` with every old key of ``renamed`` moved to its new name.
+
+    Each old key found is one :class:`DeprecatedKeyWarning` naming ``source`` and the replacement (``warn``: off
+    for stored configs, such as a checkpoint's, which the user did not write). A mapping that sets an old key and
+    its new one to different values is refused with ``error``: which one was meant cannot be told.
+    """
+    out = copy.deepcopy(dict(data))
+    for old, new in renamed.items():
+        found, value = _pop_path(out, old.split("."))
+        if not found:
+            continue
+        present, current = _get_path(out, new.split("."))
+        if present and current != value:
+            raise error(f"{source}: sets both {old}={value!r} and {new}={current!r}; {old} is the deprecated name "
+                        f"of {new}: keep {new} only")
+        if warn:
+            warnings.warn(deprecated_key_message(source, old, new), DeprecatedKeyWarning, stacklevel=3)
+        _set_path(out, new.split("."), value)
+    return out
+
+
+def rename_override(item: str, renamed: Mapping[str, str], warn: bool = True) -> str:
+    """A ``key=value`` override with an old key written under its new name (a :class:`DeprecatedKeyWarning`)."""
+    key, sep, value = item.partition("=")
+    if not sep or key.strip() not in renamed:
+        return item
+    new = renamed[key.strip()]
+    if warn:
+        warnings.warn(deprecated_key_message(f"override {item!r}", key.strip(), new), DeprecatedKeyWarning,
+                      stacklevel=3)
+    return f"{new}={value}"
+
+
+def _get_path(data: Mapping[str, Any], path: list[str]) -> tuple[bool, Any]:
+    node: Any = data
+    for part in path:
+        if not isinstance(node, Mapping) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def _pop_path(data: dict[str, Any], path: list[str]) -> tuple[bool, Any]:
+    found, parent = _get_path(data, path[:-1])
+    if not found or not isinstance(parent, dict) or path[-1] not in parent:
+        return False, None
+    return True, parent.pop(path[-1])
+
+
+def _set_path(data: dict[str, Any], path: list[str], value: Any) -> None:
+    node = data
+    for part in path[:-1]:
+        if not isinstance(node.get(part), dict):
+            node[part] = {}
+        node = node[part]
+    node[path[-1]] = value
+
+
 def load_structured(schema: type[T], layers: Sequence[tuple[str, dict[str, Any]]] = (),
                     overrides: Sequence[str | tuple[str, dict[str, Any]]] = (), *,
                     error: type[Exception] = ValueError, wording: Wording = Wording()) -> T:
@@ -286,19 +367,27 @@ def load_structured(schema: type[T], layers: Sequence[tuple[str, dict[str, Any]]
     override is merged and validated as it arrives; an unknown key or a value of the wrong type raises ``error``
     with the file or override that brought it, then ``wording``'s message: by default "unknown key 'a.b'" and
     the valid keys of that section with their docs, or the key and the type it wants.
+
+    A key the schema renamed (its ``renamed_keys``, old -> new) is read as its new name wherever it is written, in
+    a layer or an override, with one :class:`DeprecatedKeyWarning` line naming the replacement; a layer that sets
+    both names to different values is refused (:func:`rename_keys`). Overrides apply in their order, whichever
+    name each uses.
     """
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
+    renamed = renamed_keys(schema)
     merged = OmegaConf.structured(schema)
-    steps: list[tuple[str, Any]] = list(layers)
+    steps: list[tuple[str, Any]] = [(source, rename_keys(data, renamed, source, error=error) if renamed else data)
+                                    for source, data in layers]
     for item in overrides:
         if not isinstance(item, str):
-            steps.append(item)
+            source, data = item
+            steps.append((source, rename_keys(data, renamed, source, error=error) if renamed else data))
         elif "=" not in item:
             raise error(wording.not_key_value(item))
         else:
-            steps.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+            steps.append((f"override {item!r}", OmegaConf.from_dotlist([rename_override(item, renamed)])))
     for source, data in steps:
         try:
             merged = OmegaConf.merge(merged, data)

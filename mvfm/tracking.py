@@ -42,7 +42,7 @@ def tracking_uri_in(runs_dir: str | os.PathLike) -> str:
 
 DEFAULT_TRACKING_URI = tracking_uri_in("runs")
 """The MLflow store every command logs to and reads from unless told otherwise: ``sqlite:///runs/mlflow.db``
-(``rl fit``'s ``trainer.mlflow_uri``, ``pretrain``, ``ablate``, ``rl eval``, ``rl curves``, ``report``); a
+(``rl fit``'s ``trainer.tracking_uri``, ``pretrain``, ``ablate``, ``rl eval``, ``rl curves``, ``report``); a
 command's ``--runs-dir DIR`` moves it to ``DIR/mlflow.db``."""
 
 
@@ -86,7 +86,7 @@ def check_tracking_uri(uri: str, option: str = "--tracking-uri", create: bool = 
                 kind = "is a folder" if db.is_dir() else "does not exist"
                 raise ValueError(f"{option} {uri}: there is no MLflow store there ({db} {kind}); pass the "
                                  "--tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, "
-                                 "trainer.mlflow_uri of `mvfm rl fit`)")
+                                 "trainer.tracking_uri of `mvfm rl fit`)")
             return
         try:
             db.parent.mkdir(parents=True, exist_ok=True)

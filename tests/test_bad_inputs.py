@@ -32,7 +32,7 @@ def _fail(capsys, *argv: str) -> str:
 
 
 def _fit(tmp_path, *extra: str) -> list[str]:
-    return ["rl", "fit", "--env", TOY_ENV, *TINY, f"trainer.run_dir={tmp_path / 'runs'}", "trainer.max_updates=1",
+    return ["rl", "fit", "--env", TOY_ENV, *TINY, f"trainer.run_dir={tmp_path / 'runs'}", "trainer.max_steps=1",
             *extra]
 
 
@@ -44,7 +44,7 @@ def _no_run_folders(tmp_path) -> None:
 # -- config files and values ------------------------------------------------------------------------------------
 # (id, the --config file's text or None, extra arguments, the exact line; {config} is the file's path)
 CONFIG_CASES = [
-    ("yaml-syntax", "rl: {num_envs: 2\ntrainer:\n  max_updates: 3\n", [],
+    ("yaml-syntax", "rl: {num_envs: 2\ntrainer:\n  max_steps: 3\n", [],
      "config file {config}: YAML syntax error at line 2, column 8: did not find expected ',' or '}}'; fix the file "
      "there (YAML: `key: value`, one section per indented block, lists as [a, b], quotes around values with ':' or "
      "'#')"),
@@ -53,11 +53,11 @@ CONFIG_CASES = [
      "`key: value` pairs under them (e.g. rl: {{num_envs: 2}})"),
     ("yaml-typo", "rl:\n  num_env: 2\n", [],
      "config file {config}: unknown config key 'rl.num_env'; valid keys of rl: num_envs, vector_env, overlap, "
-     "torch_threads, start_method, rollout_steps, gamma, gae_tau, lr, value_coef, entropy_coef, max_grad_norm, meta, "
+     "start_method, rollout_steps, gamma, gae_tau, lr, value_coef, entropy_coef, max_grad_norm, meta, "
      "meta_every_steps, meta_lr, meta_first_order, meta_adapt, interaction_hidden, bootstrap_truncation, "
      "imitation_updates, imitation_epochs, imitation_beta_start, imitation_coef, curriculum_start_steps, "
      "curriculum_end_steps, curriculum_updates, feature_cache, feature_cache_mb, feature_table, feature_table_mb, "
-     "feature_table_dir, feature_table_dir_mb, seed"),
+     "feature_table_dir, feature_table_dir_mb"),
     ("yaml-type", "rl:\n  meta: maybe\n", [],
      "config file {config}: config key rl.meta must be bool (Value 'maybe' is not a valid bool (type str)); e.g. "
      "rl.meta=true"),

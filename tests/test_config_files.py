@@ -147,12 +147,12 @@ def test_one_head_recipes_on_their_shared_file_are_the_recipes_they_were(name):
 
 
 def test_defaults_name_whole_files_and_groups_in_their_order(tmp_path):
-    (tmp_path / "base.yaml").write_text("defaults: [tiny]\nrl: {num_envs: 3}\ntrainer: {max_updates: 9}\n")
+    (tmp_path / "base.yaml").write_text("defaults: [tiny]\nrl: {num_envs: 3}\ntrainer: {max_steps: 9}\n")
     (tmp_path / "top.yaml").write_text(f"defaults:\n  - {tmp_path / 'base.yaml'}\n  - model: tiny\n"
-                                       "trainer: {max_updates: 7}\n")
+                                       "trainer: {max_steps: 7}\n")
     cfg = load_config(str(tmp_path / "top.yaml"))
     tiny = load_config("tiny")
-    assert cfg.rl.num_envs == 3 and cfg.trainer.max_updates == 7  # a later layer wins, the file's own keys last
+    assert cfg.rl.num_envs == 3 and cfg.trainer.max_steps == 7  # a later layer wins, the file's own keys last
     assert cfg.env == tiny.env and cfg.model.backbone == "resnet18"
     (tmp_path / "a.yaml").write_text(f"defaults: [{tmp_path / 'b.yaml'}]\n")
     (tmp_path / "b.yaml").write_text(f"defaults: [{tmp_path / 'a.yaml'}]\n")

@@ -37,9 +37,9 @@ def test_rl_fit_and_its_config_default_to_it():
     from mvfm.evaluation.report import DEFAULT_TRACKING_URI as report_default
     from mvfm.rl.config import TrainerConfig
 
-    assert TrainerConfig().mlflow_uri == DEFAULT_TRACKING_URI == report_default
-    assert fit_config(parse(build_parser(), ["rl", "fit"])).trainer.mlflow_uri == DEFAULT_TRACKING_URI
-    assert fit_config(parse(build_parser(), ["rl", "fit", "--runs-dir", "r"])).trainer.mlflow_uri \
+    assert TrainerConfig().tracking_uri == DEFAULT_TRACKING_URI == report_default
+    assert fit_config(parse(build_parser(), ["rl", "fit"])).trainer.tracking_uri == DEFAULT_TRACKING_URI
+    assert fit_config(parse(build_parser(), ["rl", "fit", "--runs-dir", "r"])).trainer.tracking_uri \
         == tracking_uri_in("r")
 
 
@@ -50,7 +50,21 @@ def test_pretrain_defaults_to_the_store_of_its_runs_dir(monkeypatch, tmp_path):
     opened = []
     monkeypatch.setattr(pretrain, "mlflow_logger", lambda uri, experiment, run_dir: opened.append(uri))
     monkeypatch.chdir(tmp_path)
-    pretrain._make_logger(Recipe(), pretrain.RunOptions(runs_dir="runs"), Path("runs"), tmp_path / "runs" / "r")
+    uri = pretrain.resolved_tracking_uri(Recipe(), pretrain.RunOptions(runs_dir="runs"), Path("runs"))
+    pretrain._make_logger(Recipe().experiment, uri, tmp_path / "runs" / "r")
     # the same store as rl fit's default from this folder, named by its absolute path
     assert tracking.sqlite_path(opened[0]) == (tmp_path / "runs" / "mlflow.db").resolve()
     assert tracking.sqlite_path(DEFAULT_TRACKING_URI).resolve() == (tmp_path / "runs" / "mlflow.db").resolve()
+
+
+def test_pretrain_takes_the_recipe_s_tracking_uri_and_the_flag_wins(tmp_path):
+    from mvfm.perception.pretrain import RunOptions, resolved_tracking_uri
+    from mvfm.perception.recipe import load_recipe
+
+    runs = tmp_path / "runs"
+    other = load_recipe(None, ["trainer.tracking_uri=sqlite:///elsewhere.db"])
+    assert resolved_tracking_uri(other, RunOptions(runs_dir=str(runs)), runs) == "sqlite:///elsewhere.db"
+    assert resolved_tracking_uri(other, RunOptions(tracking_uri="sqlite:///flag.db"), runs) == "sqlite:///flag.db"
+    assert resolved_tracking_uri(other, RunOptions(tracking_uri="none"), runs) is None
+    assert resolved_tracking_uri(load_recipe(None, ["trainer.tracking_uri=none"]), RunOptions(), runs) is None
+    assert resolved_tracking_uri(load_recipe(None), RunOptions(), runs) == tracking_uri_in(runs.resolve())

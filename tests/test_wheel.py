@@ -19,7 +19,7 @@ assert Path(mvfm.__file__).resolve().is_relative_to(Path(sys.argv[1]).resolve())
 from mvfm.rl.config import load_config
 cfg = load_config("configs/tiny.yaml", ["model=tiny"])   # no configs/ here: the packaged config
 assert cfg.env.rooms == ["kitchen_01", "bathroom_01"] and cfg.model.backbone == "resnet18", cfg
-assert load_config("demo").trainer.max_updates == 1000
+assert load_config("demo").trainer.max_steps == 1000
 from mvfm.perception.recipe import default_recipe_path, load_recipe
 assert load_recipe("pretrain/tiny.yaml").experiment == "pretrain-tiny"
 assert load_recipe(default_recipe_path("all")).experiment == "pretrain-all"

@@ -68,7 +68,7 @@ def _config(args, heads: str, meta: bool, size: int, num_envs: int, overlap: boo
         f"env.name={args.env}", f"env.frame_size_px={size}", "env.max_steps=50", "env.fixed_arrangement=true",
         f"env.offline_cache_dir={args.offline_cache_dir}", f"model.backbone={args.backbone}",
         f"heads.names=[{','.join(names)}]", f"rl.meta={str(meta).lower()}", f"rl.num_envs={num_envs}",
-        f"rl.vector_env={args.vector_env}", "trainer.mlflow_uri=null", f"rl.overlap={str(overlap).lower()}",
+        f"rl.vector_env={args.vector_env}", "trainer.tracking_uri=null", f"rl.overlap={str(overlap).lower()}",
         f"rl.feature_table={str(_settings(getattr(args, 'feature_table', True))[-1]).lower()}",
         f"model.frozen_precision={getattr(args, 'precision', 'fp32')}",
         f"rl.feature_table_dir={getattr(args, 'feature_table_dir', None) or 'null'}",

@@ -32,18 +32,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "      --eval-max-steps 200 --offline-cache-dir runs/offline_cache --name cpu88\n"
         "  # each child a Ray task of 2 CPUs, on a Ray instance started on this machine for the sweep\n"
         "  mvfm ablate --models A,D --seeds 0,1 --config configs/compare.yaml --name ray1 \\\n"
-        "      --launcher ray --cpus-per-child 2 rl.torch_threads=2\n"
+        "      --launcher ray --cpus-per-child 2 trainer.num_threads=2\n"
         "  # on a running Ray cluster (`ray start --head` on its head node), at most 8 children at once\n"
         "  mvfm ablate --models A,D --seeds 0,1 --config configs/compare.yaml --name ray2 \\\n"
         "      --launcher ray --ray-address auto --jobs 8\n"
         "  # one SLURM job array, from a login node; --slurm-executor local runs the same jobs on this machine\n"
         "  mvfm ablate --models A,D --seeds 0,1 --config configs/compare.yaml --name slurm1 \\\n"
         "      --launcher slurm --slurm-partition cpu --slurm-time-min 720 --cpus-per-child 4 \\\n"
-        "      --slurm-mem-gb 16 --slurm-option account=nav rl.torch_threads=4",
+        "      --slurm-mem-gb 16 --slurm-option account=nav trainer.num_threads=4",
     )
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides applied to every model")
     p.add_argument("--models", required=True, help="comma-separated model names (`mvfm models list`)")
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (rl.seed of each run; default 0,1,2)")
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (trainer.seed of each run; default 0,1,2)")
     p.add_argument("--name", required=True, help="sweep name: its folder <runs-dir>/ablate/<name> and its MLflow "
                    "parent run")
     p.add_argument("--config", default=None, help="the rl fit config YAML every model trains with")
@@ -67,8 +67,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="evaluate in offline-graph mode with feature tables (`mvfm rl eval --offline-cache-dir`)")
     p.add_argument("--jobs", type=int, default=None,
                    help="children trained and evaluated at once. local: this many (default 1); each uses "
-                   "rl.torch_threads threads, so keep jobs x rl.torch_threads <= the cores (e.g. --jobs 2 with "
-                   "rl.torch_threads=1 on 2 cores). ray: at most this many Ray tasks in flight (default: as many as "
+                   "trainer.num_threads threads, so keep jobs x trainer.num_threads <= the cores (e.g. --jobs 2 with "
+                   "trainer.num_threads=1 on 2 cores). ray: at most this many Ray tasks in flight (default: as many as "
                    "the cluster's CPUs take, --cpus-per-child each). slurm: the job array's parallelism (%%N; "
                    "default: SLURM's limits)")
     p.add_argument("--launcher", default="local", choices=LAUNCHERS,
@@ -76,7 +76,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "each) or slurm (one SLURM job array through submitit)")
     p.add_argument("--cpus-per-child", type=float, default=None,
                    help="ray and slurm: CPUs each child asks for (Ray num_cpus, SLURM --cpus-per-task; default 1); "
-                   "match rl.torch_threads")
+                   "match trainer.num_threads")
     p.add_argument("--ray-address", default=None,
                    help="ray: the cluster to run on (ray.init(address=...): auto, HOST:PORT or ray://HOST:10001; "
                    "default: a Ray instance started on this machine, on 127.0.0.1, for the sweep)")

@@ -106,8 +106,8 @@ def _demo(args) -> int:
         resume = ["--resume"] if glob.glob(os.path.join(runs, "rl", "demo", "checkpoints", "*.ckpt")) else []
         cmd = ["rl", "fit", *resume, "--heads", "det,seg,dep", "--config", "configs/demo.yaml",
                *(["--pretrained", pretrained] if pretrained else []),
-               f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.mlflow_uri={uri}",
-               f"trainer.max_updates={args.updates}", f"trainer.checkpoint_every_updates={max(1, args.updates // 4)}",
+               f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.tracking_uri={uri}",
+               f"trainer.max_steps={args.updates}", f"trainer.checkpoint_every_n_steps={max(1, args.updates // 4)}",
                f"rl.imitation_updates={args.updates * 4 // 5}",
                f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}",
                f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]

@@ -14,7 +14,7 @@ from mvfm.tracking import DEFAULT_TRACKING_URI, tracking_uri_in
 FIT_EXAMPLES = """\
 examples:
   mvfm rl fit --heads det,seg,dep --config configs/tiny.yaml --pretrained latest
-  mvfm rl fit --model D --config configs/cpu_nav.yaml rl.num_envs=4 trainer.max_updates=2000
+  mvfm rl fit --model D --config configs/cpu_nav.yaml rl.num_envs=4 trainer.max_steps=2000
   mvfm rl fit --heads none --no-meta --tracking-uri none    # plain A3C, no MLflow
   mvfm rl fit --resume runs/rl/<run>                        # continue from its newest checkpoint
   mvfm rl fit --keys                                        # every config key with its meaning
@@ -49,11 +49,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="continue a run: RUN_DIR (its newest checkpoint that reads back), a .ckpt of it, or the run "
                           "named by trainer.run_name")
     fit.add_argument("--tracking-uri", default=None, metavar="URI",
-                     help="MLflow tracking URI, 'none' for no MLflow (the same as trainer.mlflow_uri=URI|null; "
+                     help="MLflow tracking URI, 'none' for no MLflow (the same as trainer.tracking_uri=URI|null; "
                           f"default {DEFAULT_TRACKING_URI})")
     fit.add_argument("--runs-dir", default=None, metavar="DIR",
                      help="outputs folder, as pretrain's: runs in DIR/rl/<run_name> (trainer.run_dir=DIR/rl) and "
-                          "MLflow in sqlite:///DIR/mlflow.db unless --tracking-uri or trainer.mlflow_uri says "
+                          "MLflow in sqlite:///DIR/mlflow.db unless --tracking-uri or trainer.tracking_uri says "
                           "otherwise (default: trainer.run_dir, runs/rl)")
     fit.add_argument("--keys", action="store_true", help="list every config key with its meaning and exit")
     deprecated_debug_flag(fit)
@@ -97,12 +97,13 @@ def fit_overrides(args: argparse.Namespace) -> list[str]:
     if args.meta is not None:
         out.append(f"rl.meta={str(args.meta).lower()}")
     if getattr(args, "tracking_uri", None) is not None:
-        out.append(f"trainer.mlflow_uri={'null' if args.tracking_uri.lower() == 'none' else args.tracking_uri}")
+        out.append(f"trainer.tracking_uri={'null' if args.tracking_uri.lower() == 'none' else args.tracking_uri}")
     runs_dir = getattr(args, "runs_dir", None)
     if runs_dir is not None:
         out.append(f"trainer.run_dir={os.path.join(runs_dir, 'rl')}")
-        if args.tracking_uri is None and not any(o.startswith("trainer.mlflow_uri=") for o in args.overrides):
-            out.append(f"trainer.mlflow_uri={tracking_uri_in(runs_dir)}")
+        if args.tracking_uri is None and not any(o.startswith(("trainer.tracking_uri=", "trainer.mlflow_uri="))
+                                                for o in args.overrides):
+            out.append(f"trainer.tracking_uri={tracking_uri_in(runs_dir)}")
     return out
 
 

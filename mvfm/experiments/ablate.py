@@ -9,7 +9,7 @@ report) and ``status.json``. Each child is one MLflow run under the sweep's pare
 evaluation JSON. The reference agents (``random``, ``oracle``) are evaluated on the same episodes as children too.
 
 Every stage runs the real CLI in a subprocess (what a user would type, and a crash stays in its child);
-``jobs`` children run at once (``--jobs``: on a machine with 2 cores, 2 children of ``rl.torch_threads=1``
+``jobs`` children run at once (``--jobs``: on a machine with 2 cores, 2 children of ``trainer.num_threads=1``
 each), taken in the order of :meth:`SweepSpec.children`, and share the feature tables on disk (a table that two
 children need at once is filled by one while the other waits on its lock). Started
 again, a sweep skips finished children, resumes a child from its last checkpoint, and re-runs a missing
@@ -107,7 +107,9 @@ test_config_files.py proves each equal): a sweep recorded with one of them and n
 
 def resolved_config_sha256(config: str | None) -> str | None:
     """sha256 of the keys of ``config`` (its ``defaults`` composed) that differ from :class:`FitConfig`'s defaults,
-    as sorted JSON: equal for files that load to the same config, and unchanged when the schema gains a key."""
+    as sorted JSON: equal for files that load to the same config, and unchanged when the schema gains a key or
+    renames one (a renamed key is hashed under its first name, :attr:`FitConfig.renamed_keys`, so that sweeps
+    recorded before the renaming continue)."""
     if config is None:
         return None
     def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -116,8 +118,10 @@ def resolved_config_sha256(config: str | None) -> str | None:
             out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
         return out
 
+    first_name = {new: old for old, new in FitConfig.renamed_keys.items()}
     default = flat(to_dict(FitConfig()))
-    loaded = {k: v for k, v in flat(to_dict(load_config(config))).items() if k not in default or default[k] != v}
+    loaded = {first_name.get(k, k): v for k, v in flat(to_dict(load_config(config))).items()
+              if k not in default or default[k] != v}
     return hashlib.sha256(json.dumps(loaded, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -624,8 +628,8 @@ class Sweep:
             args += ["--config", self.spec.config]
         if self.spec.pretrained:
             args += ["--pretrained", self.spec.pretrained]
-        args += [*self.spec.overrides, f"rl.seed={seed}", f"trainer.run_dir={self.dir}", f"trainer.run_name={name}",
-                 f"trainer.mlflow_uri={self.tracking_uri}", f"trainer.mlflow_run_id={run_id}",
+        args += [*self.spec.overrides, f"trainer.seed={seed}", f"trainer.run_dir={self.dir}", f"trainer.run_name={name}",
+                 f"trainer.tracking_uri={self.tracking_uri}", f"trainer.mlflow_run_id={run_id}",
                  "trainer.progress_bar=false"]
         if any((folder / "checkpoints").glob("*.ckpt")):
             args += ["--resume", str(folder)]
@@ -670,7 +674,7 @@ class Sweep:
         import torch
 
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # as the children train (rl.torch_threads) and `rl eval` workers act: one thread
+        torch.set_num_threads(1)  # as the children train (trainer.num_threads) and `rl eval` workers act: one thread
         try:
             return self._time_agent(folder)
         finally:

@@ -123,7 +123,7 @@ class RayOptions:
     """The Ray cluster to run on (``ray.init(address=...)``: ``auto``, ``HOST:PORT``, ``ray://HOST:10001``); None
     starts a Ray instance on this machine for the sweep (its node on 127.0.0.1) and stops it at the end."""
     cpus_per_child: float = 1.0
-    """CPUs Ray reserves for each child (``num_cpus`` of its task): match rl.torch_threads (and rl.num_envs for
+    """CPUs Ray reserves for each child (``num_cpus`` of its task): match trainer.num_threads (and rl.num_envs for
     subprocess envs)."""
     max_children: int | None = None
     """At most this many children submitted at once (``--jobs``); None: as many as the cluster's CPUs take."""
@@ -215,7 +215,7 @@ class SlurmOptions:
     """Wall-time limit of each child's job, minutes (``timeout_min``; a child killed at it resumes from its last
     checkpoint when the sweep is started again)."""
     cpus_per_child: int = 1
-    """CPUs of each child's job (``--cpus-per-task``): match rl.torch_threads (and rl.num_envs for subprocess
+    """CPUs of each child's job (``--cpus-per-task``): match trainer.num_threads (and rl.num_envs for subprocess
     envs)."""
     mem_gb: float | None = None
     """Memory of each child's job in GB (``--mem``); None: the partition's default."""

@@ -233,7 +233,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
                 pretrained = ["--pretrained", f.pretrained] if f.pretrained else []
             policy = ["--model", f.model] if f.model else ["--heads", f.heads]
             cmd = ["rl", "fit", *policy, "--config", f.config, *pretrained,
-                   f"trainer.run_dir={out / 'rl'}", f"trainer.run_name={pipeline.name}", f"trainer.mlflow_uri={uri}",
+                   f"trainer.run_dir={out / 'rl'}", f"trainer.run_name={pipeline.name}", f"trainer.tracking_uri={uri}",
                    *f.overrides]
         run_cli(cmd, what="rl fit")
         timings["fit"] = time.perf_counter() - t

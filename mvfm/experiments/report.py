@@ -110,10 +110,19 @@ def load_sweep(experiment: str, tracking_uri: str, sweep: str | None = None) -> 
     if not children:
         raise LookupError(f"sweep {parent.data.tags.get('mvfm.sweep')!r} of {experiment!r} has no finished run yet")
     models = parent.data.params.get("models", "").split(",")
-    trained = [r for r in runs if r.data.tags.get("mvfm.checkpoint") or "trainer.max_updates" in r.data.params]
+    trained = [r for r in runs if r.data.tags.get("mvfm.checkpoint") or _max_steps(r.data.params) is not None]
     info = sweep_info(parent.data.params, parent.data.tags, parent.info.start_time,
                       trained[0].data.params if trained else {}, children)
     return SweepResult(experiment, parent.info.run_id, parent.data.tags.get("mvfm.sweep", ""), models, children, info)
+
+
+def _max_steps(params: dict[str, str]) -> str | None:
+    """An ``rl fit`` run's logged ``trainer.max_steps`` (``trainer.max_updates`` in runs logged before the trainer
+    keys were shared with pretraining), or None."""
+    for key in ("trainer.max_steps", "trainer.max_updates"):
+        if params.get(key) not in (None, "", "None"):
+            return params[key]
+    return None
 
 
 SWEEP_INFO = ("config", "overrides", "budget", "episodes", "seeds", "commit", "cpu", "date")
@@ -124,13 +133,13 @@ def sweep_info(params: dict[str, str], tags: dict[str, str], start_time_ms: int 
                children: list[ChildRun]) -> dict[str, str]:
     """:data:`SWEEP_INFO` of a sweep: from its parent run (params ``config``, ``overrides``, ``seeds``,
     ``episodes_file``, ``eval_max_steps``; tags ``mvfm.git_commit``, ``mvfm.cpu``; its start time), a trained
-    child's ``rl fit`` parameters (``trainer.max_updates`` / ``max_env_steps`` / ``max_time``, the rollout size)
+    child's ``rl fit`` parameters (``trainer.max_steps`` / ``max_env_steps`` / ``max_time``, the rollout size)
     and the children's evaluation JSON (episode count and split)."""
     import datetime
 
     budget = []
-    if child_params.get("trainer.max_updates") not in (None, "", "None"):
-        budget.append(f"{child_params['trainer.max_updates']} updates")
+    if _max_steps(child_params) is not None:
+        budget.append(f"{_max_steps(child_params)} updates")
         if child_params.get("rl.num_envs") and child_params.get("rl.rollout_steps"):
             budget[-1] += f" of {child_params['rl.num_envs']} envs x {child_params['rl.rollout_steps']} steps"
     for key, unit in (("trainer.max_env_steps", "env steps"), ("trainer.max_time", "")):
@@ -617,7 +626,7 @@ def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | 
                                 "runs/rl/<run name>)")
     if not id_file.is_file():
         raise FileNotFoundError(f"{run_dir} has no mlflow_run_id: give the folder of an `mvfm rl fit` run that logged "
-                                "to MLflow (trainer.mlflow_uri not none)")
+                                "to MLflow (trainer.tracking_uri not none)")
     run_id = id_file.read_text().strip()
     check_tracking_uri(tracking_uri, create=False)  # reading curves never makes an empty store
     client = mlflow.MlflowClient(tracking_uri)
@@ -625,7 +634,7 @@ def read_run_curves(run_dir: str | os.PathLike, tracking_uri: str, label: str | 
         client.get_run(run_id)
     except Exception as exc:  # MlflowException: the run is in another store
         raise LookupError(f"MLflow run {run_id} of {run_dir} is not in {tracking_uri}: pass the --tracking-uri the "
-                          "run logged to (its trainer.mlflow_uri)") from exc
+                          "run logged to (its trainer.tracking_uri)") from exc
     rows = []
     sweep = run_dir / "eval" / "sweep.csv"
     if sweep.is_file():

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 from mvfm.bench._cpu import cpu_identity, cpu_share, read_cpu_times
 from mvfm.console import progress_bar, quiet_libraries
+from mvfm.engine import tracking_off
 from mvfm.files import (
     RunDirLock,
     atomic_save,
@@ -37,7 +38,7 @@ from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest, write_
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
 from mvfm.preemption import Preemption
 from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
-from mvfm.tracking import mlflow_logger, tracking_uri_in
+from mvfm.tracking import DEFAULT_TRACKING_URI, mlflow_logger, tracking_uri_in
 
 if TYPE_CHECKING:
     from lightning.fabric.connector import _PRECISION_INPUT
@@ -50,7 +51,8 @@ class RunOptions:
 
     runs_dir: str = "runs"
     tracking_uri: str | None = None
-    """MLflow tracking URI; None: sqlite:///<runs-dir>/mlflow.db; "none": no MLflow."""
+    """MLflow tracking URI; None: the recipe's ``trainer.tracking_uri``, whose default store is
+    sqlite:///<runs-dir>/mlflow.db; "none": no MLflow."""
     resume: str | None = None
     """"latest" (the newest run of this target) or a run folder."""
     show: bool = False
@@ -150,17 +152,24 @@ def build_datamodule(recipe: Recipe, ground_truth: tuple[str, ...], cache_dir: P
     return PretrainDataModule(spec, render=render, log=log)
 
 
-def _make_logger(recipe: Recipe, options: RunOptions, runs_dir: Path, run_dir: Path):
+def resolved_tracking_uri(recipe: Recipe, options: RunOptions, runs_dir: Path) -> str | None:
+    """The MLflow store of the run (None: no MLflow): ``--tracking-uri``, else the recipe's
+    ``trainer.tracking_uri`` where it is not the default, else ``sqlite:///<runs-dir>/mlflow.db``."""
+    uri = options.tracking_uri
+    if uri is None:
+        uri = recipe.trainer.tracking_uri
+        if uri == DEFAULT_TRACKING_URI:  # the default store moves with --runs-dir, as rl fit's
+            uri = tracking_uri_in(runs_dir.resolve())
+    return None if tracking_off(uri) else uri
+
+
+def _make_logger(experiment: str, uri: str | None, run_dir: Path):
     from lightning.pytorch.loggers import CSVLogger
 
-    uri = options.tracking_uri
-    if uri is not None and uri.lower() == "none":
-        return CSVLogger(str(run_dir), name="logs", version="")
     if uri is None:
-        uri = tracking_uri_in(runs_dir.resolve())
-
+        return CSVLogger(str(run_dir), name="logs", version="")
     # <run>/mlflow_run_id: a resume continues that MLflow run, without the steps it redoes and without changing params
-    return mlflow_logger(uri, recipe.experiment, run_dir)
+    return mlflow_logger(uri, experiment, run_dir)
 
 
 def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Path:
@@ -242,7 +251,7 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
         remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of an earlier run that was killed before its first checkpoint
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
-    logger = _make_logger(recipe, options, runs_dir, run_dir)
+    logger = _make_logger(recipe.experiment, resolved_tracking_uri(recipe, options, runs_dir), run_dir)
     t = recipe.trainer
     checkpoints = ModelCheckpoint(
         dirpath=str(run_dir / "checkpoints"), filename="step{step:06d}", auto_insert_metric_name=False,

@@ -12,7 +12,7 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-from mvfm import config_files
+from mvfm import config_files, engine
 from mvfm.config_files import find_file, packaged
 from mvfm.envs.procroom.catalog import ROOM_TYPES
 
@@ -130,11 +130,14 @@ class BackboneConfig:
 
 
 @dataclass
-class TrainerConfig:
-    """Optimisation and the Lightning Trainer."""
+class TrainerConfig(engine.TrainerConfig):
+    """Optimisation and the Lightning Trainer (the keys every stage shares: :class:`mvfm.engine.TrainerConfig`).
 
-    max_steps: int = 2000
-    """Optimisation steps (a resumed run continues up to this)."""
+    A step is one optimizer step on a batch of ``data.batch_size`` frames.
+    """
+
+    seed: int = 0
+    """Seed of weights initialisation and data order."""
     learning_rate: float = 1e-3
     """Peak AdamW learning rate."""
     weight_decay: float = 1e-4
@@ -143,23 +146,8 @@ class TrainerConfig:
     """Linear warm-up steps before the cosine decay."""
     val_every_n_steps: int = 500
     """Validate on the held-out frames every this many steps."""
-    checkpoint_every_n_steps: int = 500
-    """Write a resumable checkpoint every this many steps (and at the end)."""
-    log_every_n_steps: int = 20
-    """Logging interval, and of the status lines printed where the progress bar is not shown."""
-    accelerator: str = "auto"
-    """Lightning accelerator: auto, cpu, gpu, mps."""
-    devices: int = 1
-    """Number of devices."""
     precision: str = "32-true"
     """Lightning precision: 32-true, 16-mixed, bf16-mixed."""
-    seed: int = 0
-    """Seed of weights initialisation and data order."""
-    num_threads: int | None = None
-    """torch CPU threads (None: torch's default)."""
-    progress_bar: bool = True
-    """Show a progress bar over ``max_steps`` when stderr is a terminal (never in a log file, which gets a status
-    line every ``log_every_n_steps`` instead; ``mvfm.perception.progress``)."""
 
 
 @dataclass

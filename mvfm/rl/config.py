@@ -14,12 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from mvfm import config_files
+from mvfm import config_files, engine
 from mvfm.config_files import Wording
 from mvfm.envs.procroom.config import ProcRoomConfig
 from mvfm.files import folder_name
 from mvfm.rl.cores import available_cores
-from mvfm.tracking import DEFAULT_TRACKING_URI
 
 GROUPS = ("env", "model", "heads", "rl", "trainer")
 _PROCROOM = ProcRoomConfig()
@@ -155,9 +154,6 @@ class RLConfig:
     overlap: bool = True
     """Collect the next rollout in a background thread while the learner updates on the current one (rollouts
     lag the learner by exactly one update, like A3C's asynchronous workers); false: strictly on-policy."""
-    torch_threads: int = 0
-    """torch intra-op threads of the learner process (0: torch's default; with ``overlap`` on a small CPU, 1
-    lets the collector and the learner each have a core)."""
     start_method: str = "spawn"
     """Process start method of the env workers: spawn or forkserver (each worker opens its own GL context)."""
     rollout_steps: int = 20
@@ -200,7 +196,7 @@ class RLConfig:
     imitation_epochs: int = 1
     """Optimizer steps on each rollout of the imitation stage (DAgger fits its aggregated data; this reuses the
     latest rollout): more gradient steps per env step where the learner has time to spare beside the collector.
-    The update counter (``trainer.max_updates``, the stage's length, checkpoints) still counts rollouts; RL
+    The update counter (``trainer.max_steps``, the stage's length, checkpoints) still counts rollouts; RL
     updates take one step each."""
     imitation_beta_start: float = 1.0
     """DAgger's beta at the first imitation update (1: pure behaviour cloning on the oracle's trajectories)."""
@@ -234,53 +230,56 @@ class RLConfig:
     with the same pretrained stack on the same scenes memory-maps it instead of filling it (None: memory only)."""
     feature_table_dir_mb: int = 8192
     """Disk bound of ``feature_table_dir`` (the least recently used tables are deleted)."""
-    seed: int = 0
-    """Seed of envs, sampling and initialisation (each rank and env offsets it)."""
 
 
 @dataclass
-class TrainerConfig:
-    """The Lightning Trainer, logging and checkpoints."""
+class TrainerConfig(engine.TrainerConfig):
+    """The Lightning Trainer, logging and checkpoints (the keys every stage shares: :class:`mvfm.engine.TrainerConfig`).
 
-    max_updates: int = 100_000
+    A step is one optimizer update: one rollout of ``rl.rollout_steps`` steps of every env, learnt from once.
+    """
+
+    max_steps: int = 100_000
     """Stop after this many optimizer updates (across resumes)."""
+    checkpoint_every_n_steps: int = 500
+    """Keep a checkpoint every N updates (all are kept, for the evaluation sweep)."""
+    log_every_n_steps: int = 10
+    """Log metrics every N updates; where the progress bar is not shown (a log file), also print a status line
+    (updates, env steps, env steps/s, rolling SR, ETA)."""
+    seed: int = 0
+    """Seed of envs, sampling and initialisation (each rank and env offsets it)."""
+    num_threads: int | None = None
+    """torch intra-op threads of the learner process (None or 0: torch's default; with ``rl.overlap`` on a small
+    CPU, 1 lets the collector and the learner each have a core)."""
+    accelerator: str = "cpu"
+    """Lightning accelerator: cpu, gpu, auto."""
+    devices: int = 1
+    """Devices (processes) per node; each rank runs its own env workers, seeded by their index in the whole run."""
+    progress_bar: bool = True
+    """Show the progress bar (env steps/s and rolling success rate) when stderr is a terminal (never in a log
+    file: its carriage-return redraws would be one endless line; ``mvfm.console``); without it, a status line is
+    printed every ``log_every_n_steps``."""
     max_env_steps: int | None = None
     """Stop after this many env steps, every rank's under DDP (None: no limit)."""
     max_time: str | None = None
     """Stop cleanly after this wall-clock training time, "DD:HH:MM:SS" (Lightning's max_time), and store the final
     checkpoint (a kill or Ctrl-C keeps only the checkpoints already written). The time of earlier invocations of a
     resumed run counts (Lightning keeps it in the checkpoint): to train 15 more minutes, add 15 to it."""
-    checkpoint_every_updates: int = 500
-    """Keep a checkpoint every N updates (all are kept, for the evaluation sweep)."""
     run_dir: str = "runs/rl"
     """Parent folder of runs; a run writes to <run_dir>/<run_name>."""
     run_name: str | None = None
     """Run folder name (None: derived from heads, meta and a timestamp)."""
-    mlflow_uri: str | None = DEFAULT_TRACKING_URI
-    """MLflow tracking URI (null or none: no MLflow logging; ``--tracking-uri`` sets it too; default: the one
-    default store, ``mvfm.tracking.DEFAULT_TRACKING_URI``)."""
     experiment: str = "mvfm-rl"
     """MLflow experiment name."""
     mlflow_run_id: str | None = None
     """Log into this existing MLflow run instead of a new one (``mvfm ablate`` creates each child run and passes
     its id; the run's own experiment is used)."""
-    accelerator: str = "cpu"
-    """Lightning accelerator: cpu, gpu, auto."""
-    devices: int = 1
-    """Devices (processes) per node; each rank runs its own env workers, seeded by their index in the whole run."""
     num_nodes: int = 1
     """Nodes for multi-node DDP."""
     strategy: str = "auto"
     """Lightning strategy: auto or ddp (gloo on CPU; docs/training.md, Several processes)."""
-    log_every_updates: int = 10
-    """Log metrics every N updates; where the progress bar is not shown (a log file), also print a status line
-    (updates, env steps, env steps/s, rolling SR, ETA)."""
     rolling_episodes: int = 100
     """Window of the rolling success rate in the progress bar."""
-    progress_bar: bool = True
-    """Show the progress bar (env steps/s and rolling success rate) when stderr is a terminal (never in a log
-    file: its carriage-return redraws would be one endless line; ``mvfm.console``); without it, a status line is
-    printed every ``log_every_updates``."""
 
 
 @dataclass
@@ -292,6 +291,18 @@ class FitConfig:
     heads: HeadsConfig = field(default_factory=HeadsConfig)
     rl: RLConfig = field(default_factory=RLConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    renamed_keys: ClassVar[dict[str, str]] = {
+        "trainer.max_updates": "trainer.max_steps",
+        "trainer.checkpoint_every_updates": "trainer.checkpoint_every_n_steps",
+        "trainer.log_every_updates": "trainer.log_every_n_steps",
+        "trainer.mlflow_uri": "trainer.tracking_uri",
+        "rl.seed": "trainer.seed",
+        "rl.torch_threads": "trainer.num_threads",
+    }
+    """Old key -> the key it is now (the trainer keys every stage shares, :class:`mvfm.engine.TrainerConfig`): a
+    file or override with the old one still loads, with a deprecation line; a stored config (a checkpoint's)
+    loads silently (:func:`mvfm.config_files.rename_keys`)."""
 
 
 def _group_file(group: str, name: str):
@@ -332,8 +343,10 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         key, sep, value = item.partition("=")
         steps.append(_group_layer(key, value) if sep and key in GROUPS else item)
     cfg = config_files.load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
-    if str(cfg.trainer.mlflow_uri).lower() == "none":  # the other commands' word for "off" (--tracking-uri none)
-        cfg.trainer.mlflow_uri = None
+    if engine.tracking_off(cfg.trainer.tracking_uri):  # the other commands' word for "off" (--tracking-uri none)
+        cfg.trainer.tracking_uri = None
+    if cfg.trainer.num_threads == 0:  # torch's default, as None
+        cfg.trainer.num_threads = None
     validate(cfg)
     return cfg
 
@@ -408,8 +421,9 @@ def validate(cfg: FitConfig) -> None:
 
     if cfg.model.frozen_engine not in CHOICES:
         raise ValueError(f"model.frozen_engine must be one of {', '.join(CHOICES)}, got {cfg.model.frozen_engine!r}")
-    if rl.torch_threads < 0:
-        raise ValueError(f"rl.torch_threads must be 0 (torch's default) or a positive count, got {rl.torch_threads}")
+    if cfg.trainer.num_threads is not None and cfg.trainer.num_threads < 0:
+        raise ValueError("trainer.num_threads must be null or 0 (torch's default) or a positive count, got "
+                         f"{cfg.trainer.num_threads}")
     if rl.num_envs < 1:
         raise ValueError(f"rl.num_envs must be at least 1, got {rl.num_envs}")
     if rl.vector_env not in ("async", "sync"):
@@ -460,9 +474,11 @@ def to_dict(cfg: FitConfig) -> dict[str, Any]:
 
 
 def from_dict(data: dict[str, Any]) -> FitConfig:
-    """Inverse of ``to_dict`` (tolerates keys added by later versions being absent)."""
+    """Inverse of ``to_dict`` (tolerates keys added by later versions being absent, and reads the old names of
+    renamed keys, :attr:`FitConfig.renamed_keys`, which checkpoints written before the renaming hold)."""
     from omegaconf import OmegaConf
 
+    data = config_files.rename_keys(data, FitConfig.renamed_keys, "stored config", warn=False)
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(FitConfig), data))
     assert isinstance(cfg, FitConfig)
     return cfg

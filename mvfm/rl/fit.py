@@ -142,9 +142,9 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
             RunDirLock(run_dir).check_free()
     else:
         run_dir = None  # claimed once the env and the model are built: a failure leaves no empty run folder
-    torch.manual_seed(cfg.rl.seed)
-    if cfg.rl.torch_threads > 0:
-        torch.set_num_threads(cfg.rl.torch_threads)
+    torch.manual_seed(cfg.trainer.seed)
+    if cfg.trainer.num_threads:
+        torch.set_num_threads(cfg.trainer.num_threads)
     # Adam's second moments of rarely-used weights decay into denormal floats, which x86 CPUs compute on far more
     # slowly than normal ones (docs/decisions.md); flush them to 0
     torch.set_flush_denormal(True)
@@ -166,10 +166,10 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     if graph is not None:  # SP: the object-relation graph this run uses (the default one: a file to edit)
         graph.save(run_dir / "scene_graph.json")
     loggers: list[Any] = []
-    if cfg.trainer.mlflow_uri:
+    if cfg.trainer.tracking_uri:
         # the run's MLflow run id is kept in <run>/mlflow_run_id: a resume continues that run; trainer.mlflow_run_id
         # (mvfm ablate's child runs) names the run to log into instead
-        loggers.append(mlflow_logger(cfg.trainer.mlflow_uri, cfg.trainer.experiment, run_dir,
+        loggers.append(mlflow_logger(cfg.trainer.tracking_uri, cfg.trainer.experiment, run_dir,
                                      run_id=cfg.trainer.mlflow_run_id))
     from lightning.pytorch.loggers import CSVLogger
 
@@ -182,7 +182,7 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     loggers.append(CSVLogger(save_dir=run_dir, name="", version=version))
     checkpoint = ModelCheckpoint(
         dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
-        every_n_train_steps=cfg.trainer.checkpoint_every_updates, save_top_k=-1, save_last=True,
+        every_n_train_steps=cfg.trainer.checkpoint_every_n_steps, save_top_k=-1, save_last=True,
         auto_insert_metric_name=False,
         # names are unique by update; a resume that redoes updates (from an older checkpoint) replaces their files and
         # last.ckpt, where Lightning would write last-v1.ckpt beside a last.ckpt its restored state did not write
@@ -194,9 +194,9 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     filter_expected_warnings()
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
-        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_updates, max_epochs=-1, max_time=cfg.trainer.max_time,
+        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_steps, max_epochs=-1, max_time=cfg.trainer.max_time,
         logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=progress_bar(cfg.trainer.progress_bar),
-        enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_updates, default_root_dir=run_dir,
+        enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_n_steps, default_root_dir=run_dir,
         use_distributed_sampler=False, plugins=[AtomicCheckpointIO()], num_sanity_val_steps=0,
     )
     if loggers:
@@ -207,7 +207,7 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         from mvfm.rl.lightning import StatusLines
 
         trainer.callbacks.append(StatusLines(  # type: ignore[attr-defined]
-            cfg.trainer.log_every_updates, cfg.trainer.max_updates, cfg.trainer.max_env_steps))
+            cfg.trainer.log_every_n_steps, cfg.trainer.max_steps, cfg.trainer.max_env_steps))
     ckpt_dir = run_dir / "checkpoints"
 
     # SIGTERM/SIGUSR1: the collector stops at its next env step or table-fill batch, the last update is checkpointed
@@ -216,9 +216,9 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     preemption.fit(lambda: trainer.fit(module, ckpt_path=str(ckpt_path) if ckpt_path else None))
     if preemption.signal_name is not None:
         module.close_collection()
-        preemption.finish(loggers[0] if cfg.trainer.mlflow_uri else None, f"mvfm rl fit --resume {run_dir}",
+        preemption.finish(loggers[0] if cfg.trainer.tracking_uri else None, f"mvfm rl fit --resume {run_dir}",
                           f"update {trainer.global_step}")
-    elif trainer.strategy.broadcast(bool(trainer.global_step % cfg.trainer.checkpoint_every_updates
+    elif trainer.strategy.broadcast(bool(trainer.global_step % cfg.trainer.checkpoint_every_n_steps
                                          or not (ckpt_dir / "last.ckpt").is_file())):
         # the final state is always stored (Lightning saves only every N updates); save_checkpoint is collective, so
         # every rank follows rank 0, which sees the checkpoints (another node may not share the folder)

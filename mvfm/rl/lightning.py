@@ -66,7 +66,7 @@ class StatusLines(L.Callback):
 
     ``rl fit: update 40/400 (10%)  env steps 12,800  1,234 env steps/s  rolling SR 23.0% (last 100 of 311
     episodes)  ETA 5m12s``. The env steps/s are those of the interval; the rolling SR is that of the episodes that
-    ended (the progress bar's); env steps, their rate and the episodes are every rank's (rank 0 prints); the ETA is the time to the nearest limit (``trainer.max_updates``,
+    ended (the progress bar's); env steps, their rate and the episodes are every rank's (rank 0 prints); the ETA is the time to the nearest limit (``trainer.max_steps``,
     ``max_env_steps`` or ``max_time``, named when it is not the first) at this invocation's mean rate.
     """
 
@@ -169,9 +169,9 @@ class MVFMLightning(L.LightningModule):
 
         rl = self.cfg.rl
         rank = self.global_rank if self._trainer is not None else 0
-        # env i of rank r is env r * num_envs + i of the whole run, seeded rl.seed + that index: each rank steps
+        # env i of rank r is env r * num_envs + i of the whole run, seeded trainer.seed + that index: each rank steps
         # its own envs (its own episodes, starts and scenes), and rank 0 those of a one-process run
-        seed = rl.seed + rank * rl.num_envs
+        seed = self.cfg.trainer.seed + rank * rl.num_envs
         self.env_seeds = [seed + i for i in range(rl.num_envs)]
         venv = make_vector_env(self.env_info.factory(), rl.num_envs, seed, rl.vector_env, rl.start_method)
         use_cache = rl.feature_cache and self.model.frozen_is_constant
@@ -341,7 +341,7 @@ class MVFMLightning(L.LightningModule):
             self._sps = sps if self._sps is None else 0.8 * self._sps + 0.2 * sps
         self._t_last = now
         logs = {"env_steps": float(self.env_steps)}
-        every = self.cfg.trainer.log_every_updates
+        every = self.cfg.trainer.log_every_n_steps
         logs["sps"] = float(self._sps or 0.0)
         logs["sr"] = self.episodes.success_rate()
         self.log_dict(logs, prog_bar=True, on_step=True, logger=False, sync_dist=False, batch_size=1)

@@ -48,24 +48,24 @@ def _fit_config(*argv: str):
     return fit_config(parse(build_parser(), ["rl", "fit", *argv]))
 
 
-def test_rl_fit_tracking_uri_is_trainer_mlflow_uri():
-    """``--tracking-uri URI|none``, as every other command takes it, and ``trainer.mlflow_uri=URI|null``."""
-    assert _fit_config().trainer.mlflow_uri == "sqlite:///runs/mlflow.db"
-    assert _fit_config("--tracking-uri", "none").trainer.mlflow_uri is None
-    assert _fit_config("--tracking-uri", "sqlite:///x/m.db").trainer.mlflow_uri == "sqlite:///x/m.db"
-    assert _fit_config("trainer.mlflow_uri=null").trainer.mlflow_uri is None
-    assert _fit_config("trainer.mlflow_uri=none").trainer.mlflow_uri is None
+def test_rl_fit_tracking_uri_is_trainer_tracking_uri():
+    """``--tracking-uri URI|none``, as every other command takes it, and ``trainer.tracking_uri=URI|null``."""
+    assert _fit_config().trainer.tracking_uri == "sqlite:///runs/mlflow.db"
+    assert _fit_config("--tracking-uri", "none").trainer.tracking_uri is None
+    assert _fit_config("--tracking-uri", "sqlite:///x/m.db").trainer.tracking_uri == "sqlite:///x/m.db"
+    assert _fit_config("trainer.tracking_uri=null").trainer.tracking_uri is None
+    assert _fit_config("trainer.tracking_uri=none").trainer.tracking_uri is None
     # a flag wins over a key=value override, as --heads and --meta do
-    assert _fit_config("trainer.mlflow_uri=sqlite:///a.db", "--tracking-uri", "sqlite:///b.db").trainer.mlflow_uri \
+    assert _fit_config("trainer.tracking_uri=sqlite:///a.db", "--tracking-uri", "sqlite:///b.db").trainer.tracking_uri \
         == "sqlite:///b.db"
 
 
 def test_rl_fit_runs_dir_is_pretrain_s_outputs_folder():
     cfg = _fit_config("--runs-dir", "runs/cpu_nav")
-    assert cfg.trainer.run_dir == "runs/cpu_nav/rl" and cfg.trainer.mlflow_uri == "sqlite:///runs/cpu_nav/mlflow.db"
+    assert cfg.trainer.run_dir == "runs/cpu_nav/rl" and cfg.trainer.tracking_uri == "sqlite:///runs/cpu_nav/mlflow.db"
     assert _fit_config().trainer.run_dir == "runs/rl"
-    assert _fit_config("--runs-dir", "r", "--tracking-uri", "none").trainer.mlflow_uri is None
-    assert _fit_config("--runs-dir", "r", "trainer.mlflow_uri=sqlite:///m.db").trainer.mlflow_uri == "sqlite:///m.db"
+    assert _fit_config("--runs-dir", "r", "--tracking-uri", "none").trainer.tracking_uri is None
+    assert _fit_config("--runs-dir", "r", "trainer.tracking_uri=sqlite:///m.db").trainer.tracking_uri == "sqlite:///m.db"
     assert _fit_config("--runs-dir", "r", "trainer.run_dir=elsewhere").trainer.run_dir == "r/rl"  # the flag wins
 
 
@@ -81,7 +81,7 @@ def test_rl_fit_keys_lists_every_config_key_with_its_doc(capsys):
     keys = [f"{name}.{f.name}" for name, cls in sections.items() for f in dataclasses.fields(cls)]
     assert [line.partition(": ")[0] for line in lines] == keys
     assert all(line.partition(": ")[2].strip() for line in lines), [line for line in lines if line.endswith(": ")]
-    assert any(line.startswith("trainer.mlflow_uri: MLflow tracking URI") for line in lines)
+    assert any(line.startswith("trainer.tracking_uri: MLflow tracking URI") for line in lines)
     assert main(["pretrain", "--keys"]) == 0  # the same helper, the same format
     assert "trainer.max_steps: " in capsys.readouterr().out
 

@@ -130,8 +130,8 @@ def test_rl_fit_trains_on_highway(tmp_path):
 
     cmd = [str(Path(sys.executable).with_name("mvfm")), "rl", "fit", "--env", "gym:highway-fast-v0", "--heads", "none",
            "--no-meta", "env.frame_size_px=32", "env.max_steps=10", "model.backbone=resnet18", "rl.num_envs=1",
-           "rl.vector_env=sync", "rl.rollout_steps=5", "trainer.max_updates=2", f"trainer.run_dir={tmp_path}",
-           "trainer.mlflow_uri=null", "trainer.progress_bar=false", "env.offline_cache_dir=null"]
+           "rl.vector_env=sync", "rl.rollout_steps=5", "trainer.max_steps=2", f"trainer.run_dir={tmp_path}",
+           "trainer.tracking_uri=null", "trainer.progress_bar=false", "env.offline_cache_dir=null"]
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
                          env={**os.environ, "SDL_VIDEODRIVER": "dummy", "OMP_NUM_THREADS": "1"})
     assert out.returncode == 0, out.stderr[-3000:]

@@ -64,7 +64,7 @@ def test_made_by_name_and_passes_the_shipped_env_check(site):
 def test_trained_on_by_rl_fit(site, tmp_path):
     out = run(site, MVFM, "rl", "fit", "--env", "toy-corridor", "--heads", "none", "--no-meta",
               "env.frame_size_px=32", "model.backbone=resnet18", "rl.num_envs=1", "rl.vector_env=sync",
-              "rl.rollout_steps=10", "trainer.max_updates=2", f"trainer.run_dir={tmp_path}", "trainer.mlflow_uri=null",
+              "rl.rollout_steps=10", "trainer.max_steps=2", f"trainer.run_dir={tmp_path}", "trainer.tracking_uri=null",
               "trainer.progress_bar=false", "env.offline_cache_dir=null", cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads(out.stdout[out.stdout.index("{"):])

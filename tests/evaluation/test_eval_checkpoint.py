@@ -17,8 +17,8 @@ def tiny_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("rl")
     assert main(["rl", "fit", "--env", "procroom", "--heads", "none", "--no-meta", "env.rooms=[kitchen_01]",
                  "env.frame_size_px=64", "model.backbone=resnet18", "rl.num_envs=1", "rl.vector_env=sync",
-                 "rl.rollout_steps=4", "trainer.max_updates=2", "trainer.checkpoint_every_updates=1",
-                 f"trainer.run_dir={root}", "trainer.run_name=tiny", "trainer.mlflow_uri=null",
+                 "rl.rollout_steps=4", "trainer.max_steps=2", "trainer.checkpoint_every_n_steps=1",
+                 f"trainer.run_dir={root}", "trainer.run_name=tiny", "trainer.tracking_uri=null",
                  "trainer.progress_bar=false", "env.offline_cache_dir=null"]) == 0
     episodes = root / "episodes.json"
     write_episodes(generate_episodes("test", 4, seed=1), episodes, "test", 1)

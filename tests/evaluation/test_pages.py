@@ -91,7 +91,7 @@ def test_pipelines_on_the_same_episodes_make_one_ladder_with_their_recipes(tmp_p
     old = _pipeline(tmp_path)
     (old / "pipeline.yaml").write_text("name: nav\npretrain: {target: all, recipe: pretrain/nav.yaml, overrides: []}\n"
                                        "fit: {heads: 'det,seg,dep', config: configs/cpu_nav.yaml, model: null, "
-                                       "pretrained: null, overrides: [trainer.max_updates=5000]}\n")
+                                       "pretrained: null, overrides: [trainer.max_steps=5000]}\n")
     add_pipeline(old, data, "old-heads")
     gt = tmp_path / "runs/gt"
     (gt / "eval").mkdir(parents=True)
@@ -110,7 +110,7 @@ def test_pipelines_on_the_same_episodes_make_one_ladder_with_their_recipes(tmp_p
     assert "| gt-bound | 70.0 [67.0, 73.0] | 35.0 [33.5, 36.5] |" in ladder
     assert "| random | 4.0 [3.0, 5.0] |" in ladder  # the reference agent of the first folder by name (gt-100)
     assert ("Recipe: pretraining `pretrain/nav.yaml`; rl fit `configs/cpu_nav.yaml` with heads `det,seg,dep` "
-            "`trainer.max_updates=5000`.") in page
+            "`trainer.max_steps=5000`.") in page
     assert "Recipe: no pretrained heads; rl fit `configs/gt_nav.yaml` with heads `none`." in page
 
 

@@ -10,8 +10,8 @@ TINY_FIT = [
     "--env", "procroom", "--no-meta", f"env.rooms=[{ROOM}]", "env.frame_size_px=64", "env.offline_cache_dir=null",
     "model.backbone=resnet18", "model.backbone_channels=32", "model.fused_channels=8", "model.target_channels=8",
     "model.joint_channels=8", "model.lstm_input_size=16", "model.hidden_size=16", "rl.num_envs=1",
-    "rl.vector_env=sync", "rl.rollout_steps=4", "rl.feature_table_dir=null", "trainer.max_updates=1",
-    "trainer.checkpoint_every_updates=1", "trainer.mlflow_uri=null", "trainer.progress_bar=false",
+    "rl.vector_env=sync", "rl.rollout_steps=4", "rl.feature_table_dir=null", "trainer.max_steps=1",
+    "trainer.checkpoint_every_n_steps=1", "trainer.tracking_uri=null", "trainer.progress_bar=false",
     "heads.options={seg: {aspp_channels: 8, embedding_channels: 4}, dep: {decoder_channels: [16, 8, 8, 8, 8], "
     "embedding_channels: 4}, det: {hidden_channels: 8, rpn_channels: 8, embedding_channels: 4, "
     "pre_nms_proposals: 200}}",

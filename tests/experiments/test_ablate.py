@@ -106,8 +106,8 @@ def test_a_sweep_logs_a_parent_and_one_child_per_model_and_seed(finished):
     # every training run got the same recipe, its own seed and its own MLflow run id
     fits = [args for _, args in sweep.calls if args[:2] == ["rl", "fit"]]
     assert len(fits) == 4 and all("trainer.mlflow_run_id=" in " ".join(a) for a in fits)
-    assert sorted(a[a.index("--model") + 1] + [x for x in a if x.startswith("rl.seed=")][0] for a in fits) == [
-        "Arl.seed=0", "Arl.seed=1", "a3crl.seed=0", "a3crl.seed=1"]
+    assert sorted(a[a.index("--model") + 1] + [x for x in a if x.startswith("trainer.seed=")][0] for a in fits) == [
+        "Atrainer.seed=0", "Atrainer.seed=1", "a3ctrainer.seed=0", "a3ctrainer.seed=1"]
 
 
 def test_an_interrupted_sweep_continues_only_the_unfinished_runs(spec, tmp_path):
@@ -590,7 +590,7 @@ def test_report_on_a_store_that_does_not_exist_makes_none(tmp_path, capsys):
     assert main(["report", "ablate-t", "--tracking-uri", uri, "--out", str(tmp_path / "report")]) == 1
     assert one_line_error(capsys.readouterr().err) == (
         f"mvfm: error: --tracking-uri {uri}: there is no MLflow store there ({tmp_path / 'typo.db'} does not exist); "
-        "pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.mlflow_uri of `mvfm rl fit`)")
+        "pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.tracking_uri of `mvfm rl fit`)")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
 

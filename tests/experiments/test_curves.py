@@ -132,7 +132,7 @@ def test_curves_name_a_missing_run_folder_and_leave_no_store_behind(tmp_path, ca
     assert main(["rl", "curves", str(run), "--tracking-uri", other, "--out", str(tmp_path / "c.png")]) == 1
     assert one_line_error(capsys.readouterr().err) == (
         f"mvfm: error: --tracking-uri {other}: there is no MLflow store there ({tmp_path / 'other.db'} does not "
-        "exist); pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.mlflow_uri of "
+        "exist); pass the --tracking-uri the runs logged to (`mvfm ablate --tracking-uri`, trainer.tracking_uri of "
         "`mvfm rl fit`)")
     assert not (tmp_path / "other.db").exists()
 

@@ -15,7 +15,7 @@ TOY_ENV = "tests.rl.toy_env:ToyRoomEnv"
 TINY = [
     f"env.name={TOY_ENV}", "env.frame_size_px=64", "model.backbone=resnet18", "model.fused_channels=16",
     "model.target_channels=8", "model.joint_channels=16", "model.lstm_input_size=32", "model.hidden_size=32",
-    "rl.num_envs=2", "rl.rollout_steps=8", "trainer.mlflow_uri=null", "trainer.progress_bar=false",
+    "rl.num_envs=2", "rl.rollout_steps=8", "trainer.tracking_uri=null", "trainer.progress_bar=false",
     "rl.feature_table_dir=null",
 ]
 

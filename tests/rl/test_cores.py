@@ -114,7 +114,7 @@ def test_a_third_party_core_is_listed_trained_and_evaluated(site, tmp_path):
 
     tiny = [o for o in TINY if not o.startswith("env.name=")]
     fit = run(site, MVFM, "rl", "fit", "--env", GRID_ENV, "--heads", "none", "--no-meta", *tiny, "model.arch=toy-core",
-              "rl.num_envs=1", "rl.vector_env=sync", "trainer.max_updates=2", f"trainer.run_dir={tmp_path}",
+              "rl.num_envs=1", "rl.vector_env=sync", "trainer.max_steps=2", f"trainer.run_dir={tmp_path}",
               "trainer.run_name=toy", cwd=tmp_path)
     assert fit.returncode == 0, fit.stderr[-3000:]
     summary = json.loads(fit.stdout[fit.stdout.index("{"):])

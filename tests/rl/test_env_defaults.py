@@ -46,7 +46,7 @@ def test_fixed_arrangement_none_resolves_by_mode(overrides, fixed):
 def test_an_offline_graph_without_finite_arrangements_names_the_config_keys(tmp_path, capsys):
     cache = tmp_path / "offline_cache"
     code = main(["rl", "fit", "--heads", "det,seg,dep", "env.fixed_arrangement=false", f"env.offline_cache_dir={cache}",
-                 "trainer.mlflow_uri=null", f"trainer.run_dir={tmp_path / 'rl'}"])
+                 "trainer.tracking_uri=null", f"trainer.run_dir={tmp_path / 'rl'}"])
     err = capsys.readouterr().err.strip()
     assert code == 1 and len(err.splitlines()) == 1, err
     assert err.startswith("mvfm: error: offline-graph mode") and "Traceback" not in err

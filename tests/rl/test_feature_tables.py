@@ -159,7 +159,7 @@ def test_rl_fit_modules_share_tables_through_the_folder(tmp_path):
                              f"rl.feature_table_dir={tmp_path / 'tables'}"])
     counts = []
     for seed in (0, 1):  # two runs (seeds) on the same scene with the same frozen weights
-        cfg.rl.seed = seed
+        cfg.trainer.seed = seed
         torch.manual_seed(0)
         module = MVFMLightning(to_dict(cfg), probe_env(cfg.env).to_dict())
         collector = module._collector()

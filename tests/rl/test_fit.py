@@ -30,13 +30,13 @@ def _fit_args(tmp_path, *extra):
         else:
             overrides.append(a)
     return ["rl", "fit", "--env", TOY_ENV, *flags, *TINY, f"trainer.run_dir={tmp_path}", "trainer.run_name=run",
-            "trainer.checkpoint_every_updates=2", *overrides]
+            "trainer.checkpoint_every_n_steps=2", *overrides]
 
 
 def test_fit_cli_writes_checkpoints_and_the_agent_loads(tmp_path, capsys):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    rc = main(_fit_args(tmp_path, "--heads", "none", "trainer.max_updates=4", f"trainer.mlflow_uri={uri}",
-                        "trainer.log_every_updates=2"))
+    rc = main(_fit_args(tmp_path, "--heads", "none", "trainer.max_steps=4", f"trainer.tracking_uri={uri}",
+                        "trainer.log_every_n_steps=2"))
     assert rc == 0
     out, err = capsys.readouterr()
     result = json.loads(out[out.index("{"):])
@@ -67,11 +67,11 @@ def test_fit_cli_writes_checkpoints_and_the_agent_loads(tmp_path, capsys):
 
 def test_resume_continues_counters_and_optimizer_state(tmp_path):
     args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync")
-    assert main([*args, "trainer.max_updates=3", "trainer.log_every_updates=1"]) == 0
+    assert main([*args, "trainer.max_steps=3", "trainer.log_every_n_steps=1"]) == 0
     first = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert first["global_step"] == 3 and first["mvfm"]["env_steps"] == 3 * 16
     assert main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "--resume", "rl.vector_env=sync",
-                          "trainer.max_updates=5", "trainer.log_every_updates=1")) == 0
+                          "trainer.max_steps=5", "trainer.log_every_n_steps=1")) == 0
     second = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert second["global_step"] == 5
     assert second["mvfm"]["env_steps"] == 5 * 16
@@ -149,8 +149,8 @@ def test_ddp_two_cpu_processes(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     # no trainer.run_name: rank 0 names the folder and the rank it starts writes into that one
     args = [a for a in _fit_args(tmp_path / "runs", "--heads", "none", "--no-meta") if a != "trainer.run_name=run"]
-    cmd = [sys.executable, "-m", "mvfm.cli", *args, "trainer.max_updates=3", "trainer.devices=2",
-           "trainer.strategy=ddp", "rl.num_envs=2", "rl.vector_env=sync", "trainer.log_every_updates=1"]
+    cmd = [sys.executable, "-m", "mvfm.cli", *args, "trainer.max_steps=3", "trainer.devices=2",
+           "trainer.strategy=ddp", "rl.num_envs=2", "rl.vector_env=sync", "trainer.log_every_n_steps=1"]
     out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout[out.stdout.index("{"):])
@@ -159,7 +159,7 @@ def test_ddp_two_cpu_processes(tmp_path):
     assert result["world_size"] == 2 and result["updates"] == 3
     assert result["env_steps"] == 3 * 8 * 2 * 2  # updates x rollout steps x envs x ranks
     ranks = [json.loads((run_dir / "ranks" / f"rank-{r}.json").read_text()) for r in (0, 1)]
-    assert [r["env_seeds"] for r in ranks] == [[0, 1], [2, 3]]  # rl.seed + the env's index in the whole run
+    assert [r["env_seeds"] for r in ranks] == [[0, 1], [2, 3]]  # trainer.seed + the env's index in the whole run
     assert ranks[0]["rollouts_sha256"] != ranks[1]["rollouts_sha256"], "both ranks trained on the same rollouts"
     assert ranks[0]["parameters_sha256"] == ranks[1]["parameters_sha256"], "the ranks' parameters diverged"
     assert [r["updates"] for r in ranks] == [3, 3] and [r["env_steps"] for r in ranks] == [48, 48]
@@ -200,7 +200,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     import time
 
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_updates=100000")
+    args = _fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_steps=100000")
     proc = subprocess.Popen([sys.executable, "-m", "mvfm.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpt_dir = tmp_path / "run" / "checkpoints"
@@ -220,7 +220,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     step = killed["global_step"]
     assert step >= 6 and step % 2 == 0 and killed["mvfm"]["env_steps"] == step * 16
     assert main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "--resume", "rl.vector_env=sync",
-                          f"trainer.max_updates={step + 2}")) == 0
+                          f"trainer.max_steps={step + 2}")) == 0
     resumed = torch.load(ckpt_dir / "last.ckpt", weights_only=False)
     assert resumed["global_step"] == step + 2 and resumed["mvfm"]["env_steps"] == (step + 2) * 16
     assert all(int(s["step"]) == step + 2 for s in resumed["optimizer_states"][0]["state"].values())
@@ -252,8 +252,8 @@ def test_overrides_may_come_between_and_after_flags():
 
 
 def test_max_time_stops_cleanly_with_a_final_checkpoint(tmp_path, capsys):
-    rc = main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_updates=1000000",
-                        "trainer.max_time=00:00:00:04", "trainer.checkpoint_every_updates=100000"))
+    rc = main(_fit_args(tmp_path, "--heads", "none", "--no-meta", "rl.vector_env=sync", "trainer.max_steps=1000000",
+                        "trainer.max_time=00:00:00:04", "trainer.checkpoint_every_n_steps=100000"))
     assert rc == 0
     out = capsys.readouterr().out
     result = json.loads(out[out.index("{"):])
@@ -297,7 +297,7 @@ def test_a_baseline_checkpoint_reloads_as_an_agent(tmp_path, name):
             value = shutil.copy(value, tmp_path / Path(value).name)
             files.append(Path(value))
         overrides.append(f"{key}={value}")
-    assert main(_fit_args(tmp_path, f"--model={name}", "rl.vector_env=sync", "trainer.max_updates=1",
+    assert main(_fit_args(tmp_path, f"--model={name}", "rl.vector_env=sync", "trainer.max_steps=1",
                           *overrides)) == 0
     ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
     for path in files:
@@ -366,7 +366,7 @@ def test_an_env_count_beyond_memory_is_refused_before_any_env_starts_and_leaves_
     monkeypatch.setattr(memory, "available_bytes", lambda: 8_000_000_000)
     monkeypatch.setattr(envs, "make_vector_env", out_of_memory)
     count = 10000 if vector_env == "async" else 10_000_000
-    args = [a for a in _fit_args(tmp_path, "--heads", "none", "--no-meta", "trainer.max_updates=1",
+    args = [a for a in _fit_args(tmp_path, "--heads", "none", "--no-meta", "trainer.max_steps=1",
                                  f"rl.vector_env={vector_env}", f"rl.num_envs={count}") if a != "trainer.run_name=run"]
     assert main(args) == 1
     assert one_line_error(capsys.readouterr().err) == f"mvfm: error: {what}"
@@ -382,8 +382,8 @@ def test_a_seeded_run_twice_gives_the_same_checkpoint_bytes_and_metrics(tmp_path
     import shutil
 
     def fit_once() -> Path:
-        args = _fit_args(tmp_path / "runs", "--heads", "none", "trainer.max_updates=4", "trainer.log_every_updates=1",
-                         "rl.seed=5")
+        args = _fit_args(tmp_path / "runs", "--heads", "none", "trainer.max_steps=4", "trainer.log_every_n_steps=1",
+                         "trainer.seed=5")
         assert main(args) == 0
         return tmp_path / "runs" / "run"
 

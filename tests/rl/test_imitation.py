@@ -39,11 +39,11 @@ def test_imitation_stage_reaches_the_oracle_success_rate():
 def test_imitation_then_rl_resumes_the_stage_and_the_counters(tmp_path):
     base = ("--heads", "none", "--no-meta")
     overrides = ("rl.vector_env=sync", "rl.imitation_updates=4", "env.options={length: 3, two_targets: true}")
-    assert main([*_fit_args(tmp_path, *base, *overrides), "trainer.max_updates=3"]) == 0
+    assert main([*_fit_args(tmp_path, *base, *overrides), "trainer.max_steps=3"]) == 0
     first = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert first["global_step"] == 3 and first["mvfm"]["stage"] == "imitation"
     assert first["mvfm"]["imitation_beta"] == 0.25  # linear from 1 to 0 over 4 updates: beta(3) = 1/4
-    assert main([*_fit_args(tmp_path, *base, "--resume", *overrides), "trainer.max_updates=6"]) == 0
+    assert main([*_fit_args(tmp_path, *base, "--resume", *overrides), "trainer.max_steps=6"]) == 0
     second = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert second["global_step"] == 6 and second["mvfm"]["stage"] == "rl" and second["mvfm"]["imitation_beta"] is None
     assert second["mvfm"]["env_steps"] == 6 * 16
@@ -84,7 +84,7 @@ def test_imitation_epochs_take_several_optimizer_steps_per_rollout_and_keep_the_
     base = ("--heads", "none", "--no-meta")
     overrides = ("rl.vector_env=sync", "rl.imitation_updates=2", "rl.imitation_epochs=3",
                  "env.options={length: 3, two_targets: true}")
-    assert main([*_fit_args(tmp_path, *base, *overrides), "trainer.max_updates=3"]) == 0
+    assert main([*_fit_args(tmp_path, *base, *overrides), "trainer.max_steps=3"]) == 0
     ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert ckpt["global_step"] == 3 and ckpt["mvfm"]["stage"] == "rl" and ckpt["mvfm"]["env_steps"] == 3 * 16
     assert all(int(s["step"]) == 2 * 3 + 1 for s in ckpt["optimizer_states"][0]["state"].values())

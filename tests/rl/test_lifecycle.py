@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def _fit(tmp_path, *extra: str) -> list[str]:
     return ["rl", "fit", "--env", TOY_ENV, "--heads", "none", "--no-meta", *TINY, "rl.vector_env=sync",
-            f"trainer.run_dir={tmp_path}", "trainer.run_name=run", "trainer.checkpoint_every_updates=2", *extra]
+            f"trainer.run_dir={tmp_path}", "trainer.run_name=run", "trainer.checkpoint_every_n_steps=2", *extra]
 
 
 def _metric_steps(client, run_id: str) -> dict[str, list[int]]:
@@ -36,7 +36,7 @@ def test_resume_falls_back_past_a_truncated_last_ckpt_and_continues_the_mlflow_r
     import mlflow
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    assert main(_fit(tmp_path, "trainer.max_updates=4", "trainer.log_every_updates=1", f"trainer.mlflow_uri={uri}")) == 0
+    assert main(_fit(tmp_path, "trainer.max_steps=4", "trainer.log_every_n_steps=1", f"trainer.tracking_uri={uri}")) == 0
     run_dir = tmp_path / "run"
     run_id = (run_dir / "mlflow_run_id").read_text().strip()
     client = mlflow.MlflowClient(tracking_uri=uri)
@@ -47,8 +47,8 @@ def test_resume_falls_back_past_a_truncated_last_ckpt_and_continues_the_mlflow_r
     (ckpts / "env_steps=64-update=4.ckpt").unlink()
     write_truncated(ckpts / "last.ckpt")
     with pytest.warns(UserWarning, match=r"last\.ckpt is truncated .* Using .*env_steps=32-update=2\.ckpt instead"):
-        assert main(_fit(tmp_path, "--resume", "trainer.max_updates=6", "trainer.log_every_updates=1",
-                         f"trainer.mlflow_uri={uri}")) == 0
+        assert main(_fit(tmp_path, "--resume", "trainer.max_steps=6", "trainer.log_every_n_steps=1",
+                         f"trainer.tracking_uri={uri}")) == 0
     resumed = torch.load(ckpts / "last.ckpt", weights_only=True)
     assert resumed["global_step"] == 6 and resumed["mvfm"]["env_steps"] == 6 * 16
     # one MLflow run, continued and finished; every metric once per step (the redone updates 3-4 are not logged again)
@@ -61,16 +61,16 @@ def test_resume_falls_back_past_a_truncated_last_ckpt_and_continues_the_mlflow_r
         assert len(steps) == len(set(steps)), (key, steps)
     loss = next(k for k in after if "loss" in k)
     assert max(after[loss]) > max(before[loss])
-    # the changed param (max_updates 4 -> 6) keeps its first value instead of crashing the resume
-    assert client.get_run(run_id).data.params["trainer.max_updates"] == "4"
+    # the changed param (max_steps 4 -> 6) keeps its first value instead of crashing the resume
+    assert client.get_run(run_id).data.params["trainer.max_steps"] == "4"
     # artifacts of the experiment live beside the store, not in the current directory
     assert experiment.artifact_location == (tmp_path / "mlartifacts").resolve().as_uri()
 
 
 def test_resume_names_a_checkpoint(tmp_path):
-    assert main(_fit(tmp_path, "trainer.max_updates=4")) == 0
+    assert main(_fit(tmp_path, "trainer.max_steps=4")) == 0
     ckpts = tmp_path / "run" / "checkpoints"
-    assert main(_fit(tmp_path, "--resume", str(ckpts / "env_steps=32-update=2.ckpt"), "trainer.max_updates=3")) == 0
+    assert main(_fit(tmp_path, "--resume", str(ckpts / "env_steps=32-update=2.ckpt"), "trainer.max_steps=3")) == 0
     assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == 3
 
 
@@ -111,7 +111,7 @@ def test_two_runs_started_at_once_with_one_name_write_one_run(tmp_path):
 
     from tests.concurrent import at_once
 
-    outcomes = at_once(_fit_quietly, [(_fit(tmp_path, "trainer.max_updates=4", f"rl.seed={seed}"),)
+    outcomes = at_once(_fit_quietly, [(_fit(tmp_path, "trainer.max_steps=4", f"trainer.seed={seed}"),)
                                       for seed in (0, 1)])
     assert all(kind == "ok" for kind, _ in outcomes), outcomes
     (_,), (loser,) = [v for _, v in outcomes if v[0] == 0], [v for _, v in outcomes if v[0] != 0]
@@ -139,7 +139,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_keeps_the_last_good_checkpo
             raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 704 vs 598") from None
 
     monkeypatch.setattr(torch, "save", fills_the_disk_at_update_2)
-    assert main(_fit(tmp_path, "trainer.max_updates=3", "trainer.checkpoint_every_updates=1")) == 1
+    assert main(_fit(tmp_path, "trainer.max_steps=3", "trainer.checkpoint_every_n_steps=1")) == 1
     ckpts = tmp_path / "run" / "checkpoints"
     line = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("mvfm: error:")]
     assert len(line) == 1, line
@@ -152,11 +152,11 @@ def test_a_full_disk_stops_the_run_with_one_line_and_keeps_the_last_good_checkpo
 
 
 def test_resume_removes_the_temporaries_a_kill_left_in_its_checkpoints(tmp_path):
-    assert main(_fit(tmp_path, "trainer.max_updates=2")) == 0
+    assert main(_fit(tmp_path, "trainer.max_steps=2")) == 0
     ckpts = tmp_path / "run" / "checkpoints"
     stale = ckpts / ".last.ckpt.q8w2e1.tmp.ckpt"  # as a kill -9 in the middle of writing last.ckpt leaves it
     stale.write_bytes(b"\0" * 1_000_000)
-    assert main(_fit(tmp_path, "--resume", "trainer.max_updates=3")) == 0
+    assert main(_fit(tmp_path, "--resume", "trainer.max_steps=3")) == 0
     assert not stale.exists()
     assert sorted(p.name for p in ckpts.iterdir()) == ["env_steps=32-update=2.ckpt", "env_steps=48-update=3.ckpt",
                                                         "last.ckpt"]
@@ -169,7 +169,7 @@ SLOW_ENV = "tests.rl.toy_env:SlowToyRoomEnv"
 def _start(tmp_path, *extra: str) -> subprocess.Popen:
     """A real `mvfm rl fit` process in its own process group (a cluster signals the whole group)."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    args = [a for a in _fit(tmp_path, "trainer.max_updates=100000", *extra)]
+    args = [a for a in _fit(tmp_path, "trainer.max_steps=100000", *extra)]
     args[args.index(TOY_ENV)] = SLOW_ENV
     return subprocess.Popen([sys.executable, "-m", "mvfm.cli", *args], cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -246,7 +246,7 @@ def test_sigterm_during_a_rollout_checkpoints_exits_0_and_resume_continues(tmp_p
     assert state["global_step"] == step and state["mvfm"]["env_steps"] == step * 16
     assert (ckpts / f"env_steps={step * 16}-update={step}.ckpt").is_file()
     assert f"continue with `mvfm rl fit --resume {tmp_path / 'run'}`" in line
-    assert main(_fit(tmp_path, "--resume", "trainer.max_updates=" + str(step + 1))) == 0
+    assert main(_fit(tmp_path, "--resume", "trainer.max_steps=" + str(step + 1))) == 0
     assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == step + 1
 
 
@@ -320,7 +320,7 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
         return  # one resume under DDP is enough
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     resumed = subprocess.run([sys.executable, "-m", "mvfm.cli", *_fit(tmp_path, "--resume", *ddp,
-                                                                       f"trainer.max_updates={step + 2}")],
+                                                                       f"trainer.max_steps={step + 2}")],
                              cwd=REPO, env=env, capture_output=True, text=True, timeout=1200)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     state = torch.load(ckpts / "last.ckpt", weights_only=True)

@@ -57,7 +57,7 @@ def test_latest_json_without_the_head_says_how_to_pretrain_it(runs):
 
 def _fit(tmp_path, pretrained, *extra):
     return ["rl", "fit", "--env", TOY_ENV, *TINY, "--heads", "edges", "--pretrained", str(pretrained),
-            f"trainer.run_dir={tmp_path / 'rl'}", "trainer.max_updates=1", *extra]
+            f"trainer.run_dir={tmp_path / 'rl'}", "trainer.max_steps=1", *extra]
 
 
 def test_a_head_of_a_foreign_backbone_is_one_line_naming_both_runs(runs, tmp_path, capsys):

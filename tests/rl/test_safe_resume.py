@@ -12,7 +12,7 @@ from tests.rl.conftest import TINY, TOY_ENV
 
 def _resume(tmp_path, capsys) -> str:
     rc = main(["rl", "fit", "--env", TOY_ENV, "--heads", "none", "--resume", str(tmp_path / "run"), *TINY,
-               f"trainer.run_dir={tmp_path}", "trainer.max_updates=2"])
+               f"trainer.run_dir={tmp_path}", "trainer.max_steps=2"])
     assert rc == 1
     return one_line_error(capsys.readouterr().err)
 
@@ -45,14 +45,14 @@ def test_a_crafted_last_ckpt_of_a_trained_run_stops_resume_and_eval_and_is_kept(
     # a real run with intact earlier checkpoints; last.ckpt replaced by an os.system payload (pickled as posix.system,
     # the module torch words as "blocked"): neither command falls back to update 2, nothing overwrites the file
     args = ["rl", "fit", "--env", TOY_ENV, "--heads", "none", *TINY, f"trainer.run_dir={tmp_path}",
-            "trainer.run_name=run", "trainer.checkpoint_every_updates=1", "rl.vector_env=sync"]
-    assert main([*args, "trainer.max_updates=2"]) == 0
+            "trainer.run_name=run", "trainer.checkpoint_every_n_steps=1", "rl.vector_env=sync"]
+    assert main([*args, "trainer.max_steps=2"]) == 0
     capsys.readouterr()
     ckpts = tmp_path / "run" / "checkpoints"
     marker = tmp_path / "pwned"
     crafted = write_payload(ckpts / "last.ckpt", marker).read_bytes()
     before = sorted(p.name for p in (tmp_path / "run").rglob("*"))
-    assert main([*args, "--resume", str(tmp_path / "run"), "trainer.max_updates=4"]) == 1
+    assert main([*args, "--resume", str(tmp_path / "run"), "trainer.max_steps=4"]) == 1
     line = one_line_error(capsys.readouterr().err)
     assert line.startswith(f"mvfm: error: checkpoint to resume from {ckpts / 'last.ckpt'} holds code: its pickle data "
                            "names posix.system, ")
@@ -64,3 +64,32 @@ def test_a_crafted_last_ckpt_of_a_trained_run_stops_resume_and_eval_and_is_kept(
     assert "--checkpoint stops here rather than use an older checkpoint" in line
     assert (ckpts / "last.ckpt").read_bytes() == crafted and not marker.exists()
     assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
+
+
+def test_a_checkpoint_written_before_the_trainer_keys_were_renamed_resumes_and_evaluates(tmp_path, capsys):
+    """A run's checkpoints store its config (``mvfm.config``): one stored under the old key names (``max_updates``,
+    ``rl.seed``, ...) resumes and loads as an agent."""
+    import torch
+
+    from mvfm.rl.agent import load_agent
+    from tests.test_engine import to_old_names
+
+    args = ["rl", "fit", "--env", TOY_ENV, "--heads", "none", *TINY, f"trainer.run_dir={tmp_path}",
+            "trainer.run_name=run", "trainer.checkpoint_every_n_steps=1", "rl.vector_env=sync", "trainer.seed=3"]
+    assert main([*args, "trainer.max_steps=2"]) == 0
+    ckpts = tmp_path / "run" / "checkpoints"
+    for path in ckpts.glob("*.ckpt"):
+        state = torch.load(path, weights_only=True)
+        state["mvfm"]["config"] = to_old_names(state["mvfm"]["config"])
+        for key in ("hyper_parameters",):
+            if isinstance(state.get(key), dict) and isinstance(state[key].get("config"), dict):
+                state[key]["config"] = to_old_names(state[key]["config"])
+        torch.save(state, path)
+    assert "max_updates" in torch.load(ckpts / "last.ckpt", weights_only=True)["mvfm"]["config"]["trainer"]
+    agent = load_agent(str(ckpts / "last.ckpt"))
+    assert (agent.config.trainer.max_steps, agent.config.trainer.seed, agent.global_step) == (2, 3, 2)
+    capsys.readouterr()
+    assert main([*args, "--resume", str(tmp_path / "run"), "trainer.max_steps=4"]) == 0
+    assert "update=4.ckpt" in " ".join(p.name for p in ckpts.glob("*.ckpt"))
+    resumed = torch.load(ckpts / "last.ckpt", weights_only=True)
+    assert resumed["global_step"] == 4 and resumed["mvfm"]["config"]["trainer"]["max_steps"] == 4
