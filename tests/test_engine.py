@@ -137,3 +137,32 @@ def to_old_names(data: dict) -> dict:
     rl["torch_threads"] = trainer.pop("num_threads") or 0
     return out
 
+
+
+def test_a_run_folder_is_refused_over_an_earlier_run_claimed_fresh_and_locked_until_the_run_ends(tmp_path):
+    import contextlib
+
+    from mvfm.files import RunDirInUse, RunDirLock
+
+    earlier = tmp_path / "runs" / "a"
+    (earlier / "checkpoints").mkdir(parents=True)
+    (earlier / "checkpoints" / "last.ckpt").write_bytes(b"")
+    with contextlib.ExitStack() as held:
+        folder = engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain seg --resume {run}")
+        with pytest.raises(FileExistsError, match=r"^--run-name a: .* holds an earlier run \(1 checkpoint in "
+                                                  r"checkpoints/, e.g. last.ckpt\); continue it with `mvfm pretrain "
+                                                  r"seg --resume .*a`"):
+            folder.name(earlier)
+    with contextlib.ExitStack() as held:
+        run = engine.RunFolder(held, "trainer.run_name", str).claim(tmp_path / "runs", "a")
+        assert run == tmp_path / "runs" / "a-2" and run.is_dir()  # the name is taken: the next free one
+        with pytest.raises(RunDirInUse):
+            RunDirLock(run).check_free()
+        (run / "checkpoints").mkdir()
+        (run / "checkpoints" / ".last.ckpt.x1.tmp.ckpt").write_bytes(b"")  # a killed invocation's temporary
+    RunDirLock(run).check_free()  # released with the run
+    with contextlib.ExitStack() as held:
+        assert engine.RunFolder(held, "trainer.run_name", str).resume(run) == run
+        assert not list((run / "checkpoints").iterdir())
+        with pytest.raises(RunDirInUse):
+            RunDirLock(run).check_free()

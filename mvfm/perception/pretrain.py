@@ -22,18 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
+from mvfm import engine
 from mvfm.bench._cpu import cpu_identity, cpu_share, read_cpu_times
 from mvfm.console import progress_bar, quiet_libraries
 from mvfm.engine import tracking_off
-from mvfm.files import (
-    RunDirLock,
-    atomic_save,
-    atomic_write_text,
-    claim_run_dir,
-    folder_name,
-    refuse_existing_run,
-    remove_temporaries,
-)
+from mvfm.files import atomic_save, atomic_write_text, folder_name
 from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest, write_latest
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
 from mvfm.preemption import Preemption
@@ -191,7 +184,7 @@ def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Pa
 
 def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=None) -> dict[str, Any]:
     """Pretrain the target's heads; returns a summary (run folder, exported files, metrics vs trivial). The run
-    folder is locked (:class:`mvfm.files.RunDirLock`) from the moment it is known (a resume) or claimed (a new run)
+    folder is locked (:class:`mvfm.engine.RunFolder`) from the moment it is known (a resume) or claimed (a new run)
     until the run ends."""
     with contextlib.ExitStack() as held:
         return _pretrain(target, recipe, options, render, held)
@@ -199,20 +192,18 @@ def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=Non
 
 def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) -> dict[str, Any]:
     import lightning
-    import torch
-    from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.perception.lightning import AtomicCheckpointIO, evaluate, export_artifacts
+    from mvfm.perception.lightning import evaluate, export_artifacts
     from mvfm.perception.progress import StepsProgressBar, StepStatusLines
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
-    if recipe.trainer.num_threads:
-        torch.set_num_threads(recipe.trainer.num_threads)
+    engine.set_num_threads(recipe.trainer.num_threads)
     ckpt_path: str | None = None
     started_at = 0
     if options.run_name:
         folder_name(options.run_name, "--run-name", "pass --runs-dir PATH (runs go to PATH/pretrain)")
+    folder = engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain {target} --resume {run}")
     if options.resume:
         # `--resume --run-name NAME`: that run; `--resume` alone: the newest run of the target
         resume = str(runs_dir / "pretrain" / options.run_name) if options.resume == "latest" and options.run_name \
@@ -223,18 +214,13 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
         # Lightning loads it again later through AtomicCheckpointIO's equally safe loader
         ckpt_path = str(newest_intact_checkpoint(
             run_dir / "checkpoints", lambda p: load_checkpoint(p, mmap=True, what="pretraining checkpoint")))
-        held.enter_context(RunDirLock(run_dir))
-        remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of a killed invocation; no one else writes there now
+        folder.resume(run_dir)
         state = load_checkpoint(ckpt_path, mmap=True, what="pretraining checkpoint")
         started_at = int(state.get("global_step", 0)) if isinstance(state, dict) else 0
         del state  # unmap it: training rewrites last.ckpt
     elif options.run_name:
-        run_dir = runs_dir / "pretrain" / options.run_name
-        # refused before any set-up; the folder is locked once it is claimed below
-        refuse_existing_run(run_dir, "--run-name", f"mvfm pretrain {target} --resume {run_dir}")
-        RunDirLock(run_dir).check_free()
-    else:
-        run_dir = None  # claimed once the model and the data are ready: a failure leaves no empty run folder
+        folder.name(runs_dir / "pretrain" / options.run_name)
+    # else the folder is claimed once the model and the data are ready: a failure leaves no empty run folder
 
     lightning.seed_everything(recipe.trainer.seed, workers=True, verbose=False)
     module = build_module(recipe, head_names)
@@ -242,22 +228,13 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     datamodule = build_datamodule(recipe, ground_truth_needed(module), cache_dir, options.rebuild, render)
     datamodule.prepare_data()
     datamodule.setup("fit")
-    if run_dir is None:
-        run_dir = claim_run_dir(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
-    if not options.resume:
-        held.enter_context(RunDirLock(run_dir))
-        if options.run_name:  # a run of the same name may have started and written checkpoints meanwhile
-            refuse_existing_run(run_dir, "--run-name", f"mvfm pretrain {target} --resume {run_dir}")
-        remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of an earlier run that was killed before its first checkpoint
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = folder.claim(runs_dir / "pretrain", f"{target}-{time.strftime('%Y%m%d-%H%M%S')}")
     atomic_write_text(run_dir / "recipe.yaml", recipe_to_yaml(recipe))
     logger = _make_logger(recipe.experiment, resolved_tracking_uri(recipe, options, runs_dir), run_dir)
     t = recipe.trainer
-    checkpoints = ModelCheckpoint(
-        dirpath=str(run_dir / "checkpoints"), filename="step{step:06d}", auto_insert_metric_name=False,
-        every_n_train_steps=t.checkpoint_every_n_steps, save_last=True, save_top_k=1,
-        enable_version_counter=False,  # a resume from an older checkpoint rewrites last.ckpt, never last-v1.ckpt
-    )
+    # the newest step checkpoint beside last.ckpt: the fallback of a resume whose last.ckpt is damaged
+    checkpoints = engine.checkpoint_callback(run_dir / "checkpoints", "step{step:06d}", t.checkpoint_every_n_steps,
+                                             save_top_k=1)
     callbacks: list[Any] = [checkpoints]
     if progress_bar(t.progress_bar):  # one bar over trainer.max_steps; in a log file a line per log_every_n_steps
         callbacks.append(StepsProgressBar(refresh_rate=max(1, t.log_every_n_steps // 4)))
@@ -266,14 +243,10 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     quiet_libraries()
     # ShardStream gives each DataLoader worker its own shards, so its __len__ is the exact frame count.
     warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined")
-    trainer = lightning.Trainer(
-        max_steps=t.max_steps, accelerator=t.accelerator, devices=t.devices,
+    trainer = engine.build_trainer(
+        t, run_dir, callbacks, logger,
         precision=cast("_PRECISION_INPUT", t.precision),  # a str the recipe checked against Lightning's choices
-        val_check_interval=min(t.val_every_n_steps, t.max_steps), check_val_every_n_epoch=None,
-        log_every_n_steps=t.log_every_n_steps, callbacks=callbacks, logger=logger,
-        plugins=[AtomicCheckpointIO()], enable_progress_bar=progress_bar(t.progress_bar), enable_model_summary=False,
-        num_sanity_val_steps=0, default_root_dir=str(run_dir),
-    )
+        val_check_interval=min(t.val_every_n_steps, t.max_steps))
     last = run_dir / "checkpoints" / "last.ckpt"
 
     def save_last() -> Path:

@@ -1,4 +1,5 @@
-"""``mvfm rl fit``: build the LightningModule, logger, checkpoints and Trainer from a FitConfig and run."""
+"""``mvfm rl fit``: build the LightningModule, logger, checkpoints and Trainer from a FitConfig and run (the run
+folder, the checkpoints and the Trainer are the engine's every stage shares, :mod:`mvfm.engine`)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mvfm import engine
 from mvfm.console import progress_bar, quiet_libraries
-from mvfm.files import RunDirLock, claim_run_dir, refuse_existing_run, remove_temporaries
 from mvfm.preemption import Preemption
 from mvfm.rl.config import FitConfig, to_dict
 from mvfm.safe_load import CheckpointLoadError, load_checkpoint, newest_intact_checkpoint, refuse_code_in
@@ -117,48 +118,32 @@ def _check_shared_run_dir(cfg: FitConfig, resume: str | bool) -> None:
 
 
 def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict[str, Any]:
-    import lightning as L
     import torch
-    from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from mvfm.perception.lightning import AtomicCheckpointIO
     from mvfm.rl.build import check_env_memory, probe_env
     from mvfm.rl.lightning import MVFMLightning
 
     lock = _rank() == 0  # the other ranks of a DDP run write into the folder rank 0 holds
     _check_shared_run_dir(cfg, resume)
+    folder = engine.RunFolder(held, "trainer.run_name", lambda run: f"mvfm rl fit --resume {run}", lock=lock)
     ckpt_path = None
     if not lock and not resume and SHARED_RUN_DIR in os.environ:  # a rank Lightning started: rank 0's folder
-        run_dir = Path(os.environ[SHARED_RUN_DIR])
+        folder.use(Path(os.environ[SHARED_RUN_DIR]))
     elif resume:
         run_dir, ckpt_path = resume_target(cfg, resume)  # crafted or broken files are refused before any set-up
-        if lock:
-            held.enter_context(RunDirLock(run_dir))
-            remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of a killed invocation; no one else writes there now
+        folder.resume(run_dir)
     elif cfg.trainer.run_name:
-        run_dir = Path(cfg.trainer.run_dir) / cfg.trainer.run_name
-        if lock:  # refused before any set-up; the folder is locked once it is claimed below
-            refuse_existing_run(run_dir, "trainer.run_name", f"mvfm rl fit --resume {run_dir}")
-            RunDirLock(run_dir).check_free()
-    else:
-        run_dir = None  # claimed once the env and the model are built: a failure leaves no empty run folder
+        folder.name(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
+    # else the folder is claimed once the env and the model are built: a failure leaves no empty run folder
     torch.manual_seed(cfg.trainer.seed)
-    if cfg.trainer.num_threads:
-        torch.set_num_threads(cfg.trainer.num_threads)
+    engine.set_num_threads(cfg.trainer.num_threads)
     # Adam's second moments of rarely-used weights decay into denormal floats, which x86 CPUs compute on far more
     # slowly than normal ones (docs/decisions.md); flush them to 0
     torch.set_flush_denormal(True)
     env = probe_env(cfg.env)
     check_env_memory(cfg.rl, env)  # before any env worker starts, and before a new run claims its folder
     module = MVFMLightning(to_dict(cfg), env.to_dict())
-    if run_dir is None:
-        run_dir = claim_run_dir(cfg.trainer.run_dir, run_name(cfg))
-    if lock and not resume:
-        held.enter_context(RunDirLock(run_dir))
-        if cfg.trainer.run_name:  # a run of the same name may have started and written checkpoints meanwhile
-            refuse_existing_run(run_dir, "trainer.run_name", f"mvfm rl fit --resume {run_dir}")
-        remove_temporaries(run_dir / "checkpoints", ".ckpt")  # of an earlier run that was killed before its first checkpoint
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = folder.claim(Path(cfg.trainer.run_dir), run_name(cfg))
     if lock and cfg.trainer.strategy == "ddp":  # the ranks Lightning starts in trainer.fit inherit it
         held.callback(os.environ.pop, SHARED_RUN_DIR, None)
         os.environ[SHARED_RUN_DIR] = str(run_dir)
@@ -180,25 +165,16 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         n += 1
         version = f"csv-{n}"
     loggers.append(CSVLogger(save_dir=run_dir, name="", version=version))
-    checkpoint = ModelCheckpoint(
-        dirpath=run_dir / "checkpoints", filename="env_steps={env_steps:.0f}-update={step}",
-        every_n_train_steps=cfg.trainer.checkpoint_every_n_steps, save_top_k=-1, save_last=True,
-        auto_insert_metric_name=False,
-        # names are unique by update; a resume that redoes updates (from an older checkpoint) replaces their files and
-        # last.ckpt, where Lightning would write last-v1.ckpt beside a last.ckpt its restored state did not write
-        enable_version_counter=False,
-    )
+    # every checkpoint is kept (the evaluation sweep reads them all); names are unique by update
+    checkpoint = engine.checkpoint_callback(run_dir / "checkpoints", "env_steps={env_steps:.0f}-update={step}",
+                                            cfg.trainer.checkpoint_every_n_steps, save_top_k=-1)
     quiet_libraries()
     from mvfm.rl.lightning import filter_expected_warnings
 
     filter_expected_warnings()
-    trainer = L.Trainer(
-        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
-        strategy=_ddp_strategy(cfg), max_steps=cfg.trainer.max_steps, max_epochs=-1, max_time=cfg.trainer.max_time,
-        logger=loggers or False, callbacks=[checkpoint], enable_progress_bar=progress_bar(cfg.trainer.progress_bar),
-        enable_model_summary=False, log_every_n_steps=cfg.trainer.log_every_n_steps, default_root_dir=run_dir,
-        use_distributed_sampler=False, plugins=[AtomicCheckpointIO()], num_sanity_val_steps=0,
-    )
+    trainer = engine.build_trainer(cfg.trainer, run_dir, [checkpoint], loggers or False,
+                                   max_time=cfg.trainer.max_time, strategy=_ddp_strategy(cfg),
+                                   num_nodes=cfg.trainer.num_nodes, use_distributed_sampler=False)
     if loggers:
         loggers[0].log_hyperparams(_flatten(to_dict(cfg)))
     if cfg.trainer.max_env_steps is not None:
