@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--updates", type=int, default=10, help="timed updates of every run (default 10)")
     p.add_argument("--repeats", type=int, default=1, help="runs of every setting; the rows give medians (default 1)")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch threads of every process (rl.torch_threads and OMP_NUM_THREADS; default 1)")
+                   help="torch threads of every process (trainer.num_threads and OMP_NUM_THREADS; default 1)")
     p.add_argument("--runs-dir", default=None,
                    help="folder for the runs, kept (default: a temporary folder, removed at the end)")
     p.add_argument("--timeout-s", type=float, default=900, help="limit of one rl fit run in seconds (default 900)")
@@ -70,9 +70,9 @@ def fit_command(args: argparse.Namespace, processes: int, num_envs: int, run_dir
     if args.pretrained:
         cmd += ["--pretrained", args.pretrained]
     total = args.warmup + args.updates
-    cmd += [*args.overrides, f"rl.num_envs={num_envs}", f"rl.torch_threads={args.threads}",
-            f"trainer.max_updates={total}", "trainer.max_env_steps=null", "trainer.max_time=null",
-            f"trainer.checkpoint_every_updates={total}", "trainer.log_every_updates=1", "trainer.progress_bar=false",
+    cmd += [*args.overrides, f"rl.num_envs={num_envs}", f"trainer.num_threads={args.threads}",
+            f"trainer.max_steps={total}", "trainer.max_env_steps=null", "trainer.max_time=null",
+            f"trainer.checkpoint_every_n_steps={total}", "trainer.log_every_n_steps=1", "trainer.progress_bar=false",
             f"trainer.run_dir={run_dir}", f"trainer.run_name={name}", "trainer.accelerator=cpu",
             f"trainer.devices={processes}", f"trainer.strategy={'ddp' if processes > 1 else 'auto'}"]
     return cmd
