@@ -198,7 +198,7 @@ def file_layers(kind: Kind, name: str | os.PathLike | Traversable, what: str, ex
 
 def field_docs(cls: type) -> dict[str, str]:
     """The attribute docstrings of a dataclass (the string literal under each field); a field without one takes
-    the docstring of the same field in a dataclass it derives from (``mvfm.engine.TrainerConfig``'s shared keys),
+    the docstring of the same field in a dataclass it derives from (``mvfm.run_engine.TrainerConfig``'s shared keys),
     else of the dataclass ``cls.field_docs_from`` names, where it names one (a section that offers another schema's
     options, such as ``mvfm.rl.config.EnvConfig``)."""
     source = getattr(cls, "field_docs_from", None)

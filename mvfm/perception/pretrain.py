@@ -22,14 +22,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from mvfm import engine
+from mvfm import run_engine
 from mvfm.bench._cpu import cpu_identity, cpu_share, read_cpu_times
 from mvfm.console import progress_bar, quiet_libraries
-from mvfm.engine import tracking_off
 from mvfm.files import atomic_save, atomic_write_text, folder_name
 from mvfm.perception.latest import LATEST_FILE, LatestError, read_latest, write_latest
 from mvfm.perception.recipe import Recipe, RecipeError, heads_of_target, recipe_to_yaml
 from mvfm.preemption import Preemption
+from mvfm.run_engine import tracking_off
 from mvfm.safe_load import load_checkpoint, newest_intact_checkpoint
 from mvfm.tracking import DEFAULT_TRACKING_URI, mlflow_logger, tracking_uri_in
 
@@ -184,7 +184,7 @@ def update_latest(runs_dir: Path, exported: dict[str, Any], run_dir: Path) -> Pa
 
 def run_pretraining(target: str, recipe: Recipe, options: RunOptions, render=None) -> dict[str, Any]:
     """Pretrain the target's heads; returns a summary (run folder, exported files, metrics vs trivial). The run
-    folder is locked (:class:`mvfm.engine.RunFolder`) from the moment it is known (a resume) or claimed (a new run)
+    folder is locked (:class:`mvfm.run_engine.RunFolder`) from the moment it is known (a resume) or claimed (a new run)
     until the run ends."""
     with contextlib.ExitStack() as held:
         return _pretrain(target, recipe, options, render, held)
@@ -198,12 +198,12 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
 
     head_names = heads_of_target(target)
     runs_dir = Path(options.runs_dir)
-    engine.set_num_threads(recipe.trainer.num_threads)
+    run_engine.set_num_threads(recipe.trainer.num_threads)
     ckpt_path: str | None = None
     started_at = 0
     if options.run_name:
         folder_name(options.run_name, "--run-name", "pass --runs-dir PATH (runs go to PATH/pretrain)")
-    folder = engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain {target} --resume {run}")
+    folder = run_engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain {target} --resume {run}")
     if options.resume:
         # `--resume --run-name NAME`: that run; `--resume` alone: the newest run of the target
         resume = str(runs_dir / "pretrain" / options.run_name) if options.resume == "latest" and options.run_name \
@@ -233,7 +233,7 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     logger = _make_logger(recipe.experiment, resolved_tracking_uri(recipe, options, runs_dir), run_dir)
     t = recipe.trainer
     # the newest step checkpoint beside last.ckpt: the fallback of a resume whose last.ckpt is damaged
-    checkpoints = engine.checkpoint_callback(run_dir / "checkpoints", "step{step:06d}", t.checkpoint_every_n_steps,
+    checkpoints = run_engine.checkpoint_callback(run_dir / "checkpoints", "step{step:06d}", t.checkpoint_every_n_steps,
                                              save_top_k=1)
     callbacks: list[Any] = [checkpoints]
     if progress_bar(t.progress_bar):  # one bar over trainer.max_steps; in a log file a line per log_every_n_steps
@@ -243,7 +243,7 @@ def _pretrain(target: str, recipe: Recipe, options: RunOptions, render, held) ->
     quiet_libraries()
     # ShardStream gives each DataLoader worker its own shards, so its __len__ is the exact frame count.
     warnings.filterwarnings("ignore", message=r"Your `IterableDataset` has `__len__` defined")
-    trainer = engine.build_trainer(
+    trainer = run_engine.build_trainer(
         t, run_dir, callbacks, logger,
         precision=cast("_PRECISION_INPUT", t.precision),  # a str the recipe checked against Lightning's choices
         val_check_interval=min(t.val_every_n_steps, t.max_steps))

@@ -12,7 +12,7 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-from mvfm import config_files, engine
+from mvfm import config_files, run_engine
 from mvfm.config_files import find_file, packaged
 from mvfm.envs.procroom.catalog import ROOM_TYPES
 
@@ -130,8 +130,8 @@ class BackboneConfig:
 
 
 @dataclass
-class TrainerConfig(engine.TrainerConfig):
-    """Optimisation and the Lightning Trainer (the keys every stage shares: :class:`mvfm.engine.TrainerConfig`).
+class TrainerConfig(run_engine.TrainerConfig):
+    """Optimisation and the Lightning Trainer (the keys every stage shares: :class:`mvfm.run_engine.TrainerConfig`).
 
     A step is one optimizer step on a batch of ``data.batch_size`` frames.
     """

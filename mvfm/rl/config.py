@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from mvfm import config_files, engine
+from mvfm import config_files, run_engine
 from mvfm.config_files import Wording
 from mvfm.envs.procroom.config import ProcRoomConfig
 from mvfm.files import folder_name
@@ -233,8 +233,9 @@ class RLConfig:
 
 
 @dataclass
-class TrainerConfig(engine.TrainerConfig):
-    """The Lightning Trainer, logging and checkpoints (the keys every stage shares: :class:`mvfm.engine.TrainerConfig`).
+class TrainerConfig(run_engine.TrainerConfig):
+    """The Lightning Trainer, logging and checkpoints (the keys every stage shares:
+    :class:`mvfm.run_engine.TrainerConfig`).
 
     A step is one optimizer update: one rollout of ``rl.rollout_steps`` steps of every env, learnt from once.
     """
@@ -300,7 +301,7 @@ class FitConfig:
         "rl.seed": "trainer.seed",
         "rl.torch_threads": "trainer.num_threads",
     }
-    """Old key -> the key it is now (the trainer keys every stage shares, :class:`mvfm.engine.TrainerConfig`): a
+    """Old key -> the key it is now (the trainer keys every stage shares, :class:`mvfm.run_engine.TrainerConfig`): a
     file or override with the old one still loads, with a deprecation line; a stored config (a checkpoint's)
     loads silently (:func:`mvfm.config_files.rename_keys`)."""
 
@@ -343,7 +344,7 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
         key, sep, value = item.partition("=")
         steps.append(_group_layer(key, value) if sep and key in GROUPS else item)
     cfg = config_files.load_structured(FitConfig, layers, steps, error=ValueError, wording=FitWording())
-    if engine.tracking_off(cfg.trainer.tracking_uri):  # the other commands' word for "off" (--tracking-uri none)
+    if run_engine.tracking_off(cfg.trainer.tracking_uri):  # the other commands' word for "off" (--tracking-uri none)
         cfg.trainer.tracking_uri = None
     if cfg.trainer.num_threads == 0:  # torch's default, as None
         cfg.trainer.num_threads = None

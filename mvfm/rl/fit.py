@@ -1,5 +1,5 @@
 """``mvfm rl fit``: build the LightningModule, logger, checkpoints and Trainer from a FitConfig and run (the run
-folder, the checkpoints and the Trainer are the engine's every stage shares, :mod:`mvfm.engine`)."""
+folder, the checkpoints and the Trainer are the engine's every stage shares, :mod:`mvfm.run_engine`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mvfm import engine
+from mvfm import run_engine
 from mvfm.console import progress_bar, quiet_libraries
 from mvfm.preemption import Preemption
 from mvfm.rl.config import FitConfig, to_dict
@@ -125,7 +125,7 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
 
     lock = _rank() == 0  # the other ranks of a DDP run write into the folder rank 0 holds
     _check_shared_run_dir(cfg, resume)
-    folder = engine.RunFolder(held, "trainer.run_name", lambda run: f"mvfm rl fit --resume {run}", lock=lock)
+    folder = run_engine.RunFolder(held, "trainer.run_name", lambda run: f"mvfm rl fit --resume {run}", lock=lock)
     ckpt_path = None
     if not lock and not resume and SHARED_RUN_DIR in os.environ:  # a rank Lightning started: rank 0's folder
         folder.use(Path(os.environ[SHARED_RUN_DIR]))
@@ -136,7 +136,7 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         folder.name(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
     # else the folder is claimed once the env and the model are built: a failure leaves no empty run folder
     torch.manual_seed(cfg.trainer.seed)
-    engine.set_num_threads(cfg.trainer.num_threads)
+    run_engine.set_num_threads(cfg.trainer.num_threads)
     # Adam's second moments of rarely-used weights decay into denormal floats, which x86 CPUs compute on far more
     # slowly than normal ones (docs/decisions.md); flush them to 0
     torch.set_flush_denormal(True)
@@ -166,13 +166,13 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
         version = f"csv-{n}"
     loggers.append(CSVLogger(save_dir=run_dir, name="", version=version))
     # every checkpoint is kept (the evaluation sweep reads them all); names are unique by update
-    checkpoint = engine.checkpoint_callback(run_dir / "checkpoints", "env_steps={env_steps:.0f}-update={step}",
+    checkpoint = run_engine.checkpoint_callback(run_dir / "checkpoints", "env_steps={env_steps:.0f}-update={step}",
                                             cfg.trainer.checkpoint_every_n_steps, save_top_k=-1)
     quiet_libraries()
     from mvfm.rl.lightning import filter_expected_warnings
 
     filter_expected_warnings()
-    trainer = engine.build_trainer(cfg.trainer, run_dir, [checkpoint], loggers or False,
+    trainer = run_engine.build_trainer(cfg.trainer, run_dir, [checkpoint], loggers or False,
                                    max_time=cfg.trainer.max_time, strategy=_ddp_strategy(cfg),
                                    num_nodes=cfg.trainer.num_nodes, use_distributed_sampler=False)
     if loggers:

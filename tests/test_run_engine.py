@@ -1,4 +1,4 @@
-"""One trainer schema for both Lightning stages (:mod:`mvfm.engine`), and the old names of its keys."""
+"""One trainer schema for both Lightning stages (:mod:`mvfm.run_engine`), and the old names of its keys."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import warnings
 
 import pytest
 
-from mvfm import engine
+from mvfm import run_engine
 from mvfm.config_files import DeprecatedKeyWarning, field_docs
 from mvfm.perception import recipe
 from mvfm.rl import config
@@ -25,15 +25,15 @@ OLD_OVERRIDES = {
 
 
 def test_both_stages_trainer_sections_share_one_schema():
-    shared = {f.name for f in dataclasses.fields(engine.TrainerConfig)}
+    shared = {f.name for f in dataclasses.fields(run_engine.TrainerConfig)}
     assert shared >= {"max_steps", "checkpoint_every_n_steps", "log_every_n_steps", "seed", "num_threads",
                       "accelerator", "devices", "progress_bar", "tracking_uri"}
     for section in (config.TrainerConfig, recipe.TrainerConfig):
-        assert issubclass(section, engine.TrainerConfig)
+        assert issubclass(section, run_engine.TrainerConfig)
         docs = field_docs(section)
         assert all(docs.get(f.name) for f in dataclasses.fields(section)), section  # inherited keys keep their doc
     assert field_docs(config.TrainerConfig)["max_steps"] == "Stop after this many optimizer updates (across resumes)."
-    assert field_docs(recipe.TrainerConfig)["tracking_uri"] == field_docs(engine.TrainerConfig)["tracking_uri"]
+    assert field_docs(recipe.TrainerConfig)["tracking_uri"] == field_docs(run_engine.TrainerConfig)["tracking_uri"]
     # the stages' own defaults stay theirs
     assert (config.TrainerConfig().max_steps, recipe.TrainerConfig().max_steps) == (100_000, 2000)
     assert (config.TrainerConfig().accelerator, recipe.TrainerConfig().accelerator) == ("cpu", "auto")
@@ -122,8 +122,8 @@ def test_a_sweep_s_resolved_config_hash_is_the_one_recorded_before_the_renaming(
 def test_recipes_take_the_shared_keys_under_the_same_names():
     r = recipe.load_recipe(None, ["trainer.tracking_uri=none", "trainer.num_threads=1", "trainer.seed=3"])
     assert (r.trainer.tracking_uri, r.trainer.num_threads, r.trainer.seed) == ("none", 1, 3)
-    assert engine.tracking_off(r.trainer.tracking_uri) and engine.tracking_off(None)
-    assert not engine.tracking_off("sqlite:///m.db")
+    assert run_engine.tracking_off(r.trainer.tracking_uri) and run_engine.tracking_off(None)
+    assert not run_engine.tracking_off("sqlite:///m.db")
 
 
 def to_old_names(data: dict) -> dict:
@@ -148,13 +148,13 @@ def test_a_run_folder_is_refused_over_an_earlier_run_claimed_fresh_and_locked_un
     (earlier / "checkpoints").mkdir(parents=True)
     (earlier / "checkpoints" / "last.ckpt").write_bytes(b"")
     with contextlib.ExitStack() as held:
-        folder = engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain seg --resume {run}")
+        folder = run_engine.RunFolder(held, "--run-name", lambda run: f"mvfm pretrain seg --resume {run}")
         with pytest.raises(FileExistsError, match=r"^--run-name a: .* holds an earlier run \(1 checkpoint in "
                                                   r"checkpoints/, e.g. last.ckpt\); continue it with `mvfm pretrain "
                                                   r"seg --resume .*a`"):
             folder.name(earlier)
     with contextlib.ExitStack() as held:
-        run = engine.RunFolder(held, "trainer.run_name", str).claim(tmp_path / "runs", "a")
+        run = run_engine.RunFolder(held, "trainer.run_name", str).claim(tmp_path / "runs", "a")
         assert run == tmp_path / "runs" / "a-2" and run.is_dir()  # the name is taken: the next free one
         with pytest.raises(RunDirInUse):
             RunDirLock(run).check_free()
@@ -162,7 +162,7 @@ def test_a_run_folder_is_refused_over_an_earlier_run_claimed_fresh_and_locked_un
         (run / "checkpoints" / ".last.ckpt.x1.tmp.ckpt").write_bytes(b"")  # a killed invocation's temporary
     RunDirLock(run).check_free()  # released with the run
     with contextlib.ExitStack() as held:
-        assert engine.RunFolder(held, "trainer.run_name", str).resume(run) == run
+        assert run_engine.RunFolder(held, "trainer.run_name", str).resume(run) == run
         assert not list((run / "checkpoints").iterdir())
         with pytest.raises(RunDirInUse):
             RunDirLock(run).check_free()
