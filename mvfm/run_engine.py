@@ -138,13 +138,13 @@ def build_trainer(cfg: TrainerConfig, run_dir: Path, callbacks: Sequence[Any], l
                   precision: Any = "32-true", val_check_interval: int | None = None,
                   use_distributed_sampler: bool = True):
     """The Lightning Trainer of a stage from its ``trainer`` section (the shared keys) and the stage's own
-    settings: checkpoints written atomically (:class:`mvfm.perception.lightning.AtomicCheckpointIO`), a progress
+    settings: checkpoints written atomically (:class:`mvfm.checkpoint_io.AtomicCheckpointIO`), a progress
     bar only when stderr is a terminal (:func:`mvfm.console.progress_bar`), no model summary and no sanity
     validation; ``val_check_interval`` None: no validation within training."""
     import lightning
 
+    from mvfm.checkpoint_io import AtomicCheckpointIO
     from mvfm.console import progress_bar
-    from mvfm.perception.lightning import AtomicCheckpointIO
 
     validation: dict[str, Any] = {} if val_check_interval is None else {
         "val_check_interval": val_check_interval, "check_val_every_n_epoch": None}

@@ -23,10 +23,11 @@ from typing import TYPE_CHECKING, Any, cast
 
 import lightning
 import torch
-from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from torch import nn
 
-from mvfm.files import atomic_save
+from mvfm.checkpoint_io import (
+    AtomicCheckpointIO as AtomicCheckpointIO,  # re-exported: the stages' checkpoint IO
+)
 from mvfm.files import claim_run_dir as claim_run_dir  # re-exported: it lived here before mvfm.files
 from mvfm.perception.backbone import (
     FEATURE_CHANNELS,
@@ -36,7 +37,6 @@ from mvfm.perception.backbone import (
 )
 from mvfm.perception.head import heads_in
 from mvfm.perception.heads import create_head, save_head_checkpoint
-from mvfm.safe_load import load_checkpoint
 
 if TYPE_CHECKING:
     from torchmetrics import MetricCollection
@@ -48,29 +48,6 @@ if TYPE_CHECKING:
 warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode at the start of training")
 
 
-
-
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Lightning checkpoint IO that writes next to the target and renames, and loads only tensors and plain values.
-
-    Lightning's default (fsspec transaction) stages the file in the system temp folder and then moves it,
-    which is a copy, not an atomic rename, whenever ``$TMPDIR`` and the runs folder are on different
-    filesystems; this plugin always renames within the checkpoint's own folder.
-
-    Loading (``trainer.fit(ckpt_path=...)``, i.e. every resume) goes through :func:`mvfm.safe_load.load_checkpoint`
-    whatever ``weights_only`` Lightning passes: Lightning forwards ``None`` by default, which a
-    ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` environment (or torch < 2.6) turns into a full, code-running unpickle.
-    """
-
-    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
-        if storage_options is not None:
-            raise TypeError("AtomicCheckpointIO takes no storage_options")
-        atomic_save(path, lambda f: torch.save(checkpoint, f))
-
-    def load_checkpoint(self, path, map_location: Any | None = None, weights_only: bool | None = None) -> dict[str, Any]:
-        """Lightning's resume load, always ``weights_only`` (a crafted file raises CheckpointLoadError)."""
-        del weights_only  # never False: a resumed file may come from anywhere
-        return load_checkpoint(path, map_location=map_location or "cpu", what="checkpoint to resume from")
 
 
 class PretrainModule(lightning.LightningModule):

@@ -72,7 +72,7 @@ def test_a_checkpoint_written_before_the_trainer_keys_were_renamed_resumes_and_e
     import torch
 
     from mvfm.rl.agent import load_agent
-    from tests.test_engine import to_old_names
+    from tests.test_run_engine import to_old_names
 
     args = ["rl", "fit", "--env", TOY_ENV, "--heads", "none", *TINY, f"trainer.run_dir={tmp_path}",
             "trainer.run_name=run", "trainer.checkpoint_every_n_steps=1", "rl.vector_env=sync", "trainer.seed=3"]
