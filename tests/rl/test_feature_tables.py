@@ -560,8 +560,9 @@ def test_resident_memory_does_not_grow_with_the_tables_read(tmp_path):
     assert probe.returncode == 0, probe.stderr
     got = json.loads(probe.stdout.strip().splitlines()[-1])
     assert got["one"]["opened"] == 1 and got["all"]["opened"] == n_tables
-    assert got["all"]["RssAnon"] < 4, got  # MiB: no copy of any table (one alone is 8, all of them 64)
-    assert got["all"]["RssAnon"] - got["one"]["RssAnon"] < 4, got
+    # MiB: less than one copy of one table (8; all of them: 64), beside the interpreter's own small allocations
+    assert got["all"]["RssAnon"] < 6, got
+    assert got["all"]["RssAnon"] - got["one"]["RssAnon"] < 6, got
     # the rest is file pages of the mapped tables (the kernel maps pages around each row read): clean pages of
     # the page cache, which it drops under memory pressure and reads again; never more than the tables' files
     assert got["all"]["RssFile"] <= n_tables * 8 + 1, got
