@@ -1,4 +1,5 @@
-"""``mvfm rl fit`` on 1 against N processes (Lightning DDP, gloo on a CPU): env steps/s and their ratio, in one run.
+"""``mvfm bench ddp``: the same ``rl fit`` on 1 and on N processes (Lightning DDP, gloo on a CPU), with env
+steps/s and the N-vs-1 ratio.
 
 Every run is a child ``python -m mvfm.cli rl fit`` of the same config (``--tracking-uri none``, a temporary run
 folder), one per process count and repeat, one after the other on the same machine. Each trains ``--warmup`` +

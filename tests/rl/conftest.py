@@ -107,3 +107,21 @@ def pretrained_runs(tmp_path):
     save_head_checkpoint(root / "foreign" / "edges.pt", heads["edges"],
                          extra={"backbone_fingerprint": foreign, "run": str(root / "foreign")})
     return root, heads, fingerprint, foreign
+
+
+@pytest.fixture(scope="module")
+def model():
+    """resnet18 (BatchNorm everywhere) + the seg head (BatchNorm in its frozen trunk), random weights: the frozen
+    stack of the feature-table and engine tests."""
+    import warnings
+
+    import torch
+
+    from mvfm.rl.build import build_model, probe_env
+    from mvfm.rl.config import load_config
+
+    cfg = load_config(None, [*TINY, "heads.names=[seg]"])
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return build_model(cfg, probe_env(cfg.env), warn_random=False)

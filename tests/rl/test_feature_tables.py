@@ -22,16 +22,6 @@ from tests.rl.conftest import TINY
 from tests.rl.toy_env import ToyRoomEnv
 
 
-@pytest.fixture(scope="module")
-def model():
-    """resnet18 (BatchNorm everywhere) + the seg head (BatchNorm in its frozen trunk), random weights."""
-    cfg = load_config(None, [*TINY, "heads.names=[seg]"])
-    torch.manual_seed(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return build_model(cfg, probe_env(cfg.env), warn_random=False)
-
-
 def _frames(tmp_path, width=2, length=3) -> str:
     tmp_path.mkdir(parents=True, exist_ok=True)
     return ToyRoomEnv(frame_size_px=64, width=width, length=length, frame_table_dir=str(tmp_path)).frame_table

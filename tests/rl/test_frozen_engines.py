@@ -18,16 +18,6 @@ from tests.rl.conftest import TINY
 from tests.rl.toy_env import ToyRoomEnv
 
 
-@pytest.fixture(scope="module")
-def model():
-    """resnet18 + the seg head (BatchNorm in backbone and trunk), random weights."""
-    cfg = load_config(None, [*TINY, "heads.names=[seg]"])
-    torch.manual_seed(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return build_model(cfg, probe_env(cfg.env), warn_random=False)
-
-
 @pytest.fixture
 def auto(monkeypatch):
     """``auto`` as users get it (the test suite otherwise makes it eager)."""
