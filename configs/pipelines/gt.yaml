@@ -8,4 +8,4 @@ pretrain: null
 fit:
   heads: none
   config: configs/gt_nav.yaml
-  overrides: [trainer.max_updates=15000, trainer.max_time=null]
+  overrides: [trainer.max_steps=15000, trainer.max_time=null]

@@ -10,7 +10,7 @@ pretrain:
 fit:
   heads: det,seg,dep
   config: configs/cpu_nav.yaml
-  overrides: [trainer.max_updates=5000, rl.imitation_updates=3750]
+  overrides: [trainer.max_steps=5000, rl.imitation_updates=3750]
 eval:
   split: test
   max_steps: 200

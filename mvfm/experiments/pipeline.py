@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mvfm.config_files import find_file, load_structured, read_yaml
+from mvfm.config_files import find_file, load_structured, read_yaml, rename_override, renamed_keys
 from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
 from mvfm.tracking import tracking_uri_in
@@ -171,11 +171,30 @@ def _record_settings(out: Path, pipeline: Pipeline) -> None:
 
     text = OmegaConf.to_yaml(OmegaConf.structured(pipeline))
     path = out / "pipeline.yaml"
-    if path.is_file() and path.read_text() != text:
+    if path.is_file() and _comparable(path.read_text()) != _comparable(text):
         raise PipelineError(f"{out} holds a pipeline run with other settings ({path}): use another --out, or "
                             f"delete {out} to start again")
     if not path.is_file():
         atomic_write_text(path, text)
+
+
+def _comparable(text: str) -> Any:
+    """A recorded pipeline with its stages' override keys under their current names (a config key renamed since,
+    such as ``trainer.max_updates`` -> ``trainer.max_steps``, is the same setting), for :func:`_record_settings`."""
+    from omegaconf import OmegaConf
+
+    from mvfm.perception.recipe import Recipe
+    from mvfm.rl.config import FitConfig
+
+    data = OmegaConf.to_container(OmegaConf.create(text))
+    if not isinstance(data, dict):
+        return data
+    for stage, schema in (("pretrain", Recipe), ("fit", FitConfig)):
+        section = data.get(stage)
+        if isinstance(section, dict) and isinstance(section.get("overrides"), list):
+            renamed = renamed_keys(schema)
+            section["overrides"] = [rename_override(str(item), renamed, warn=False) for item in section["overrides"]]
+    return data
 
 
 def _state(out: Path) -> dict[str, Any]:

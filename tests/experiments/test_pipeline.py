@@ -136,3 +136,37 @@ def test_bad_pipeline_files_get_one_line(tmp_path):
     (tmp_path / "pipeline.json").write_text("[1]")
     with pytest.raises(pl.PipelineError, match="pipeline.json is not a JSON object; delete it"):
         pl.run_pipeline(pl.load_pipeline("configs/pipelines/tiny.yaml"), tmp_path)
+
+
+def test_a_folder_recorded_under_a_renamed_key_resumes_and_a_changed_value_is_still_refused(tmp_path, monkeypatch):
+    fake = FakeCli(tmp_path, fail="rl fit")
+    monkeypatch.setattr(pl, "run_cli", fake)
+    recorded = pl.load_pipeline("configs/pipelines/nav.yaml", ["fit.overrides=[trainer.max_updates=5000,"
+                                                               "rl.imitation_updates=3750]"])
+    with pytest.raises(RuntimeError, match="failed"):
+        pl.run_pipeline(recorded, tmp_path)
+    assert "trainer.max_updates=5000" in (tmp_path / "pipeline.yaml").read_text()
+    shipped = pl.load_pipeline("configs/pipelines/nav.yaml")
+    assert "trainer.max_steps=5000" in shipped.fit.overrides
+    before = len(fake.commands)
+    pl.run_pipeline(shipped, tmp_path)  # the same settings under the key's new name: the run resumes
+    resumed = fake.commands[before]
+    assert resumed[:4] == ["rl", "fit", "--resume", str(tmp_path / "rl" / "nav")]
+    changed = pl.load_pipeline("configs/pipelines/nav.yaml", ["fit.overrides=[trainer.max_steps=6000,"
+                                                              "rl.imitation_updates=3750]"])
+    with pytest.raises(pl.PipelineError, match="holds a pipeline run with other settings"):
+        pl.run_pipeline(changed, tmp_path)
+
+
+@pytest.mark.parametrize("file", sorted(p.name for p in (Path(pl.__file__).parents[1] / "configs" / "pipelines").glob("*.yaml")))
+def test_shipped_pipelines_write_their_overrides_under_the_current_key_names(file):
+    from mvfm.config_files import renamed_keys
+    from mvfm.perception.recipe import Recipe
+    from mvfm.rl.config import FitConfig
+
+    pipeline = pl.load_pipeline(f"configs/pipelines/{file}")
+    keys = [item.partition("=")[0] for item in pipeline.fit.overrides]
+    assert not set(keys) & set(renamed_keys(FitConfig)), file
+    if pipeline.pretrain is not None:
+        keys = [item.partition("=")[0] for item in pipeline.pretrain.overrides]
+        assert not set(keys) & set(renamed_keys(Recipe)), file
