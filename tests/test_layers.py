@@ -2,7 +2,8 @@
 
 A module may import its own stage and the stages below it, never one above; the shared top-level helpers
 (``mvfm/*.py``: files, tracking, console, ...) import no stage at all. Every import counts, at the top of a module
-or inside a function: a lazy import of a higher stage is the same dependency.
+or inside a function: a lazy import of a higher stage is the same dependency. Within a stage no two modules import
+each other, directly or through others (imports under ``if TYPE_CHECKING:`` are annotations, not dependencies).
 """
 
 from __future__ import annotations
@@ -26,12 +27,20 @@ def module_name(path: Path, root: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imported_modules(path: Path, root: Path) -> list[tuple[str, int]]:
-    """Every ``mvfm`` module ``path`` imports (absolute or relative, at any depth) with the line of the import."""
+def imported_modules(path: Path, root: Path, runtime_only: bool = False,
+                     names: bool = False) -> list[tuple[str, int]]:
+    """Every ``mvfm`` module ``path`` imports (absolute or relative, at any depth) with the line of the import;
+    ``runtime_only``: without the imports under ``if TYPE_CHECKING:``; ``names``: ``from m import x`` as ``m.x``
+    (``x`` may be a submodule)."""
     name = module_name(path, root)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    tree = ast.parse(path.read_text(), str(path))
+    typing_only = {id(n) for node in ast.walk(tree) if runtime_only and isinstance(node, ast.If)
+                   and "TYPE_CHECKING" in ast.unparse(node.test) for stmt in node.body for n in ast.walk(stmt)}
     out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             out += [(alias.name, node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -39,7 +48,8 @@ def imported_modules(path: Path, root: Path) -> list[tuple[str, int]]:
             if node.level:
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join([*anchor, *([base] if base else [])])
-            out += [(f"{base}.{alias.name}" if node.module is None else base, node.lineno) for alias in node.names]
+            out += [(f"{base}.{alias.name}" if node.module is None or names else base, node.lineno)
+                    for alias in node.names]
     return [(m, line) for m, line in out if m == "mvfm" or m.startswith("mvfm.")]
 
 
@@ -85,3 +95,63 @@ def test_the_checker_sees_lazy_and_relative_imports(tmp_path):
         "mvfm/envs/sim.py:4 imports mvfm.perception.ground_truth", "mvfm/envs/sim.py:5 imports mvfm.rl"]
     assert violations(fake / "tracking.py", fake) == ["mvfm/tracking.py:2 imports mvfm.evaluation.report"]
     assert violations(fake / "envs" / "task.py", fake) == []
+
+
+def import_cycles(root: Path = PACKAGE) -> list[list[str]]:
+    """Every group of modules under ``root`` that import each other at run time (directly or through others)."""
+    files = sorted(p for p in root.rglob("*.py") if p.relative_to(root).parts[0] not in ("configs", "recipes"))
+    modules = {module_name(p, root): p for p in files}
+
+    def owner(module: str) -> str | None:  # "mvfm.a.b.name" -> the module that defines it
+        while module and module not in modules:
+            module = module.rpartition(".")[0]
+        return module or None
+
+    graph = {name: sorted({o for m, _ in imported_modules(path, root, runtime_only=True, names=True)
+                           if (o := owner(m)) is not None and o != name}) for name, path in modules.items()}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = stack[stack.index(v):]
+            del stack[stack.index(v):]
+            if len(group) > 1:
+                cycles.append(sorted(group))
+
+    for name in graph:
+        if name not in index:
+            visit(name)
+    return sorted(cycles)
+
+
+def test_no_modules_import_each_other():
+    cycles = import_cycles()
+    assert not cycles, ("modules that import each other (move what both need into a module below them):\n"
+                        + "\n".join(" <-> ".join(c) for c in cycles))
+
+
+def test_the_cycle_checker_sees_lazy_and_indirect_cycles_and_skips_annotations(tmp_path):
+    fake = tmp_path / "mvfm"
+    (fake / "envs").mkdir(parents=True)
+    (fake / "envs" / "env.py").write_text("from mvfm.envs.episodes import Episode\n")
+    (fake / "envs" / "episodes.py").write_text("def make():\n    from .env import Env\n")
+    (fake / "envs" / "a.py").write_text("from mvfm.envs import b\n")
+    (fake / "envs" / "b.py").write_text("import mvfm.envs.c\n")
+    (fake / "envs" / "c.py").write_text("from mvfm.envs.a import x\n")
+    (fake / "envs" / "typed.py").write_text("from typing import TYPE_CHECKING\nfrom mvfm.envs.hints import H\n"
+                                            "if TYPE_CHECKING:\n    from mvfm.envs.typed_user import U\n")
+    (fake / "envs" / "hints.py").write_text("")
+    (fake / "envs" / "typed_user.py").write_text("from mvfm.envs.typed import T\n")
+    assert import_cycles(fake) == [["mvfm.envs.a", "mvfm.envs.b", "mvfm.envs.c"],
+                                   ["mvfm.envs.env", "mvfm.envs.episodes"]]

@@ -38,7 +38,7 @@ from mvfm.checksums import sha256_file
 from mvfm.config_files import shipped_file
 from mvfm.console import duration
 from mvfm.evaluation.episodes import evaluation_episodes
-from mvfm.experiments.launchers import FAILED_MARKER, ChildOutcome, ChildTask, Launcher
+from mvfm.experiments.launchers import FAILED_MARKER, ChildOutcome, ChildTask, Launcher, child_name
 from mvfm.files import RunDirLock, atomic_write_json, folder_name
 from mvfm.perception.latest import resolve_pretrained
 from mvfm.rl.config import FitConfig, load_config, to_dict
@@ -123,10 +123,6 @@ def resolved_config_sha256(config: str | None) -> str | None:
     loaded = {first_name.get(k, k): v for k, v in flat(to_dict(load_config(config))).items()
               if k not in default or default[k] != v}
     return hashlib.sha256(json.dumps(loaded, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def child_name(model: str, seed: int) -> str:
-    return f"{model}-s{seed}"
 
 
 def read_record(path: Path, what: str, fix: str) -> dict[str, Any]:

@@ -31,6 +31,11 @@ FAILED_MARKER = "failed"
 with ``local``, no new child starts after a failure). The sweep removes it when it starts."""
 
 
+def child_name(model: str, seed: int) -> str:
+    """The name of a sweep's child: its folder under the sweep and its MLflow child run."""
+    return f"{model}-s{seed}"
+
+
 def require(module: str, launcher: str) -> ModuleType:
     """``module`` imported, or one RuntimeError naming the extra that installs it."""
     try:
@@ -73,8 +78,6 @@ class ChildTask:
         in a worker."""
 
     def __call__(self, model: str, seed: int) -> ChildOutcome:
-        from mvfm.experiments.ablate import child_name
-
         name = child_name(model, seed)
         if self.remote:
             try:
@@ -159,8 +162,6 @@ class RayLauncher:
 
     def run(self, task: Callable[[str, int], ChildOutcome], children: Sequence[tuple[str, int]],
             on_outcome: Callable[[ChildOutcome], None], work_dir: Path, log: Callable[[str], Any]) -> None:
-        from mvfm.experiments.ablate import child_name
-
         ray = require("ray", self.name)
         connected = self._connect(ray)
         try:
@@ -271,8 +272,6 @@ class SlurmLauncher:
 
     def run(self, task: Callable[[str, int], ChildOutcome], children: Sequence[tuple[str, int]],
             on_outcome: Callable[[ChildOutcome], None], work_dir: Path, log: Callable[[str], Any]) -> None:
-        from mvfm.experiments.ablate import child_name
-
         submitit = require("submitit", self.name)
         folder = work_dir / "slurm"
         executor = self.executor(folder)

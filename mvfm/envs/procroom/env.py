@@ -21,7 +21,7 @@ from mvfm.envs.contract import ACTIONS, DONE
 from mvfm.envs.ground_truth import encode_ground_truth
 from mvfm.envs.procroom.catalog import CLASS_ID, CLASS_NAMES, TARGETS, parse_room_id, room_ids
 from mvfm.envs.procroom.config import ProcRoomConfig, keyword_signature, procroom_config
-from mvfm.envs.procroom.episodes import Episode
+from mvfm.envs.procroom.episode import Episode
 from mvfm.envs.procroom.graph import HORIZONS_DEG, ShortestPaths, StateGraph, unpack_state
 from mvfm.envs.procroom.renderer import MAX_FRAME_SIZE_PX, Renderer, frame_bytes
 from mvfm.envs.procroom.scene import Scene

@@ -10,37 +10,20 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mvfm.envs.procroom.catalog import ROOM_TYPES, TARGETS, parse_room_id, room_ids
+from mvfm.envs.procroom.env import ProcRoomEnv
+from mvfm.envs.procroom.episode import Episode
 
 DATA_DIR = Path(__file__).parent / "data"
 DEFAULT_COUNTS = {"test": 1200, "val": 400}
 ARRANGEMENTS_PER_ROOM = 15
 FORMAT_VERSION = 1
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One navigation episode: room, arrangement, target and start pose, with its optimal lengths."""
-
-    scene_id: str
-    arrangement_seed: int
-    target: str
-    x_m: float
-    z_m: float
-    rotation_deg: int
-    horizon_deg: int
-    optimal_steps: int
-    optimal_path_length_m: float
-
-    @property
-    def room_type(self) -> str:
-        return self.scene_id.rpartition("_")[0]
 
 
 def episodes_path(split: str) -> Path:
@@ -120,8 +103,6 @@ def generate_episodes(
     progress: bool = False,
 ) -> list[Episode]:
     """Sample ``num_episodes`` episodes, equally many per room type and per room, deterministically."""
-    from mvfm.envs.procroom.env import ProcRoomEnv
-
     rooms_by_type = {t: room_ids(split, (t,)) for t in room_types}
     per_type = num_episodes // len(room_types)
     if per_type * len(room_types) != num_episodes:
@@ -146,8 +127,6 @@ def room_episodes(rooms: list[str], num_episodes: int, seed: int = 0, arrangemen
                   frame_size_px: int = 64) -> list[Episode]:
     """``num_episodes`` episodes in the given rooms (round robin), arrangements ``0 .. arrangements-1``, e.g. the
     seen rooms of a training run (``arrangements=1`` matches ``fixed_arrangement``)."""
-    from mvfm.envs.procroom.env import ProcRoomEnv
-
     if not rooms or arrangements < 1 or num_episodes < 1:
         raise ValueError("room_episodes needs at least one room, one arrangement and one episode")
     env = ProcRoomEnv(rooms=list(rooms), frame_size_px=frame_size_px, arrangements_per_room=arrangements)
