@@ -34,7 +34,15 @@ DEMO_ROOMS = ("bathroom_01",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval")
+    p = sub.add_parser("demo", help="the whole pipeline at small scale: sim -> pretrain -> rl fit -> rl eval",
+                       description="The whole pipeline at small scale on the CPU (what `make demo` runs): the "
+                                   "simulator, pretraining of the three heads, rl fit on one room and rl eval of "
+                                   "the trained, random and oracle agents, into one folder.",
+                       epilog="examples:\n"
+                              "  mvfm demo                                # into outputs/demo\n"
+                              "  mvfm demo --seed 1 --out outputs/demo-s1   # another seed of the same recipe\n"
+                              "  mvfm demo --stages eval                  # evaluate the trained agent again",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=os.path.join("outputs", "demo"), help="output folder")
     p.add_argument("--episodes", type=int, default=100,
                    help="evaluation episodes in the room the agent trained in (100: a 95%% CI of SR at most about "
@@ -45,6 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="updates of the rl fit run: the first 80%% imitate the oracle (DAgger), the rest are A3C "
                         "(see configs/demo.yaml)")
     p.add_argument("--stages", default="sim,pretrain,fit,eval", help="comma-separated subset of sim,pretrain,fit,eval")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the pretraining and of the rl fit run (trainer.seed of both; the evaluation "
+                        "episodes stay the same); give each seed its own --out")
     p.set_defaults(handler=_demo)
 
 
@@ -95,7 +106,8 @@ def _demo(args) -> int:
         _sim_stage(out)
     if "pretrain" in stages:
         print("\n== 2. pretraining seg + dep + det on one backbone (pretrain/demo.yaml)")
-        _run(["pretrain", "all", "--recipe", "pretrain/demo.yaml", "--runs-dir", runs, "--tracking-uri", uri, "--show"], log)
+        _run(["pretrain", "all", "--recipe", "pretrain/demo.yaml", "--runs-dir", runs, "--tracking-uri", uri, "--show",
+              f"trainer.seed={args.seed}"], log)
     pretrained = None
     latest = read_latest(os.path.join(runs, "pretrain", LATEST_FILE), missing_ok=True)
     if latest is not None and latest.run is not None:
@@ -108,6 +120,7 @@ def _demo(args) -> int:
                *(["--pretrained", pretrained] if pretrained else []),
                f"trainer.run_dir={os.path.join(runs, 'rl')}", "trainer.run_name=demo", f"trainer.tracking_uri={uri}",
                f"trainer.max_steps={args.updates}", f"trainer.checkpoint_every_n_steps={max(1, args.updates // 4)}",
+               f"trainer.seed={args.seed}",
                f"rl.imitation_updates={args.updates * 4 // 5}",
                f"env.offline_cache_dir={os.path.join(runs, 'offline_cache')}",
                f"rl.feature_table_dir={os.path.join(runs, 'feature_tables')}"]
@@ -156,7 +169,7 @@ def _write_record(out: str, args, minutes: float) -> str:
     from mvfm.files import atomic_write_json
 
     identity = cpu_identity()
-    record = {"stages": args.stages, "updates": args.updates, "episodes": args.episodes,
+    record = {"stages": args.stages, "updates": args.updates, "seed": args.seed, "episodes": args.episodes,
               "unseen_episodes": args.unseen_episodes, "minutes": round(minutes, 2), "commit": _git_commit()[:12],
               "cpu_model": identity["cpu_model"], "cpu_count": identity["cpu_count"],
               "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -444,13 +445,14 @@ def demo_page(data: str | Path) -> str:
                   + ("demo.json, " if record else "") + "eval/*.json).", ""]
         facts = [f"{label} {record[key]}" for key, label in (("commit", "code"), ("date", "date"),
                                                                ("cpu_model", "CPU"), ("cpu_count", "cores"),
-                                                               ("updates", "rl fit updates"))
+                                                               ("updates", "rl fit updates"), ("seed", "seed"))
                  if record.get(key) not in (None, "")]
         if isinstance(record.get("minutes"), (int, float)):
             facts.append(f"the demo's own clock {record['minutes']:.1f} min")
         lines += [("; ".join(facts) + "." if facts else "This run has no demo.json: its code, CPU, date and time "
                    "are not recorded."), ""]
-        row = [folder.name]
+        row = [folder.name, str(record["seed"]) if isinstance(record.get("seed"), int) else "n/a"]
+        seen_sr = None
         for prefix, label in (("seen", "Seen room"), ("test", "Unseen rooms")):
             reports = {p.stem[len(prefix) + 1:]: _object(p, _read_json(p))
                        for p in sorted((folder / "eval").glob(f"{prefix}_*.json"))}
@@ -466,10 +468,16 @@ def demo_page(data: str | Path) -> str:
                 lines += [f"The trained agent {verdict}.", ""]
             trained = next((r for n, r in reports.items() if n not in ("oracle", "random")), None)
             row.append(_pct_ci(trained.get("overall", {}), "success_rate") if trained else "n/a")
-        summary.append(row)
+            if prefix == "seen" and trained and isinstance(trained.get("overall", {}).get("success_rate"), float):
+                seen_sr = trained["overall"]["success_rate"]
+        summary.append((row, seen_sr))
     if len(summary) > 1:
-        lines += ["## All runs", "", "| run | seen room SR % [95% CI] | unseen rooms SR % [95% CI] |",
-                  "|---|---:|---:|", *(f"| {' | '.join(r)} |" for r in summary), ""]
+        lines += ["## All runs", "", "| run | seed | seen room SR % [95% CI] | unseen rooms SR % [95% CI] |",
+                  "|---|---:|---:|---:|", *(f"| {' | '.join(r)} |" for r, _ in summary), ""]
+        srs = sorted(sr for _, sr in summary if sr is not None)
+        if srs:
+            lines += [f"Seen-room SR of the trained agent over these {len(srs)} runs: lowest {100 * srs[0]:.1f}%, "
+                      f"median {100 * statistics.median(srs):.1f}%, highest {100 * srs[-1]:.1f}%.", ""]
     lines += _earlier(data, "demo.md")
     return "\n".join(lines)
 

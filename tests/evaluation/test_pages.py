@@ -175,7 +175,8 @@ def _demo_out(tmp_path):
             rep["inference_time_ms_per_step"] = 2.5
             (out / f"eval/{prefix}_{agent}.json").write_text(json.dumps(rep))
     (out / "demo.json").write_text(json.dumps({"commit": "abc123", "cpu_model": "Test CPU", "cpu_count": 2,
-                                               "date": "2026-12-23", "minutes": 6.25, "updates": 1000}))
+                                               "date": "2026-12-23", "minutes": 6.25, "updates": 1000,
+                                               "seed": 3}))
     return out
 
 
@@ -203,17 +204,22 @@ def test_demo_page_shows_each_run_from_its_files(tmp_path):
     assert "episodes" not in json.loads((folder / "eval/seen_mvfm.json").read_text())
     page = demo_page(data)
     assert "Source: `data/demos/run-1/` (demo.json, eval/*.json)." in page
-    assert "code abc123; date 2026-12-23; CPU Test CPU; cores 2; rl fit updates 1000; the demo's own clock 6.2 min." in page
+    assert ("code abc123; date 2026-12-23; CPU Test CPU; cores 2; rl fit updates 1000; seed 3; the demo's own clock "
+            "6.2 min.") in page
     rows = [line for line in page.splitlines() if line.startswith("| mvfm")]
     assert rows == ["| mvfm[det+seg+dep]@1000 | 100 | 200 | 92.0 [85.0, 95.9] | 46.0 [42.5, 47.9] | 2.50 |",
                     "| mvfm[det+seg+dep]@1000 | 20 | 200 | 92.0 [85.0, 95.9] | 46.0 [42.5, 47.9] | 2.50 |"]
     assert page.count("The trained agent beats the random agent") == 2
-    # a second run adds a table of all runs; a run without demo.json says so
+    # a second run adds a table of all runs with the spread of their seen-room SR; a run without demo.json says so
     second = _demo_out(tmp_path / "b")
     (second / "demo.json").unlink()
+    seen = json.loads((second / "eval" / "seen_mvfm.json").read_text())
+    seen["overall"]["success_rate"] = 0.61
+    (second / "eval" / "seen_mvfm.json").write_text(json.dumps(seen))
     add_demo(second, data, "run-2")
     page = demo_page(data)
-    assert "| run-1 | 92.0 [85.0, 95.9] | 92.0 [85.0, 95.9] |" in page and "| run-2 |" in page
+    assert "| run-1 | 3 | 92.0 [85.0, 95.9] | 92.0 [85.0, 95.9] |" in page and "| run-2 | n/a | 61.0 " in page
+    assert "over these 2 runs: lowest 61.0%, median 76.5%, highest 92.0%." in page
     assert "This run has no demo.json" in page
 
 
@@ -319,17 +325,17 @@ def test_every_number_of_the_demo_page_is_in_the_file_it_names(tmp_path):
 
 
 def test_the_demo_records_what_ran_where_and_add_demo_copies_it(tmp_path):
-    import argparse
-
+    from mvfm.cli import build_parser
     from mvfm.commands.demo import _write_record
     from mvfm.evaluation.pages import add_demo, demo_page
     from mvfm.perception.inference import cpu_model_name
 
     out = _demo_out(tmp_path)
     (out / "demo.json").unlink()
-    args = argparse.Namespace(stages="sim,pretrain,fit,eval", updates=1000, episodes=100, unseen_episodes=20)
+    args = build_parser().parse_args(["demo", "--seed", "2", "--out", str(out)])
     record = json.loads(open(_write_record(str(out), args, 6.254)).read())
     assert record["minutes"] == 6.25 and record["updates"] == 1000 and record["cpu_model"] == cpu_model_name()
+    assert record["seed"] == 2 and record["stages"] == "sim,pretrain,fit,eval"
     assert len(record["date"]) == 10 and record["commit"]
     add_demo(out, tmp_path / "data", "run")
     assert f"CPU {cpu_model_name()}" in demo_page(tmp_path / "data")
