@@ -31,6 +31,7 @@ def _outputs(nb) -> str:
 def test_walkthrough_runs_top_to_bottom(tmp_path, monkeypatch):
     nb = nbformat.read(REPO / "notebooks" / "walkthrough.ipynb", as_version=4)
     monkeypatch.setenv("MVFM_NOTEBOOK_DIR", str(tmp_path))  # the kernel inherits this process's environment
+    monkeypatch.setenv("MVFM_NOTEBOOK_DEMO_DIR", "")  # the tiny models, even where outputs/demo holds a demo
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     started = time.perf_counter()
     nbclient.NotebookClient(nb, timeout=WALKTHROUGH_BUDGET_S, kernel_name="python3",

@@ -16,6 +16,8 @@ import glob
 import json
 import os
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 from mvfm.perception.latest import LATEST_FILE, read_latest
 from mvfm.tracking import tracking_uri_in
@@ -31,6 +33,29 @@ FULL_SCALE = """Full scale (hours to days; a GPU helps):
 
 DEMO_ROOMS = ("bathroom_01",)
 """The rooms of configs/demo.yaml (the seen-room evaluation samples new episodes in them)."""
+
+
+@dataclass(frozen=True)
+class FinishedDemo:
+    """The trained parts of a finished ``mvfm demo --out`` folder."""
+
+    pretrained: Path
+    """Its pretraining run folder (backbone.pt, <head>.pt)."""
+    checkpoint: Path
+    """Its policy's last checkpoint (``runs/rl/demo/checkpoints/last.ckpt``)."""
+    room: str
+    """The room the policy trained in."""
+
+
+def finished_demo(out: str | os.PathLike) -> FinishedDemo | None:
+    """The pretraining run and policy checkpoint of the demo folder ``out``, or None when it holds no finished
+    pretraining and rl fit (a missing folder, a run stopped early)."""
+    runs = Path(out) / "runs"
+    checkpoint = runs / "rl" / "demo" / "checkpoints" / "last.ckpt"
+    latest = read_latest(runs / "pretrain" / LATEST_FILE, missing_ok=True)
+    if not checkpoint.is_file() or latest is None or latest.run is None or not Path(latest.run).is_dir():
+        return None
+    return FinishedDemo(Path(latest.run), checkpoint, DEMO_ROOMS[0])
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
