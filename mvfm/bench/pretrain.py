@@ -9,6 +9,10 @@ heads' losses), once per memory-format variant:
 - ``contiguous``: the same module with NCHW weights and inputs;
 - ``compiled`` (``--compile``): the backbone through ``torch.compile`` (its compile time is reported apart).
 
+``--profile`` then runs the first variant's steps under ``torch.profiler`` and splits a step into its parts (the
+backbone's forward, each head's forward and loss, the backward pass, the optimizer step) and the operators that
+take the most time, so that what limits the throughput is on record beside it.
+
 It also times what the data path costs a batch: reading it from a shard file and collating it. Each row gives
 the median ms per step over the timed steps and frames/s (batch / median step), with the ratio to the first
 variant; the JSON keeps the process's peak RSS and the CPU (model, capability, share left by the hypervisor).
@@ -36,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads (default: the recipe's "
                         "trainer.num_threads)")
     parser.add_argument("--compile", action="store_true", help="also time the backbone through torch.compile")
+    parser.add_argument("--profile", action="store_true", help="split the first variant's step into its parts "
+                        "(backbone, each head's forward and loss, backward, optimizer) and its costliest operators "
+                        "with torch.profiler")
     parser.add_argument("--quick", action="store_true", help="a seconds-long smoke run: 2 steps, 1 warm-up, 32px "
                         "frames of batch 4, resnet18 at 64 channels")
 
@@ -71,29 +78,73 @@ def _batch(recipe, ground_truth: tuple[str, ...]) -> tuple[dict[str, Any], float
     return collate_frames(items), statistics.median(times)
 
 
-def _time_steps(module, batch: dict[str, Any], steps: int, warmup: int, channels_last: bool) -> list[float]:
+PARTS = ("backbone forward", "{head} forward", "{head} loss", "backward", "optimizer step")
+"""The parts of a training step that ``--profile`` times (``{head}``: once per head)."""
+
+
+def _time_steps(module, batch: dict[str, Any], steps: int, warmup: int, channels_last: bool,
+                profiler: Any = None) -> list[float]:
+    """ms of each of ``steps`` training steps after ``warmup``; with ``profiler`` (a ``torch.profiler.profile``),
+    the timed steps run inside it, each part labelled as in :data:`PARTS`."""
+    import contextlib
+
     import torch
+    from torch.profiler import record_function
+
+    def part(name: str):
+        return record_function(name) if profiler is not None else contextlib.nullcontext()
 
     optimizer = torch.optim.AdamW([p for p in module.parameters() if p.requires_grad], lr=1e-4)
     module.train()
     times = []
     for i in range(warmup + steps):
+        if profiler is not None and i == warmup:
+            profiler.start()
         fresh = {k: (v.clone() if isinstance(v, torch.Tensor) else list(v)) for k, v in batch.items()}
         t = time.perf_counter()
         fresh = module.prepare_batch(fresh)
         fresh["rgb"] = fresh["rgb"].contiguous(
             memory_format=torch.channels_last if channels_last else torch.contiguous_format)
-        feats = module.features(fresh["rgb"])
+        with part("backbone forward"):
+            feats = module.features(fresh["rgb"])
         total = feats.new_zeros(())
         for name, head in module.heads.items():
-            _, preds = head(feats)
-            total = total + module.loss_weights[name] * head.loss(preds, fresh)["loss"]
+            with part(f"{name} forward"):
+                _, preds = head(feats)
+            with part(f"{name} loss"):
+                total = total + module.loss_weights[name] * head.loss(preds, fresh)["loss"]
         optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        optimizer.step()
+        with part("backward"):
+            total.backward()
+        with part("optimizer step"):
+            optimizer.step()
         if i >= warmup:
             times.append(1000 * (time.perf_counter() - t))
+    if profiler is not None:
+        profiler.stop()
     return times
+
+
+def _profile(module, batch: dict[str, Any], steps: int, heads: list[str], top: int = 12) -> dict[str, Any]:
+    """Each part's ms per step (:data:`PARTS`) and the ``top`` operators by their own ms per step, from
+    ``steps`` profiled training steps of ``module``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    profiler = profile(activities=[ProfilerActivity.CPU])
+    times = _time_steps(module, batch, steps, 1, True, profiler=profiler)
+    events = profiler.key_averages()
+    names = [p.format(head=h) for p in PARTS for h in (heads if "{head}" in p else [""])]
+    totals = {e.key: e.cpu_time_total / 1000 / steps for e in events}
+    parts = [{"part": n, "ms_per_step": totals.get(n, 0.0)} for n in names]
+    step_ms = statistics.median(times)
+    for row in parts:
+        row["share_of_step"] = row["ms_per_step"] / step_ms
+    ops = sorted((e for e in events if e.key not in names and not e.key.startswith("ProfilerStep")),
+                 key=lambda e: -e.self_cpu_time_total)[:top]
+    return {"steps": steps, "median_ms_per_step": step_ms, "parts": parts,
+            "top_operators": [{"operator": e.key, "self_ms_per_step": e.self_cpu_time_total / 1000 / steps,
+                               "calls_per_step": e.count / steps,
+                               "share_of_step": e.self_cpu_time_total / 1000 / steps / step_ms} for e in ops]}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -145,9 +196,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"  (torch.compile took {compile_s:.0f} s before its first step)")
     print(f"  data: reading and collating a batch from its shard {data_ms:.1f} ms "
           f"({data_ms / rows[0]['median_ms_per_step']:.1%} of a step, in the training process without workers)")
+    profiled = None
+    if args.profile:
+        profiled = _profile(variants[0][1], batch, steps, list(module.heads))
+        print(f"  profile of {rows[0]['variant']} ({profiled['steps']} steps, {profiled['median_ms_per_step']:.1f} "
+              "ms/step under the profiler):")
+        for part in profiled["parts"]:
+            print(f"    {part['part']:<22} {part['ms_per_step']:9.1f} ms  {part['share_of_step']:6.1%}")
+        print("    costliest operators (own time):")
+        for op in profiled["top_operators"]:
+            print(f"    {op['operator'][:48]:<48} {op['self_ms_per_step']:9.1f} ms  {op['share_of_step']:6.1%}"
+                  f"  {op['calls_per_step']:6.0f} calls")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"  peak RSS {peak:.0f} MB")
-    return {"recipe": args.recipe, "overrides": overrides, "backbone": recipe.backbone.name,
+    return {"profile": profiled, "recipe": args.recipe, "overrides": overrides, "backbone": recipe.backbone.name,
             "feature_stage": recipe.backbone.feature_stage, "out_channels": recipe.backbone.out_channels,
             "heads": list(module.heads), "frame_size_px": size, "batch_size": batch_size,
             "threads": torch.get_num_threads(), "rows": rows, "data_ms_per_batch": data_ms,

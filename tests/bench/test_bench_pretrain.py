@@ -10,7 +10,7 @@ from mvfm.cli import main
 
 
 def test_bench_pretrain_quick_reports_each_variant_the_data_path_and_memory(tmp_path, capsys):
-    assert main(["bench", "pretrain", "--quick", "--threads", "1", "--out", str(tmp_path)]) == 0
+    assert main(["bench", "pretrain", "--quick", "--threads", "1", "--profile", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     result = json.loads((tmp_path / "pretrain.json").read_text())
     assert [r["variant"] for r in result["rows"]] == ["channels_last", "contiguous"]
@@ -25,3 +25,13 @@ def test_bench_pretrain_quick_reports_each_variant_the_data_path_and_memory(tmp_
         result["rows"][1]["frames_per_s"] / result["rows"][0]["frames_per_s"])
     assert result["data_ms_per_batch"] > 0 and result["peak_rss_mb"] > 100
     assert result["cpu_model"] and "frames/s" in out and "peak RSS" in out
+    # --profile: a step split into its disjoint parts, and the costliest operators
+    profile = result["profile"]
+    assert [p["part"] for p in profile["parts"]] == [
+        "backbone forward", "seg forward", "dep forward", "det forward", "seg loss", "dep loss", "det loss",
+        "backward", "optimizer step"]
+    assert all(p["ms_per_step"] > 0 for p in profile["parts"])
+    assert sum(p["ms_per_step"] for p in profile["parts"]) <= 1.05 * profile["median_ms_per_step"]
+    ops = profile["top_operators"]
+    assert ops and [o["self_ms_per_step"] for o in ops] == sorted((o["self_ms_per_step"] for o in ops), reverse=True)
+    assert "backward" in out and "costliest operators" in out
