@@ -1,4 +1,4 @@
-# Tiny recipe for tests and the demo: 64x64 frames, a slim resnet18 stack, a couple of minutes on 2 CPU cores.
+# Tiny recipe for tests: 64x64 frames, a slim resnet18 stack, a couple of minutes on 2 CPU cores.
 # `mvfm pretrain all --recipe pretrain/tiny.yaml` trains backbone + seg/dep/det jointly.
 experiment: pretrain-tiny
 data:
