@@ -44,7 +44,8 @@ class EnvConfig:
     """Square frame size in pixels while training (ProcRoom's own default is the paper's 300; 128 keeps CPU
     training fast)."""
     max_steps: int = 200
-    """Episode step limit while training (evaluation uses ProcRoom's default, the paper's 5000)."""
+    """Episode step limit while training (ProcRoom's own default is the paper's 5000; ``rl eval`` stops an episode at
+    its ``--max-steps``, default 200)."""
     targets: list[str] | None = _PROCROOM.targets
     step_penalty: float = _PROCROOM.step_penalty
     success_reward: float = _PROCROOM.success_reward
