@@ -53,7 +53,9 @@ class HelpFormatter(argparse.HelpFormatter):
                 or "default" in help_.lower()
                 or not (action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE))):
             return help_
-        shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else str(default)
+        # a list default is shown as it is typed: one comma-separated value, or one value per word with nargs
+        sep = "," if action.nargs is None else " "
+        shown = sep.join(map(str, default)) if isinstance(default, (list, tuple)) else str(default)
         return f"{help_} (default: {shown.replace('%', '%%')})"
 
 

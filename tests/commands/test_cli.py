@@ -124,9 +124,13 @@ def test_every_argument_has_help_that_shows_its_default():
             continue
         if default is None or default is False or default == [] or default == "==SUPPRESS==":  # an old spelling's
             continue
-        shown = " ".join(map(str, default)) if isinstance(default, list) else str(default)
+        # a list default as it is typed: one comma-separated value (``--frame-sizes-px 128,224``), or words (nargs)
+        shown = (("," if action.nargs is None else " ").join(map(str, default)) if isinstance(default, list)
+                 else str(default))
         if shown not in parser._get_formatter()._expand_help(action):
             no_default.append(f"mvfm {command} {name} (default {shown})")
+        elif isinstance(default, list) and action.nargs is None and callable(action.type):
+            assert action.type(shown) == default, f"mvfm {command} {name}: the default shown, {shown}, is not it"
     assert not missing, f"arguments without help: {missing}"
     assert not no_default, f"help that hides its default: {no_default}"
 
