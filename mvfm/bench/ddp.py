@@ -1,5 +1,4 @@
-"""``mvfm bench ddp``: the same ``rl fit`` on 1 and on N processes (Lightning DDP, gloo on a CPU), with env
-steps/s and the N-vs-1 ratio.
+"""The same rl fit on 1 and on N processes (Lightning DDP, gloo on a CPU): env steps/s and the N-vs-1 ratio.
 
 Every run is a child ``python -m mvfm.cli rl fit`` of the same config (``--tracking-uri none``, a temporary run
 folder), one per process count and repeat, one after the other on the same machine. Each trains ``--warmup`` +

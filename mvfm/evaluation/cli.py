@@ -4,8 +4,8 @@
 Examples::
 
     mvfm rl eval --agent oracle --episodes 8            # the evaluator's self-test: SR = SPL = 100%
-    mvfm rl eval --checkpoint runs/x/checkpoints/step=50000.ckpt --out outputs/eval.json
-    mvfm rl eval --sweep runs/x                         # every checkpoint -> sweep.csv / sweep.png
+    mvfm rl eval --checkpoint runs/x/checkpoints/env_steps=64000-update=400.ckpt --out outputs/eval.json
+    mvfm rl eval --sweep runs/x                         # every checkpoint -> runs/x/eval/sweep.csv, sweep.png
 """
 
 from __future__ import annotations
