@@ -1,4 +1,4 @@
-"""``mvfm results``: regenerate the result pages (``docs/results/*.md``) from the result files they come from."""
+"""``mvfm results``: write the generated pages of ``docs/results`` from the result files they come from."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 EPILOG = """\
 examples:
-  mvfm results --readme README.md                               # regenerate docs/results/*.md and README's table
+  mvfm results --readme README.md                               # the generated docs/results pages, README's table
   mvfm results --add-pretrain runs/nav/pretrain/all-20261223-182035 --name nav    # copy a run's metrics in
   mvfm results --add-pipeline runs/nav --name nav               # copy a pipeline's stage times and eval reports
   mvfm results --add-eval runs/indep/gt.json --name gt          # copy one rl eval report (outside a pipeline)
