@@ -2,6 +2,7 @@
 
 import json
 import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -147,13 +148,33 @@ def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_pa
     from mvfm.perception.lightning import PretrainModule
 
     step = PretrainModule.training_step
+    stray: list[str] = []
+
+    def fallback(signum, frame):  # a signal that finds no handler of mvfm's must fail this test, not kill the worker
+        stray.append(signal.Signals(signum).name)
 
     def signalled(self, batch, batch_idx):
         if self.global_step == 2:  # a real signal to this process, as a scheduler sends it
+            handler = signal.getsignal(signal.SIGUSR1)
+            assert handler is not fallback, (f"no preemption handler for SIGUSR1 at step 2 (thread "
+                                             f"{threading.current_thread().name}, handler {handler!r})")
             os.kill(os.getpid(), signal.SIGUSR1)
         return step(self, batch, batch_idx)
 
+    previous = signal.signal(signal.SIGUSR1, fallback)
     monkeypatch.setattr(PretrainModule, "training_step", signalled)
+    try:
+        _sigusr1_run_and_resume(tmp_path, monkeypatch, capsys, step, fallback)  # the run, then its resume
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+    assert not stray, f"{stray} reached the process outside mvfm's handler"
+
+
+def _sigusr1_run_and_resume(tmp_path, monkeypatch, capsys, step, fallback):
+    import signal
+
+    from mvfm.perception.lightning import PretrainModule
+
     extra = ["trainer.max_steps=8", "trainer.val_every_n_steps=8", "trainer.checkpoint_every_n_steps=8"]
     summary = quick_run(tmp_path, run_name="tinyseg-p", extra=extra)
     run = Path(summary["run_dir"])
@@ -163,7 +184,7 @@ def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_pa
     err = capsys.readouterr().err
     assert f"mvfm: preempted by SIGUSR1 at step 3: wrote {run / 'checkpoints' / 'last.ckpt'}; continue with " \
            f"`mvfm pretrain tinyseg --resume {run}`" in err
-    assert signal.getsignal(signal.SIGUSR1) == signal.SIG_DFL  # the handler is gone again
+    assert signal.getsignal(signal.SIGUSR1) is fallback  # mvfm's handler is gone again: the one before it is back
     monkeypatch.setattr(PretrainModule, "training_step", step)
     resumed = quick_run(tmp_path, extra=extra, resume=str(run))
     assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 8 and "preempted" not in resumed
