@@ -6,7 +6,8 @@ observation's ``rgb`` frame with :func:`mvfm.envs.ground_truth.encode_ground_tru
 fast path that works on frames (offline caches, whole-scene feature tables, the evaluation) works unchanged;
 :class:`GroundTruthBackbone` (``model.backbone=ground_truth``, with ``--heads none``) decodes a frame into an f_im
 at the usual stride 16: per cell, the fraction of pixels of each class, the mean depth and the nearest depth
-(metres).
+(metres), computed by :func:`cell_features`, which the ``cells`` head plugin (``plugins/mvfm-head-cells``) also
+takes its ground truth from, so that a learned head predicts exactly what the bound's policy sees.
 """
 
 from __future__ import annotations
@@ -20,6 +21,29 @@ from mvfm.envs.ground_truth import DEPTH_STEP_M, encode_ground_truth
 GROUND_TRUTH_BACKBONE = "ground_truth"
 """The ``model.backbone`` name of :class:`GroundTruthBackbone`."""
 STRIDE = 16
+"""Frame pixels per cell side (the backbone's stride)."""
+
+
+def cell_features(semantic: torch.Tensor, depth_m: torch.Tensor, num_classes: int) -> torch.Tensor:
+    """Per stride-16 cell: the fraction of pixels of each class, the mean depth and the nearest depth.
+
+    Args:
+        semantic: (B, H, W) class ids (any integer dtype); ids outside ``0..num_classes-1`` count as the nearest
+            valid id.
+        depth_m: (B, 1, H, W) or (B, H, W) depth in metres.
+        num_classes: the class channels.
+
+    Returns:
+        (B, num_classes + 2, H // 16, W // 16) float32: ``num_classes`` class fractions (summing to 1 per cell),
+        then the mean and the minimum depth (metres). Rows and columns past the last whole cell are left out.
+    """
+    if depth_m.dim() == 3:
+        depth_m = depth_m[:, None]
+    onehot = F.one_hot(semantic.long().clamp(0, num_classes - 1), num_classes).permute(0, 3, 1, 2).float()
+    fractions = F.avg_pool2d(onehot, STRIDE)
+    mean_depth = F.avg_pool2d(depth_m, STRIDE)
+    min_depth = -F.max_pool2d(-depth_m, STRIDE)
+    return torch.cat([fractions, mean_depth, min_depth], 1)
 
 
 class GroundTruthBackbone(nn.Module):
@@ -36,13 +60,8 @@ class GroundTruthBackbone(nn.Module):
         return rgb_uint8.permute(0, 3, 1, 2).float()
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        semantic = frames[:, 0].long().clamp(0, self.num_classes - 1)
-        depth = frames[:, 1:2] * DEPTH_STEP_M
-        onehot = F.one_hot(semantic, self.num_classes).permute(0, 3, 1, 2).float()
-        fractions = F.avg_pool2d(onehot, STRIDE)
-        mean_depth = F.avg_pool2d(depth, STRIDE)
-        min_depth = -F.max_pool2d(-depth, STRIDE)
-        return torch.cat([fractions, mean_depth, min_depth], 1)
+        """(B, 3, H, W) float channel values (:meth:`normalize`) -> :func:`cell_features` of the decoded frames."""
+        return cell_features(frames[:, 0], frames[:, 1:2] * DEPTH_STEP_M, self.num_classes)
 
 
-__all__ = ["DEPTH_STEP_M", "GROUND_TRUTH_BACKBONE", "GroundTruthBackbone", "encode_ground_truth"]
+__all__ = ["DEPTH_STEP_M", "GROUND_TRUTH_BACKBONE", "STRIDE", "GroundTruthBackbone", "cell_features", "encode_ground_truth"]

@@ -46,3 +46,29 @@ def test_ground_truth_backbone_refuses_heads():
                              "env.options={ground_truth_frames: true}", "env.offline_cache_dir=null"])
     with pytest.raises(ValueError, match="--heads none"):
         build_model(cfg, probe_env(cfg.env))
+
+
+def _reference_f_im(frames: torch.Tensor, num_classes: int) -> torch.Tensor:
+    """GroundTruthBackbone's f_im written out on its own: the decoding and pooling the backbone must keep."""
+    semantic = frames[:, 0].long().clamp(0, num_classes - 1)
+    depth = frames[:, 1:2] * DEPTH_STEP_M
+    onehot = F.one_hot(semantic, num_classes).permute(0, 3, 1, 2).float()
+    return torch.cat([F.avg_pool2d(onehot, 16), F.avg_pool2d(depth, 16), -F.max_pool2d(-depth, 16)], 1)
+
+
+def test_ground_truth_backbone_is_cell_features_of_the_decoded_frames_bit_for_bit():
+    """The backbone and the cells head's ground truth share cell_features; the backbone's output is unchanged."""
+    from mvfm.envs.ground_truth import encode_ground_truth
+    from mvfm.perception.ground_truth import cell_features
+
+    rng = np.random.default_rng(0)
+    num_classes = 44
+    encoded = np.stack([encode_ground_truth(rng.integers(0, 50, (80, 64)), rng.uniform(0.0, 12.0, (80, 64)))
+                        for _ in range(3)])  # ids past num_classes and depths past the encoding's range included
+    backbone = GroundTruthBackbone(num_classes)
+    frames = backbone.normalize(torch.from_numpy(encoded))
+    f_im = backbone(frames)
+    assert f_im.shape == (3, 46, 5, 4) and torch.equal(f_im, _reference_f_im(frames, num_classes))
+    semantic, depth_m = frames[:, 0].long(), frames[:, 1] * DEPTH_STEP_M
+    assert torch.equal(cell_features(semantic, depth_m, num_classes), f_im)
+    torch.testing.assert_close(f_im[:, :num_classes].sum(1), torch.ones(3, 5, 4))
