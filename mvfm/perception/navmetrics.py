@@ -12,12 +12,17 @@ and the nearest depth. :func:`navigation_metrics` measures, on the held-out fram
 - dep: per cell the relative error of the mean and of the nearest depth (``cell_mean_depth_abs_rel``,
   ``cell_min_depth_abs_rel``), beside the per-pixel ``abs_rel`` of the head's own metrics;
 - det: mAP@50 over every object class (``map50_objects``) and over the target classes present
-  (``map50_targets``).
+  (``map50_targets``);
+- cells (the ``cells`` head plugin, which predicts the ground-truth backbone's cell map itself): ``target_cell_ap``
+  as seg's, scored by the predicted fraction of the target class, in ProcRoom's class ids (its ``cell_fraction_l1``
+  and cell depth errors are the head's own metrics, under the names above; its fractions are over ProcRoom's
+  classes, background and structure apart, so its ``cell_fraction_l1`` is not seg's, which merges them).
 
 Trivial predictors, from statistics of the training frames: seg the majority label everywhere (mIoU) and the
 mean label fractions of each cell position (cell L1; their per-cell frequency as the target-cell score); dep
 the mean cell depth of each cell position; det the prior-box predictor (each class's mean box, scored by the
-fraction of training frames that hold the class). Labels are the heads' label spaces (seg: background and
+fraction of training frames that hold the class); cells the per-cell frequency of each class as its target-cell
+score. Labels are the heads' label spaces (seg: background and
 structure are label 0); class ids of the frames are ProcRoom's.
 
 A cell oracle beside them (:func:`seg_cell_oracle`): a seg head's score maps have a stride (16, f_im's, unless its
@@ -37,7 +42,10 @@ import torch
 import torch.nn.functional as F
 
 from mvfm.envs.procroom.catalog import CLASS_ID, TARGETS, parse_room_id
+from mvfm.perception.ground_truth import cell_features
 
+NAVIGATION_HEADS = ("seg", "dep", "det", "cells")
+"""The heads :func:`navigation_metrics` measures (by registry name)."""
 CELL_PX = 16
 """Pixels per cell side: the backbone's stride, the ground-truth backbone's cell."""
 BATCH = 64
@@ -71,6 +79,24 @@ def _room_targets(head, rooms: list[str], room_index: np.ndarray) -> torch.Tenso
     return out
 
 
+def _room_target_classes(num_classes: int, rooms: list[str], room_index: np.ndarray) -> torch.Tensor:
+    """(N, num_classes) bool: the class ids of the navigation targets of each frame's room type."""
+    per_room = [torch.tensor([CLASS_ID[t] for t in TARGETS[parse_room_id(room)[0]] if CLASS_ID[t] < num_classes],
+                             dtype=torch.long) for room in rooms]
+    out = torch.zeros(len(room_index), num_classes, dtype=torch.bool)
+    for i, r in enumerate(room_index):
+        out[i, per_room[int(r)]] = True
+    return out
+
+
+def _average_precision(scores: list[torch.Tensor], positives: list[torch.Tensor]) -> float:
+    """Average precision of the concatenated scores against the positives (NaN without a positive)."""
+    from torchmetrics.functional.classification import binary_average_precision
+
+    score, positive = torch.cat(scores), torch.cat(positives)
+    return float(binary_average_precision(score, positive.long())) if bool(positive.any()) else float("nan")
+
+
 def target_labels(head) -> torch.Tensor:
     """The head labels of every navigation-target class."""
     return torch.unique(head.labels(torch.tensor(sorted({CLASS_ID[t] for ts in TARGETS.values() for t in ts}))))
@@ -101,16 +127,13 @@ class _Seg:
         self.positives.append((truth > 0)[mask])
 
     def compute(self, present: torch.Tensor, targets: torch.Tensor) -> dict[str, float]:
-        from torchmetrics.functional.classification import binary_average_precision
-
         cm = self.confusion.compute().double()
         tp = cm.diag()
         iou = tp / (cm.sum(0) + cm.sum(1) - tp).clamp_min(1)
         objects = present.clone()
         objects[0] = False
         target_present = present & torch.isin(torch.arange(self.num_labels), targets)
-        scores, positives = torch.cat(self.scores), torch.cat(self.positives)
-        ap = float(binary_average_precision(scores, positives.long())) if bool(positives.any()) else float("nan")
+        ap = _average_precision(self.scores, self.positives)
         return {
             "miou_present": float(iou[present].mean()),
             "miou_targets": float(iou[target_present].mean()) if bool(target_present.any()) else float("nan"),
@@ -118,6 +141,29 @@ class _Seg:
             "cell_fraction_l1": self.l1_sum / max(self.cells, 1),
             "target_cell_ap": ap,
         }
+
+
+class _CellTargets:
+    """Accumulates ``target_cell_ap`` of a predictor given as per-cell class scores (the cells head's fractions)."""
+
+    def __init__(self) -> None:
+        self.scores: list[torch.Tensor] = []
+        self.positives: list[torch.Tensor] = []
+
+    def update(self, cell_scores: torch.Tensor, true_fractions: torch.Tensor, allowed: torch.Tensor) -> None:
+        """One batch: scores and true fractions (B, C, h, w) and the classes to score (B, C)."""
+        mask = allowed[:, :, None, None].expand_as(true_fractions)
+        self.scores.append(cell_scores[mask])
+        self.positives.append((true_fractions > 0)[mask])
+
+    def compute(self) -> dict[str, float]:
+        return {"target_cell_ap": _average_precision(self.scores, self.positives)}
+
+
+def _true_cell_fractions(num_classes: int, batch: dict[str, np.ndarray]) -> torch.Tensor:
+    """(B, num_classes, h, w): the class fractions of the ground-truth backbone's cell map of a batch's frames."""
+    cells = cell_features(torch.from_numpy(batch["semantic"]), torch.from_numpy(batch["depth"]).float(), num_classes)
+    return cells[:, :num_classes]
 
 
 class _Depth:
@@ -162,8 +208,8 @@ class _Det:
         }
 
 
-def _batches(arrays: dict[str, np.ndarray]) -> Iterator[dict[str, np.ndarray]]:
-    n = len(arrays["rgb"])
+def _batches(arrays: dict[str, np.ndarray], key: str = "rgb") -> Iterator[dict[str, np.ndarray]]:
+    n = len(arrays[key])
     for start in range(0, n, BATCH):
         yield {k: v[start:start + BATCH] for k, v in arrays.items()}
 
@@ -217,6 +263,14 @@ def train_priors(heads: dict[str, Any], train: dict[str, np.ndarray]) -> dict[st
         priors["cell_min_depth"] = _min_cells(depth).mean(0)
     if "det" in heads and "boxes" in train:
         priors["boxes"] = prior_boxes(heads["det"], train)
+    if "cells" in heads and "semantic" in train and "depth" in train:
+        num_classes = heads["cells"].num_classes
+        presence = None
+        for batch in _batches({k: train[k] for k in ("semantic", "depth")}, key="semantic"):
+            present = (_true_cell_fractions(num_classes, batch) > 0).float().sum(0)
+            presence = present if presence is None else presence + present
+        assert presence is not None, "no training frames to take statistics of"
+        priors["cells_presence"] = presence / len(train["semantic"])  # (C, h, w)
     return priors
 
 
@@ -243,18 +297,18 @@ def navigation_metrics(module, holdout: dict[str, np.ndarray], rooms: list[str],
     """(the heads' figures, the trivial predictors' figures), {head: {metric: value}}, on the held-out frames.
 
     Args:
-        module: a :class:`mvfm.perception.lightning.PretrainModule` with any of the seg, dep and det heads.
+        module: a :class:`mvfm.perception.lightning.PretrainModule` with any of the seg, dep, det and cells heads.
         holdout: the held-out part's arrays (``rgb`` and the ground truth, ``room_index`` into ``rooms``).
         rooms: the held-out part's room ids.
         train: a sample of the training part's arrays, for the trivial predictors.
     """
-    heads = {name: head for name, head in module.heads.items() if name in ("seg", "dep", "det")}
+    heads = {name: head for name, head in module.heads.items() if name in NAVIGATION_HEADS}
     priors = train_priors(heads, train)
     was_training = module.training
     module.eval()
     ours: dict[str, Any] = {}
     trivial: dict[str, Any] = {}
-    seg, dep, det = heads.get("seg"), heads.get("dep"), heads.get("det")
+    seg, dep, det, cells = heads.get("seg"), heads.get("dep"), heads.get("det"), heads.get("cells")
     if seg is not None:
         labels_all = seg.labels(torch.from_numpy(holdout["semantic"]).long())
         present = torch.bincount(labels_all[labels_all >= 0].flatten(), minlength=seg.num_classes + 1) > 0
@@ -265,6 +319,9 @@ def navigation_metrics(module, holdout: dict[str, np.ndarray], rooms: list[str],
     if det is not None:
         det_targets = target_labels(det)
         ours["det"], trivial["det"] = _Det(det_targets), _Det(det_targets)
+    if cells is not None:
+        cell_allowed_all = _room_target_classes(cells.num_classes, rooms, holdout["room_index"])
+        ours["cells"], trivial["cells"] = _CellTargets(), _CellTargets()
     start = 0
     for batch in _batches(holdout):
         n = len(batch["rgb"])
@@ -292,6 +349,13 @@ def navigation_metrics(module, holdout: dict[str, np.ndarray], rooms: list[str],
             found = predictions["det"].get("detections") or det.detect(predictions["det"])
             ours["det"].update([{k: v.detach().cpu() for k, v in d.items()} for d in found], truth_boxes)
             trivial["det"].update([dict(priors["boxes"]) for _ in range(n)], truth_boxes)
+        if cells is not None:
+            fractions = _true_cell_fractions(cells.num_classes, batch)
+            h, w = fractions.shape[-2:]
+            predicted = predictions["cells"]["cells"][:, :cells.num_classes, :h, :w].float()
+            allowed = cell_allowed_all[start:start + n]
+            ours["cells"].update(predicted, fractions, allowed)
+            trivial["cells"].update(priors["cells_presence"][None, :, :h, :w].expand(n, -1, -1, -1), fractions, allowed)
         start += n
     module.train(was_training)
     out: dict[str, dict[str, float]] = {}

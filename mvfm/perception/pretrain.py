@@ -377,14 +377,19 @@ def trivial_metrics(module, datamodule) -> dict[str, dict[str, float]]:
 
 def add_navigation_metrics(module, datamodule, metrics: dict, baselines: dict,
                            oracles: dict | None = None) -> dict[str, Any]:
-    """Add :mod:`mvfm.perception.navmetrics`' figures (seg, dep, det heads) to ``metrics`` and ``baselines``,
+    """Add :mod:`mvfm.perception.navmetrics`' figures (seg, dep, det and cells heads) to ``metrics`` and ``baselines``,
     and the seg cell oracle at the head's score-map stride to ``oracles``, in place; returns the held-out frames and
     plans they come from (empty when there are none)."""
     from mvfm.perception.datamodule import STATISTICS_FRAMES
-    from mvfm.perception.navmetrics import navigation_metrics, seg_cell_oracle, seg_stride_px
+    from mvfm.perception.navmetrics import (
+        NAVIGATION_HEADS,
+        navigation_metrics,
+        seg_cell_oracle,
+        seg_stride_px,
+    )
     from mvfm.perception.shards import load_part, load_sample, read_manifest
 
-    if not any(name in module.heads for name in ("seg", "dep", "det")):
+    if not any(name in module.heads for name in NAVIGATION_HEADS):
         return {}
     holdout = load_part(datamodule.directory, "holdout", verify=False)
     if "room_index" not in holdout:
