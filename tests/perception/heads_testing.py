@@ -21,6 +21,7 @@ SMALL_HEAD_KWARGS: dict[str, dict] = {
         "rois_per_image": 32,
     },
     "edges": {"hidden_channels": 16, "embedding_channels": 8},
+    "cells": {"hidden_channels": 16, "num_layers": 2},
 }
 """Narrow versions of the known heads (speed); any other installed head gets only ``in_channels``."""
 

@@ -39,7 +39,7 @@ def test_every_installed_head_passes_the_shipped_contract_check(case):
     the optional hooks; the built-in heads also take the policy's fast path (no ContractWarning)."""
     name, kwargs = case
     with warnings.catch_warnings():
-        if name in ("seg", "dep", "det", "edges"):
+        if name in ("seg", "dep", "det", "edges", "cells"):
             warnings.simplefilter("error", ContractWarning)
         check_head(head_class(name), **kwargs)
 
