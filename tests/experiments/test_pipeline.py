@@ -170,3 +170,18 @@ def test_shipped_pipelines_write_their_overrides_under_the_current_key_names(fil
     if pipeline.pretrain is not None:
         keys = [item.partition("=")[0] for item in pipeline.pretrain.overrides]
         assert not set(keys) & set(renamed_keys(Recipe)), file
+
+
+def test_the_cells_pipeline_fits_the_bounds_policy_on_the_cells_head_it_pretrained(tmp_path, monkeypatch):
+    fake = FakeCli(tmp_path)
+    monkeypatch.setattr(pl, "run_cli", fake)
+    pl.run_pipeline(pl.load_pipeline("configs/pipelines/cells.yaml"), tmp_path)
+    assert [c[:2] for c in fake.commands] == [["pretrain", "cells"], ["rl", "fit"], ["rl", "eval"], ["rl", "eval"],
+                                             ["rl", "eval"]]
+    pretrain, fit = fake.commands[:2]
+    assert pretrain[pretrain.index("--recipe") + 1] == "pretrain/cells.yaml"
+    assert fit[2:6] == ["--heads", "cells", "--config", "configs/cells_nav.yaml"]
+    assert fit[fit.index("--pretrained") + 1] == str(tmp_path / "pretrain" / "latest.json")
+    gt = pl.load_pipeline("configs/pipelines/gt.yaml")
+    cells = pl.load_pipeline("configs/pipelines/cells.yaml")
+    assert cells.eval == gt.eval and cells.fit.overrides == gt.fit.overrides  # the bound's updates and episodes
