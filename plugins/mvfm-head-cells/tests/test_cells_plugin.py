@@ -175,3 +175,18 @@ def test_the_policy_on_cells_fuses_only_the_cell_map(tmp_path):
     assert model.fusion_in_channels == NUM_CLASSES + 2 and not model.fuse_backbone
 
 
+
+
+def test_mvfm_rl_fit_trains_a_policy_on_the_cells_head(tmp_path, capsys):
+    import json
+
+    from mvfm.cli import main
+
+    rc = main(["rl", "fit", "--heads", "cells", "--config", str(REPO / "configs" / "tiny.yaml"), "rl.num_envs=1",
+               "rl.vector_env=sync", "rl.rollout_steps=4", "trainer.max_steps=1", f"trainer.run_dir={tmp_path}",
+               "trainer.tracking_uri=null", "trainer.progress_bar=false", "env.offline_cache_dir=null",
+               "env.rooms=[kitchen_01]", "heads.options={cells: {hidden_channels: 8}}"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    result = json.loads(out[out.index("{"):])
+    assert result["updates"] == 1 and Path(result["run_dir"]).name.startswith("cells")
