@@ -33,6 +33,9 @@ FULL_SCALE = """Full scale (hours to days; a GPU helps):
 
 DEMO_ROOMS = ("bathroom_01",)
 """The rooms of configs/demo.yaml (the seen-room evaluation samples new episodes in them)."""
+EXPECTED_SEEN_SR_PCT = (88.0, 97.0)
+"""The lowest and highest seen-room SR of the trained agent over the demo runs in docs/results/demo.md that
+record their seed (a test keeps the two equal)."""
 
 
 @dataclass(frozen=True)
@@ -177,6 +180,9 @@ def _demo(args) -> int:
         print(f"\nunseen test rooms, {args.unseen_episodes} episodes:")
         print_eval_table(unseen, reference=True)
         _verdict(seen, unseen)
+        low, high = EXPECTED_SEEN_SR_PCT
+        print(f"expected of this recipe: a seen-room SR of {low:.0f}-{high:.0f}% (the range of its recorded seeds, "
+              "docs/results/demo.md) and little in unseen rooms")
     minutes = (time.perf_counter() - t0) / 60
     _write_record(out, args, minutes)
     print(f"\ndemo finished in {minutes:.1f} min; outputs in {out}")

@@ -565,7 +565,8 @@ def _pipeline_name(folder: Path) -> str:
 
 
 def readme_table(data: str | Path, base: str | Path | None = None) -> str:
-    """The README's results table: the newest demo run, the best learned-perception pipeline and the ground-truth
+    """The README's results table: the newest demo run of `make demo`'s seed (with the range of the seen-room SR
+    over the runs that record their seed), the best learned-perception pipeline and the ground-truth
     bound (the pipeline named ``gt``) on the shipped test episodes, with the reference agents of those episodes
     and the paper's MVFM row; every row links the file it comes from (relative to ``base``, the README's folder;
     default: the data folder's parent)."""
@@ -582,10 +583,22 @@ def readme_table(data: str | Path, base: str | Path | None = None) -> str:
         rows.append(f"| {what} | {episodes} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} | "
                     f"[{source.name}]({Path(os.path.relpath(source, base)).as_posix()}) |")
 
-    demos = sorted((data / "demos").glob("*/eval/seen_mvfm*.json"), key=lambda p: p.parent.parent.name)
+    def record(seen: Path) -> dict[str, Any]:
+        path = seen.parent.parent / "demo.json"
+        return _object(path, _read_json(path)) if path.is_file() else {}
+
+    demos = sorted((data / "demos").glob("*/eval/seen_mvfm*.json"),
+                   key=lambda p: (str(record(p).get("date") or ""), p.parent.parent.name))
+    default_seed = [p for p in demos if record(p).get("seed", 0) == 0]  # what `make demo` runs
     if demos:
-        newest = demos[-1]
-        row(f"`make demo` ({newest.parent.parent.name}), seen room", _object(newest, _read_json(newest)), newest)
+        newest = (default_seed or demos)[-1]
+        seeded = [_object(p, _read_json(p)).get("overall", {}).get("success_rate") for p in demos
+                  if isinstance(record(p).get("seed"), int)]
+        seeded = [sr for sr in seeded if isinstance(sr, float)]
+        spread = (f"; {len(seeded)} seeds: {100 * min(seeded):.1f} to {100 * max(seeded):.1f}"
+                  if len(seeded) > 1 else "")
+        row(f"`make demo` ({newest.parent.parent.name}), seen room{spread}", _object(newest, _read_json(newest)),
+            newest)
         unseen = newest.with_name(newest.name.replace("seen_", "test_", 1))
         if unseen.is_file():
             row("`make demo`, unseen rooms", _object(unseen, _read_json(unseen)), unseen)

@@ -45,3 +45,14 @@ def test_a_finished_demo_folder_names_its_pretraining_run_policy_and_room(tmp_pa
                                                           "bathroom_01")
     (moved / "runs" / "pretrain" / "all-1").rename(moved / "runs" / "pretrain" / "gone")
     assert demo.finished_demo(moved) is None  # latest.json names a run folder that is not there
+
+
+def test_the_expected_range_the_demo_prints_is_that_of_its_recorded_seeds():
+    from pathlib import Path
+
+    runs = Path(__file__).resolve().parents[2] / "docs/results/data/demos"
+    seen = [json.loads((d / "eval/seen_mvfm.json").read_text())["overall"]["success_rate"] for d in runs.iterdir()
+            if (d / "demo.json").is_file() and isinstance(json.loads((d / "demo.json").read_text()).get("seed"), int)]
+    assert len(seen) >= 5, "five seeds of the demo are recorded"
+    assert demo.EXPECTED_SEEN_SR_PCT == (round(100 * min(seen), 1), round(100 * max(seen), 1))
+    assert demo.EXPECTED_SEEN_SR_PCT[0] >= 60.0

@@ -339,3 +339,27 @@ def test_the_demo_records_what_ran_where_and_add_demo_copies_it(tmp_path):
     assert len(record["date"]) == 10 and record["commit"]
     add_demo(out, tmp_path / "data", "run")
     assert f"CPU {cpu_model_name()}" in demo_page(tmp_path / "data")
+
+
+def test_the_readme_demo_row_is_the_newest_run_of_make_demos_seed_with_the_spread_over_seeds(tmp_path):
+    from mvfm.evaluation.pages import add_demo, readme_table
+
+    data = tmp_path / "data"
+
+    def demo(name: str, seed: int | None, date: str, sr: float) -> None:
+        out = _demo_out(tmp_path / name)
+        record = json.loads((out / "demo.json").read_text())
+        record.update(date=date, seed=seed) if seed is not None else record.pop("seed")
+        (out / "demo.json").write_text(json.dumps(record))
+        seen = json.loads((out / "eval/seen_mvfm.json").read_text())
+        seen["overall"]["success_rate"] = sr
+        (out / "eval/seen_mvfm.json").write_text(json.dumps(seen))
+        add_demo(out, data, name)
+
+    demo("zz-old", None, "2026-12-01", 0.5)  # no seed recorded: make demo's; older
+    demo("b-seed0", 0, "2026-12-24", 0.91)
+    demo("c-seed1", 1, "2026-12-24", 0.88)  # newer by name, but not make demo's seed
+    demo("d-seed2", 2, "2026-12-24", 0.97)
+    table = readme_table(data, tmp_path)
+    assert "| `make demo` (b-seed0), seen room; 3 seeds: 88.0 to 97.0 | 100 of " in table
+    assert "91.0 [85.0, 95.9]" in table and "(zz-old)" not in table and "(c-seed1)" not in table
