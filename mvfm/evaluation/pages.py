@@ -583,17 +583,17 @@ def readme_table(data: str | Path, base: str | Path | None = None) -> str:
         rows.append(f"| {what} | {episodes} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} | "
                     f"[{source.name}]({Path(os.path.relpath(source, base)).as_posix()}) |")
 
-    def record(seen: Path) -> dict[str, Any]:
+    def demo_record(seen: Path) -> dict[str, Any]:
         path = seen.parent.parent / "demo.json"
         return _object(path, _read_json(path)) if path.is_file() else {}
 
     demos = sorted((data / "demos").glob("*/eval/seen_mvfm*.json"),
-                   key=lambda p: (str(record(p).get("date") or ""), p.parent.parent.name))
-    default_seed = [p for p in demos if record(p).get("seed", 0) == 0]  # what `make demo` runs
+                   key=lambda p: (str(demo_record(p).get("date") or ""), p.parent.parent.name))
+    default_seed = [p for p in demos if demo_record(p).get("seed", 0) == 0]  # what `make demo` runs
     if demos:
         newest = (default_seed or demos)[-1]
         seeded = [_object(p, _read_json(p)).get("overall", {}).get("success_rate") for p in demos
-                  if isinstance(record(p).get("seed"), int)]
+                  if isinstance(demo_record(p).get("seed"), int)]
         seeded = [sr for sr in seeded if isinstance(sr, float)]
         spread = (f"; {len(seeded)} seeds: {100 * min(seeded):.1f} to {100 * max(seeded):.1f}"
                   if len(seeded) > 1 else "")
