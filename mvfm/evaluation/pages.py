@@ -227,6 +227,9 @@ def perception_page(data: str | Path) -> str:
             facts.append(f"training {speed['frames_per_s']:.1f} frames/s over {speed['steps']} steps of "
                          f"{speed['batch_size']} ({speed['fit_seconds']:.0f} s), peak RSS {speed['peak_rss_mb']:.0f} "
                          f"MB, {speed.get('cpu_model', '?')}, {speed.get('cpu_count', '?')} cores")
+        style = _style_augmentation(path.parent / "recipe.yaml")
+        if style:
+            facts.append(style)
         lines += ["; ".join(facts) + ".", "",
                   "| head | metric | heads | trivial | better than trivial | cell oracle |", "|---|---|---:|---:|---|---:|"]
         beaten = total = 0
@@ -562,6 +565,23 @@ def _pipeline_name(folder: Path) -> str:
         if isinstance(name, str) and name:
             return name
     return folder.name
+
+
+def _style_augmentation(recipe: Path) -> str | None:
+    """What a pretraining run's recipe.yaml says of style augmentation (``data.style_augmentation``), or None
+    without a readable recipe."""
+    if not recipe.is_file():
+        return None
+    from omegaconf import OmegaConf
+
+    try:
+        style = OmegaConf.to_container(OmegaConf.load(recipe)).get("data", {}).get("style_augmentation") or {}
+    except Exception:  # an unreadable recipe only loses this line
+        return None
+    method = style.get("method", "none") if isinstance(style, dict) else "none"
+    if method == "none":
+        return "no style augmentation"
+    return f"style augmentation {method} on a share {style.get('probability', 'n/a')} of the frames"
 
 
 def readme_table(data: str | Path, base: str | Path | None = None) -> str:

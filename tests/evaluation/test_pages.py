@@ -363,3 +363,16 @@ def test_the_readme_demo_row_is_the_newest_run_of_make_demos_seed_with_the_sprea
     table = readme_table(data, tmp_path)
     assert "| `make demo` (b-seed0), seen room; 3 seeds: 88.0 to 97.0 | 100 of " in table
     assert "91.0 [85.0, 95.9]" in table and "(zz-old)" not in table and "(c-seed1)" not in table
+
+
+def test_perception_page_says_whether_a_run_pretrained_with_style_augmentation(tmp_path):
+    data = tmp_path / "data"
+    plain = _pretraining_run(tmp_path / "a")
+    add_pretraining(plain, data, "plain")
+    styled = _pretraining_run(tmp_path / "b")
+    (styled / "recipe.yaml").write_text("data:\n  style_augmentation: {method: reinhard, probability: 0.5}\n")
+    add_pretraining(styled, data, "styled")
+    page = perception_page(data)
+    plain_part, styled_part = page.split("## styled")
+    assert "; no style augmentation." in plain_part.split("## plain")[1]
+    assert "; style augmentation reinhard on a share 0.5 of the frames." in styled_part
