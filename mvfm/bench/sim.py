@@ -14,6 +14,9 @@ import numpy as np
 MODALITIES = ["rgb", "depth", "semantic"]
 ROOMS = ["kitchen_01", "living_room_01", "bedroom_01", "bathroom_01"]
 
+TARGET_FPS_224 = 1000
+"""rgb + depth + semantic frames per second at 224 px in one process that the simulator aims at."""
+
 
 def add_arguments(parser) -> None:
     from mvfm.commands import deprecated_alias
@@ -114,6 +117,8 @@ def run(args) -> dict:
         print(f"{size:4d}px  reset (new arrangement: success states + shortest paths) {statistics.median(resets):.2f} s median")
     floor = result["single_process_fps"].get(224)
     if floor is not None:
-        print(f"target: >= 500 frames/s at 224px in one process -> {'met' if floor >= 500 else 'NOT met'} ({floor:.0f})")
+        result["target_frames_per_s_224"] = TARGET_FPS_224
+        print(f"target: >= {TARGET_FPS_224} frames/s at 224px in one process -> "
+              f"{'met' if floor >= TARGET_FPS_224 else 'NOT met'} ({floor:.0f})")
         print("reference: AI2-THOR does about 13-22 actions/s per process at 300px on a GPU workstation")
     return result
