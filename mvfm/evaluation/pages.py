@@ -502,6 +502,18 @@ def _plain(value: Any) -> bool:
     return not isinstance(value, dict)
 
 
+def _dict_table(rows: list[dict[str, Any]]) -> list[str]:
+    """A markdown table of ``rows`` (one column per scalar key, in first-seen order; numbers right-aligned), and a
+    blank line; nothing for no rows."""
+    if not rows:
+        return []
+    columns = list(dict.fromkeys(k for r in rows for k, v in r.items() if not isinstance(v, (dict, list))))
+    numeric = [all(isinstance(r.get(c), (int, float)) and not isinstance(r.get(c), bool) for r in rows
+                   if r.get(c) is not None) for c in columns]
+    return ["| " + " | ".join(columns) + " |", "|" + "|".join("---:" if n else "---" for n in numeric) + "|",
+            *("| " + " | ".join(_cell(r.get(c)) for c in columns) + " |" for r in rows), ""]
+
+
 def benchmarks_page(data: str | Path) -> str:
     """``benchmarks.md``: each ``mvfm bench`` result's settings, the CPU it ran on and its rows."""
     root = Path(data) / "bench"
@@ -534,14 +546,21 @@ def benchmarks_page(data: str | Path) -> str:
         settings = [f"{k} {_cell(v)}" for k, v in result.items() if k not in hidden and _plain(v)]
         if settings:
             lines += ["Settings and totals: " + "; ".join(settings) + ".", ""]
-        rows = [r for r in result.get("rows") or [] if isinstance(r, dict)]
-        if rows:
-            columns = list(dict.fromkeys(k for r in rows for k, v in r.items() if not isinstance(v, (dict, list))))
-            numeric = [all(isinstance(r.get(c), (int, float)) and not isinstance(r.get(c), bool) for r in rows
-                           if r.get(c) is not None) for c in columns]
-            lines += ["| " + " | ".join(columns) + " |",
-                      "|" + "|".join("---:" if n else "---" for n in numeric) + "|",
-                      *("| " + " | ".join(_cell(r.get(c)) for c in columns) + " |" for r in rows), ""]
+        lines += _dict_table([r for r in result.get("rows") or [] if isinstance(r, dict)])
+        # figures kept per frame size and the like ({"128": x, "224": y}): one row each
+        keyed = {k: v for k, v in result.items() if k not in hidden and isinstance(v, dict) and v
+                 and all(_plain(x) and not isinstance(x, list) for x in v.values())}
+        if keyed:
+            lines += _dict_table([{"measure": k, **v} for k, v in keyed.items()])
+        # nested tables (e.g. bench pretrain --profile's parts and operators)
+        for key, value in result.items():
+            if key in hidden or not isinstance(value, dict) or key in keyed:
+                continue
+            for sub, items in value.items():
+                if isinstance(items, list) and items and all(isinstance(i, dict) for i in items):
+                    totals = [f"{k} {_cell(v)}" for k, v in value.items() if _plain(v) and not isinstance(v, list)]
+                    lines += [f"`{key}.{sub}`" + (f" ({'; '.join(totals)})" if totals else "") + ":", "",
+                              *_dict_table(items)]
     lines += _earlier(data, "benchmarks.md")
     return "\n".join(lines)
 
@@ -575,9 +594,11 @@ def _style_augmentation(recipe: Path) -> str | None:
     from omegaconf import OmegaConf
 
     try:
-        style = OmegaConf.to_container(OmegaConf.load(recipe)).get("data", {}).get("style_augmentation") or {}
+        loaded = OmegaConf.to_container(OmegaConf.load(recipe))
     except Exception:  # an unreadable recipe only loses this line
         return None
+    section = loaded.get("data") if isinstance(loaded, dict) else None
+    style = (section.get("style_augmentation") if isinstance(section, dict) else None) or {}
     method = style.get("method", "none") if isinstance(style, dict) else "none"
     if method == "none":
         return "no style augmentation"

@@ -376,3 +376,19 @@ def test_perception_page_says_whether_a_run_pretrained_with_style_augmentation(t
     plain_part, styled_part = page.split("## styled")
     assert "; no style augmentation." in plain_part.split("## plain")[1]
     assert "; style augmentation reinhard on a share 0.5 of the frames." in styled_part
+
+
+def test_benchmarks_page_tabulates_per_size_figures_and_nested_tables(tmp_path):
+    from mvfm.evaluation.pages import add_bench, benchmarks_page
+
+    path = _bench_file(tmp_path)
+    result = json.loads(path.read_text())
+    result.update(single_process_fps={"128": 963.5, "224": 816.9}, reset_s_median={"128": 0.13},
+                  profile={"steps": 10, "parts": [{"part": "backward", "ms_per_step": 362.4, "share_of_step": 0.557}]})
+    path.write_text(json.dumps(result))
+    add_bench(path, tmp_path / "data", "sim")
+    page = benchmarks_page(tmp_path / "data")
+    assert "| measure | 128 | 224 |\n|---|---:|---:|\n| single_process_fps | 963.5 | 816.9 |\n" in page
+    assert "| reset_s_median | 0.130 | n/a |" in page
+    assert "`profile.parts` (steps 10):\n\n| part | ms_per_step | share_of_step |\n" in page
+    assert "| backward | 362.4 | 0.557 |" in page
