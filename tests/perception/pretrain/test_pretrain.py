@@ -2,7 +2,6 @@
 
 import json
 import os
-import threading
 from pathlib import Path
 
 import pytest
@@ -142,52 +141,32 @@ def test_resume_falls_back_past_a_truncated_last_ckpt(tmp_path):
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 5
 
 
-def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_path, monkeypatch, capsys):
-    import signal
+def test_sigusr1_stops_pretraining_with_a_checkpoint_and_resume_continues(tmp_path):
+    """A real SIGUSR1 to the run's process group at step 2 (``signalled.py``, in a process and session of its own,
+    so that no earlier test's threads or handlers in this worker take part): it stops after step 3 with a
+    checkpoint, exits 0 without exporting, puts the handler before it back, and the resume continues from step 3."""
+    import subprocess
+    import sys
 
-    from mvfm.perception.lightning import PretrainModule
-
-    step = PretrainModule.training_step
-    stray: list[str] = []
-
-    def fallback(signum, frame):  # a signal that finds no handler of mvfm's must fail this test, not kill the worker
-        stray.append(signal.Signals(signum).name)
-
-    def signalled(self, batch, batch_idx):
-        if self.global_step == 2:  # a real signal to this process, as a scheduler sends it
-            handler = signal.getsignal(signal.SIGUSR1)
-            assert handler is not fallback, (f"no preemption handler for SIGUSR1 at step 2 (thread "
-                                             f"{threading.current_thread().name}, handler {handler!r})")
-            os.kill(os.getpid(), signal.SIGUSR1)
-        return step(self, batch, batch_idx)
-
-    previous = signal.signal(signal.SIGUSR1, fallback)
-    monkeypatch.setattr(PretrainModule, "training_step", signalled)
-    try:
-        _sigusr1_run_and_resume(tmp_path, monkeypatch, capsys, step, fallback)  # the run, then its resume
-    finally:
-        signal.signal(signal.SIGUSR1, previous)
-    assert not stray, f"{stray} reached the process outside mvfm's handler"
-
-
-def _sigusr1_run_and_resume(tmp_path, monkeypatch, capsys, step, fallback):
-    import signal
-
-    from mvfm.perception.lightning import PretrainModule
-
-    extra = ["trainer.max_steps=8", "trainer.val_every_n_steps=8", "trainer.checkpoint_every_n_steps=8"]
-    summary = quick_run(tmp_path, run_name="tinyseg-p", extra=extra)
-    run = Path(summary["run_dir"])
+    root = Path(__file__).resolve().parents[3]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.run([sys.executable, "-m", "tests.perception.pretrain.signalled", str(tmp_path)], cwd=root,
+                          env=env, capture_output=True, text=True, timeout=600, start_new_session=True)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-3000:]}"
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    summary, run = out["summary"], tmp_path / "runs/pretrain/tinyseg-p"
+    assert out["problems"] == [] and out["stray"] == [], out  # every SIGUSR1 reached mvfm's handler
+    assert out["handler_restored"]  # mvfm's handler is gone again: the one before it is back
     assert summary["preempted"] == "SIGUSR1" and summary["global_step"] == 3
+    assert Path(summary["run_dir"]) == run
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 3
     assert not (run / "tinyseg.pt").exists()  # no export of a half-trained head
-    err = capsys.readouterr().err
     assert f"mvfm: preempted by SIGUSR1 at step 3: wrote {run / 'checkpoints' / 'last.ckpt'}; continue with " \
-           f"`mvfm pretrain tinyseg --resume {run}`" in err
-    assert signal.getsignal(signal.SIGUSR1) is fallback  # mvfm's handler is gone again: the one before it is back
-    monkeypatch.setattr(PretrainModule, "training_step", step)
+           f"`mvfm pretrain tinyseg --resume {run}`" in proc.stderr
+    extra = ["trainer.max_steps=8", "trainer.val_every_n_steps=8", "trainer.checkpoint_every_n_steps=8"]
     resumed = quick_run(tmp_path, extra=extra, resume=str(run))
     assert resumed["resumed_from_step"] == 3 and resumed["global_step"] == 8 and "preempted" not in resumed
+    assert (run / "tinyseg.pt").is_file()
 
 
 def test_runs_started_in_the_same_second_get_folders_of_their_own(tmp_path, monkeypatch):
