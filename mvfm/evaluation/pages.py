@@ -628,18 +628,18 @@ def readme_table(data: str | Path, base: str | Path | None = None) -> str:
         path = seen.parent.parent / "demo.json"
         return _object(path, _read_json(path)) if path.is_file() else {}
 
-    demos = sorted((data / "demos").glob("*/eval/seen_mvfm*.json"),
-                   key=lambda p: (str(demo_record(p).get("date") or ""), p.parent.parent.name))
-    default_seed = [p for p in demos if demo_record(p).get("seed", 0) == 0]  # what `make demo` runs
+    records = {p: demo_record(p) for p in (data / "demos").glob("*/eval/seen_mvfm*.json")}  # each read once
+    demos = sorted(records, key=lambda p: (str(records[p].get("date") or ""), p.parent.parent.name))
+    default_seed = [p for p in demos if records[p].get("seed", 0) == 0]  # what `make demo` runs
     if demos:
         newest = (default_seed or demos)[-1]
-        seeded = [_object(p, _read_json(p)).get("overall", {}).get("success_rate") for p in demos
-                  if isinstance(demo_record(p).get("seed"), int)]
+        seen_reports = {p: _object(p, _read_json(p)) for p in demos}
+        seeded = [seen_reports[p].get("overall", {}).get("success_rate") for p in demos
+                  if isinstance(records[p].get("seed"), int)]
         seeded = [sr for sr in seeded if isinstance(sr, float)]
         spread = (f"; {len(seeded)} seeds: {100 * min(seeded):.1f} to {100 * max(seeded):.1f}"
                   if len(seeded) > 1 else "")
-        row(f"`make demo` ({newest.parent.parent.name}), seen room{spread}", _object(newest, _read_json(newest)),
-            newest)
+        row(f"`make demo` ({newest.parent.parent.name}), seen room{spread}", seen_reports[newest], newest)
         unseen = newest.with_name(newest.name.replace("seen_", "test_", 1))
         if unseen.is_file():
             row("`make demo`, unseen rooms", _object(unseen, _read_json(unseen)), unseen)
