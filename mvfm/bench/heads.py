@@ -251,7 +251,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         torch.set_num_threads(previous_threads)
 
     rows = _versus_eager(rows)
-    target = _target_check([r for r in rows if r["engine"] == "eager"], args)
+    fill_engine = _fastest(rows, fill_candidates)
+    target = _target_check(rows, args, fill_engine)
     result = {
         "threads": args.threads,
         "precision": args.precision,
@@ -267,7 +268,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "engine_tolerance": ENGINE_TOLERANCE,
         "fastest_engine_within_tolerance": _fastest(rows),
         "fill_engine_candidates": fill_candidates,
-        "fill_engine": _fastest(rows, fill_candidates),
+        "fill_engine": fill_engine,
         "paper_table_I_s_per_step": PAPER_TABLE_I_S_PER_STEP,
         "target": target,
         "note": "CPU timings; the machine may be shared, so numbers are noisy (medians reported)",
@@ -381,21 +382,27 @@ def _prepare(backbone, heads: dict, probe_images, args: argparse.Namespace):
     return prepared_backbone, prepared, folds
 
 
-def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace,
+                  fill_engine: list[dict[str, Any]]) -> dict[str, Any]:
+    """The target judged on the engine the fill and ``rl eval`` run (``auto``'s pick at the target's configuration,
+    eager where no other engine was measured): ``engine``, ``measured_ms_per_frame`` and ``met`` are that engine's;
+    ``eager_ms_per_frame`` and ``met_by_eager`` are eager's, in the same run."""
     target = dict(TARGET, heads=list(PAPER_HEADS))
-    measured = [
-        r
-        for r in rows
-        if r["component"] == "stack"
-        and r["backbone"] == TARGET["backbone"]
-        and r["stage"] == "conv5"
-        and r["size_px"] == TARGET["size_px"]
-        and r["batch"] == TARGET["batch"]
-    ]
-    applicable = bool(measured) and args.threads == TARGET["threads"] and set(PAPER_HEADS) <= set(args.heads)
+
+    def at_target(r: dict[str, Any]) -> bool:
+        return (r["backbone"] == TARGET["backbone"] and r["stage"] == "conv5" and r["size_px"] == TARGET["size_px"]
+                and r["batch"] == TARGET["batch"])
+
+    stacks = {r["engine"]: r for r in rows if r["component"] == "stack" and at_target(r)}
+    applicable = "eager" in stacks and args.threads == TARGET["threads"] and set(PAPER_HEADS) <= set(args.heads)
+    auto = next((f["engine"] for f in fill_engine if at_target(f)), "eager")
+    engine = auto if auto in stacks else "eager"
     target["precision"] = args.precision
-    target["measured_ms_per_frame"] = measured[0]["per_frame_ms"] if applicable else None
-    target["met"] = None if not applicable else measured[0]["per_frame_ms"] < TARGET["stack_ms_per_frame"]
+    target["engine"] = engine
+    target["measured_ms_per_frame"] = stacks[engine]["per_frame_ms"] if applicable else None
+    target["met"] = None if not applicable else stacks[engine]["per_frame_ms"] < TARGET["stack_ms_per_frame"]
+    target["eager_ms_per_frame"] = stacks["eager"]["per_frame_ms"] if applicable else None
+    target["met_by_eager"] = None if not applicable else stacks["eager"]["per_frame_ms"] < TARGET["stack_ms_per_frame"]
     return target
 
 
@@ -440,5 +447,10 @@ def _print(result: dict[str, Any]) -> None:
     if t["met"] is None:
         print(goal + ": not measured in this configuration")
     else:
-        print(goal + f": measured {t['measured_ms_per_frame']:.1f} ms -> {'MET' if t['met'] else 'NOT MET'}")
+        engine = t.get("engine", "eager")
+        line = goal + f": {engine} (the fill's engine) measured {t['measured_ms_per_frame']:.1f} ms -> " + (
+            "MET" if t["met"] else "NOT MET")
+        if engine != "eager" and t.get("eager_ms_per_frame") is not None:
+            line += f"; eager {t['eager_ms_per_frame']:.1f} ms -> {'MET' if t['met_by_eager'] else 'NOT MET'}"
+        print(line)
     print(result["note"])

@@ -164,3 +164,27 @@ def heads_args(tmp_path, **overrides):
     for k, v in overrides.items():
         setattr(args, k, v)
     return args
+
+
+def test_the_target_is_judged_on_the_fills_engine_with_eager_beside_it():
+    import argparse
+
+    from mvfm.bench.heads import TARGET, _target_check
+
+    def stack(engine, ms, size=TARGET["size_px"]):
+        return {"component": "stack", "backbone": "resnet50", "stage": "conv5", "size_px": size, "batch": 1,
+                "engine": engine, "per_frame_ms": ms}
+
+    args = argparse.Namespace(threads=TARGET["threads"], heads=["seg", "dep", "det"], precision="fp32")
+    rows = [stack("eager", 204.9), stack("onnxruntime", 152.9), stack("openvino", 145.7), stack("eager", 9.0, 64)]
+    fill = [{"backbone": "resnet50", "stage": "conv5", "size_px": 224, "batch": 1, "engine": "openvino"},
+            {"backbone": "resnet50", "stage": "conv5", "size_px": 64, "batch": 1, "engine": "eager"}]
+    target = _target_check(rows, args, fill)
+    assert (target["engine"], target["measured_ms_per_frame"], target["met"]) == ("openvino", 145.7, True)
+    assert (target["eager_ms_per_frame"], target["met_by_eager"]) == (204.9, False)
+    fill[0]["engine"] = "onnxruntime"  # the fill's pick, not the fastest median, is what is judged
+    assert (_target_check(rows, args, fill)["engine"], _target_check(rows, args, fill)["met"]) == ("onnxruntime", False)
+    eager_only = _target_check(rows[:1], args, [])
+    assert (eager_only["engine"], eager_only["measured_ms_per_frame"], eager_only["met"]) == ("eager", 204.9, False)
+    assert _target_check(rows, argparse.Namespace(threads=1, heads=["seg", "dep", "det"], precision="fp32"),
+                         fill)["met"] is None  # another thread count: not the target's configuration
