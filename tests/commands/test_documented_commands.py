@@ -215,7 +215,7 @@ COMMANDS = documented_commands()
 def test_the_documentation_prints_commands():
     """The collector finds the command lines (a broken one would let every check pass on nothing)."""
     sources = {where.rpartition(":")[0] for where, _ in COMMANDS}
-    assert {"README.md", "docs/results/navigation.md", "`mvfm pretrain --help`", "`mvfm rl eval --help`"} <= sources
+    assert {"README.md", "docs/training.md", "`mvfm pretrain --help`", "`mvfm rl eval --help`"} <= sources
     assert len(COMMANDS) >= 40
 
 
