@@ -434,6 +434,36 @@ def test_offline_mode_is_bit_identical(tmp_path):
     assert len(list(tmp_path.iterdir())) == 1  # one cache folder, no temp leftovers
 
 
+def test_rendered_frames_are_gl_s_own_read_back_and_a_cached_camera_changes_nothing():
+    """rgb comes from an RGBA read-back with alpha dropped, and camera matrices are cached per pose: both must give
+    exactly what GL reads back as RGB for a camera computed afresh, at every size and for both stereo eyes."""
+    from mvfm.envs.procroom.renderer import Renderer
+
+    env = ProcRoomEnv(rooms=["kitchen_03"], frame_size_px=48, fixed_arrangement=True)
+    env.reset(seed=0)
+    scene, graph, _ = env._loaded()
+    cached = env.renderer
+    rng = np.random.default_rng(5)
+    for size in (37, 48):
+        for s in rng.integers(0, graph.num_states, 12):
+            pose = graph.pose(int(s))
+            for offset in (0.0, 0.065):
+                fresh = Renderer(cached.fov_deg, cached.camera_height_m)  # an empty camera cache
+                want = fresh.render(scene, *pose, (size, size), ("depth", "semantic", "instance"), eye_offset_m=offset)
+                buf = bytearray(size * size * 3)
+                fresh._fbo(size, size).read_into(buf, components=3, attachment=0, dtype="f1", alignment=1)
+                want["rgb"] = np.frombuffer(buf, np.uint8).reshape(size, size, 3)
+                for _ in range(2):  # the second time from the cache
+                    got = cached.render(scene, *pose, (size, size), ("rgb", "depth", "semantic", "instance"),
+                                        eye_offset_m=offset)
+                    for k in want:
+                        assert got[k].shape == want[k].shape and got[k].dtype == want[k].dtype, k
+                        assert got[k].tobytes() == want[k].tobytes(), (k, size, offset)
+                    assert got["rgb"].flags.c_contiguous and got["rgb"].shape == (size, size, 3)
+    assert any(frame.any() for frame in (got["rgb"], got["semantic"]))  # frames with content, not blank
+    env.close()
+
+
 def test_worker_processes_each_make_their_own_context(tiny_procroom_kwargs):
     parent = ProcRoomEnv(**tiny_procroom_kwargs)
     parent_obs, _ = parent.reset(seed=0)  # the parent holds a GL context before the workers start

@@ -113,8 +113,11 @@ RENDER_VERSION = 1
 """Version of what ProcRoom renders (scenes, meshes, shaders): raised with every change that alters a rendered frame,
 so that datasets rendered by another version are recognised as stale."""
 
-_ATTACHMENT = {"rgb": (0, 3, "f1"), "depth": (1, 1, "f4"), "instance": (2, 1, "u2"), "semantic": (3, 1, "u1")}
+_ATTACHMENT = {"rgb": (0, 4, "f1"), "depth": (1, 1, "f4"), "instance": (2, 1, "u2"), "semantic": (3, 1, "u1")}
 _NUMPY = {"f1": np.uint8, "f4": np.float32, "u2": np.uint16, "u1": np.uint8}
+
+POSE_CACHE_SIZE = 1 << 16
+"""Camera matrices a renderer keeps, one per pose (an offline graph's scene has a few thousand poses)."""
 
 MAX_FRAME_SIZE_PX = 16384
 """The largest frame the renderer draws: OpenGL's ``GL_MAX_RENDERBUFFER_SIZE`` on Mesa's llvmpipe (a larger
@@ -127,6 +130,7 @@ and a 32-bit depth buffer."""
 def frame_bytes(size_px: int, outputs: tuple[str, ...]) -> int:
     """Memory one ``size_px`` x ``size_px`` render of ``outputs`` needs: its framebuffer and the arrays read back."""
     read_back = sum(_ATTACHMENT[name][1] * np.dtype(_NUMPY[_ATTACHMENT[name][2]]).itemsize for name in outputs)
+    read_back += 3 if "rgb" in outputs else 0  # rgb is read as RGBA, then copied without alpha
     return size_px * size_px * (FRAMEBUFFER_BYTES_PER_PX + read_back)
 
 
@@ -135,12 +139,17 @@ def camera_basis(rotation_deg: float, horizon_deg: float) -> tuple[np.ndarray, n
     r, h = np.deg2rad(rotation_deg), np.deg2rad(horizon_deg)
     forward = np.array([np.sin(r) * np.cos(h), -np.sin(h), np.cos(r) * np.cos(h)])
     right = np.array([np.cos(r), 0.0, -np.sin(r)])
-    up = np.cross(forward, right)
+    f, q = forward, right  # up = forward x right, written out (np.cross's own products and differences)
+    up = np.array([f[1] * q[2] - f[2] * q[1], f[2] * q[0] - f[0] * q[2], f[0] * q[1] - f[1] * q[0]])
     return right, up, forward
 
 
 def view_projection(eye, rotation_deg, horizon_deg, fov_deg) -> np.ndarray:
-    right, up, forward = camera_basis(rotation_deg, horizon_deg)
+    return _view_projection(eye, camera_basis(rotation_deg, horizon_deg), fov_deg)
+
+
+def _view_projection(eye, basis: tuple[np.ndarray, np.ndarray, np.ndarray], fov_deg: float) -> np.ndarray:
+    right, up, forward = basis
     view = np.eye(4)
     view[0, :3], view[1, :3], view[2, :3] = right, up, -forward
     view[:3, 3] = -view[:3, :3] @ np.asarray(eye, float)
@@ -166,6 +175,7 @@ class Renderer:
         self._thread: int | None = None
         self._scene_key: str | None = None
         self._static_key: str | None = None
+        self._poses: dict[tuple, tuple[bytes, tuple, tuple]] = {}
 
     def _setup(self) -> None:
         import os
@@ -180,6 +190,7 @@ class Renderer:
         self._pid = os.getpid()
         self._thread = threading.get_ident()
         self._prog = self._ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
+        self._uniforms = {name: self._prog[name] for name in ("view_proj", "eye", "forward")}
         self._id_prog = self._ctx.program(vertex_shader=ID_VERTEX_SHADER, fragment_shader=ID_FRAGMENT_SHADER)
         self._fbos: dict[tuple[int, int], object] = {}
         self._id_fbos: dict[tuple[int, int], object] = {}
@@ -266,11 +277,10 @@ class Renderer:
         self.set_scene(scene)
         height, width = size
         fbo = self._fbo(width, height)
-        right, _, forward = camera_basis(rotation_deg, horizon_deg)
-        eye = np.array([x_m, self.camera_height_m, z_m]) + eye_offset_m * right
-        self._prog["view_proj"].write(view_projection(eye, rotation_deg, horizon_deg, self.fov_deg).T.astype("f4").tobytes())
-        self._prog["eye"].value = tuple(eye)
-        self._prog["forward"].value = tuple(forward)
+        view_proj, eye, forward = self._camera(x_m, z_m, rotation_deg, horizon_deg, eye_offset_m)
+        self._uniforms["view_proj"].write(view_proj)
+        self._uniforms["eye"].value = eye
+        self._uniforms["forward"].value = forward
         fbo.use()
         ctx = self._ctx
         ctx.viewport = (0, 0, width, height)
@@ -285,8 +295,29 @@ class Renderer:
             buf = bytearray(width * height * comps * np.dtype(_NUMPY[dtype]).itemsize)
             fbo.read_into(buf, components=comps, attachment=attachment, dtype=dtype, alignment=1)
             arr = np.frombuffer(buf, _NUMPY[dtype])
-            out[name] = arr.reshape(height, width, 3) if comps == 3 else arr.reshape(height, width)
+            if name == "rgb":  # read as RGBA (a plain copy in Mesa; RGB is a per-pixel conversion), alpha dropped
+                import cv2
+
+                out[name] = cv2.cvtColor(arr.reshape(height, width, 4), cv2.COLOR_RGBA2RGB)
+            else:
+                out[name] = arr.reshape(height, width)
         return out
+
+    def _camera(self, x_m: float, z_m: float, rotation_deg: float, horizon_deg: float,
+                eye_offset_m: float) -> tuple[bytes, tuple, tuple]:
+        """The view-projection matrix (float32 bytes, column-major), the eye and the forward vector of a pose,
+        computed once per pose (a graph's states repeat)."""
+        key = (x_m, z_m, rotation_deg, horizon_deg, eye_offset_m, self.fov_deg, self.camera_height_m)
+        camera = self._poses.get(key)
+        if camera is None:
+            basis = camera_basis(rotation_deg, horizon_deg)
+            right, _, forward = basis
+            eye = np.array([x_m, self.camera_height_m, z_m]) + eye_offset_m * right
+            matrix = _view_projection(eye, basis, self.fov_deg).T.astype("f4").tobytes()
+            if len(self._poses) >= POSE_CACHE_SIZE:
+                self._poses.clear()
+            camera = self._poses[key] = (matrix, tuple(eye), tuple(forward))
+        return camera
 
     def render_instance_batch(self, scene: Scene, poses: list[tuple[float, float, float, float]], size_px: int) -> np.ndarray:
         """Instance-id renders of many views, (len(poses), size, size) uint16.
