@@ -132,19 +132,10 @@ def _profile(module, batch: dict[str, Any], steps: int, heads: list[str], top: i
 
     profiler = profile(activities=[ProfilerActivity.CPU])
     times = _time_steps(module, batch, steps, 1, True, profiler=profiler)
-    events = profiler.key_averages()
+    from mvfm.bench._profile import profile_summary
+
     names = [p.format(head=h) for p in PARTS for h in (heads if "{head}" in p else [""])]
-    totals = {e.key: e.cpu_time_total / 1000 / steps for e in events}
-    parts = [{"part": n, "ms_per_step": totals.get(n, 0.0)} for n in names]
-    step_ms = statistics.median(times)
-    for row in parts:
-        row["share_of_step"] = row["ms_per_step"] / step_ms
-    ops = sorted((e for e in events if e.key not in names and not e.key.startswith("ProfilerStep")),
-                 key=lambda e: -e.self_cpu_time_total)[:top]
-    return {"steps": steps, "median_ms_per_step": step_ms, "parts": parts,
-            "top_operators": [{"operator": e.key, "self_ms_per_step": e.self_cpu_time_total / 1000 / steps,
-                               "calls_per_step": e.count / steps,
-                               "share_of_step": e.self_cpu_time_total / 1000 / steps / step_ms} for e in ops]}
+    return {"steps": steps, **profile_summary(profiler, names, steps, statistics.median(times), "step", top)}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -19,6 +19,7 @@ in use are file pages), and the disk of ``--feature-table-dir`` and of ``--cache
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import statistics
 import time
@@ -53,6 +54,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="rl.feature_table_dir: load/persist the feature tables there, memory-mapped (default: none, "
                         "every run fills them and holds them in memory, so table_fill_s is the fill time)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
+    p.add_argument("--profile", action="store_true", help="split the first configuration's timed updates into "
+                   "their parts (waiting for the rollout, the loss with meta-SGD's inner steps, backward, optimizer "
+                   "step, publishing the weights) and list the costliest operators of every thread (the overlapped "
+                   "collector's too), with torch.profiler")
     switch_option(p, "imitation", [False], "the imitation stage (DAgger, beta 0.5, cross-entropy to the oracle)")
     deprecated_alias(p, "--sizes", "--frame-sizes-px")
     deprecated_alias(p, "--cache-dir", "--offline-cache-dir")
@@ -89,8 +94,12 @@ def _memory(args) -> dict:
             "offline_cache_mb": folder_mb(args.offline_cache_dir)}
 
 
+PARTS = ("wait for rollout", "loss", "backward", "optimizer step", "publish")
+"""The parts of a learner update that ``--profile`` times."""
+
+
 def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, tables: dict,
-         imitation: bool = False) -> dict:
+         imitation: bool = False, profile: bool = False) -> dict:
     import numpy as np
     import torch
 
@@ -119,16 +128,28 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
     rollouts = iter(dataset)
     opt = module.configure_optimizers()
 
+    from torch.profiler import ProfilerActivity, record_function
+
+    profiler = torch.profiler.profile(activities=[ProfilerActivity.CPU]) if profile else None
+
+    def part(name: str):
+        return record_function(name) if profiler is not None else contextlib.nullcontext()
+
     def update():
         t0 = time.perf_counter()
-        rollout = next(rollouts)
+        with part("wait for rollout"):
+            rollout = next(rollouts)
         t1 = time.perf_counter()
-        out = module.rollout_loss(rollout)
+        with part("loss"):
+            out = module.rollout_loss(rollout)
         opt.zero_grad()
-        out["loss"].backward()
-        torch.nn.utils.clip_grad_norm_(module.model.parameters(), cfg.rl.max_grad_norm)
-        opt.step()
-        dataset.publish(module.model)
+        with part("backward"):
+            out["loss"].backward()
+        with part("optimizer step"):
+            torch.nn.utils.clip_grad_norm_(module.model.parameters(), cfg.rl.max_grad_norm)
+            opt.step()
+        with part("publish"):
+            dataset.publish(module.model)
         return rollout.env_steps, t1 - t0, time.perf_counter() - t1
 
     try:
@@ -139,11 +160,16 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
         cache, table = collector.cache, collector.table
         hits0, misses0 = (cache.hits, cache.misses) if cache else (0, 0)
         lookups0 = table.lookups if table else 0
-        total, learn = [], []
+        total, learn, update_ms = [], [], []
+        if profiler is not None:
+            profiler.start()
         for _ in range(args.updates):
             steps, t_wait, t_learn = update()
             total.append(steps / (t_wait + t_learn))
             learn.append(steps / t_learn)
+            update_ms.append(1000 * (t_wait + t_learn))
+        if profiler is not None:
+            profiler.stop()
         hit_rate = None
         table_lookups = (table.lookups - lookups0) if table else 0
         if cache is not None:
@@ -170,7 +196,15 @@ def _one(args, heads: str, meta: bool, size: int, num_envs: int, overlap: bool, 
         "warmup_s": warmup_s, "cache_states": len(cache) if cache else 0,
         "inference_ms_per_step": float(np.median(times)), "fusion_in_channels": module.model.fusion_in_channels,
         "frozen_precision": module.model.frozen_precision, "peak_rss_mb": peak_rss_mb(),
+        **({"profile": _profile_summary(profiler, args.updates, statistics.median(update_ms))} if profiler else {}),
     }
+
+
+def _profile_summary(profiler, updates: int, update_ms: float) -> dict:
+    """Each part's ms per update (:data:`PARTS`) and the costliest operators by their own ms per update."""
+    from mvfm.bench._profile import profile_summary
+
+    return {"updates": updates, **profile_summary(profiler, list(PARTS), updates, update_ms, "update")}
 
 
 def _settings(value: bool | list[bool] | str) -> list[bool]:
@@ -197,11 +231,12 @@ def run(args: argparse.Namespace) -> dict:
     imitations = _settings(getattr(args, "imitation", [False]))
     torch.set_flush_denormal(True)
     tables: dict = {}  # feature tables by frozen-weight fingerprint (``table_fill_s`` is the first config's)
-    rows = []
+    rows: list[dict] = []
     print(f"{'heads':12} {'meta':4} {'imit':4} {'px':>4} {'envs':>4} {'ovl':>3} {'steps/s':>9} {'learner/s':>9} "
           f"{'features':>8} {'fill s':>6} {'ms/step':>8}")
     for heads, meta, size, n, ovl, imit in itertools.product(heads_sets, metas, sizes, envs, overlaps, imitations):
-        row = _one(args, heads, meta, size, n, ovl, tables, imit)
+        row = _one(args, heads, meta, size, n, ovl, tables, imit, profile=bool(getattr(args, "profile", False))
+                   and not rows)
         rows.append(row)
         feat = row["features"]
         if feat == "cache" and row["cache_hit_rate"] is not None:
@@ -209,6 +244,15 @@ def run(args: argparse.Namespace) -> dict:
         print(f"{heads:12} {'on' if meta else 'off':4} {'on' if imit else 'off':4} {size:>4} {n:>4} {'on' if ovl else 'off':>3} "
               f"{row['env_steps_per_s']:>9.0f} {row['learner_env_steps_per_s']:>9.0f} {feat:>8} "
               f"{row['table_fill_s']:>6.1f} {row['inference_ms_per_step']:>8.1f}", flush=True)
+    profiled = rows[0].get("profile") if rows else None
+    if profiled:
+        print(f"  profile of the first configuration ({profiled['updates']} updates, "
+              f"{profiled['median_ms_per_update']:.1f} ms/update under the profiler):")
+        for row in profiled["parts"]:
+            print(f"    {row['part']:<18} {row['ms_per_update']:>8.1f} ms  {row['share_of_update']:>6.1%}")
+        for op in profiled["top_operators"]:
+            print(f"    {op['operator']:<40} {op['self_ms_per_update']:>8.1f} ms  {op['share_of_update']:>6.1%}  "
+                  f"{op['calls_per_update']:>7.0f} calls")
     memory = _memory(args)
     disk = memory["table_dir_mb"]
     print(f"peak RSS {memory['peak_rss_mb']:.0f} MiB (largest ended child process {memory['peak_rss_children_mb']:.0f}); "

@@ -15,9 +15,17 @@ def test_bench_rl_fills_one_table_and_shares_it(tmp_path):
     # is most of this test, and both keep it short (docs/decisions.md)
     rc = main(["bench", "rl", "--quick", "--heads", "det,seg,dep", "--meta", "off", "--overlap", "on,off",
                "--imitation", "off,on", "--rooms", "bathroom_16", "--backbone", "lcnet_050", "--vector-env", "sync",
-               "--offline-cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path)])
+               "--offline-cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path), "--profile"])
     assert rc == 0
     result = json.loads((tmp_path / "rl.json").read_text())
+    profiled = result["rows"][0]["profile"]  # --profile: the first configuration only
+    assert [p["part"] for p in profiled["parts"]] == ["wait for rollout", "loss", "backward", "optimizer step",
+                                                      "publish"]
+    parts = {p["part"]: p["ms_per_update"] for p in profiled["parts"]}
+    assert parts["loss"] > 0 and parts["backward"] > 0 and profiled["updates"] == 2
+    assert sum(parts.values()) <= 1.5 * profiled["median_ms_per_update"]  # disjoint parts of one update
+    assert profiled["top_operators"] and all(op["self_ms_per_update"] >= 0 for op in profiled["top_operators"])
+    assert all("profile" not in r for r in result["rows"][1:])
     assert result["backbone"] == "lcnet_050"
     rows = result["rows"]
     assert [(r["overlap"], r["imitation"]) for r in rows] == [(True, False), (True, True), (False, False),
