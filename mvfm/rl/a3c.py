@@ -25,6 +25,7 @@ run when collecting rollouts and at evaluation time (first-order there: only the
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import torch
@@ -32,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.func import functional_call
 
-from mvfm.rl.model import MVFMModel
+from mvfm.rl.model import MVFMModel, autograd_lstm_backward
 
 
 @dataclass
@@ -283,92 +284,94 @@ def unroll(
     interaction losses of the inner steps. ``detach_critic``: the values are computed on hidden states cut from
     the graph, so the value loss trains the critic alone (the imitation stage: the trunk learns from the oracle).
     """
-    T, B = actions.shape
-    state = attach_to_theta(model, init_state, meta) if meta is not None else init_state
-    prev = torch.empty_like(actions)
-    prev[0] = state.prev_action
-    prev[1:] = torch.where(dones[:-1], torch.full_like(actions[1:], -1), actions[:-1])
-    onehot = F.one_hot(prev.clamp_min(0), model.num_actions).to(joint.dtype) * (prev >= 0).unsqueeze(-1)
-    target_vec = model.target_vectors(targets) if targets is not None else None
-    k = meta.every_steps if meta is not None else 0
-    # with meta-SGD an episode end changes that env's parameters (back to theta): either the segment ends there, or
-    # the rows after it run again at fresh copies of theta (where the core allows rows at different parameters:
-    # _mixes_rows)
-    cut_at_ends = meta is not None and not _mixes_rows(model, state)
-    at_joint = not cut_at_ends and state.adapted is not None and _mixes_at_joint(model, state.adapted)
-    logits_out, values_out, inner = [], [], []
-    h, c, steps, tick = state.h, state.c, state.steps, state.tick
-    t0 = 0
-    while t0 < T:
-        t1 = t0
-        while t1 < T - 1 and not (meta is not None and ((tick + t1 - t0 + 1) % k == 0
-                                                        or (cut_at_ends and bool(dones[t1].any())))):
-            t1 += 1
-        S = t1 - t0 + 1
-        seg_dones = dones[t0:t1 + 1]
-        ended = seg_dones[:-1].any(0) if meta is not None and S > 1 else None  # an episode ended before the last step
-        src = rows = None  # (B, S): the env of the virtual batch each (env, step) takes its outputs from; its rows
-        if ended is not None and bool(ended.any()):
-            # those envs start over from theta inside the segment: fresh copies (the inner step differentiates
-            # with respect to them) for the rows after the env's last end. The segment runs on a virtual batch of
-            # B + E envs: the B envs at their parameters, then the E ended envs again at their fresh copies; each
-            # row takes its outputs from the copy it belongs to (one extra row per ended env's row up to the joint
-            # conv, instead of a weight per row, which is much slower on the fusion conv: docs/decisions.md)
-            assert state.adapted is not None and meta is not None
-            ended_idx = torch.nonzero(ended).flatten()
-            fresh = _fresh(model, len(ended_idx), meta, collecting=False)
-            params = {name: torch.cat([p, fresh[name]]) for name, p in state.adapted.items()}
-            after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
-            after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
-            slot = _slots(B, ended_idx)
-            src = torch.where(after, slot.unsqueeze(1), torch.arange(B, device=dones.device).unsqueeze(1))
-            rows = torch.cat([torch.arange(B * S, device=dones.device),
-                              (ended_idx.unsqueeze(1) * S + torch.arange(S, device=dones.device)).flatten()])
-            cell_params = state.adapted
-            adapted = {name: p[slot] for name, p in params.items()}  # = _restarted(state.adapted, ended_idx, fresh)
-            last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
-            seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
-            inner_steps = None if state.inner_steps is None else torch.where(
-                ended, torch.zeros_like(state.inner_steps), state.inner_steps)
-            state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
-                                   [*state.window_params, (fresh, ended_idx)], state.window_h, state.window_p,
-                                   state.tick, inner_steps)
-        else:
-            params = cell_params = state.adapted or {}
-            seg_steps = steps + S
-        tv = None if target_vec is None else _virtual(_env_major(target_vec[t0:t1 + 1]), rows)
-        inputs = (_virtual(_env_major(joint[t0:t1 + 1]), rows), tv, _virtual(_env_major(onehot[t0:t1 + 1]), rows))
-        if src is not None and at_joint:
-            # the layers after the joint conv are not adapted: they run once, on each row's own joint features
-            x = functional_call(model.core, params, inputs, {"part": "joint_features"})
-            x = _own(x.reshape(-1, S, x.shape[-1]), src).reshape(B * S, -1)
-            gates_x = functional_call(model.core, cell_params, (x,), {"part": "gates_from_joint"}).reshape(B, S, -1)
-        else:
-            gates_x = functional_call(model.core, params, inputs, {"part": "input_gates"})
-            gates_x = _own(gates_x.reshape(-1, S, gates_x.shape[-1]), src)
-        keep = (~seg_dones).to(h.dtype).unsqueeze(-1)
-        hidden, h, c = functional_call(model.core, cell_params, (gates_x, h, c, keep), {"part": "cells"})
-        hidden_v = hidden if src is None else torch.cat([hidden, hidden[ended_idx]])
-        logits, values = (_own(y, src) for y in functional_call(model.core, params, (hidden_v,), {"part": "heads_out"}))
-        if detach_critic:
-            values = _own(functional_call(model.core, params, (hidden_v.detach(),), {"part": "heads_out"})[1], src)
-        logits_out.append(logits.transpose(0, 1))
-        values_out.append(values.transpose(0, 1))
-        tick += S
-        if meta is not None:
-            probs = torch.softmax(logits, -1)
-            window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
-            window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
-            state = RecurrentState(h, c, state.prev_action, seg_steps, state.adapted, state.window_params,
-                                   window_h, window_p, tick, state.inner_steps)
-            if tick % k == 0:
-                state, loss = _inner_update(model, state, meta, create_graph)
-                if loss is not None:
-                    inner.append(loss)
-            state = reset_done(model, state, actions[t1], dones[t1], meta, collecting=False)
-            h, c, steps = state.h, state.c, state.steps
-        t0 = t1 + 1
-    return torch.cat(logits_out), torch.cat(values_out), inner
+    second_order = meta is not None and create_graph and not meta.first_order
+    with autograd_lstm_backward() if second_order else contextlib.nullcontext():  # see autograd_lstm_backward
+        T, B = actions.shape
+        state = attach_to_theta(model, init_state, meta) if meta is not None else init_state
+        prev = torch.empty_like(actions)
+        prev[0] = state.prev_action
+        prev[1:] = torch.where(dones[:-1], torch.full_like(actions[1:], -1), actions[:-1])
+        onehot = F.one_hot(prev.clamp_min(0), model.num_actions).to(joint.dtype) * (prev >= 0).unsqueeze(-1)
+        target_vec = model.target_vectors(targets) if targets is not None else None
+        k = meta.every_steps if meta is not None else 0
+        # with meta-SGD an episode end changes that env's parameters (back to theta): either the segment ends there, or
+        # the rows after it run again at fresh copies of theta (where the core allows rows at different parameters:
+        # _mixes_rows)
+        cut_at_ends = meta is not None and not _mixes_rows(model, state)
+        at_joint = not cut_at_ends and state.adapted is not None and _mixes_at_joint(model, state.adapted)
+        logits_out, values_out, inner = [], [], []
+        h, c, steps, tick = state.h, state.c, state.steps, state.tick
+        t0 = 0
+        while t0 < T:
+            t1 = t0
+            while t1 < T - 1 and not (meta is not None and ((tick + t1 - t0 + 1) % k == 0
+                                                            or (cut_at_ends and bool(dones[t1].any())))):
+                t1 += 1
+            S = t1 - t0 + 1
+            seg_dones = dones[t0:t1 + 1]
+            ended = seg_dones[:-1].any(0) if meta is not None and S > 1 else None  # an episode ended before the last step
+            src = rows = None  # (B, S): the env of the virtual batch each (env, step) takes its outputs from; its rows
+            if ended is not None and bool(ended.any()):
+                # those envs start over from theta inside the segment: fresh copies (the inner step differentiates
+                # with respect to them) for the rows after the env's last end. The segment runs on a virtual batch of
+                # B + E envs: the B envs at their parameters, then the E ended envs again at their fresh copies; each
+                # row takes its outputs from the copy it belongs to (one extra row per ended env's row up to the joint
+                # conv, instead of a weight per row, which is much slower on the fusion conv: docs/decisions.md)
+                assert state.adapted is not None and meta is not None
+                ended_idx = torch.nonzero(ended).flatten()
+                fresh = _fresh(model, len(ended_idx), meta, collecting=False)
+                params = {name: torch.cat([p, fresh[name]]) for name, p in state.adapted.items()}
+                after = torch.zeros(B, S, dtype=torch.bool, device=dones.device)
+                after[:, 1:] = seg_dones[:-1].cumsum(0).transpose(0, 1) > 0
+                slot = _slots(B, ended_idx)
+                src = torch.where(after, slot.unsqueeze(1), torch.arange(B, device=dones.device).unsqueeze(1))
+                rows = torch.cat([torch.arange(B * S, device=dones.device),
+                                  (ended_idx.unsqueeze(1) * S + torch.arange(S, device=dones.device)).flatten()])
+                cell_params = state.adapted
+                adapted = {name: p[slot] for name, p in params.items()}  # = _restarted(state.adapted, ended_idx, fresh)
+                last = S - 2 - seg_dones[:-1].flip(0).to(torch.int8).argmax(0)  # each env's last end in the segment
+                seg_steps = torch.where(ended, (S - 1 - last).to(steps.dtype), steps + S)
+                inner_steps = None if state.inner_steps is None else torch.where(
+                    ended, torch.zeros_like(state.inner_steps), state.inner_steps)
+                state = RecurrentState(state.h, state.c, state.prev_action, state.steps, adapted,
+                                       [*state.window_params, (fresh, ended_idx)], state.window_h, state.window_p,
+                                       state.tick, inner_steps)
+            else:
+                params = cell_params = state.adapted or {}
+                seg_steps = steps + S
+            tv = None if target_vec is None else _virtual(_env_major(target_vec[t0:t1 + 1]), rows)
+            inputs = (_virtual(_env_major(joint[t0:t1 + 1]), rows), tv, _virtual(_env_major(onehot[t0:t1 + 1]), rows))
+            if src is not None and at_joint:
+                # the layers after the joint conv are not adapted: they run once, on each row's own joint features
+                x = functional_call(model.core, params, inputs, {"part": "joint_features"})
+                x = _own(x.reshape(-1, S, x.shape[-1]), src).reshape(B * S, -1)
+                gates_x = functional_call(model.core, cell_params, (x,), {"part": "gates_from_joint"}).reshape(B, S, -1)
+            else:
+                gates_x = functional_call(model.core, params, inputs, {"part": "input_gates"})
+                gates_x = _own(gates_x.reshape(-1, S, gates_x.shape[-1]), src)
+            keep = (~seg_dones).to(h.dtype).unsqueeze(-1)
+            hidden, h, c = functional_call(model.core, cell_params, (gates_x, h, c, keep), {"part": "cells"})
+            hidden_v = hidden if src is None else torch.cat([hidden, hidden[ended_idx]])
+            logits, values = (_own(y, src) for y in functional_call(model.core, params, (hidden_v,), {"part": "heads_out"}))
+            if detach_critic:
+                values = _own(functional_call(model.core, params, (hidden_v.detach(),), {"part": "heads_out"})[1], src)
+            logits_out.append(logits.transpose(0, 1))
+            values_out.append(values.transpose(0, 1))
+            tick += S
+            if meta is not None:
+                probs = torch.softmax(logits, -1)
+                window_h = (state.window_h + [hidden[:, s] for s in range(S)])[-k:]
+                window_p = (state.window_p + [probs[:, s] for s in range(S)])[-k:]
+                state = RecurrentState(h, c, state.prev_action, seg_steps, state.adapted, state.window_params,
+                                       window_h, window_p, tick, state.inner_steps)
+                if tick % k == 0:
+                    state, loss = _inner_update(model, state, meta, create_graph)
+                    if loss is not None:
+                        inner.append(loss)
+                state = reset_done(model, state, actions[t1], dones[t1], meta, collecting=False)
+                h, c, steps = state.h, state.c, state.steps
+            t0 = t1 + 1
+        return torch.cat(logits_out), torch.cat(values_out), inner
 
 
 def _virtual(x: Tensor, rows: Tensor | None) -> Tensor:

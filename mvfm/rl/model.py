@@ -15,8 +15,10 @@ no double backward (second-order meta-gradients need one).
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -105,19 +107,107 @@ class LSTMCell(nn.Module):
         ``weight_hh_t``: ``weight_hh`` transposed and contiguous, hoisted out of a loop over steps by
         :meth:`sequence` (the per-step weight gradients then accumulate in one layout)."""
         if weight_hh_t is not None:
-            gates = torch.addmm(gates_x, h, weight_hh_t)
-        else:
-            gates = gates_x + batched_linear(h, self.weight_hh, None)
-        i, f, g, o = gates.chunk(4, dim=-1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
-        return h, c
+            return _step(gates_x, h, c, weight_hh_t)
+        return _activate(gates_x + batched_linear(h, self.weight_hh, None), c)
 
     def sequence(self, gates_x: Tensor, h: Tensor, c: Tensor, keep: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """S steps of the recurrence: gates_x (B, S, 4H), keep (S, B, 1) (0 resets the state after that step) ->
-        hidden states (B, S, H) before the resets, and the final h, c."""
+        hidden states (B, S, H) before the resets, and the final h, c. With a shared weight and a graph being
+        built, :class:`_SharedWeightSequence` runs the steps (same values, a cheaper backward)."""
         wt = self.weight_hh.t().contiguous() if self.weight_hh.dim() == 2 else None
+        if (wt is not None and torch.is_grad_enabled() and not getattr(_AUTOGRAD_LSTM, "on", False)
+                and any(t.requires_grad for t in (gates_x, h, c, wt))):
+            return _SharedWeightSequence.apply(gates_x, h, c, wt, keep)
         return recur(lambda g, h, c: self.step(g, h, c, wt), gates_x, h, c, keep)
+
+
+_AUTOGRAD_LSTM = threading.local()
+
+
+@contextlib.contextmanager
+def autograd_lstm_backward() -> Iterator[None]:
+    """Within (this thread): :meth:`LSTMCell.sequence` leaves its steps to autograd instead of
+    :class:`_SharedWeightSequence`. For graphs whose backward builds a graph itself (meta-SGD's second-order inner
+    steps): autograd then computes only the gradients that backward asks for, where the written-out one would
+    recompute the steps and every input's gradient."""
+    before = getattr(_AUTOGRAD_LSTM, "on", False)
+    _AUTOGRAD_LSTM.on = True
+    try:
+        yield
+    finally:
+        _AUTOGRAD_LSTM.on = before
+
+
+class _SharedWeightSequence(torch.autograd.Function):
+    """S steps of :meth:`LSTMCell.step` with one shared recurrent weight, with a backward written out.
+
+    The forward runs the same operations as :meth:`LSTMCell.step` (so the same values). Autograd's backward of
+    that loop computes the recurrent weight's gradient once per step, an outer product of a (B, H) and a
+    (B, 4H) matrix, and adds each into the (H, 4H) gradient: with B = 10 envs that is most of meta-SGD's
+    learner time, bound by writing (H, 4H) matrices. The written-out backward stacks the steps and computes it
+    as one matrix product over all S x B rows. A backward that itself builds a graph (``create_graph``: the
+    second-order term of meta-SGD's inner step) recomputes the steps with autograd and differentiates them, so
+    that higher derivatives are autograd's own.
+    """
+
+    @staticmethod
+    def forward(ctx, gates_x: Tensor, h: Tensor, c: Tensor, wt: Tensor, keep: Tensor):  # type: ignore[override]
+        ctx.save_for_backward(gates_x, h, c, wt, keep)
+        steps = []  # per step: h and c coming in, and the gate activations (those of _activate)
+        hs = []
+        for s in range(gates_x.shape[1]):
+            gates = torch.addmm(gates_x[:, s], h, wt)
+            i, f, g, o = gates.chunk(4, dim=-1)
+            si, sf, tg, so = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
+            c_new = sf * c + si * tg
+            tc = torch.tanh(c_new)
+            h_new = so * tc
+            steps.append((h, c, si, sf, tg, so, tc))
+            hs.append(h_new)
+            h, c = h_new * keep[s], c_new * keep[s]
+        ctx.steps = steps
+        return torch.stack(hs, 1), h, c
+
+    @staticmethod
+    def backward(ctx, d_hs: Tensor, d_h: Tensor, d_c: Tensor):  # type: ignore[override]
+        gates_x, h0, c0, wt, keep = ctx.saved_tensors
+        wanted = ctx.needs_input_grad[:4]
+        if torch.is_grad_enabled():  # create_graph: autograd differentiates the recomputed steps
+            inputs = [t for t, w in zip((gates_x, h0, c0, wt), wanted) if w]
+            outputs = recur(lambda g, h, c: _step(g, h, c, wt), gates_x, h0, c0, keep)
+            grads = iter(torch.autograd.grad(outputs, inputs, (d_hs, d_h, d_c), create_graph=True,
+                                             allow_unused=True))
+            return (*(next(grads) if w else None for w in wanted), None)
+        S = gates_x.shape[1]
+        dgates = gates_x.new_empty(S, *gates_x.shape[:1], gates_x.shape[2])
+        dh_next, dc_next = d_h, d_c  # gradients of the state leaving step s (after its reset)
+        for s in range(S - 1, -1, -1):
+            _, c_prev, si, sf, tg, so, tc = ctx.steps[s]
+            dh = d_hs[:, s] + dh_next * keep[s]
+            dc = dc_next * keep[s] + dh * so * (1 - tc * tc)
+            torch.cat([dc * tg * si * (1 - si), dc * c_prev * sf * (1 - sf), dc * si * (1 - tg * tg),
+                       dh * tc * so * (1 - so)], dim=-1, out=dgates[s])
+            dh_next = dgates[s] @ wt.t()
+            dc_next = dc * sf
+        d_wt = None
+        if wanted[3]:
+            h_in = torch.stack([step[0] for step in ctx.steps])  # (S, B, H): the h each step read
+            d_wt = h_in.reshape(-1, h_in.shape[-1]).t() @ dgates.reshape(-1, dgates.shape[-1])
+        return (dgates.transpose(0, 1) if wanted[0] else None, dh_next if wanted[1] else None,
+                dc_next if wanted[2] else None, d_wt, None)
+
+
+def _step(gates_x: Tensor, h: Tensor, c: Tensor, wt: Tensor) -> tuple[Tensor, Tensor]:
+    """One LSTM step with the shared recurrent weight transposed, ``wt`` (H, 4H)."""
+    return _activate(torch.addmm(gates_x, h, wt), c)
+
+
+def _activate(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """The LSTM's new h and c from its gate pre-activations (i, f, g, o) and the cell state coming in."""
+    i, f, g, o = gates.chunk(4, dim=-1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    h = torch.sigmoid(o) * torch.tanh(c)
+    return h, c
 
 
 def recur(cell: Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]], gates_x: Tensor, h: Tensor, c: Tensor,

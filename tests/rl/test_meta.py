@@ -147,6 +147,39 @@ def test_lstm_cell_matches_torch_and_has_double_backward():
     assert torch.allclose(hb, h1)
 
 
+def test_lstm_sequence_with_a_shared_weight_has_autograd_s_derivatives_and_the_same_values():
+    """LSTMCell.sequence's written-out backward (_SharedWeightSequence) against finite differences, to the second
+    order (meta-SGD's inner step builds a graph of it), across state resets; its forward is the plain loop's."""
+    from mvfm.rl.model import _SharedWeightSequence, _step, recur
+
+    torch.manual_seed(3)
+    B, S, H = 3, 5, 4
+    keep = torch.ones(S, B, 1, dtype=torch.float64)
+    keep[1, 0] = keep[3, 2] = 0.0  # episodes ending inside the sequence
+
+    def leaves(dtype):
+        return [torch.randn(*shape, dtype=dtype, requires_grad=True) for shape in ((B, S, 4 * H), (B, H), (B, H),
+                                                                                    (H, 4 * H))]
+
+    def sequence(gx, h, c, wt):
+        return _SharedWeightSequence.apply(gx, h, c, wt, keep)
+
+    assert torch.autograd.gradcheck(sequence, leaves(torch.float64))
+    assert torch.autograd.gradgradcheck(sequence, leaves(torch.float64))
+    gx, h, c, wt = leaves(torch.float32)
+    ours = _SharedWeightSequence.apply(gx, h, c, wt, keep.float())
+    plain = recur(lambda g, h, c: _step(g, h, c, wt), gx, h, c, keep.float())
+    assert all(torch.equal(a, b) for a, b in zip(ours, plain))  # bit for bit
+    weights = [torch.randn_like(t) for t in plain]
+    g_ours = torch.autograd.grad(sum((w * t).sum() for w, t in zip(weights, ours)), (gx, h, c, wt))
+    g_plain = torch.autograd.grad(sum((w * t).sum() for w, t in zip(weights, plain)), (gx, h, c, wt))
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(g_ours, g_plain))
+    cell = LSTMCell(6, H)
+    assert type(cell.sequence(gx, h, c, keep.float())[0].grad_fn).__name__ == "_SharedWeightSequenceBackward"
+    with torch.no_grad():  # collection: the plain loop, nothing kept for a backward
+        assert cell.sequence(gx, h, c, keep.float())[0].grad_fn is None
+
+
 def test_segment_unroll_equals_stepwise_with_episode_ends():
     model = ToyModel()
     T, B = 14, 3
