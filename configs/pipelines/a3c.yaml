@@ -8,4 +8,4 @@ pretrain: null
 fit:
   model: a3c
   pretrained: runs/nav/pretrain/latest.json
-  overrides: [trainer.max_steps=5000, rl.imitation_updates=3750]
+  overrides: [trainer.max_steps=10000, rl.imitation_updates=3750]

@@ -141,13 +141,13 @@ def test_bad_pipeline_files_get_one_line(tmp_path):
 def test_a_folder_recorded_under_a_renamed_key_resumes_and_a_changed_value_is_still_refused(tmp_path, monkeypatch):
     fake = FakeCli(tmp_path, fail="rl fit")
     monkeypatch.setattr(pl, "run_cli", fake)
-    recorded = pl.load_pipeline("configs/pipelines/nav.yaml", ["fit.overrides=[trainer.max_updates=5000,"
+    recorded = pl.load_pipeline("configs/pipelines/nav.yaml", ["fit.overrides=[trainer.max_updates=10000,"
                                                                "rl.imitation_updates=3750]"])
     with pytest.raises(RuntimeError, match="failed"):
         pl.run_pipeline(recorded, tmp_path)
-    assert "trainer.max_updates=5000" in (tmp_path / "pipeline.yaml").read_text()
+    assert "trainer.max_updates=10000" in (tmp_path / "pipeline.yaml").read_text()
     shipped = pl.load_pipeline("configs/pipelines/nav.yaml")
-    assert "trainer.max_steps=5000" in shipped.fit.overrides
+    assert "trainer.max_steps=10000" in shipped.fit.overrides
     before = len(fake.commands)
     pl.run_pipeline(shipped, tmp_path)  # the same settings under the key's new name: the run resumes
     resumed = fake.commands[before]
