@@ -54,19 +54,19 @@ def test_procroom_refuses_a_frame_the_memory_cannot_hold(monkeypatch):
     from mvfm.envs.procroom.env import ProcRoomEnv
 
     monkeypatch.setattr(memory, "available_bytes", lambda: 1_000_000_000)
-    # 6000^2 px x (15 B of framebuffer + 3 B of RGB + 4 B of depth read back + 12 B + 10 B of observation space)
-    # = 1.584 GB
+    # 6000^2 px x (15 B of framebuffer + 4 B of RGBA and 4 B of depth read back + 3 B of RGB without alpha + 12 B +
+    # 10 B of observation space) = 1.728 GB
     with pytest.raises(ValueError, match=r"^frame_size_px=6000 \(a 6000 x 6000 px frame of rgb, depth\) needs at "
-                                         r"least 1.6 GB of memory, but 1.0 GB are available on this machine; use a "
+                                         r"least 1.7 GB of memory, but 1.0 GB are available on this machine; use a "
                                          r"smaller frame size, e.g. frame_size_px=300$"):
         ProcRoomEnv(rooms=["kitchen_01"], frame_size_px=6000, modalities=("rgb", "depth"))
-    monkeypatch.setattr(memory, "available_bytes", lambda: 44 * 1000 * 1000)
-    ProcRoomEnv(rooms=["kitchen_01"], frame_size_px=1000, modalities=("rgb", "depth")).close()  # 44 MB fits
+    monkeypatch.setattr(memory, "available_bytes", lambda: 50 * 1000 * 1000)
+    ProcRoomEnv(rooms=["kitchen_01"], frame_size_px=1000, modalities=("rgb", "depth")).close()  # 48 MB fits
 
 
 @pytest.mark.parametrize("size,reason", [
     (100000, "--frame-size-px=100000 is larger than the largest frame the ProcRoom renderer draws (16384 px"),
-    (12000, "--frame-size-px=12000 (a 12000 x 12000 px frame of rgb, depth, semantic, instance) needs at least 4.5 GB of "
+    (12000, "--frame-size-px=12000 (a 12000 x 12000 px frame of rgb, depth, semantic, instance) needs at least 5.0 GB of "
             "memory, but 4.0 GB are available on this machine; use a smaller frame size, e.g. --frame-size-px=300"),
     (8, "--frame-size-px must be an integer of at least 16 pixels (e.g. 64, 128, 300), got 8"),
 ])
