@@ -43,6 +43,24 @@ def ignore_in_worker() -> None:
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
+def install_handler(handler: Callable[[int, Any], None]) -> dict[int, Any]:
+    """``handler`` for SIGTERM and SIGUSR1 (in the main thread: signal handlers live there only; elsewhere nothing);
+    returns the handlers it replaced, for :func:`restore_handlers`."""
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in SIGNALS:
+            if hasattr(signal, name):
+                signum = getattr(signal, name)
+                previous[signum] = signal.signal(signum, handler)
+    return previous
+
+
+def restore_handlers(previous: dict[int, Any]) -> None:
+    """Put back the handlers :func:`install_handler` replaced."""
+    for signum, handler in previous.items():
+        signal.signal(signum, handler)
+
+
 class Preemption:
     """The signal handler, the checkpoint callback and the closing line of a preempted run.
 
@@ -64,23 +82,15 @@ class Preemption:
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> Preemption:
-        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
-            for name in SIGNALS:
-                if hasattr(signal, name):
-                    signum = getattr(signal, name)
-                    self._previous[signum] = signal.signal(signum, self._handle)
+        self._previous = install_handler(self._handle)
         return self
 
     def __exit__(self, *exc) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
+        restore_handlers(self._previous)
         self._previous = {}
 
     def _install(self) -> None:
-        if threading.current_thread() is threading.main_thread():  # signal handlers live in the main thread only
-            for name in SIGNALS:
-                if hasattr(signal, name):
-                    signal.signal(getattr(signal, name), self._handle)
+        install_handler(self._handle)  # over Lightning's; the handlers before fit stay in self._previous
 
     def _handle(self, signum: int, frame) -> None:
         # the trainer's world size is known from its construction on, before the process group exists: a rank of
@@ -164,3 +174,74 @@ class Preemption:
                 mlflow_logger.experiment.set_terminated(mlflow_logger.run_id, "KILLED")
         print(f"mvfm: preempted by {self.signal_name} at {at}: wrote {self.checkpoint}; continue with "
               f"`{resume_command}`", file=sys.stderr, flush=True)
+
+
+class StageStopped(Exception):
+    """A stage's process ended after a SIGTERM or SIGUSR1 reached the process that started it: the stage wrote its
+    checkpoint and is not finished; running the same command again continues it."""
+
+    def __init__(self, signal_name: str, what: str, returncode: int) -> None:
+        super().__init__(f"{what} stopped by {signal_name} (exit {returncode})")
+        self.signal_name, self.what, self.returncode = signal_name, what, returncode
+
+
+class StageSignals:
+    """SIGTERM and SIGUSR1 sent on to the stage processes a command starts (``mvfm pipeline``, ``mvfm ablate``).
+
+    A scheduler may signal only the process it started (``kill PID``, Kubernetes), or the whole process group
+    (SLURM). Either way the stage (``rl fit``, ``pretrain``) must get the signal, so that it checkpoints, and the
+    command that started it must not take its exit 0 for a finished stage. While active (entered in the main
+    thread), a signal is recorded and sent on to every stage :meth:`run` started (a stage that got it from the
+    scheduler too handles it once); :meth:`run` then raises :class:`StageStopped` once its stage ended, and starts no
+    stage after that. Entered in another thread it records nothing, and :meth:`run` only runs the stage.
+    """
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        self._children: set[Any] = set()
+        self._lock = threading.RLock()  # the handler runs in the main thread, which may hold it already
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> StageSignals:
+        self._previous = install_handler(self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        restore_handlers(self._previous)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        name = signal.Signals(signum).name
+        with self._lock:
+            if self.received is None:
+                self.received = name
+                print(f"mvfm: {name} received: sent on to the running stage, which writes its checkpoint and stops",
+                      file=sys.stderr, flush=True)
+            for proc in list(self._children):
+                if proc.poll() is None:
+                    proc.send_signal(signum)
+
+    def run(self, argv: list[str], what: str = "stage", **popen: Any) -> int:
+        """Run ``argv`` to its end and return its exit code; :class:`StageStopped` where a signal arrived before or
+        while it ran. A Ctrl-C (SIGINT, which the terminal sends to the stage too) waits for the stage once more."""
+        import subprocess
+
+        with self._lock:
+            if self.received is not None:
+                raise StageStopped(self.received, what, 0)
+            proc = subprocess.Popen(argv, **popen)
+            self._children.add(proc)
+        try:
+            try:
+                code = proc.wait()
+            except KeyboardInterrupt:
+                code = proc.wait()
+        finally:
+            if proc.poll() is None:  # a second Ctrl-C, or an error in this process: the stage does not outlive it
+                proc.kill()
+                proc.wait()
+            with self._lock:
+                self._children.discard(proc)
+        if self.received is not None:
+            raise StageStopped(self.received, what, code)
+        return code

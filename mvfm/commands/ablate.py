@@ -174,6 +174,11 @@ def _ablate(args: argparse.Namespace) -> int:
                   launcher=None if args.retime_inference else launcher)
     if args.retime_inference:
         sweep.retime()
-    else:
+        return 0
+    from mvfm.preemption import StageStopped
+
+    try:
         sweep.run()
+    except StageStopped:  # the sweep has said so, and how to continue
+        pass
     return 0

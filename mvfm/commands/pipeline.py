@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 EPILOG = """\
 examples:
@@ -36,5 +37,12 @@ def _run(args: argparse.Namespace) -> int:
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
         raise PipelineError(f"--stages names {', '.join(unknown)}; stages are {', '.join(STAGES)}")
-    run_pipeline(load_pipeline(args.file, args.overrides), args.out, stages)
+    from mvfm.preemption import StageStopped
+
+    pipeline = load_pipeline(args.file, args.overrides)
+    try:
+        run_pipeline(pipeline, args.out, stages)
+    except StageStopped as stop:
+        print(f"mvfm: pipeline stopped by {stop.signal_name} during its {stop.what}, which is not marked finished: "
+              f"run the same `mvfm pipeline` command again to continue", file=sys.stderr)
     return 0

@@ -41,6 +41,7 @@ from mvfm.evaluation.episodes import evaluation_episodes
 from mvfm.experiments.launchers import FAILED_MARKER, ChildOutcome, ChildTask, Launcher, child_name
 from mvfm.files import RunDirLock, atomic_write_json, folder_name
 from mvfm.perception.latest import resolve_pretrained
+from mvfm.preemption import StageSignals, StageStopped
 from mvfm.rl.config import FitConfig, load_config, to_dict
 from mvfm.rl.presets import get_preset
 from mvfm.tracking import check_tracking_uri, experiment_client
@@ -272,11 +273,14 @@ class Sweep:
         self._client = None
         self.progress: SweepProgress | None = None
         """Child k of N and the ETA of the sweep :meth:`run` runs."""
+        self._signals: StageSignals | None = None
+        """Sends a SIGTERM or SIGUSR1 to this process on to the running stages (children run in this process)."""
 
     def __getstate__(self) -> dict[str, Any]:
         """The sweep as a launcher's worker gets it: its settings, without this process's MLflow client, lock,
         progress or launcher."""
-        return {**self.__dict__, "_lock": None, "_client": None, "progress": None, "launcher": None}
+        return {**self.__dict__, "_lock": None, "_client": None, "progress": None, "launcher": None,
+                "_signals": None}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -413,6 +417,11 @@ class Sweep:
         else:
             self._launch(self.launcher, state, children, statuses, errors)
         if errors:
+            if isinstance(errors[0], StageStopped):
+                self.client.set_terminated(parent, "KILLED")
+                self.log(f"sweep {self.spec.name}: stopped by {errors[0].signal_name}; the running children wrote "
+                         f"their checkpoints and are not marked finished: start the same `mvfm ablate` again to "
+                         f"continue")
             raise errors[0]
         statuses = {child_name(m, s): statuses[child_name(m, s)] for m, s in children}
         self.client.set_terminated(parent, "FINISHED")
@@ -441,14 +450,16 @@ class Sweep:
                     if outcome.status is not None:
                         statuses[outcome.name] = outcome.status
 
-        if self.jobs == 1:
-            worker()
-        else:
-            threads = [threading.Thread(target=worker, name=f"ablate-{i}", daemon=True) for i in range(self.jobs)]
-            for t in threads:
-                t.start()
-            for t in threads:
-                t.join()
+        with StageSignals() as self._signals:
+            if self.jobs == 1:
+                worker()
+            else:
+                threads = [threading.Thread(target=worker, name=f"ablate-{i}", daemon=True) for i in range(self.jobs)]
+                for t in threads:
+                    t.start()
+                for t in threads:
+                    t.join()
+        self._signals = None
 
     def _launch(self, launcher: Launcher, state: dict[str, Any], children: list[tuple[str, int]],
                 statuses: dict[str, Any], errors: list[BaseException]) -> None:
@@ -610,11 +621,12 @@ class Sweep:
         with open(log_path, "a") as logf:
             logf.write(f"\n$ {line}\n")
             logf.flush()
-            proc = subprocess.run([self.python or sys.executable, "-m", "mvfm.cli", *args], stdout=logf, stderr=subprocess.STDOUT,
-                                  env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        if proc.returncode != 0:
+            code = (self._signals or StageSignals()).run(
+                [self.python or sys.executable, "-m", "mvfm.cli", *args], what=f"[{name}] {what}", stdout=logf,
+                stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        if code != 0:
             tail = "".join(open(log_path).readlines()[-5:]).strip()
-            raise RuntimeError(f"[{name}] {what} failed (exit {proc.returncode}); see {log_path}; its last lines:\n"
+            raise RuntimeError(f"[{name}] {what} failed (exit {code}); see {log_path}; its last lines:\n"
                                f"{tail}\nstart the same `mvfm ablate` again to continue after fixing it")
         self.log(f"[{name}] {what} done in {time.perf_counter() - t0:.0f} s")
 

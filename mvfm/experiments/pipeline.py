@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from typing import Any
 from mvfm.config_files import find_file, load_structured, read_yaml, rename_override, renamed_keys
 from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
+from mvfm.preemption import StageSignals
 from mvfm.tracking import tracking_uri_in
 
 
@@ -119,16 +119,19 @@ def load_pipeline(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     return pipeline
 
 
-def run_cli(cmd: list[str], log: list[str] | None = None, what: str = "stage") -> None:
-    """Run ``mvfm <cmd>`` in a subprocess (exactly what a user types), echoing the line and its wall time."""
+def run_cli(cmd: list[str], log: list[str] | None = None, what: str = "stage", signals: StageSignals | None = None
+            ) -> None:
+    """Run ``mvfm <cmd>`` in a subprocess (exactly what a user types), echoing the line and its wall time; with
+    ``signals``, a SIGTERM or SIGUSR1 to this process is sent on to it and raises :class:`StageStopped` after it."""
     line = "mvfm " + " ".join(shlex.quote(c) for c in cmd)
     print(f"\n$ {line}", flush=True)
     if log is not None:
         log.append(line)
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "mvfm.cli", *cmd], env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    if proc.returncode != 0:
-        raise RuntimeError(f"{what} failed (exit {proc.returncode}): {line}")
+    argv, env = [sys.executable, "-m", "mvfm.cli", *cmd], {**os.environ, "PYTHONUNBUFFERED": "1"}
+    code = (signals or StageSignals()).run(argv, what=what, env=env)
+    if code != 0:
+        raise RuntimeError(f"{what} failed (exit {code}): {line}")
     print(f"  ({time.perf_counter() - t:.0f} s)", flush=True)
 
 
@@ -220,8 +223,14 @@ def _pretrain_runs(out: Path, target: str) -> list[Path]:
 
 
 def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = STAGES) -> dict[str, dict]:
-    """Run (or resume) the pipeline's stages into ``out``; returns the evaluation reports by agent."""
-    out = Path(out)
+    """Run (or resume) the pipeline's stages into ``out``; returns the evaluation reports by agent. A SIGTERM or
+    SIGUSR1 to this process is sent on to the running stage, which checkpoints; that stage is not marked finished
+    and :class:`StageStopped` is raised once it ended (running the pipeline again resumes it)."""
+    with StageSignals() as signals:
+        return _run_stages(pipeline, Path(out), stages, signals)
+
+
+def _run_stages(pipeline: Pipeline, out: Path, stages: tuple[str, ...], signals: StageSignals) -> dict[str, dict]:
     out.mkdir(parents=True, exist_ok=True)
     _record_settings(out, pipeline)
     state = _state(out)
@@ -235,7 +244,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
         resumed = bool(_pretrain_runs(out, p.target))
         if resumed:
             cmd += ["--resume"]
-        run_cli(cmd, what="pretraining")
+        run_cli(cmd, what="pretraining", signals=signals)
         timings["pretrain"] = time.perf_counter() - t
         _mark(out, state, "pretrain", latest=str(latest), seconds=round(timings["pretrain"]), resumed=resumed)
     run_dir = out / "rl" / pipeline.name
@@ -254,7 +263,7 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
             cmd = ["rl", "fit", *policy, "--config", f.config, *pretrained,
                    f"trainer.run_dir={out / 'rl'}", f"trainer.run_name={pipeline.name}", f"trainer.tracking_uri={uri}",
                    *f.overrides]
-        run_cli(cmd, what="rl fit")
+        run_cli(cmd, what="rl fit", signals=signals)
         timings["fit"] = time.perf_counter() - t
         _mark(out, state, "fit", run=str(run_dir), seconds=round(timings["fit"]), resumed=resumed)
     reports: dict[str, dict] = {}
@@ -271,7 +280,8 @@ def run_pipeline(pipeline: Pipeline, out: str | Path, stages: tuple[str, ...] = 
         for name, agent in agents:
             report = out / "eval" / f"{name}.json"
             if not report.is_file():
-                run_cli(["rl", "eval", *agent, *common, "--out", str(report)], what=f"evaluation of {name}")
+                run_cli(["rl", "eval", *agent, *common, "--out", str(report)], what=f"evaluation of {name}",
+                        signals=signals)
                 evaluated = True
             try:
                 reports[name] = json.loads(report.read_text())

@@ -21,7 +21,7 @@ class FakeCli:
     def __init__(self, out: Path, fail: str | None = None) -> None:
         self.out, self.fail, self.commands = out, fail, []
 
-    def __call__(self, cmd, log=None, what="stage"):
+    def __call__(self, cmd, log=None, what="stage", signals=None):
         self.commands.append(cmd)
         if self.fail and cmd[:2] == self.fail.split():
             self.fail = None
