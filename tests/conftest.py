@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from tests.xdist_crashes import pytest_handlecrashitem  # noqa: F401 -- xdist's hook: a crashed worker's test reruns
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # model.frozen_engine=auto means eager in the tests (and the processes they start), so that their tables do not
@@ -21,24 +23,6 @@ if _WORKERS > 1:
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _WORKERS)))
     if "torch" in sys.modules:  # imported before this file (by a pytest plugin): too late for the variable
         sys.modules["torch"].set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
-
-
-_CRASHED: set[str] = set()
-"""Tests whose xdist worker died while running them (the controller's record)."""
-
-
-@pytest.hookimpl(optionalhook=True)
-def pytest_handlecrashitem(crashitem: str, report, sched) -> None:
-    """A worker that dies mid-test (no Python traceback: the process ends by a signal; seen in tests of
-    tests/perception/pretrain after other files ran in the same worker, cause not found: docs/decisions.md) takes
-    no other test with it: xdist's loadfile scheduler runs the rest of the file, the crashed test included, on a
-    fresh worker. A test's first crash is reported as skipped, with the worker and the test named (``-ra`` lists
-    it), so that the run on the fresh worker decides; a second crash of the same test fails it."""
-    if crashitem in _CRASHED:
-        return
-    _CRASHED.add(crashitem)
-    report.outcome = "skipped"
-    report.longrepr = (crashitem.split("::")[0], 0, f"{report.longrepr}: it runs again on a fresh worker")
 
 
 SLOWEST_FILES = (

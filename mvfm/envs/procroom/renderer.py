@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
 from mvfm.envs.procroom import gl
@@ -296,8 +297,6 @@ class Renderer:
             fbo.read_into(buf, components=comps, attachment=attachment, dtype=dtype, alignment=1)
             arr = np.frombuffer(buf, _NUMPY[dtype])
             if name == "rgb":  # read as RGBA (a plain copy in Mesa; RGB is a per-pixel conversion), alpha dropped
-                import cv2
-
                 out[name] = cv2.cvtColor(arr.reshape(height, width, 4), cv2.COLOR_RGBA2RGB)
             else:
                 out[name] = arr.reshape(height, width)
