@@ -141,10 +141,10 @@ def autograd_lstm_backward() -> Iterator[None]:
 class _SharedWeightSequence(torch.autograd.Function):
     """S steps of :meth:`LSTMCell.step` with one shared recurrent weight, with a backward written out.
 
-    The forward runs the same operations as :meth:`LSTMCell.step` (so the same values). Autograd's backward of
-    that loop computes the recurrent weight's gradient once per step, an outer product of a (B, H) and a
-    (B, 4H) matrix, and adds each into the (H, 4H) gradient: with B = 10 envs that is most of meta-SGD's
-    learner time, bound by writing (H, 4H) matrices. The written-out backward stacks the steps and computes it
+    The forward runs the same operations as :meth:`LSTMCell.step` (:func:`_gates`, so the same values).
+    Autograd's backward of that loop computes the recurrent weight's gradient once per step, an outer product of a
+    (B, H) and a (B, 4H) matrix, and adds each into the (H, 4H) gradient: with B = 10 envs that is most of
+    meta-SGD's learner time, bound by writing (H, 4H) matrices. The written-out backward stacks the steps and computes it
     as one matrix product over all S x B rows. A backward that itself builds a graph (``create_graph``: the
     second-order term of meta-SGD's inner step) recomputes the steps with autograd and differentiates them, so
     that higher derivatives are autograd's own.
@@ -153,14 +153,10 @@ class _SharedWeightSequence(torch.autograd.Function):
     @staticmethod
     def forward(ctx, gates_x: Tensor, h: Tensor, c: Tensor, wt: Tensor, keep: Tensor):  # type: ignore[override]
         ctx.save_for_backward(gates_x, h, c, wt, keep)
-        steps = []  # per step: h and c coming in, and the gate activations (those of _activate)
+        steps = []  # per step: h and c coming in, and the gate activations (_gates)
         hs = []
         for s in range(gates_x.shape[1]):
-            gates = torch.addmm(gates_x[:, s], h, wt)
-            i, f, g, o = gates.chunk(4, dim=-1)
-            si, sf, tg, so = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
-            c_new = sf * c + si * tg
-            tc = torch.tanh(c_new)
+            si, sf, tg, so, c_new, tc = _gates(torch.addmm(gates_x[:, s], h, wt), c)
             h_new = so * tc
             steps.append((h, c, si, sf, tg, so, tc))
             hs.append(h_new)
@@ -202,12 +198,19 @@ def _step(gates_x: Tensor, h: Tensor, c: Tensor, wt: Tensor) -> tuple[Tensor, Te
     return _activate(torch.addmm(gates_x, h, wt), c)
 
 
+def _gates(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The LSTM's gate activations from its pre-activations (i, f, g, o) and the cell state coming in: sigmoid(i),
+    sigmoid(f), tanh(g), sigmoid(o), the new cell state and its tanh (what the written-out backward reuses)."""
+    i, f, g, o = gates.chunk(4, dim=-1)
+    si, sf, tg, so = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
+    c_new = sf * c + si * tg
+    return si, sf, tg, so, c_new, torch.tanh(c_new)
+
+
 def _activate(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     """The LSTM's new h and c from its gate pre-activations (i, f, g, o) and the cell state coming in."""
-    i, f, g, o = gates.chunk(4, dim=-1)
-    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-    h = torch.sigmoid(o) * torch.tanh(c)
-    return h, c
+    _, _, _, so, c, tc = _gates(gates, c)
+    return so * tc, c
 
 
 def recur(cell: Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]], gates_x: Tensor, h: Tensor, c: Tensor,
