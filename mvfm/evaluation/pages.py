@@ -30,12 +30,13 @@ from typing import Any
 
 from mvfm.files import atomic_write_json, atomic_write_text
 
-# The head goals of the perception issue on held-out plans at the RL frame size: (head, metric, bound, higher?).
+# The head goals of the perception issue on held-out plans at the RL frame size: (head, metric, bound, higher?);
+# head "*": the best figure of any of the run's heads that reports the metric (seg's or the cells head's).
 HEAD_GOALS: tuple[tuple[str, str, float, bool], ...] = (
     ("seg", "miou_present", 0.40, True),
     ("dep", "abs_rel", 0.10, False),
     ("det", "map50_targets", 0.30, True),
-    ("seg", "target_cell_ap", 0.60, True),
+    ("*", "target_cell_ap", 0.60, True),
 )
 
 GOAL_FRAMES = 2000
@@ -251,6 +252,11 @@ def perception_page(data: str | Path) -> str:
         if int(holdout.get("frames", 0)) < GOAL_FRAMES:
             continue
         for head, metric, bound, higher in HEAD_GOALS:
+            if head == "*":
+                reported = {h: m[metric] for h, m in summary.get("metrics", {}).items()
+                            if isinstance(m, dict) and isinstance(m.get(metric), (int, float))}
+                pick = max if higher else min
+                head = pick(reported, key=reported.__getitem__) if reported else "any head"
             value = summary.get("metrics", {}).get(head, {}).get(metric)
             met = isinstance(value, (int, float)) and (value >= bound if higher else value <= bound)
             goal_rows.append(f"| {name} | {head} {metric} | {'>=' if higher else '<='} {bound:.2f} | {_fmt(value)} "

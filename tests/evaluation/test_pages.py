@@ -73,6 +73,23 @@ def test_perception_page_sets_each_figure_beside_its_trivial_predictor(tmp_path)
     assert "`data/perception/nav/metrics.json`" in page
 
 
+def test_the_target_cell_goal_is_judged_on_the_best_head_that_reports_it(tmp_path):
+    data = tmp_path / "data"
+    run = _pretraining_run(tmp_path)
+    summary = json.loads((run / "metrics.json").read_text())
+    summary["metrics"]["seg"]["target_cell_ap"] = 0.35
+    summary["metrics"]["cells"] = {"target_cell_ap": 0.62}
+    summary["trivial"]["cells"] = {"target_cell_ap": 0.05}
+    (run / "metrics.json").write_text(json.dumps(summary))
+    add_pretraining(run, data, "nav")
+    page = perception_page(data)
+    assert "| nav | cells target_cell_ap | >= 0.60 | 0.6200 | yes |" in page
+    del summary["metrics"]["cells"], summary["metrics"]["seg"]["target_cell_ap"]
+    (run / "metrics.json").write_text(json.dumps(summary))
+    add_pretraining(run, data, "nav")
+    assert "| nav | any head target_cell_ap | >= 0.60 | n/a | no |" in perception_page(data)
+
+
 def test_ladder_page_lists_the_agents_with_cis_and_stage_times(tmp_path):
     data = tmp_path / "data"
     folder = add_pipeline(_pipeline(tmp_path), data, "nav")
