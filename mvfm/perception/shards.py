@@ -21,10 +21,12 @@ shard and the fix (delete the folder or pass ``--rebuild``).
 
 from __future__ import annotations
 
+import glob
 import hashlib
 import json
 import os
 import shutil
+import socket
 import sys
 import time
 import uuid
@@ -239,11 +241,41 @@ def _publish(tmp: Path, final: Path, manifest: dict[str, Any]) -> None:
         verify_dataset(final)
 
 
+def _temp_prefix(final: Path) -> str:
+    """The start of the name of a dataset's folder while it is written (``.tmp-<key>-<host>-<pid>-<random>``)."""
+    return f".tmp-{final.name}-{socket.gethostname()}-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_temps(final: Path) -> list[Path]:
+    """Remove the half-written folders of ``final`` that a killed writer on this host left (its process is gone);
+    a folder another live process or another host writes stays. Returns the folders removed."""
+    prefix = _temp_prefix(final)
+    removed = []
+    for folder in final.parent.glob(f"{glob.escape(prefix)}*"):
+        pid = folder.name[len(prefix):].split("-", 1)[0]
+        if folder.is_dir() and pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
 def write_dataset(
     final: Path, parts: Mapping[str, Iterable[dict]], params: dict[str, Any], shard_size: int, extra: dict[str, Any]
 ) -> Path:
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    for folder in remove_stale_temps(final):
+        print(f"mvfm: removed {folder}, the half-written dataset of a writer that was killed", file=sys.stderr)
+    tmp = final.with_name(f"{_temp_prefix(final)}{os.getpid()}-{uuid.uuid4().hex[:8]}")
     tmp.mkdir()
     try:
         entries, arrays = _write_parts(tmp, parts, shard_size)

@@ -197,3 +197,26 @@ def test_a_dataset_larger_than_the_free_disk_is_refused_before_rendering(tmp_pat
                                            r"free space, set data.cache_dir"):
         build_dataset(small_spec(), tmp_path, render=fakes.fake_render_views, log=False)
     assert fakes.CALLS == [] and list(tmp_path.iterdir()) == []
+
+
+def test_a_killed_writers_half_written_dataset_is_removed_and_a_live_ones_is_kept(tmp_path):
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from mvfm.perception.shards import dataset_dir
+
+    final = dataset_dir(tmp_path, small_spec())
+    host = socket.gethostname()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True).stdout.strip()  # a pid whose process has ended
+    killed = tmp_path / f".tmp-{final.name}-{host}-{dead}-0a1b2c3d"
+    live = tmp_path / f".tmp-{final.name}-{host}-{os.getpid()}-4e5f6a7b"  # this process: still writing
+    elsewhere = tmp_path / f".tmp-{final.name}-another-host-{dead}-8c9d0e1f"  # another host's writer
+    for folder in (killed, live, elsewhere):
+        folder.mkdir()
+        (folder / "train-00000.npz").write_bytes(b"half")
+    folder = build_dataset(small_spec(), tmp_path, render=fakes.fake_render_views, log=False)
+    assert folder == final and (final / "manifest.json").is_file()
+    assert not killed.exists() and live.is_dir() and elsewhere.is_dir()
