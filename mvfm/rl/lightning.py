@@ -66,8 +66,10 @@ class StatusLines(L.Callback):
 
     ``rl fit: update 40/400 (10%)  env steps 12,800  1,234 env steps/s  rolling SR 23.0% (last 100 of 311
     episodes)  ETA 5m12s``. The env steps/s are those of the interval; the rolling SR is that of the episodes that
-    ended (the progress bar's); env steps, their rate and the episodes are every rank's (rank 0 prints); the ETA is the time to the nearest limit (``trainer.max_steps``,
-    ``max_env_steps`` or ``max_time``, named when it is not the first) at this invocation's mean rate.
+    ended (the progress bar's); env steps, their rate and the episodes are every rank's (rank 0 prints); the ETA is
+    the time to the nearest limit (``trainer.max_steps``, ``max_env_steps`` or ``max_time``, named when it is not the
+    first) at this invocation's mean rate since its first update ended, so that the feature-table fill before that
+    update (minutes for a large recipe) is not taken for training time.
     """
 
     def __init__(self, every: int, max_updates: int, max_env_steps: int | None = None, stream: TextIO | None = None,
@@ -75,6 +77,7 @@ class StatusLines(L.Callback):
         self.every, self.max_updates, self.max_env_steps = max(1, every), max_updates, max_env_steps
         self.stream, self.clock = stream, clock
         self._start: tuple[float, int, int] = (clock(), 0, 0)  # time, updates, env steps when this invocation began
+        self._first: tuple[float, int, int] | None = None  # the same when its first update ended (the ETA's origin)
         self._last: tuple[float, int] = (clock(), 0)  # time and env steps of the previous line
         self._printed = -1  # the update of the previous line
 
@@ -84,6 +87,8 @@ class StatusLines(L.Callback):
         self._last = (now, int(pl_module.env_steps))
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if self._first is None and int(trainer.global_step) > self._start[1]:
+            self._first = (self.clock(), int(trainer.global_step), int(pl_module.env_steps))
         # a batch that took no step (the update a preemption skips) repeats no line
         if trainer.global_step % self.every == 0 and trainer.is_global_zero and trainer.global_step != self._printed:
             self._printed = int(trainer.global_step)
@@ -111,7 +116,8 @@ class StatusLines(L.Callback):
             policy = episodes.policy_success_rate()
             alone = f"{100 * policy:.1f}%" if policy is not None else "-"
             parts.append(f"imitation stage (oracle share {beta:.2f}, SR of the policy alone {alone})")
-        t0, update0, env_steps0 = self._start
+        origin = self._first if self._first is not None and update > self._first[1] else self._start
+        t0, update0, env_steps0 = origin
         limits = {"": eta_s(update, self.max_updates, now - t0, update0)}
         if self.max_env_steps is not None:
             limits["max_env_steps"] = eta_s(env_steps, self.max_env_steps, now - t0, env_steps0)

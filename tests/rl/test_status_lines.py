@@ -55,6 +55,18 @@ def test_one_line_per_interval_with_counters_rate_rolling_sr_and_eta():
     assert "rolling SR 25.0% (last 4 of 5 episodes)" in status.line(trainer, module)
 
 
+def test_the_eta_leaves_out_the_fill_before_the_first_update():
+    clock, out = _Clock(), io.StringIO()
+    status = StatusLines(every=10, max_updates=100, stream=out, clock=clock)
+    trainer, module = _run()
+    status.on_train_start(trainer, module)
+    for update in range(1, 11):
+        clock.now += 600.0 if update == 1 else 2.0  # the first update waits for a 10-minute table fill
+        trainer.global_step, module.env_steps = update, 32 * update
+        status.on_train_batch_end(trainer, module, None, None, update - 1)
+    assert out.getvalue().splitlines()[-1].endswith("ETA 3m00s")  # 90 updates at 2 s, not at (600 + 18) / 10 s
+
+
 def test_the_nearest_limit_gives_the_eta_and_is_named():
     clock = _Clock()
     status = StatusLines(every=1, max_updates=1000, max_env_steps=400, stream=io.StringIO(), clock=clock)
