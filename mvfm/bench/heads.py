@@ -409,7 +409,7 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace,
 def _print(result: dict[str, Any]) -> None:
     header = (
         f"{'backbone':<10} {'stage':<6} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
-        f"{'GFLOP':>8} {'err vs fp32':>11} {'engine':>11} {'vs eager':>8} {'err vs eager':>12}"
+        f"{'GFLOP':>8} {'err vs fp32':>11} {'engine':>11} {'vs eager':>8} {'eager ms':>9} {'err vs eager':>12}"
     )
     print(
         f"perception latency, {result['threads']} threads, {result['precision']}, "
@@ -425,8 +425,12 @@ def _print(result: dict[str, Any]) -> None:
             f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f} "
             f"{'-' if r['rel_error_vs_fp32'] is None else format(r['rel_error_vs_fp32'], '.2%'):>11} "
             f"{r['engine']:>11} {'-' if r.get('speedup_vs_eager') is None else format(r['speedup_vs_eager'], '.2f') + 'x':>8} "
+            f"{'-' if r.get('eager_median_ms_interleaved') is None else format(r['eager_median_ms_interleaved'], '.1f'):>9} "
             f"{'-' if r.get('rel_error_vs_eager') is None else format(r['rel_error_vs_eager'], '.1e'):>12}"
         )
+    if any(r.get("eager_median_ms_interleaved") is not None for r in result["rows"]):
+        print("vs eager: the median of eager's runs interleaved with that engine's (eager ms), over the engine's median; "
+              "eager's own row is a window of its own")
     for name, reason in result["engines_unavailable"].items():
         print(f"engine {name} not measured: {reason}")
     for f in result["fastest_engine_within_tolerance"]:

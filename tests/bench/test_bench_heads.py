@@ -112,7 +112,10 @@ def test_bench_heads_compares_onnxruntime_with_eager_on_the_same_frames(tmp_path
     assert stacks["eager"]["speedup_vs_eager"] == 1.0 and stacks["eager"]["rel_error_vs_eager"] == 0.0
     (fastest,) = result["fastest_engine_within_tolerance"]
     assert fastest["engine"] in stacks and result["cpu_model"]
-    assert "onnxruntime" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if " stack " in line and "onnxruntime" in line)
+    assert f"{onnx['speedup_vs_eager']:.2f}x {onnx['eager_median_ms_interleaved']:>9.1f}" in row  # the ratio's eager
+    assert "vs eager: the median of eager's runs interleaved with that engine's" in out
 
 
 def test_bench_heads_names_an_engine_it_cannot_build_and_goes_on(tmp_path, monkeypatch, capsys):
