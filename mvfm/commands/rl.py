@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+from functools import partial
 
 from mvfm.commands import deprecated_debug_flag
 from mvfm.perception.latest import resolve_pretrained
@@ -16,7 +17,7 @@ examples:
   mvfm rl fit --heads det,seg,dep --config configs/tiny.yaml --pretrained latest
   mvfm rl fit --model D --config configs/cpu_nav.yaml rl.num_envs=4 trainer.max_steps=2000
   mvfm rl fit --heads none --no-meta --tracking-uri none    # plain A3C, no MLflow
-  mvfm rl fit --resume runs/rl/<run>                        # continue from its newest checkpoint
+  mvfm rl fit --resume runs/rl/<run>                        # continue from its newest checkpoint, its settings
   mvfm rl fit --keys                                        # every config key with its meaning
 """
 
@@ -47,7 +48,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="meta-SGD with the learned interaction loss (default on)")
     fit.add_argument("--resume", nargs="?", const=True, default=False, metavar="RUN_DIR|CKPT",
                      help="continue a run: RUN_DIR (its newest checkpoint that reads back), a .ckpt of it, or the run "
-                          "named by trainer.run_name")
+                          "named by trainer.run_name; without --config/--heads/--model/--env, with the settings "
+                          "stored in that checkpoint (key=value overrides over them)")
     fit.add_argument("--tracking-uri", default=None, metavar="URI",
                      help="MLflow tracking URI, 'none' for no MLflow (the same as trainer.tracking_uri=URI|null; "
                           f"default {DEFAULT_TRACKING_URI})")
@@ -152,6 +154,53 @@ def fit_config(args: argparse.Namespace):
     return load_config(args.config, fit_overrides(args))
 
 
+def resumed_config(args: argparse.Namespace, cfg, run_dir, ckpt):
+    """The config ``rl fit --resume`` continues with (``reconfigure`` of :func:`mvfm.rl.fit.fit`): the one stored
+    in the checkpoint it resumes from, ``key=value`` overrides over it, where no flag names a config, heads, model
+    or env; else ``cfg``, once it builds the run's model (one error line naming the keys that differ otherwise)."""
+    from mvfm.rl.config import load_config
+    from mvfm.safe_load import load_checkpoint
+
+    stored = load_checkpoint(ckpt, mmap=True)["mvfm"].get("config")  # read safely: nothing in it runs
+    alone = args.config is None and args.heads is None and not getattr(args, "model", None) and args.env is None
+    if not isinstance(stored, dict):
+        if alone:
+            raise ValueError(f"--resume {run_dir}: {ckpt} stores no config (mvfm.config), so the run's settings are "
+                             f"unknown: resume it with the run's own --config/--heads/--model and overrides")
+        return cfg
+    if alone:
+        return load_config(None, fit_overrides(args), stored=stored)  # the run's settings, the overrides over them
+    _check_same_model(stored, cfg, run_dir)
+    return cfg
+
+
+# The keys of a run's config that build its model's weights: a resume must keep them (model.* but the engine and
+# storage of its frozen part, and the heads).
+_RESUME_KEPT = ("heads.names",)
+_RESUME_FREE = ("model.frozen_engine", "model.frozen_precision")
+
+
+def _check_same_model(stored: dict, cfg, resume) -> None:
+    """Refuse a resume whose flags build another model than the run's, naming the keys that differ."""
+    from mvfm.rl.config import from_dict, to_dict
+
+    def flat(d: dict, prefix: str = "") -> dict:
+        out: dict = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    old, new = flat(to_dict(from_dict(stored))), flat(to_dict(cfg))
+    keys = [k for k in new if (k.startswith("model.") and k not in _RESUME_FREE) or k in _RESUME_KEPT]
+    differ = [k for k in keys if old.get(k) != new.get(k)]
+    if differ:
+        shown = "; ".join(f"{k}={old.get(k)!r} in the run, {new.get(k)!r} here" for k in differ[:4])
+        more = f" (and {len(differ) - 4} more)" if len(differ) > 4 else ""
+        raise ValueError(f"--resume {resume}: this command builds another model than the run's: {shown}{more}; "
+                         f"resume with --resume {resume} alone (the run's stored settings) or with the run's own "
+                         f"--config/--heads/--model")
+
+
 def _fit(args: argparse.Namespace) -> int:
     if args.keys:
         from mvfm.config_files import describe_keys
@@ -165,7 +214,7 @@ def _fit(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
     cfg = fit_config(args)
-    result = fit(cfg, resume=args.resume)
+    result = fit(cfg, resume=args.resume, reconfigure=partial(resumed_config, args))
     if result["rank"] == 0:
         json.dump({k: v for k, v in result.items() if k not in ("pid", "rank")}, sys.stdout, indent=2)
         print()

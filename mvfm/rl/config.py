@@ -317,8 +317,10 @@ def _group_file(group: str, name: str):
     return file
 
 
-def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> FitConfig:
+def load_config(config_file: str | None = None, overrides: list[str] | tuple[str, ...] = (),
+                stored: dict[str, Any] | None = None) -> FitConfig:
     """Defaults <- YAML file (its ``defaults`` groups first) <- ``key=value`` overrides; a validated FitConfig.
+    ``stored``: a checkpoint's config (``to_dict``) in place of the file (``rl fit --resume RUN_DIR`` alone).
 
     ``config_file`` is a path or the name of a packaged config (``configs/demo.yaml``, ``demo``); an override
     ``group=name`` (``model=tiny``) loads the packaged ``configs/<group>/<name>.yaml`` into that section, in its
@@ -330,6 +332,9 @@ def load_config(config_file: str | None = None, overrides: list[str] | tuple[str
     :func:`mvfm.config_files.load_structured`, in the words of :class:`FitWording`.
     """
     layers: list[tuple[str, dict[str, Any]]] = []
+    if stored is not None:
+        layers.append(("the run's stored config", config_files.rename_keys(stored, FitConfig.renamed_keys,
+                                                                           "stored config", warn=False)))
     if config_file is not None:
         path = Path(config_file)
         if path.is_dir():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -79,12 +80,14 @@ def _ddp_strategy(cfg: FitConfig):
     return DDPStrategy(process_group_backend=backend, find_unused_parameters=True)
 
 
-def fit(cfg: FitConfig, resume: str | bool = False) -> dict[str, Any]:
+def fit(cfg: FitConfig, resume: str | bool = False,
+        reconfigure: Callable[[FitConfig, Path, Path], FitConfig] | None = None) -> dict[str, Any]:
     """Train; returns the run folder, the counters and the checkpoint paths. ``resume``: True (the run named
     by ``trainer.run_name``) or a run folder. The run folder is locked (:class:`mvfm.files.RunDirLock`) from the
-    moment it is known (a resume) or claimed (a new run) until the run ends."""
+    moment it is known (a resume) or claimed (a new run) until the run ends. ``reconfigure(cfg, run_dir, ckpt)``:
+    the config a resume continues with, once its folder is held (``rl fit --resume``: the run's stored one)."""
     with contextlib.ExitStack() as held:
-        return _fit(cfg, resume, held)
+        return _fit(cfg, resume, held, reconfigure)
 
 
 def _rank() -> int:
@@ -117,7 +120,8 @@ def _check_shared_run_dir(cfg: FitConfig, resume: str | bool) -> None:
                          "trainer.run_name=NAME (each rank would otherwise name its own after the time it started)")
 
 
-def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict[str, Any]:
+def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack,
+         reconfigure: Callable[[FitConfig, Path, Path], FitConfig] | None = None) -> dict[str, Any]:
     import torch
 
     from mvfm.rl.build import check_env_memory, probe_env
@@ -132,6 +136,8 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack) -> dict
     elif resume:
         run_dir, ckpt_path = resume_target(cfg, resume)  # crafted or broken files are refused before any set-up
         folder.resume(run_dir)
+        if reconfigure is not None:
+            cfg = reconfigure(cfg, run_dir, ckpt_path)
     elif cfg.trainer.run_name:
         folder.name(Path(cfg.trainer.run_dir) / cfg.trainer.run_name)
     # else the folder is claimed once the env and the model are built: a failure leaves no empty run folder

@@ -326,3 +326,20 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
     state = torch.load(ckpts / "last.ckpt", weights_only=True)
     assert state["global_step"] == step + 2 and state["mvfm"]["env_steps"] == (step + 2) * 16
     assert all(int(s["step"]) == step + 2 for s in state["optimizer_states"][0]["state"].values())
+
+
+def test_resume_with_the_run_folder_alone_rebuilds_the_runs_own_model_and_other_flags_are_refused(tmp_path, capsys):
+    """`mvfm rl fit --resume RUN_DIR`, as the preemption line and `mvfm pipeline` say it, continues the run with its
+    stored settings; flags that build another model are one line naming the keys."""
+    assert main(_fit(tmp_path, "trainer.max_steps=2")) == 0
+    run = tmp_path / "run"
+    assert main(["rl", "fit", "--resume", str(run), "trainer.max_steps=4"]) == 0
+    resumed = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
+    assert resumed["global_step"] == 4 and resumed["mvfm"]["config"]["env"]["name"] == TOY_ENV
+    capsys.readouterr()
+    args = _fit(tmp_path, "--resume", str(run), "trainer.max_steps=6", "model.hidden_size=24")
+    assert main(args) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "this command builds another model than the run's: model.hidden_size=" in err[0]
+    assert f"resume with --resume {run} alone" in err[0]
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 4  # nothing ran
