@@ -182,15 +182,9 @@ _RESUME_FREE = ("model.frozen_engine", "model.frozen_precision")
 
 def _check_same_model(stored: dict, cfg, resume) -> None:
     """Refuse a resume whose flags build another model than the run's, naming the keys that differ."""
-    from mvfm.rl.config import from_dict, to_dict
+    from mvfm.rl.config import flat_keys, from_dict, to_dict
 
-    def flat(d: dict, prefix: str = "") -> dict:
-        out: dict = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-        return out
-
-    old, new = flat(to_dict(from_dict(stored))), flat(to_dict(cfg))
+    old, new = flat_keys(to_dict(from_dict(stored))), flat_keys(to_dict(cfg))
     keys = [k for k in new if (k.startswith("model.") and k not in _RESUME_FREE) or k in _RESUME_KEPT]
     differ = [k for k in keys if old.get(k) != new.get(k)]
     if differ:

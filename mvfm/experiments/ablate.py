@@ -42,7 +42,7 @@ from mvfm.experiments.launchers import FAILED_MARKER, ChildOutcome, ChildTask, L
 from mvfm.files import RunDirLock, atomic_write_json, folder_name
 from mvfm.perception.latest import resolve_pretrained
 from mvfm.preemption import StageSignals, StageStopped
-from mvfm.rl.config import FitConfig, load_config, to_dict
+from mvfm.rl.config import FitConfig, flat_keys, load_config, to_dict
 from mvfm.rl.presets import get_preset
 from mvfm.tracking import check_tracking_uri, experiment_client
 
@@ -113,15 +113,9 @@ def resolved_config_sha256(config: str | None) -> str | None:
     recorded before the renaming continue)."""
     if config is None:
         return None
-    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
-        return out
-
     first_name = {new: old for old, new in FitConfig.renamed_keys.items()}
-    default = flat(to_dict(FitConfig()))
-    loaded = {first_name.get(k, k): v for k, v in flat(to_dict(load_config(config))).items()
+    default = flat_keys(to_dict(FitConfig()))
+    loaded = {first_name.get(k, k): v for k, v in flat_keys(to_dict(load_config(config))).items()
               if k not in default or default[k] != v}
     return hashlib.sha256(json.dumps(loaded, sort_keys=True, default=str).encode()).hexdigest()
 

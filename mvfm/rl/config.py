@@ -475,6 +475,14 @@ def validate(cfg: FitConfig) -> None:
         folder_name(cfg.trainer.run_name, "trainer.run_name", "set trainer.run_dir=PATH, the folder of runs")
 
 
+def flat_keys(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as ``{"section.key": value}`` (an empty mapping stays a value)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flat_keys(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
 def to_dict(cfg: FitConfig) -> dict[str, Any]:
     """Plain nested dict (stored in checkpoints and logged as hyperparameters)."""
     return dataclasses.asdict(cfg)

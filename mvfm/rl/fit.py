@@ -13,7 +13,7 @@ from typing import Any
 from mvfm import run_engine
 from mvfm.console import progress_bar, quiet_libraries
 from mvfm.preemption import Preemption
-from mvfm.rl.config import FitConfig, to_dict
+from mvfm.rl.config import FitConfig, flat_keys, to_dict
 from mvfm.safe_load import CheckpointLoadError, load_checkpoint, newest_intact_checkpoint, refuse_code_in
 from mvfm.safe_load import checkpoints_newest_first as newest_first
 from mvfm.tracking import mlflow_logger
@@ -182,7 +182,7 @@ def _fit(cfg: FitConfig, resume: str | bool, held: contextlib.ExitStack,
                                    max_time=cfg.trainer.max_time, strategy=_ddp_strategy(cfg),
                                    num_nodes=cfg.trainer.num_nodes, use_distributed_sampler=False)
     if loggers:
-        loggers[0].log_hyperparams(_flatten(to_dict(cfg)))
+        loggers[0].log_hyperparams(flat_keys(to_dict(cfg)))
     if cfg.trainer.max_env_steps is not None:
         trainer.callbacks.append(StopAtEnvSteps(cfg.trainer.max_env_steps))  # type: ignore[attr-defined]  # set by Lightning's CallbackConnector, not declared on Trainer
     if not progress_bar(cfg.trainer.progress_bar):  # a log file: one status line per logging interval instead
@@ -240,11 +240,3 @@ class StopAtEnvSteps:
         return _Stop()
 
 
-def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v:
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out

@@ -32,11 +32,17 @@ def _run(beta=None, rank_zero=True, callbacks=()):
     return trainer, module
 
 
-def test_one_line_per_interval_with_counters_rate_rolling_sr_and_eta():
+def _started(every: int, max_updates: int):
+    """Status lines on a fake clock, with a run whose training has just started."""
     clock, out = _Clock(), io.StringIO()
-    status = StatusLines(every=10, max_updates=100, stream=out, clock=clock)
+    status = StatusLines(every=every, max_updates=max_updates, stream=out, clock=clock)
     trainer, module = _run()
     status.on_train_start(trainer, module)
+    return clock, out, status, trainer, module
+
+
+def test_one_line_per_interval_with_counters_rate_rolling_sr_and_eta():
+    clock, out, status, trainer, module = _started(every=10, max_updates=100)
     for update in range(1, 21):
         clock.now += 1.0  # 1 s and 32 env steps per update
         trainer.global_step, module.env_steps = update, 32 * update
@@ -56,10 +62,7 @@ def test_one_line_per_interval_with_counters_rate_rolling_sr_and_eta():
 
 
 def test_the_eta_leaves_out_the_fill_before_the_first_update():
-    clock, out = _Clock(), io.StringIO()
-    status = StatusLines(every=10, max_updates=100, stream=out, clock=clock)
-    trainer, module = _run()
-    status.on_train_start(trainer, module)
+    clock, out, status, trainer, module = _started(every=10, max_updates=100)
     for update in range(1, 11):
         clock.now += 600.0 if update == 1 else 2.0  # the first update waits for a 10-minute table fill
         trainer.global_step, module.env_steps = update, 32 * update
