@@ -174,6 +174,20 @@ def resumed_config(args: argparse.Namespace, cfg, run_dir, ckpt):
     return cfg
 
 
+def _as_built(cfg):
+    """A copy of ``cfg`` with the model keys :func:`mvfm.rl.build.load_backbone` sets from a pretrained backbone
+    (``model.backbone``, ``backbone_channels``, ``backbone_stage``: the stored config has the stack's, not the
+    flags' defaults)."""
+    from mvfm.perception.ground_truth import GROUND_TRUTH_BACKBONE
+    from mvfm.rl.build import load_backbone
+    from mvfm.rl.config import from_dict, to_dict
+
+    built = from_dict(to_dict(cfg))
+    if built.heads.pretrained and built.model.backbone != GROUND_TRUTH_BACKBONE:
+        load_backbone(built)
+    return built
+
+
 # The keys of a run's config that build its model's weights: a resume must keep them (model.* but the engine and
 # storage of its frozen part, and the heads).
 _RESUME_KEPT = ("heads.names",)
@@ -181,11 +195,15 @@ _RESUME_FREE = ("model.frozen_engine", "model.frozen_precision")
 
 
 def _check_same_model(stored: dict, cfg, resume) -> None:
-    """Refuse a resume whose flags build another model than the run's, naming the keys that differ."""
+    """Refuse a resume whose flags build another model than the run's, naming the keys that differ. The keys the
+    build itself sets (:func:`_as_built`) are compared as it sets them."""
+    from mvfm.perception.ground_truth import GROUND_TRUTH_BACKBONE
     from mvfm.rl.config import flat_keys, from_dict, to_dict
 
-    old, new = flat_keys(to_dict(from_dict(stored))), flat_keys(to_dict(cfg))
+    old, new = flat_keys(to_dict(from_dict(stored))), flat_keys(to_dict(_as_built(cfg)))
     keys = [k for k in new if (k.startswith("model.") and k not in _RESUME_FREE) or k in _RESUME_KEPT]
+    if new.get("model.backbone") == GROUND_TRUTH_BACKBONE:  # its width: the env's class count, set with the env
+        keys.remove("model.backbone_channels")
     differ = [k for k in keys if old.get(k) != new.get(k)]
     if differ:
         shown = "; ".join(f"{k}={old.get(k)!r} in the run, {new.get(k)!r} here" for k in differ[:4])

@@ -17,7 +17,7 @@ import torch
 
 from mvfm.cli import main
 from tests.crafted import write_truncated
-from tests.rl.conftest import TINY, TOY_ENV
+from tests.rl.conftest import TINY, TOY_ENV, pretrained_runs
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -326,6 +326,34 @@ def test_sigterm_under_ddp_stops_every_rank_at_one_update_checkpoints_and_resume
     state = torch.load(ckpts / "last.ckpt", weights_only=True)
     assert state["global_step"] == step + 2 and state["mvfm"]["env_steps"] == (step + 2) * 16
     assert all(int(s["step"]) == step + 2 for s in state["optimizer_states"][0]["state"].values())
+
+
+_SMALL = [s for s in TINY if not s.startswith(("env.name=", "model.backbone="))]
+
+
+@pytest.mark.parametrize("stack", ["pretrained", "ground_truth"])
+def test_resume_with_the_runs_own_flags_continues_where_the_build_sets_the_backbone_keys(tmp_path, capsys, stack):
+    """mvfm ablate resumes a child with its flags. The stored config has the backbone keys the build set (from the
+    pretrained stack: lcnet_050, 64 channels; or the ground-truth width), not the flags' defaults: no refusal."""
+    if stack == "pretrained":
+        root = pretrained_runs(tmp_path)[0]
+        flags = _fit(tmp_path, "--heads", "det", "--pretrained", str(root / "latest.json"))
+    else:
+        flags = ["rl", "fit", "--env", "procroom", "--heads", "none", "--no-meta", *_SMALL, "rl.vector_env=sync",
+                 "env.rooms=[bathroom_01]", "env.options={ground_truth_frames: true}", "env.offline_cache_dir=null",
+                 "model.backbone=ground_truth", f"trainer.run_dir={tmp_path}", "trainer.run_name=run",
+                 "trainer.checkpoint_every_n_steps=2"]
+    assert main([*flags, "trainer.max_steps=2"]) == 0
+    run = tmp_path / "run"
+    stored = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["mvfm"]["config"]["model"]
+    assert (stored["backbone"], stored["backbone_channels"]) == (
+        ("lcnet_050", 64) if stack == "pretrained" else ("ground_truth", stored["backbone_channels"]))
+    assert stored["backbone_channels"] != 1024  # the flags' default, which the check must not compare
+    capsys.readouterr()
+    assert main([*flags, "--resume", str(run), "trainer.max_steps=4"]) == 0, capsys.readouterr().err
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 4
+    assert main([*flags, "--resume", str(run), "trainer.max_steps=6", "model.hidden_size=24"]) == 1
+    assert "builds another model than the run's: model.hidden_size=32 in the run, 24 here" in capsys.readouterr().err
 
 
 def test_resume_with_the_run_folder_alone_rebuilds_the_runs_own_model_and_other_flags_are_refused(tmp_path, capsys):
