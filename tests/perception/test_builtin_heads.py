@@ -105,6 +105,37 @@ def test_seg_median_frequency_weights_in_numbers(tmp_path):
         small("seg", class_weighting="inverse")
 
 
+def test_seg_target_weighting_weighs_target_pixels_and_keeps_the_background_at_one(tmp_path):
+    from mvfm.envs.procroom.catalog import TARGET_CLASSES
+    from mvfm.perception.heads import load_head_checkpoint, save_head_checkpoint
+
+    head = small("seg", class_weighting="targets", target_class_weight=3.0)
+    semantic = torch.full((2, 8, 8), CLASS_ID["floor"])
+    semantic[0, :2, :] = CLASS_ID["fridge"]  # a target: 16 px
+    semantic[1, :4, :] = CLASS_ID["bed"]  # furniture: 32 px
+    target = head.labels(semantic)
+    logits = torch.randn(2, head.num_classes + 1, 8, 8)
+    per_pixel = torch.nn.functional.cross_entropy(logits, target, reduction="none")
+    is_target = semantic == CLASS_ID["fridge"]
+    # weighted mean: target pixels count 3 times, background and furniture once
+    expected = (3 * per_pixel[is_target].sum() + per_pixel[~is_target].sum()) / (3 * 16 + (128 - 16))
+    assert float(head.loss({"logits": logits}, {"semantic": semantic})["loss"]) == pytest.approx(float(expected),
+                                                                                                rel=1e-5)
+    weights = head.target_weights
+    assert weights is not None and sorted(weights.unique().tolist()) == [1.0, 3.0]
+    assert int((weights == 3.0).sum()) == len(TARGET_CLASSES) and float(weights[0]) == 1.0
+    # the weights follow from the hyperparameters: not saved, and a reloaded head weighs the same
+    save_head_checkpoint(tmp_path / "seg.pt", head)
+    assert "target_weights" not in head.state_dict()
+    loaded, _ = load_head_checkpoint(tmp_path / "seg.pt")
+    assert torch.equal(loaded.target_weights, weights)
+    assert small("seg").target_weights is None
+    with pytest.raises(ValueError, match="label_space='procroom'"):
+        create_head("seg", in_channels=16, num_classes=3, label_space="contiguous", class_weighting="targets")
+    with pytest.raises(ValueError, match="target_class_weight"):
+        small("seg", class_weighting="targets", target_class_weight=0)
+
+
 def test_seg_decoder_gives_finer_score_maps_and_one_cached_embedding_per_cell(tmp_path):
     from mvfm.contracts import check_head
     from mvfm.perception.head_split import HeadSplit

@@ -44,6 +44,8 @@ class SegHead(Head):
     """Buffer: ProcRoom class id -> head label."""
     label_counts: Tensor
     """Buffer of the label counts (registered only with ``class_weighting="median_frequency"``)."""
+    target_weights: Tensor | None
+    """Buffer of the per-label loss weights of ``class_weighting="targets"`` (None otherwise; not saved)."""
 
     def __init__(
         self,
@@ -53,8 +55,9 @@ class SegHead(Head):
         aspp_channels: int = 256,
         atrous_rates: tuple[int, int, int] = (6, 12, 18),
         label_space: Literal["procroom", "contiguous"] = "procroom",
-        class_weighting: Literal["none", "median_frequency"] = "none",
+        class_weighting: Literal["none", "median_frequency", "targets"] = "none",
         max_class_weight: float = 10.0,
+        target_class_weight: float = 4.0,
         decoder_channels: tuple[int, ...] = (),
     ) -> None:
         """Build the head.
@@ -70,9 +73,12 @@ class SegHead(Head):
                 (SegNet's median frequency balancing: class c's pixels weigh median_f / f_c, with f_c its pixel
                 frequency in the training batches seen so far, counted in the ``label_counts`` buffer, which
                 checkpoints keep). Rare object classes then count more than the background that fills most
-                ProcRoom frames.
+                ProcRoom frames. ``"targets"``: the navigation-target classes (``catalog.TARGET_CLASSES``) weigh
+                ``target_class_weight``, every other label 1 (the background is not weighed down, as it is under
+                median frequency); ProcRoom labels only.
             max_class_weight: upper bound of a median-frequency weight (a class seen in a few pixels would
                 otherwise weigh thousands of times more than the background).
+            target_class_weight: the weight of a target class's pixels with ``class_weighting="targets"``.
             decoder_channels: widths of the decoder's up-sampling stages (each halves the stride of the score
                 maps); ``()`` (the default): the score maps are at f_im's stride, as in the paper.
         """
@@ -80,11 +86,17 @@ class SegHead(Head):
         self.lookup: Tensor
         lookup = label_lookup(label_space, num_classes)
         num_classes = int(lookup.max()) if num_classes is None else int(num_classes)
-        if class_weighting not in ("none", "median_frequency"):
-            raise ValueError(f"class_weighting must be 'none' or 'median_frequency', got {class_weighting!r}")
+        if class_weighting not in ("none", "median_frequency", "targets"):
+            raise ValueError(f"class_weighting must be 'none', 'median_frequency' or 'targets', got {class_weighting!r}")
         if not max_class_weight >= 1.0:
             raise ValueError(f"max_class_weight must be >= 1 (it bounds weights around the median), got {max_class_weight}")
+        if not target_class_weight > 0.0:
+            raise ValueError(f"target_class_weight must be > 0, got {target_class_weight}")
+        if class_weighting == "targets" and label_space != "procroom":
+            raise ValueError("class_weighting='targets' weighs ProcRoom's navigation-target classes and needs "
+                             f"label_space='procroom', got {label_space!r}: use 'median_frequency' or 'none'")
         self.class_weighting, self.max_class_weight = class_weighting, float(max_class_weight)
+        self.target_class_weight = float(target_class_weight)
         self.num_classes = num_classes
         self.class_names = label_names(label_space, num_classes)
         """Name of each head label (index 0: background)."""
@@ -106,6 +118,13 @@ class SegHead(Head):
         """How many score-map pixels an f_im cell spans per side (1 without a decoder)."""
         self.classifier = nn.Conv2d(width, num_classes + 1, kernel_size=1)
         self.embedding = nn.Conv2d(num_classes + 1, embedding_channels, kernel_size=1)
+        weights = None
+        if class_weighting == "targets":
+            from mvfm.envs.procroom.catalog import TARGET_CLASSES
+
+            weights = torch.ones(num_classes + 1)
+            weights[[self.class_names.index(n) for n in TARGET_CLASSES]] = self.target_class_weight
+        self.register_buffer("target_weights", weights, persistent=False)
         if class_weighting == "median_frequency":  # only then, so checkpoints of plain heads keep their keys
             self.register_buffer("label_counts", torch.zeros(num_classes + 1, dtype=torch.float64))
 
@@ -148,7 +167,7 @@ class SegHead(Head):
         """Per-pixel cross-entropy on logits upsampled to the mask's resolution."""
         target = self.labels(_require(batch, "semantic"))
         logits = self._full_resolution(predictions["logits"], target.shape[-2:])
-        weight = self.class_weights(target) if self.class_weighting == "median_frequency" else None
+        weight = self.class_weights(target) if self.class_weighting == "median_frequency" else self.target_weights
         loss = F.cross_entropy(logits, target, weight=weight, ignore_index=IGNORE_LABEL)
         return {"loss": loss, "cross_entropy": loss.detach()}
 
