@@ -58,6 +58,9 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
     p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
     p.add_argument("--workers", type=int, default=1, help="evaluation processes, each with its own env (default 1)")
+    p.add_argument("--num-threads", type=int, default=None, metavar="N",
+                   help="intra-op threads of torch and of the frozen-stack engine in this process, as rl fit's "
+                        "trainer.num_threads (default: torch's default, the cores; each --workers process uses 1)")
     p.add_argument("--device", default="cpu", help="device the checkpoint's policy runs on")
     p.add_argument("--offline-cache-dir", default=None, metavar="DIR",
                    help="offline-graph mode (ProcRoom): each episode's room is rendered once into DIR, and a "
@@ -192,6 +195,8 @@ def checkpoint_in_folder(folder: str) -> str:
 
 def run_eval_command(args: argparse.Namespace) -> int:
     """Handler of ``mvfm rl eval``."""
+    import torch
+
     from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX, make_reference_agent
     from mvfm.evaluation.episodes import evaluation_episodes
     from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
@@ -200,6 +205,10 @@ def run_eval_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.num_threads is not None:
+        if args.num_threads < 1:
+            raise ValueError(f"--num-threads must be >= 1, got {args.num_threads}")
+        torch.set_num_threads(args.num_threads)
     episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed, args.episodes_file)
     tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
     if args.sweep:
@@ -229,6 +238,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
         "episodes_file": args.episodes_file or "", "offline_cache_dir": args.offline_cache_dir or "",
+        "num_threads": torch.get_num_threads(),
     }
     if table_steps is not None and args.workers == 1:
         metadata["feature_table_steps"] = table_steps

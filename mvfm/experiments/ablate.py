@@ -655,6 +655,9 @@ class Sweep:
             args += ["--episodes", str(spec.episodes)]
         if spec.offline_cache_dir:
             args += ["--offline-cache-dir", spec.offline_cache_dir]
+        threads = self._eval_threads(model)
+        if threads:
+            args += ["--num-threads", str(threads)]
         args += ["--max-steps", str(spec.eval_max_steps), "--tracking-uri", "none", "--quiet",
                  "--out", str(folder / "eval.json")]
         self._command(args, folder / "eval.log", name, "eval")
@@ -669,6 +672,12 @@ class Sweep:
         cfg = load_config(self.spec.config, [*get_preset(self.spec.models[0]).config_overrides(),
                                              *self.spec.overrides])
         return cfg.env.frame_size_px
+
+    def _eval_threads(self, model: str) -> int | None:
+        """The intra-op threads a child's evaluation runs with: its fit's ``trainer.num_threads`` (None: torch's
+        default), so that ``--jobs`` children evaluating beside training ones keep to the cores they were given."""
+        overrides = get_preset(model).config_overrides() if model not in REFERENCE_AGENTS else []
+        return load_config(self.spec.config, [*overrides, *self.spec.overrides]).trainer.num_threads
 
     def _inference_ms(self, folder: Path) -> float:
         """Median wall time of one ``act`` of the whole model (backbone, heads, policy, inner step) on real frames,

@@ -65,6 +65,22 @@ def test_random_eval_scores_below_oracle(tmp_path, fake_env_name):
     assert report2["overall"]["spl"] == report["overall"]["spl"]
 
 
+def test_num_threads_sets_the_threads_the_evaluation_runs_with(tmp_path, fake_env_name):
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            out = tmp_path / f"random{n}.json"
+            assert run_cli(["rl", "eval", "--agent", "random", "--episodes", "4", "--env", fake_env_name, "--out",
+                            str(out), "--tracking-uri", "none", "--quiet", "--num-threads", str(n)]) == 0
+            assert json.loads(out.read_text())["metadata"]["num_threads"] == n == torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="--num-threads must be >= 1, got 0"):
+        run_cli(["rl", "eval", "--agent", "random", "--env", fake_env_name, "--num-threads", "0"])
+
+
 def test_sweep_from_the_cli(tmp_path, fake_env_name, monkeypatch):
     from tests.evaluation.fake_env import GridNavEnv
     from tests.evaluation.test_eval_sweep import NoisyOracle, make_run

@@ -110,6 +110,16 @@ def test_a_sweep_logs_a_parent_and_one_child_per_model_and_seed(finished):
         "Atrainer.seed=0", "Atrainer.seed=1", "a3ctrainer.seed=0", "a3ctrainer.seed=1"]
 
 
+def test_children_evaluate_with_the_threads_they_trained_with(finished, tmp_path):
+    evals = [args for _, args in finished[2].calls if args[:2] == ["rl", "eval"]]
+    assert len(evals) == 7 and not any("--num-threads" in a for a in evals)  # no trainer.num_threads: torch's default
+    spec = SweepSpec(name="t", models=["A"], seeds=[0], references=["random"], overrides=["trainer.num_threads=1"])
+    sweep = _sweep(spec, tmp_path)
+    sweep.run()
+    evals = [args for _, args in sweep.calls if args[:2] == ["rl", "eval"]]
+    assert len(evals) == 2 and all(a[a.index("--num-threads") + 1] == "1" for a in evals)
+
+
 def test_an_interrupted_sweep_continues_only_the_unfinished_runs(spec, tmp_path):
     sweep = _sweep(spec, tmp_path)
     FakeStages.fail_at = "A-s0:eval"
