@@ -1,4 +1,4 @@
-experiment: pretrain-tiny
+experiment: pretrain-demo
 data:
   room_types:
   - kitchen
@@ -17,7 +17,7 @@ data:
   - semantic
   - boxes
   stereo_baseline_m: null
-  object_view_fraction: 0.0
+  object_view_fraction: 0.3
   holdout_object_view_fraction: null
   views_per_arrangement: 20
   max_frames_in_memory: 20000
@@ -41,7 +41,8 @@ backbone:
 heads:
   seg:
     aspp_channels: 64
-    class_weighting: none
+    class_weighting: targets
+    target_class_weight: 5
   dep:
     decoder_channels:
     - 64
@@ -59,19 +60,20 @@ heads:
     rois_per_image: 64
 loss_weights: {}
 trainer:
-  max_steps: 400
+  max_steps: 800
+  checkpoint_every_n_steps: 200
+  log_every_n_steps: 10
+  seed: 0
+  num_threads: 1
+  accelerator: cpu
+  devices: 1
+  progress_bar: true
+  tracking_uri: sqlite:///runs/mlflow.db
   learning_rate: 0.002
   weight_decay: 0.0001
   warmup_steps: 10
-  val_every_n_steps: 400
-  checkpoint_every_n_steps: 400
-  log_every_n_steps: 10
-  accelerator: cpu
-  devices: 1
+  val_every_n_steps: 800
   precision: 32-true
-  seed: 0
-  num_threads: 1
-  progress_bar: true
 show:
   num_frames: 4
   score_threshold: 0.3
