@@ -17,6 +17,7 @@ import shutil
 import socket
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -285,14 +286,29 @@ class RunDirLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            holder = os.read(fd, 4096).decode("utf-8", "replace").strip()
+            holder = self._holder(fd)
             os.close(fd)
             raise self._in_use(holder) from None
-        os.ftruncate(fd, 0)
-        command = " ".join(sys.argv)
-        os.write(fd, f"process {os.getpid()} on {socket.gethostname()}: {command}\n".encode())
+        # the line is written over the old one and then cut to its length, so the file is never empty once written
+        line = f"process {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}\n".encode()
+        os.pwrite(fd, line, 0)
+        os.ftruncate(fd, len(line))
         self._fd = fd
         return self
+
+    HOLDER_WAIT_S = 2.0
+    """How long a refused process waits for the holder's line: the holder takes the lock before it writes it."""
+
+    def _holder(self, fd: int) -> str:
+        """The holder's line. Read again, for up to :attr:`HOLDER_WAIT_S`, while the file is empty (a first holder
+        that has not written its line yet) or names a process of this host that has ended (the previous holder's
+        line, not yet overwritten)."""
+        deadline = time.monotonic() + self.HOLDER_WAIT_S
+        while True:
+            text = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
+            if (text and _names_a_live_process(text)) or time.monotonic() >= deadline:
+                return text
+            time.sleep(0.01)
 
     def check_free(self) -> None:
         """Raise :class:`RunDirInUse` if another process holds the folder (nothing is created)."""
@@ -317,6 +333,23 @@ class RunDirLock:
         by = f"another process ({holder})" if holder else "another process"
         return RunDirInUse(f"{self.what} {self.run_dir} is in use by {by}: one process writes a run folder at a "
                            f"time; wait for that one to end (or stop it), or start this run under another name")
+
+
+def _names_a_live_process(line: str) -> bool:
+    """Whether a lock file's ``process PID on HOST: ...`` line names a running process (True where that cannot be
+    told: another host, or no such line)."""
+    words = line.split(" ", 4)
+    if len(words) < 4 or words[0] != "process" or not words[1].isdigit() or words[2] != "on":
+        return True
+    if words[3].rstrip(":") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(words[1]), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it runs, as another user
+        return True
+    return True
 
 
 __all__ = ["RunDirInUse", "RunDirLock", "atomic_save", "atomic_write", "atomic_write_json", "atomic_write_text",

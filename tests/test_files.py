@@ -106,6 +106,40 @@ def test_a_locked_run_folder_refuses_a_second_holder_and_names_the_first(tmp_pat
     assert sorted(p.name for p in run.iterdir()) == [".lock"]
 
 
+@pytest.mark.parametrize("before", ["nothing", "a line of an ended process"])
+def test_a_refused_process_names_a_holder_that_writes_its_line_after_taking_the_lock(tmp_path, before):
+    """The holder takes the lock, then writes its line: a process refused in between waits for the line instead of
+    naming nobody, or the ended process whose line the file still holds."""
+    import socket
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    run.mkdir()
+    if before != "nothing":
+        ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+        (run / ".lock").write_text(f"process {ended.stdout.strip()} on {socket.gethostname()}: an earlier run\n")
+    code = ("import fcntl, os, socket, sys, time; fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT); "
+            "fcntl.flock(fd, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(0.5); "
+            "line = f'process {os.getpid()} on {socket.gethostname()}: the late writer\\n'.encode(); "
+            "os.pwrite(fd, line, 0); os.ftruncate(fd, len(line)); sys.stdin.read()")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(run / ".lock")], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "locked"
+        with pytest.raises(RunDirInUse) as info:
+            RunDirLock(run).acquire()
+        assert f"in use by another process (process {holder.pid} on {socket.gethostname()}: the late writer)" in str(
+            info.value)
+    finally:
+        assert holder.stdin is not None
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    with RunDirLock(run):  # a line shorter than the file's: the rest is cut
+        assert (run / ".lock").read_text().startswith(f"process {os.getpid()} on ")
+        assert (run / ".lock").read_text().count("\n") == 1
+
+
 def _fills_the_disk_after(size: int, torch_style: bool):
     """A writer that writes ``size`` bytes, then meets a full disk: as ``np.save`` reports it (the OSError), or as
     ``torch.save`` does (a RuntimeError raised while handling it)."""
