@@ -107,13 +107,14 @@ def test_a_locked_run_folder_refuses_a_second_holder_and_names_the_first(tmp_pat
 
 
 @pytest.mark.parametrize("before", ["nothing", "a line of an ended process"])
-def test_a_refused_process_names_a_holder_that_writes_its_line_after_taking_the_lock(tmp_path, before):
+def test_a_refused_process_names_a_holder_that_writes_its_line_after_taking_the_lock(tmp_path, before, monkeypatch):
     """The holder takes the lock, then writes its line: a process refused in between waits for the line instead of
     naming nobody, or the ended process whose line the file still holds."""
     import socket
     import subprocess
     import sys
 
+    monkeypatch.setattr(RunDirLock, "HOLDER_WAIT_S", 60.0)  # returns when the line comes; a loaded machine may be slow
     run = tmp_path / "run"
     run.mkdir()
     if before != "nothing":
