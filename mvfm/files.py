@@ -13,6 +13,7 @@ import contextlib
 import errno
 import json
 import os
+import re
 import shutil
 import socket
 import sys
@@ -290,7 +291,7 @@ class RunDirLock:
             os.close(fd)
             raise self._in_use(holder) from None
         # the line is written over the old one and then cut to its length, so the file is never empty once written
-        line = f"process {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}\n".encode()
+        line = f"process {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}\n".encode()  # _HOLDER_LINE
         os.pwrite(fd, line, 0)
         os.ftruncate(fd, len(line))
         self._fd = fd
@@ -335,16 +336,18 @@ class RunDirLock:
                            f"time; wait for that one to end (or stop it), or start this run under another name")
 
 
+_HOLDER_LINE = re.compile(r"process (\d+) on (\S+): ")
+"""The start of the line a :class:`RunDirLock` holder writes: its pid and host."""
+
+
 def _names_a_live_process(line: str) -> bool:
-    """Whether a lock file's ``process PID on HOST: ...`` line names a running process (True where that cannot be
-    told: another host, or no such line)."""
-    words = line.split(" ", 4)
-    if len(words) < 4 or words[0] != "process" or not words[1].isdigit() or words[2] != "on":
-        return True
-    if words[3].rstrip(":") != socket.gethostname():
+    """Whether a lock file's holder line names a running process (True where that cannot be told: another host, or
+    no such line)."""
+    match = _HOLDER_LINE.match(line)
+    if match is None or match.group(2) != socket.gethostname():
         return True
     try:
-        os.kill(int(words[1]), 0)
+        os.kill(int(match.group(1)), 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # it runs, as another user

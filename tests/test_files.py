@@ -136,9 +136,10 @@ def test_a_refused_process_names_a_holder_that_writes_its_line_after_taking_the_
         assert holder.stdin is not None
         holder.stdin.close()
         holder.wait(timeout=60)
-    with RunDirLock(run):  # a line shorter than the file's: the rest is cut
-        assert (run / ".lock").read_text().startswith(f"process {os.getpid()} on ")
-        assert (run / ".lock").read_text().count("\n") == 1
+    (run / ".lock").write_text("process 1 on elsewhere: " + "a long command " * 400 + "\n")
+    with RunDirLock(run):  # the new holder's line is shorter than the file's: the rest is cut
+        text = (run / ".lock").read_text()
+        assert text.startswith(f"process {os.getpid()} on ") and "elsewhere" not in text and text.count("\n") == 1
 
 
 def _fills_the_disk_after(size: int, torch_style: bool):

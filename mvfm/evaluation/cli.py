@@ -238,7 +238,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         "num_episodes": len(episodes), "max_steps": args.max_steps, "frame_size_px": frame or "",
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
         "episodes_file": args.episodes_file or "", "offline_cache_dir": args.offline_cache_dir or "",
-        "num_threads": torch.get_num_threads(),
+        "num_threads": 1 if args.workers > 1 else torch.get_num_threads(),  # of each evaluating process
     }
     if table_steps is not None and args.workers == 1:
         metadata["feature_table_steps"] = table_steps

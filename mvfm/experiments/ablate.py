@@ -668,16 +668,18 @@ class Sweep:
             atomic_write_json(folder / "eval.json", report)
         return report
 
+    def _child_config(self, model: str):
+        """The config ``model``'s child trains with (a reference agent: the first model's)."""
+        preset = get_preset(self.spec.models[0] if model in REFERENCE_AGENTS else model)
+        return load_config(self.spec.config, [*preset.config_overrides(), *self.spec.overrides])
+
     def _frame_size(self) -> int | None:
-        cfg = load_config(self.spec.config, [*get_preset(self.spec.models[0]).config_overrides(),
-                                             *self.spec.overrides])
-        return cfg.env.frame_size_px
+        return self._child_config(self.spec.models[0]).env.frame_size_px
 
     def _eval_threads(self, model: str) -> int | None:
         """The intra-op threads a child's evaluation runs with: its fit's ``trainer.num_threads`` (None: torch's
         default), so that ``--jobs`` children evaluating beside training ones keep to the cores they were given."""
-        overrides = get_preset(model).config_overrides() if model not in REFERENCE_AGENTS else []
-        return load_config(self.spec.config, [*overrides, *self.spec.overrides]).trainer.num_threads
+        return self._child_config(model).trainer.num_threads
 
     def _inference_ms(self, folder: Path) -> float:
         """Median wall time of one ``act`` of the whole model (backbone, heads, policy, inner step) on real frames,

@@ -75,6 +75,10 @@ def test_num_threads_sets_the_threads_the_evaluation_runs_with(tmp_path, fake_en
             assert run_cli(["rl", "eval", "--agent", "random", "--episodes", "4", "--env", fake_env_name, "--out",
                             str(out), "--tracking-uri", "none", "--quiet", "--num-threads", str(n)]) == 0
             assert json.loads(out.read_text())["metadata"]["num_threads"] == n == torch.get_num_threads()
+        out = tmp_path / "random-workers.json"  # each worker process evaluates on one thread
+        assert run_cli(["rl", "eval", "--agent", "random", "--episodes", "4", "--env", fake_env_name, "--out", str(out),
+                        "--tracking-uri", "none", "--quiet", "--num-threads", "2", "--workers", "2"]) == 0
+        assert json.loads(out.read_text())["metadata"]["num_threads"] == 1
     finally:
         torch.set_num_threads(before)
     with pytest.raises(ValueError, match="--num-threads must be >= 1, got 0"):
