@@ -14,6 +14,7 @@ import argparse
 import functools
 import os
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 DEFAULT_ENV = "procroom"
@@ -69,7 +70,12 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     p.add_argument("--feature-table-dir", default="runs/feature_tables", metavar="DIR",
                    help="with --offline-cache-dir: where feature tables are loaded from and kept (default "
                         "runs/feature_tables, where `mvfm rl fit` keeps its own); 'none': in memory only")
-    p.add_argument("--out", default=None, help="report JSON (default outputs/eval/<agent>.json; sweeps: a folder)")
+    p.add_argument("--out", default=None, help="report JSON (default outputs/eval/<agent>.json; sweeps: a folder). "
+                   "Each finished episode is kept in OUT.partial.jsonl until the report is written: started again "
+                   "with the same arguments, a killed evaluation continues from it")
+    p.add_argument("--restart", action="store_true",
+                   help="evaluate from the first episode even when OUT.partial.jsonl holds episodes of this "
+                        "evaluation")
     p.add_argument(
         "--tracking-uri", default=DEFAULT_TRACKING_URI, help="MLflow tracking URI; 'none' skips"
     )
@@ -115,7 +121,7 @@ class EpisodeProgress:
     LOG_LINES = 10
     """Lines in a log file per evaluation (the last one at the end)."""
 
-    def __init__(self, stream: Any = None, clock: Any = None) -> None:
+    def __init__(self, stream: Any = None, clock: Any = None, resumed: Sequence[Any] = ()) -> None:
         import time
 
         from mvfm.console import interactive
@@ -124,7 +130,9 @@ class EpisodeProgress:
         self.redraw = interactive(self.stream)
         self.clock = clock or time.monotonic
         self.start = self.clock()
-        self.successes = self.shown = self.width = 0
+        self.successes = sum(bool(r.success) for r in resumed)  # episodes a resumed evaluation read from its journal
+        self.first = self.shown = len(resumed)
+        self.width = 0
 
     def __call__(self, done: int, total: int, result: Any) -> None:
         from mvfm.console import duration, eta_s
@@ -133,7 +141,7 @@ class EpisodeProgress:
         if not (done == total or self.redraw or done - self.shown >= max(1, total // self.LOG_LINES)):
             return
         self.shown = done
-        eta = eta_s(done, total, self.clock() - self.start)
+        eta = eta_s(done, total, self.clock() - self.start, self.first)
         line = (f"  episode {done}/{total}  SR {100 * self.successes / done:.1f}% so far  "
                 f"ETA {'-' if eta is None else duration(eta)}")
         if self.redraw:
@@ -145,22 +153,44 @@ class EpisodeProgress:
         self.stream.flush()
 
 
-def _progress(quiet: bool):
-    return None if quiet else EpisodeProgress()
+def _progress(quiet: bool, resumed: Sequence[Any] = ()):
+    return None if quiet else EpisodeProgress(resumed=resumed)
 
 
 def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modalities, make_agent, agent=None,
-              env_options: dict | None = None):
+              env_options: dict | None = None, journal: Any = None):
     """Run one agent on the episodes: in this process, or in ``--workers`` processes.
 
     ``make_agent(env)`` builds the agent (in each worker when parallel); ``agent``, when given, is used
-    as is in this process.
+    as is in this process. With a ``journal`` (:class:`~mvfm.evaluation.journal.EvalJournal`), the episodes it holds
+    are not played again and each episode played is appended to it as it ends.
     """
     from mvfm.evaluation import runner
+    from mvfm.evaluation.metrics import evaluate_results
 
     make_env = runner.eval_env_factory(args.env, split=args.split, max_steps=args.max_steps,
                                        frame_size_px=frame, modalities=modalities, options=env_options)
-    progress = _progress(args.quiet)
+    if journal is not None:
+        resumed = journal.ordered([ep for ep in episodes if ep.index in journal.results])
+        todo = [ep for ep in episodes if ep.index not in journal.results]
+        if resumed:
+            print(f"{journal.path} holds {len(resumed)} of the {len(episodes)} episodes of this evaluation: "
+                  f"evaluating the other {len(todo)} (--restart evaluates all)", file=sys.stderr)
+        shown = _progress(args.quiet, resumed)
+
+        def progress(done: int, total: int, result: Any) -> None:
+            journal.append(result)
+            if shown is not None:
+                shown(done + len(resumed), total + len(resumed), result)
+
+        if todo:
+            _evaluate_episodes(args, runner, make_env, todo, make_agent, agent, progress)
+        return evaluate_results(journal.ordered(episodes))
+    return _evaluate_episodes(args, runner, make_env, episodes, make_agent, agent, _progress(args.quiet))
+
+
+def _evaluate_episodes(args: argparse.Namespace, runner: Any, make_env: Any, episodes: list, make_agent, agent,
+                       progress: Any):
     if args.workers > 1:
         # CUDA cannot be used in forked children of a process that has initialised it.
         start = None if args.device == "cpu" else "spawn"
@@ -199,7 +229,8 @@ def run_eval_command(args: argparse.Namespace) -> int:
 
     from mvfm.evaluation.agents import REFERENCE_FRAME_SIZE_PX, make_reference_agent
     from mvfm.evaluation.episodes import evaluation_episodes
-    from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
+    from mvfm.evaluation.journal import EvalJournal, evaluation_key, journal_path
+    from mvfm.files import check_output_file
 
     if args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
@@ -231,7 +262,24 @@ def run_eval_command(args: argparse.Namespace) -> int:
         modalities = None
         make_agent = functools.partial(make_reference_agent, args.agent, seed=args.seed)
     env_options = {**_offline_options(args), **(getattr(agent, "env_options", None) or {})}
-    evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, env_options or None)
+    out = args.out or os.path.join("outputs", "eval", f"{name}.json")
+    check_output_file(out, "--out")
+    key = evaluation_key(agent=name, checkpoint=args.checkpoint, episodes=episodes, env=args.env, split=args.split,
+                         max_steps=args.max_steps, frame_size_px=frame, seed=args.seed, base_seed=args.base_seed,
+                         offline=bool(args.offline_cache_dir))
+    with EvalJournal(journal_path(out), key, episodes, restart=args.restart) as journal:
+        evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, env_options or None, journal)
+        _write_report(args, evaluation, episodes, name, frame, agent, out, tracking)
+        journal.remove()
+    return 0
+
+
+def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, name: str, frame: int | None, agent: Any,
+                  out: str, tracking: str | None) -> None:
+    import torch
+
+    from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
+
     table_steps = getattr(agent, "table_steps", None)
     metadata = {
         "agent": name, "checkpoint": args.checkpoint or "", "env": args.env, "split": args.split,
@@ -242,7 +290,6 @@ def run_eval_command(args: argparse.Namespace) -> int:
     }
     if table_steps is not None and args.workers == 1:
         metadata["feature_table_steps"] = table_steps
-    out = args.out or os.path.join("outputs", "eval", f"{name}.json")
     write_json(out, report_dict(evaluation, metadata))
     print(format_table(evaluation, name))
     print(f"wrote {out}")
@@ -250,7 +297,6 @@ def run_eval_command(args: argparse.Namespace) -> int:
         run_id = log_to_mlflow(evaluation, metadata, tracking, args.experiment, run_name=f"eval-{name}",
                                artifact_path=out)
         print(f"logged MLflow run {run_id} to {tracking}")
-    return 0
 
 
 def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -> int:
