@@ -47,16 +47,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("rest", nargs=argparse.REMAINDER, metavar="key=value | options",
                    help="recipe overrides, e.g. trainer.max_steps=100, mixed with the options below")
     _add_options(p)
-    p.set_defaults(handler=_run)
+    p.set_defaults(handler=_run, print_help=p.print_help)
 
 
 def _parse_rest(args: argparse.Namespace) -> argparse.Namespace:
     """Options and overrides after the target (argparse cannot interleave them with one positional list)."""
+    rest = args.rest or []
+    if any(word in ("-h", "--help") for word in rest):  # `mvfm pretrain seg --help`: the command's own help
+        args.print_help()
+        raise SystemExit(0)
     parser = argparse.ArgumentParser(prog="mvfm pretrain TARGET", add_help=False)
     parser.add_argument("overrides", nargs="*")
     _add_options(parser)
-    defaults = {k: v for k, v in vars(args).items() if k not in ("rest",)}
-    later = parser.parse_intermixed_args(args.rest or [])
+    defaults = {k: v for k, v in vars(args).items() if k not in ("rest", "print_help")}
+    later = parser.parse_intermixed_args(rest)
     merged = dict(defaults)
     for key, value in vars(later).items():
         if key == "overrides" or value != parser.get_default(key):

@@ -28,6 +28,18 @@ def test_every_group_has_help(group, capsys):
     assert exit_.value.code == 0 and f"mvfm {group}" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("argv", [["pretrain", "seg", "--help"], ["pretrain", "all", "trainer.max_steps=3", "-h"],
+                                  ["pretrain", "dep", "--recipe", "x.yaml", "--help"]])
+def test_help_after_the_pretraining_target_is_the_commands_help(argv, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # nothing is rendered or written
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0 and out.startswith("usage: mvfm pretrain ")
+    assert "--recipe RECIPE" in out and "mvfm pretrain all --recipe pretrain/tiny.yaml" in out  # options, examples
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_bad_config_fails_with_one_line(tmp_path, capsys):
     assert main(["rl", "fit", "--config", str(tmp_path / "nothing.yaml")]) == 1
     err = capsys.readouterr().err
