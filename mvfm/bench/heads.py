@@ -126,6 +126,28 @@ def _gflops(fn) -> float:
     return counter.get_total_flops() / 1e9
 
 
+GEMM_SIZE = 2048
+"""The side of the square fp32 matrix product that gives the bench its reference FLOP rate (17.2 GFLOP a call)."""
+
+
+def gemm_reference(repeats: int, warmup: int, size: int = GEMM_SIZE) -> dict[str, Any]:
+    """This CPU's fp32 matrix-product rate at the bench's threads: the median time of ``size``^3 products, as
+    GFLOP/s. A component's ``share_of_gemm`` is its rate over this one: near 1, a component is bound by the
+    arithmetic the CPU can do, and no engine makes it much faster at the same precision (a convolution that oneDNN
+    runs with fewer operations than the counter's direct ones can exceed 1)."""
+    import torch
+
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    median = statistics.median(_time_ms(lambda: torch.mm(a, b), max(repeats, 3), max(warmup, 1)))
+    return {"size": size, "median_ms": median, "gflop_per_s": 2 * size**3 / 1e9 / (median / 1e3)}
+
+
+def _rate(row: dict[str, Any], gemm: dict[str, Any]) -> dict[str, Any]:
+    """A row's effective rate (the counter's GFLOP over its median time) and its share of the GEMM rate."""
+    rate = row["gflops"] / (row["median_ms"] / 1e3) if row["median_ms"] > 0 else None
+    return {**row, "gflop_per_s": rate, "share_of_gemm": None if rate is None else rate / gemm["gflop_per_s"]}
+
+
 def _components(backbone, heads: dict, images, forward: bool) -> list[tuple[str, Callable[[], Any]]]:
     """(name, call) for the backbone, each head's embed (and full forward) and the stack (backbone + embeds)."""
     import torch
@@ -204,6 +226,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     try:
         torch.manual_seed(0)
+        gemm = gemm_reference(args.repeats, args.warmup)
         for backbone_name, stage in [(b, st) for b in args.backbones for st in args.stages]:
             raw_backbone = Backbone(backbone_name, feature_stage=stage).eval().requires_grad_(False)
             raw_heads = {n: create_head(n, in_channels=raw_backbone.out_channels).eval().requires_grad_(False)
@@ -250,7 +273,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         torch.set_num_threads(previous_threads)
 
-    rows = _versus_eager(rows)
+    rows = [_rate(r, gemm) for r in _versus_eager(rows)]
     fill_engine = _fastest(rows, fill_candidates)
     target = _target_check(rows, args, fill_engine)
     result = {
@@ -262,6 +285,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "heads": list(args.heads),
         "repeats": args.repeats,
         "warmup": args.warmup,
+        "gemm_reference": gemm,
         "rows": rows,
         "engines": engines,
         "engines_unavailable": unavailable,
@@ -409,7 +433,7 @@ def _target_check(rows: list[dict[str, Any]], args: argparse.Namespace,
 def _print(result: dict[str, Any]) -> None:
     header = (
         f"{'backbone':<10} {'stage':<6} {'size':>5} {'batch':>5}  {'component':<15} {'median ms':>10} {'ms/frame':>9} "
-        f"{'GFLOP':>8} {'err vs fp32':>11} {'engine':>11} {'vs eager':>8} {'eager ms':>9} {'err vs eager':>12}"
+        f"{'GFLOP':>8} {'GFLOP/s':>8} {'of GEMM':>7} {'err vs fp32':>11} {'engine':>11} {'vs eager':>8} {'eager ms':>9} {'err vs eager':>12}"
     )
     print(
         f"perception latency, {result['threads']} threads, {result['precision']}, "
@@ -423,11 +447,17 @@ def _print(result: dict[str, Any]) -> None:
         print(
             f"{r['backbone']:<10} {r['stage']:<6} {r['size_px']:>5} {r['batch']:>5}  {r['component']:<15} "
             f"{r['median_ms']:>10.1f} {r['per_frame_ms']:>9.1f} {r['gflops']:>8.2f} "
+            f"{'-' if r['gflop_per_s'] is None else format(r['gflop_per_s'], '.1f'):>8} "
+            f"{'-' if r['share_of_gemm'] is None else format(r['share_of_gemm'], '.0%'):>7} "
             f"{'-' if r['rel_error_vs_fp32'] is None else format(r['rel_error_vs_fp32'], '.2%'):>11} "
             f"{r['engine']:>11} {'-' if r.get('speedup_vs_eager') is None else format(r['speedup_vs_eager'], '.2f') + 'x':>8} "
             f"{'-' if r.get('eager_median_ms_interleaved') is None else format(r['eager_median_ms_interleaved'], '.1f'):>9} "
             f"{'-' if r.get('rel_error_vs_eager') is None else format(r['rel_error_vs_eager'], '.1e'):>12}"
         )
+    g = result["gemm_reference"]
+    print(f"of GEMM: the component's GFLOP/s over this CPU's fp32 matrix product ({g['size']}^3, "
+          f"{result['threads']} threads: {g['gflop_per_s']:.1f} GFLOP/s); near 100% the component is bound by "
+          "arithmetic, and another engine cannot make it much faster in fp32")
     if any(r.get("eager_median_ms_interleaved") is not None for r in result["rows"]):
         print("vs eager: the median of eager's runs interleaved with that engine's (eager ms), over the engine's median; "
               "eager's own row is a window of its own")

@@ -24,9 +24,14 @@ def test_bench_heads_quick_reports_every_component_and_the_paper_reference(tmp_p
         "det/forward",
         "stack",
     ]
+    gemm = result["gemm_reference"]  # the CPU's own fp32 matrix-product rate, measured in the same run
+    assert gemm["size"] == 2048 and gemm["gflop_per_s"] == pytest.approx(2 * 2048**3 / 1e9 / (gemm["median_ms"] / 1e3))
     for row in result["rows"]:
         assert (row["backbone"], row["size_px"], row["batch"], row["repeats"]) == ("resnet18", 64, 1, 2)
         assert row["median_ms"] > 0 and row["per_frame_ms"] == row["median_ms"]
+        assert row["gflop_per_s"] == pytest.approx(row["gflops"] / (row["median_ms"] / 1e3))
+        assert row["share_of_gemm"] == pytest.approx(row["gflop_per_s"] / gemm["gflop_per_s"])
+    assert "of GEMM: the component's GFLOP/s over this CPU's fp32 matrix product (2048^3, 1 threads" in out
     assert result["paper_table_I_s_per_step"]["MVFM (paper)"] == 0.49
     assert result["target"]["met"] is None  # the target configuration was not run
     assert "SAVN 0.81 s" in out and "< 150 ms/frame" in out and "stack" in out
