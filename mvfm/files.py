@@ -80,13 +80,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", *, fsync: bool = Tru
         raise _disk_full_error(target, full, written) from exc
 
 
-def check_output_file(path: str | os.PathLike, option: str) -> None:
+def check_output_file(path: str | os.PathLike, option: str, example: str = "episodes.json") -> None:
     """Raise one line naming ``option`` before the work whose result goes to ``path``, where that file cannot be
-    written: ``path`` is a folder, or the folder it goes in is a file or cannot be written to."""
+    written: ``path`` is a folder (the line suggests ``<path>/<example>``), or the folder it goes in is a file or
+    cannot be written to."""
     target = Path(path)
     if target.is_dir():
-        raise IsADirectoryError(f"{option} {target} is a folder: give the path of a file, e.g. "
-                                f"{target / 'episodes.json'}")
+        raise IsADirectoryError(f"{option} {target} is a folder: give the path of a file, e.g. {target / example}")
     folder = target.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent  # the folder that exists and would hold the ones atomic_write creates

@@ -263,7 +263,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
         make_agent = functools.partial(make_reference_agent, args.agent, seed=args.seed)
     env_options = {**_offline_options(args), **(getattr(agent, "env_options", None) or {})}
     out = args.out or os.path.join("outputs", "eval", f"{name}.json")
-    check_output_file(out, "--out")
+    check_output_file(out, "--out", example=f"{name}.json")  # before the episodes are played
     key = evaluation_key(agent=name, checkpoint=args.checkpoint, episodes=episodes, env=args.env, split=args.split,
                          max_steps=args.max_steps, frame_size_px=frame, seed=args.seed, base_seed=args.base_seed,
                          offline=bool(args.offline_cache_dir))

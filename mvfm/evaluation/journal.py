@@ -197,5 +197,7 @@ class EvalJournal:
     def __enter__(self) -> EvalJournal:
         return self.open()
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is not None and not self.results and self._file is not None:
+            self.path.unlink(missing_ok=True)  # an evaluation that failed before its first episode leaves nothing
         self.close()

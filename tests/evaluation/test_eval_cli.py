@@ -121,9 +121,15 @@ def test_bad_input_names_the_problem(tmp_path, fake_env_name):
                  "--tracking-uri", "none"])
     with pytest.raises(ValueError, match="--max-steps"):
         run_cli(["rl", "eval", "--agent", "oracle", "--env", fake_env_name, "--max-steps", "0"])
+    with pytest.raises(IsADirectoryError, match=f"--out {tmp_path} is a folder: give the path of a file, e.g. "
+                                                 f"{tmp_path}/oracle.json"):
+        run_cli(["rl", "eval", "--agent", "oracle", "--env", fake_env_name, "--out", str(tmp_path),
+                 "--tracking-uri", "none"])
+    assert not any(p.name.endswith(".partial.jsonl") for p in tmp_path.iterdir())  # refused before any episode
     with pytest.raises(LookupError, match="no env named 'nowhere'"):
         run_cli(["rl", "eval", "--agent", "oracle", "--env", "nowhere", "--tracking-uri", "none",
                  "--out", str(tmp_path / "x.json")])
+    assert list(tmp_path.iterdir()) == []  # no report, and no journal of an evaluation that played nothing
 
 
 @pytest.mark.skipif(importlib.util.find_spec("mvfm.commands.rl") is None, reason="mvfm rl group not there yet")
