@@ -80,7 +80,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", *, fsync: bool = Tru
         raise _disk_full_error(target, full, written) from exc
 
 
-def check_output_file(path: str | os.PathLike, option: str, example: str = "episodes.json") -> None:
+def check_output_file(path: str | os.PathLike, option: str, *, example: str) -> None:
     """Raise one line naming ``option`` before the work whose result goes to ``path``, where that file cannot be
     written: ``path`` is a folder (the line suggests ``<path>/<example>``), or the folder it goes in is a file or
     cannot be written to."""
@@ -290,8 +290,9 @@ class RunDirLock:
             holder = self._holder(fd)
             os.close(fd)
             raise self._in_use(holder) from None
-        # the line is written over the old one and then cut to its length, so the file is never empty once written
-        line = f"process {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}\n".encode()  # _HOLDER_LINE
+        # the line (the form _HOLDER_LINE reads) is written over the old one and then cut to its length, so the file
+        # is never empty once written
+        line = f"process {os.getpid()} on {socket.gethostname()}: {' '.join(sys.argv)}\n".encode()
         os.pwrite(fd, line, 0)
         os.ftruncate(fd, len(line))
         self._fd = fd

@@ -132,7 +132,7 @@ def _episodes(args) -> int:
                          "inside the package are never overwritten")
     from mvfm.files import check_output_file
 
-    check_output_file(args.out, "--out")  # before minutes of sampling, not when the file is written
+    check_output_file(args.out, "--out", example="episodes.json")  # before minutes of sampling, not when the file is written
     num = args.episodes or DEFAULT_COUNTS[args.split]
     seed = args.seed if args.seed is not None else {"test": 0, "val": 1}[args.split]
     t = time.perf_counter()

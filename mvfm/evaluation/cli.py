@@ -184,13 +184,15 @@ def _evaluate(args: argparse.Namespace, episodes: list, frame: int | None, modal
                 shown(done + len(resumed), total + len(resumed), result)
 
         if todo:
-            _evaluate_episodes(args, runner, make_env, todo, make_agent, agent, progress)
+            _evaluate_episodes(args, make_env, todo, make_agent, agent, progress)
         return evaluate_results(journal.ordered(episodes))
-    return _evaluate_episodes(args, runner, make_env, episodes, make_agent, agent, _progress(args.quiet))
+    return _evaluate_episodes(args, make_env, episodes, make_agent, agent, _progress(args.quiet))
 
 
-def _evaluate_episodes(args: argparse.Namespace, runner: Any, make_env: Any, episodes: list, make_agent, agent,
-                       progress: Any):
+def _evaluate_episodes(args: argparse.Namespace, make_env: Any, episodes: list, make_agent, agent, progress: Any):
+    """The evaluation of ``episodes`` (see :func:`_evaluate`), ``progress`` called once per finished episode."""
+    from mvfm.evaluation import runner
+
     if args.workers > 1:
         # CUDA cannot be used in forked children of a process that has initialised it.
         start = None if args.device == "cpu" else "spawn"

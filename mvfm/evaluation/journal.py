@@ -66,10 +66,6 @@ def evaluation_key(*, agent: str, checkpoint: str | None, episodes: Sequence[Eva
             **settings}
 
 
-def _record(result: EpisodeResult) -> dict[str, Any]:
-    return dataclasses.asdict(result)
-
-
 def _result(record: Any) -> EpisodeResult:
     """An :class:`EpisodeResult` from a journal line's object; ValueError names what is wrong."""
     if not isinstance(record, dict):
@@ -177,7 +173,7 @@ class EvalJournal:
 
     def append(self, result: EpisodeResult) -> None:
         """Record a finished episode (written and fsynced before this returns)."""
-        self._write(json.dumps(_record(result)))
+        self._write(json.dumps(dataclasses.asdict(result)))
         self.results[result.episode_index] = result
 
     def ordered(self, episodes: Sequence[EvalEpisode]) -> list[EpisodeResult]:

@@ -91,7 +91,6 @@ def test_a_journal_of_another_evaluation_is_started_over_and_restart_ignores_a_m
     assert "is the journal of another evaluation (it differs in max_steps): evaluating from the first episode" in err
     assert len(played) == 12
 
-    played.clear()
     _played_and_killed_after(monkeypatch, 4)
     with pytest.raises(Killed):
         _eval(fake_env_name, out)
