@@ -36,7 +36,8 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
         "eval",
         help="success rate and SPL on the fixed evaluation episodes",
         description="Success rate (Eq. 3) and SPL (Eq. 4) of a checkpoint or a reference agent on the fixed "
-        "test/val episodes, with 95% CIs, per room type and on episodes of >= 5 optimal steps.",
+        "test/val episodes, with 95% CIs, per room type and on episodes of >= 5 optimal steps, and how the "
+        "episodes ended (success, a failed Done near the target or elsewhere, the step limit).",
         epilog=_EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

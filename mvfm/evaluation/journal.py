@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.evaluation.episodes import EvalEpisode
-from mvfm.evaluation.metrics import EpisodeResult
+from mvfm.evaluation.metrics import ENDINGS, EpisodeResult
 
 FORMAT = 1
 SUFFIX = ".partial.jsonl"
@@ -36,8 +36,11 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "episode_index": (int,), "scene_id": (str,), "room_type": (str,), "target_name": (str,), "success": (bool,),
     "optimal_path_length_m": (int, float), "path_length_m": (int, float), "optimal_steps": (int,), "steps": (int,),
     "reward": (int, float), "inference_time_ms": (int, float), "spl_defined": (bool,),
-    "inner_steps": (int, type(None)), "reported_spl": (int, float, type(None)),
+    "inner_steps": (int, type(None)), "reported_spl": (int, float, type(None)), "ended_by": (str,),
+    "final_min_steps": (int,),
 }
+_ADDED_FIELDS: dict[str, Any] = {"ended_by": "", "final_min_steps": -1}
+"""Fields a journal line of an earlier mvfm may lack, read as these defaults (the record's own defaults)."""
 assert set(_FIELD_TYPES) == {f.name for f in dataclasses.fields(EpisodeResult)}, "journal fields out of date"
 
 
@@ -70,6 +73,7 @@ def _result(record: Any) -> EpisodeResult:
     """An :class:`EpisodeResult` from a journal line's object; ValueError names what is wrong."""
     if not isinstance(record, dict):
         raise ValueError(f"it is a JSON {type(record).__name__}, not an object")
+    record = {**_ADDED_FIELDS, **record}
     missing = sorted(set(_FIELD_TYPES) - set(record))
     unknown = sorted(set(record) - set(_FIELD_TYPES))
     if missing or unknown:
@@ -79,6 +83,8 @@ def _result(record: Any) -> EpisodeResult:
         value = record[name]
         if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
             raise ValueError(f"its {name} is {value!r}, not a {' or '.join(t.__name__ for t in types)}")
+    if record["ended_by"] not in ("", *ENDINGS):
+        raise ValueError(f"its ended_by is {record['ended_by']!r}, not one of {', '.join(ENDINGS)}")
     return EpisodeResult(**record)
 
 

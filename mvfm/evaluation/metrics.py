@@ -17,6 +17,7 @@ per-episode values), SPL clipped to [0, 1]. Both are deterministic, contain the 
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -25,6 +26,11 @@ from mvfm.envs.task import EpisodeStats, spl_term
 
 MIN_OPTIMAL_STEPS = 5
 """The paper's (and SAVN's) harder subset: episodes whose optimal path is at least 5 steps."""
+ENDINGS = ("done", "step_limit")
+"""The values of :attr:`EpisodeResult.ended_by` in a record that has one."""
+NEAR_MISS_STEPS = 2
+"""A Done that fails this many actions or fewer from a success state is a near miss (:class:`Outcomes`): the
+agent stopped by the target, a turn or a step short of a state from which it counts as found."""
 Z_95 = 1.959963984540054
 
 
@@ -56,6 +62,12 @@ class EpisodeResult:
     reported_spl: float | None = None
     """The episode's SPL term as the env's task measured it (its final ``info["spl"]``); None: an env whose info
     has no ``spl``, whose SPL is computed from the lengths."""
+    ended_by: str = ""
+    """How the episode ended (:data:`ENDINGS`): ``"done"`` (the agent said Done, successfully or not) or
+    ``"step_limit"`` (the evaluation's or the env's step limit came first); ``""`` in a record written without it."""
+    final_min_steps: int = -1
+    """Fewest actions from the final state to a success state (the env's last ``info["min_steps"]``; 0 after a
+    success); -1 where the env does not say or no success state can be reached from there."""
 
     @property
     def spl(self) -> float:
@@ -70,14 +82,16 @@ class EpisodeResult:
     @classmethod
     def from_stats(cls, stats: EpisodeStats, *, episode_index: int, scene_id: str, room_type: str, target_name: str,
                    optimal_path_length_m: float, path_length_m: float, optimal_steps: int,
-                   inference_time_ms: float = 0.0, spl_defined: bool = True) -> EpisodeResult:
+                   inference_time_ms: float = 0.0, spl_defined: bool = True, ended_by: str = "",
+                   final_min_steps: int = -1) -> EpisodeResult:
         """The evaluation's view of the task's record ``stats``: its success, length, return, SPL and inner steps."""
         return cls(episode_index=episode_index, scene_id=scene_id, room_type=room_type, target_name=target_name,
                    success=stats.success, optimal_path_length_m=optimal_path_length_m, path_length_m=path_length_m,
                    optimal_steps=optimal_steps, steps=stats.length, reward=stats.episode_return,
                    inference_time_ms=inference_time_ms, spl_defined=spl_defined,
                    inner_steps=None if math.isnan(stats.inner_steps) else int(stats.inner_steps),
-                   reported_spl=None if math.isnan(stats.spl) else stats.spl)
+                   reported_spl=None if math.isnan(stats.spl) else stats.spl, ended_by=ended_by,
+                   final_min_steps=final_min_steps)
 
     def stats(self) -> EpisodeStats:
         """The task layer's record of this episode (what training's curves read for its own episodes)."""
@@ -159,6 +173,42 @@ def summarize(results: Sequence[EpisodeResult]) -> Summary:
     )
 
 
+@dataclass
+class Outcomes:
+    """How a set of episodes ended, as fractions of all of them: ``success`` + ``done_failed`` + ``step_limit`` +
+    ``unrecorded`` = 1. ``done_near_miss`` is the part of ``done_failed`` said within :data:`NEAR_MISS_STEPS`
+    actions of a success state (the target was found but the stop missed), ``done_failed_median_min_steps`` the
+    median of those actions over every failed Done whose env reports them (NaN without one). A policy whose
+    failures are mostly far Dones stops at what it takes for the target; one whose failures are step limits does not
+    find the target in time."""
+
+    num_episodes: int
+    success: float
+    done_failed: float
+    done_near_miss: float
+    step_limit: float
+    unrecorded: float
+    """Failed episodes whose record says not how they ended (written before records had ``ended_by``)."""
+    done_failed_median_min_steps: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def outcomes(results: Sequence[EpisodeResult]) -> Outcomes:
+    """The :class:`Outcomes` of ``results`` (NaN fractions for an empty set)."""
+    n = len(results)
+    failed_done = [r for r in results if not r.success and r.ended_by == "done"]
+    counts = {"success": sum(bool(r.success) for r in results), "done_failed": len(failed_done),
+              "done_near_miss": sum(1 <= r.final_min_steps <= NEAR_MISS_STEPS for r in failed_done),
+              "step_limit": sum(not r.success and r.ended_by == "step_limit" for r in results),
+              "unrecorded": sum(not r.success and r.ended_by not in ENDINGS for r in results)}
+    known = [r.final_min_steps for r in failed_done if r.final_min_steps >= 0]
+    median = float(statistics.median(known)) if known else math.nan
+    return Outcomes(num_episodes=n, **{k: (v / n if n else math.nan) for k, v in counts.items()},
+                    done_failed_median_min_steps=median)
+
+
 def group_by(results: Iterable[EpisodeResult], key: Callable[[EpisodeResult], str]) -> dict[str, list[EpisodeResult]]:
     """Results grouped by ``key``, groups in order of first appearance."""
     groups: dict[str, list[EpisodeResult]] = {}
@@ -181,6 +231,8 @@ class Evaluation:
     """Mean wall time of one ``agent.act`` call, milliseconds (the paper's Table I column, there in s)."""
     total_steps: int
     episodes: list[EpisodeResult] = field(default_factory=list)
+    outcomes: Outcomes | None = None
+    """How the episodes ended (:func:`outcomes`)."""
 
     def to_dict(self, with_episodes: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -194,6 +246,8 @@ class Evaluation:
             "inference_time_ms_per_step": self.inference_time_ms_per_step,
             "total_steps": self.total_steps,
         }
+        if self.outcomes is not None:
+            d["outcomes"] = self.outcomes.to_dict()
         if with_episodes:
             d["episodes"] = [e.to_dict() for e in self.episodes]
         return d
@@ -215,6 +269,10 @@ class Evaluation:
         for room, s in self.per_room_type.items():
             add(f"{room}_", s)
         out["inference_time_ms_per_step"] = self.inference_time_ms_per_step
+        if self.outcomes is not None:
+            for name, value in self.outcomes.to_dict().items():
+                if name != "num_episodes":
+                    out[f"outcome_{name}"] = float(value)
         return out
 
 
@@ -235,4 +293,5 @@ def evaluate_results(results: Sequence[EpisodeResult], min_optimal_steps: int = 
         inference_time_ms_per_step=(total_ms / total_steps) if total_steps else math.nan,
         total_steps=total_steps,
         episodes=list(results),
+        outcomes=outcomes(results),
     )

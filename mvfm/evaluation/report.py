@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.envs.procroom.catalog import SPLITS, split_of
-from mvfm.evaluation.metrics import Evaluation, Summary
+from mvfm.evaluation.metrics import NEAR_MISS_STEPS, Evaluation, Outcomes, Summary
 from mvfm.files import atomic_write_json
 from mvfm.paper import TABLE_I
 from mvfm.tracking import DEFAULT_TRACKING_URI, ensure_sqlite_folder, store_lock
@@ -104,6 +104,19 @@ def test_plan(scene_id: str) -> bool:
         return False
 
 
+def format_outcomes(o: Outcomes) -> str:
+    """One line of how the episodes ended (:class:`mvfm.evaluation.metrics.Outcomes`), in % of all episodes."""
+    median = o.done_failed_median_min_steps
+    parts = [f"ended: success {100 * o.success:.1f}%",
+             f"failed Done {100 * o.done_failed:.1f}% (near miss, at most {NEAR_MISS_STEPS} actions from a success "
+             f"state: {100 * o.done_near_miss:.1f}%"
+             + (f"; median {median:g} actions from one)" if math.isfinite(median) else ")"),
+             f"step limit {100 * o.step_limit:.1f}%"]
+    if o.unrecorded:
+        parts.append(f"not recorded {100 * o.unrecorded:.1f}%")
+    return ", ".join(parts)
+
+
 def format_table(evaluation: Evaluation, agent_name: str, reference: bool | None = None) -> str:
     """The report as text: SR/SPL (with 95% CIs) overall, L >= 5, per room type, then paper Table I where
     ``reference`` (default: every episode is in a test floor plan, :func:`test_plan`; on seen plans the paper's
@@ -122,6 +135,8 @@ def format_table(evaluation: Evaluation, agent_name: str, reference: bool | None
             f"{label:<14}{s.num_episodes:>6}  {_pct(s.spl)} {_ci(s.spl_ci95):<15} {_pct(s.success_rate)} "
             f"{_ci(s.success_rate_ci95):<15} {s.mean_episode_length_steps:>7.1f}"
         )
+    if evaluation.outcomes is not None and evaluation.outcomes.num_episodes:
+        lines.append(format_outcomes(evaluation.outcomes))
     if reference is None:
         reference = bool(evaluation.episodes) and all(test_plan(e.scene_id) for e in evaluation.episodes)
     if not reference:

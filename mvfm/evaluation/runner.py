@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -90,7 +91,18 @@ def run_episode(env: Any, agent: Agent, episode: EvalEpisode, max_steps: int = E
         optimal_steps=int(start["optimal_steps"]),
         inference_time_ms=1000.0 * act_seconds,
         spl_defined=bool(info["spl_defined"]),
+        ended_by="done" if terminated else "step_limit",
+        final_min_steps=_min_steps(info.get("min_steps")),
     )
+
+
+def _min_steps(value: Any) -> int:
+    """The info's ``min_steps`` as a count, -1 where it is unknown or no success state can be reached."""
+    try:
+        steps = float(value)
+    except (TypeError, ValueError):
+        return -1
+    return int(steps) if math.isfinite(steps) and steps >= 0 else -1
 
 
 def run_evaluation(

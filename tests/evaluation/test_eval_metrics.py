@@ -144,10 +144,11 @@ def test_an_episode_result_is_a_view_of_the_task_s_episode_record():
     assert math.isnan(undefined.spl)
     result = EpisodeResult.from_stats(stats, episode_index=7, scene_id="kitchen_27", room_type="kitchen",
                                       target_name="fridge", optimal_path_length_m=2.0, path_length_m=4.0,
-                                      optimal_steps=6, inference_time_ms=1.5)
+                                      optimal_steps=6, inference_time_ms=1.5, ended_by="done", final_min_steps=0)
     assert result.stats() == stats
     assert result.spl == 0.25  # the task's (step-based) term, not l/p = 0.5 from the lengths
     assert result.to_dict() == {
         "episode_index": 7, "scene_id": "kitchen_27", "room_type": "kitchen", "target_name": "fridge",
         "success": True, "optimal_path_length_m": 2.0, "path_length_m": 4.0, "optimal_steps": 6, "steps": 12,
-        "reward": 3.9, "inference_time_ms": 1.5, "spl_defined": True, "inner_steps": 4, "spl": 0.25}
+        "reward": 3.9, "inference_time_ms": 1.5, "spl_defined": True, "inner_steps": 4, "ended_by": "done",
+        "final_min_steps": 0, "spl": 0.25}
