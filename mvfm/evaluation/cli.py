@@ -58,6 +58,9 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
                    help="frame height and width in pixels (default: the agent's own)")
     deprecated_alias(p, "--frame-size", "--frame-size-px")
     p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
+    p.add_argument("--greedy", action="store_true",
+                   help="a checkpoint's agent takes its most probable action at every step instead of sampling "
+                        "one from its policy (the default, as A3C and SAVN evaluate); its name ends in -greedy")
     p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
     p.add_argument("--workers", type=int, default=1, help="evaluation processes, each with its own env (default 1)")
     p.add_argument("--num-threads", type=int, default=None, metavar="N",
@@ -86,20 +89,22 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     return p
 
 
-def _agent_loader(device: str, feature_table_dir: str | None = None, feature_tables: bool = False):
+def _agent_loader(device: str, feature_table_dir: str | None = None, feature_tables: bool = False,
+                  greedy: bool = False):
     """``path -> Agent`` through the RL package's ``load_agent``."""
     from mvfm.rl.agent import load_agent
 
     return functools.partial(load_agent, device=device, feature_table_dir=feature_table_dir,
-                             feature_tables=feature_tables)
+                             feature_tables=feature_tables, greedy=greedy)
 
 
-def _table_options(args: argparse.Namespace) -> dict[str, Any]:
-    """``_agent_loader`` keywords of the feature-table fast path (``--offline-cache-dir``)."""
+def _agent_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``_agent_loader`` keywords: ``--greedy``, and those of the feature-table fast path (``--offline-cache-dir``)."""
+    greedy = {"greedy": True} if getattr(args, "greedy", False) else {}
     if not getattr(args, "offline_cache_dir", None):
-        return {}
+        return greedy
     folder = args.feature_table_dir
-    return {"feature_tables": True, "feature_table_dir": None if str(folder).lower() == "none" else folder}
+    return {"feature_tables": True, "feature_table_dir": None if str(folder).lower() == "none" else folder, **greedy}
 
 
 def _offline_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -109,9 +114,9 @@ def _offline_options(args: argparse.Namespace) -> dict[str, Any]:
     return {"offline_cache_dir": args.offline_cache_dir, "arrangements_per_room": 1}
 
 
-def _checkpoint_agent(path: str, device: str, env: Any, tables: dict[str, Any] | None = None):
+def _checkpoint_agent(path: str, device: str, env: Any, options: dict[str, Any] | None = None):
     """Worker-side agent factory for a checkpoint (module level, so it pickles)."""
-    return _agent_loader(device, **(tables or {}))(path)
+    return _agent_loader(device, **(options or {}))(path)
 
 
 class EpisodeProgress:
@@ -243,6 +248,9 @@ def run_eval_command(args: argparse.Namespace) -> int:
         if args.num_threads < 1:
             raise ValueError(f"--num-threads must be >= 1, got {args.num_threads}")
         torch.set_num_threads(args.num_threads)
+    if args.greedy and args.agent:
+        raise ValueError(f"--greedy applies to a checkpoint's agent (--checkpoint or --sweep); the {args.agent} agent "
+                         "has no policy to take the most probable action of: leave --greedy out")
     episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed, args.episodes_file)
     tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
     if args.sweep:
@@ -253,12 +261,12 @@ def run_eval_command(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"checkpoint {args.checkpoint!r} does not exist")
         if os.path.isdir(args.checkpoint):
             args.checkpoint = checkpoint_in_folder(args.checkpoint)
-        agent = _agent_loader(args.device, **_table_options(args))(args.checkpoint)
+        agent = _agent_loader(args.device, **_agent_options(args))(args.checkpoint)
         name = agent.name
         frame = args.frame_size_px or getattr(agent, "frame_size_px", None)
         modalities = getattr(agent, "modalities", None)
         make_agent = functools.partial(_checkpoint_agent, args.checkpoint, args.device,
-                                       tables=_table_options(args))
+                                       options=_agent_options(args))
     else:
         agent, name = None, args.agent
         frame = args.frame_size_px or REFERENCE_FRAME_SIZE_PX
@@ -269,7 +277,7 @@ def run_eval_command(args: argparse.Namespace) -> int:
     check_output_file(out, "--out", example=f"{name}.json")  # before the episodes are played
     key = evaluation_key(agent=name, checkpoint=args.checkpoint, episodes=episodes, env=args.env, split=args.split,
                          max_steps=args.max_steps, frame_size_px=frame, seed=args.seed, base_seed=args.base_seed,
-                         offline=bool(args.offline_cache_dir))
+                         offline=bool(args.offline_cache_dir), **({"greedy": True} if args.greedy else {}))
     with EvalJournal(journal_path(out), key, episodes, restart=args.restart) as journal:
         evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, env_options or None, journal)
         _write_report(args, evaluation, episodes, name, frame, agent, out, tracking)
@@ -290,6 +298,7 @@ def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, nam
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
         "episodes_file": args.episodes_file or "", "offline_cache_dir": args.offline_cache_dir or "",
         "num_threads": 1 if args.workers > 1 else torch.get_num_threads(),  # of each evaluating process
+        "greedy": bool(args.greedy),
     }
     if table_steps is not None and args.workers == 1:
         metadata["feature_table_steps"] = table_steps
@@ -306,7 +315,7 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
     from mvfm.evaluation.report import log_to_mlflow, report_dict, write_json
     from mvfm.evaluation.sweep import find_checkpoints, run_sweep
 
-    load = _agent_loader(args.device, **_table_options(args))
+    load = _agent_loader(args.device, **_agent_options(args))
     out_dir = args.out or os.path.join(args.sweep, "eval")
     # Checkpoints of one run share their frame size and modalities: ask the first one.
     probe = load(find_checkpoints(args.sweep)[0][1])
@@ -314,13 +323,13 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
     modalities = getattr(probe, "modalities", None)
 
     def evaluate_checkpoint(path: str):
-        make_agent = functools.partial(_checkpoint_agent, path, args.device, tables=_table_options(args))
+        make_agent = functools.partial(_checkpoint_agent, path, args.device, options=_agent_options(args))
         return _evaluate(args, episodes, frame, modalities, make_agent, None if args.workers > 1 else load(path),
                          {**_offline_options(args), **(getattr(probe, "env_options", None) or {})} or None)
 
     def on_point(point) -> None:
         meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,
-                "num_episodes": len(episodes), "max_steps": args.max_steps}
+                "num_episodes": len(episodes), "max_steps": args.max_steps, "greedy": bool(args.greedy)}
         name = os.path.splitext(os.path.basename(point.checkpoint))[0]
         path = write_json(os.path.join(out_dir, f"{name}.json"), report_dict(point.evaluation, meta))
         e = point.evaluation.overall

@@ -193,6 +193,8 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     model.to(device)
     heads = "+".join(cfg.heads.names) or "none"
     name = f"{cfg.model.arch}[{heads}{'+meta' if cfg.rl.meta else ''}]@{ckpt.get('global_step', 0)}"  # mvfm[...]
+    if greedy:
+        name += "-greedy"
     agent = MVFMAgent(model, cfg, env, name=name, greedy=greedy, seed=seed, device=device)
     agent.env_steps = int(info.get("env_steps", 0))
     agent.global_step = int(ckpt.get("global_step", 0))

@@ -59,3 +59,48 @@ def test_checkpoint_may_be_the_run_folder(tiny_run, tmp_path, capsys):
     last = run_dir / "checkpoints" / "last.ckpt"
     assert f"--checkpoint {run_dir} is a run folder: evaluating its newest checkpoint {last}" in capsys.readouterr().err
     assert json.loads(out.read_text())["metadata"]["checkpoint"] == str(last)
+
+
+def test_greedy_takes_the_policys_most_probable_action_at_every_step_and_is_named_so(tiny_run, tmp_path,
+                                                                                      monkeypatch):
+    from mvfm.rl import a3c
+    from tests.evaluation.test_eval_cli import run_cli
+
+    run_dir, episodes = tiny_run
+    last = str(run_dir / "checkpoints" / "last.ckpt")
+    seen: list[int] = []
+    real_step, real_reset = a3c.step, a3c.reset_done
+
+    def step(*args, **kwargs):
+        out = real_step(*args, **kwargs)
+        seen.append(int(out[0].detach().argmax(-1)))
+        return out
+
+    def reset_done(model, state, actions, *args, **kwargs):
+        seen.append(-1 - int(actions[0]))  # the action taken, after the logits it was taken from
+        return real_reset(model, state, actions, *args, **kwargs)
+
+    monkeypatch.setattr(a3c, "step", step)
+    monkeypatch.setattr(a3c, "reset_done", reset_done)
+    reports = {}
+    for mode in ("greedy", "sampled"):
+        seen.clear()
+        out = tmp_path / f"{mode}.json"
+        flag = ["--greedy"] if mode == "greedy" else []
+        assert run_cli(["rl", "eval", "--checkpoint", last, "--episodes-file", str(episodes), "--max-steps", "12",
+                        "--out", str(out), "--tracking-uri", "none", "--quiet", *flag]) == 0
+        pairs = list(zip(seen[::2], (-1 - a for a in seen[1::2])))
+        assert len(pairs) == sum(e["steps"] for e in json.loads(out.read_text())["episodes"]) >= 4
+        reports[mode] = (json.loads(out.read_text()), pairs)
+    greedy, pairs = reports["greedy"]
+    assert all(best == taken for best, taken in pairs)
+    assert any(best != taken for best, taken in reports["sampled"][1])  # sampling does not always take it
+    assert greedy["metadata"]["greedy"] is True and reports["sampled"][0]["metadata"]["greedy"] is False
+    assert greedy["metadata"]["agent"].endswith("-greedy")
+
+
+def test_greedy_is_refused_for_a_reference_agent(capsys):
+    from tests.evaluation.test_eval_cli import run_cli
+
+    with pytest.raises(ValueError, match="--greedy applies to a checkpoint's agent .*the random agent has no policy"):
+        run_cli(["rl", "eval", "--agent", "random", "--greedy", "--episodes", "2", "--tracking-uri", "none"])
