@@ -27,7 +27,7 @@ _EXAMPLES = """examples:
 def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``eval`` subcommand to the ``mvfm rl`` group and return its parser."""
     from mvfm.commands import deprecated_alias
-    from mvfm.evaluation.agents import REFERENCE_AGENTS
+    from mvfm.evaluation.agents import ACTION_CHOICES, REFERENCE_AGENTS
     from mvfm.evaluation.episodes import DEFAULT_BASE_SEED, SPLITS
     from mvfm.evaluation.runner import EVAL_MAX_STEPS
     from mvfm.tracking import DEFAULT_TRACKING_URI
@@ -58,9 +58,11 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
                    help="frame height and width in pixels (default: the agent's own)")
     deprecated_alias(p, "--frame-size", "--frame-size-px")
     p.add_argument("--seed", type=int, default=0, help="seed of the random agent")
-    p.add_argument("--greedy", action="store_true",
-                   help="a checkpoint's agent takes its most probable action at every step instead of sampling "
-                        "one from its policy (the default, as A3C and SAVN evaluate); its name ends in -greedy")
+    p.add_argument("--action-choice", default="sample", choices=ACTION_CHOICES,
+                   help="how a checkpoint's agent chooses each action from its policy: sample (the default, as A3C "
+                        "and SAVN evaluate), greedy (the most probable action) or confident-done (sampled, but Done "
+                        "only when it is the most probable action); the agent's name ends in -greedy or "
+                        "-confident-done")
     p.add_argument("--base-seed", type=int, default=DEFAULT_BASE_SEED, help="first env reset seed")
     p.add_argument("--workers", type=int, default=1, help="evaluation processes, each with its own env (default 1)")
     p.add_argument("--num-threads", type=int, default=None, metavar="N",
@@ -90,21 +92,22 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
 
 
 def _agent_loader(device: str, feature_table_dir: str | None = None, feature_tables: bool = False,
-                  greedy: bool = False):
+                  action_choice: str = "sample"):
     """``path -> Agent`` through the RL package's ``load_agent``."""
     from mvfm.rl.agent import load_agent
 
     return functools.partial(load_agent, device=device, feature_table_dir=feature_table_dir,
-                             feature_tables=feature_tables, greedy=greedy)
+                             feature_tables=feature_tables, action_choice=action_choice)
 
 
 def _agent_options(args: argparse.Namespace) -> dict[str, Any]:
-    """``_agent_loader`` keywords: ``--greedy``, and those of the feature-table fast path (``--offline-cache-dir``)."""
-    greedy = {"greedy": True} if getattr(args, "greedy", False) else {}
+    """``_agent_loader`` keywords: ``--action-choice``, and those of the feature-table fast path
+    (``--offline-cache-dir``)."""
+    choice = {"action_choice": args.action_choice} if getattr(args, "action_choice", "sample") != "sample" else {}
     if not getattr(args, "offline_cache_dir", None):
-        return greedy
+        return choice
     folder = args.feature_table_dir
-    return {"feature_tables": True, "feature_table_dir": None if str(folder).lower() == "none" else folder, **greedy}
+    return {"feature_tables": True, "feature_table_dir": None if str(folder).lower() == "none" else folder, **choice}
 
 
 def _offline_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -248,9 +251,9 @@ def run_eval_command(args: argparse.Namespace) -> int:
         if args.num_threads < 1:
             raise ValueError(f"--num-threads must be >= 1, got {args.num_threads}")
         torch.set_num_threads(args.num_threads)
-    if args.greedy and args.agent:
-        raise ValueError(f"--greedy applies to a checkpoint's agent (--checkpoint or --sweep); the {args.agent} agent "
-                         "has no policy to take the most probable action of: leave --greedy out")
+    if args.action_choice != "sample" and args.agent:
+        raise ValueError(f"--action-choice applies to a checkpoint's agent (--checkpoint or --sweep); the {args.agent} "
+                         "agent has no policy to choose from: leave --action-choice out")
     episodes = evaluation_episodes(args.env, args.split, args.episodes, args.base_seed, args.episodes_file)
     tracking = None if args.tracking_uri.lower() == "none" else args.tracking_uri
     if args.sweep:
@@ -277,7 +280,8 @@ def run_eval_command(args: argparse.Namespace) -> int:
     check_output_file(out, "--out", example=f"{name}.json")  # before the episodes are played
     key = evaluation_key(agent=name, checkpoint=args.checkpoint, episodes=episodes, env=args.env, split=args.split,
                          max_steps=args.max_steps, frame_size_px=frame, seed=args.seed, base_seed=args.base_seed,
-                         offline=bool(args.offline_cache_dir), **({"greedy": True} if args.greedy else {}))
+                         offline=bool(args.offline_cache_dir),
+                         **({"action_choice": args.action_choice} if args.action_choice != "sample" else {}))
     with EvalJournal(journal_path(out), key, episodes, restart=args.restart) as journal:
         evaluation = _evaluate(args, episodes, frame, modalities, make_agent, agent, env_options or None, journal)
         _write_report(args, evaluation, episodes, name, frame, agent, out, tracking)
@@ -298,7 +302,7 @@ def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, nam
         "seed": args.seed, "base_seed": args.base_seed, "workers": args.workers,
         "episodes_file": args.episodes_file or "", "offline_cache_dir": args.offline_cache_dir or "",
         "num_threads": 1 if args.workers > 1 else torch.get_num_threads(),  # of each evaluating process
-        "greedy": bool(args.greedy),
+        "action_choice": args.action_choice if args.checkpoint else "",
     }
     if table_steps is not None and args.workers == 1:
         metadata["feature_table_steps"] = table_steps
@@ -329,7 +333,8 @@ def _run_sweep(args: argparse.Namespace, episodes: list, tracking: str | None) -
 
     def on_point(point) -> None:
         meta = {"checkpoint": point.checkpoint, "step": point.step, "env": args.env, "split": args.split,
-                "num_episodes": len(episodes), "max_steps": args.max_steps, "greedy": bool(args.greedy)}
+                "num_episodes": len(episodes), "max_steps": args.max_steps,
+                "action_choice": args.action_choice}
         name = os.path.splitext(os.path.basename(point.checkpoint))[0]
         path = write_json(os.path.join(out_dir, f"{name}.json"), report_dict(point.evaluation, meta))
         e = point.evaluation.overall

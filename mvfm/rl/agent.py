@@ -2,8 +2,9 @@
 
 The agent runs the same step as training (``mvfm.rl.a3c.step``) on one env: LSTM state and meta-adaptation are
 reset to theta at every episode start, and the inner meta-SGD steps (every k steps of the episode, first order:
-only the values of theta' are needed) run while it acts. Actions are sampled from the policy (as in A3C
-evaluation) unless ``greedy=True``.
+only the values of theta' are needed) run while it acts. How an action is chosen from the policy is
+``action_choice`` (:data:`ACTION_CHOICES`): sampled (as A3C and SAVN evaluate, the default), the most probable one, or
+sampled with Done said only when it is the most probable action.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from mvfm.envs.contract import ACTIONS, DONE
+from mvfm.evaluation.agents import ACTION_CHOICES
 from mvfm.rl import a3c
 from mvfm.rl.build import EnvInfo
 from mvfm.rl.config import FitConfig, from_dict
@@ -36,12 +39,17 @@ class MVFMAgent:
     """Updates the policy was trained for (set by :func:`load_agent`)."""
 
     def __init__(self, model, config: FitConfig, env: EnvInfo, name: str = "mvfm", greedy: bool = False,
-                 seed: int = 0, device: str = "cpu") -> None:
+                 seed: int = 0, device: str = "cpu", action_choice: str | None = None) -> None:
+        """``greedy=True`` is ``action_choice="greedy"``; ``action_choice`` (:data:`ACTION_CHOICES`) overrides it."""
         self.model = model.eval()
         self.config = config
         self.env = env
         self.name = name
-        self.greedy = greedy
+        self.action_choice = check_action_choice(action_choice or ("greedy" if greedy else "sample"))
+        if self.action_choice == "confident-done" and env.num_actions != len(ACTIONS):
+            raise ValueError(f"action choice confident-done needs the navigation actions ({', '.join(ACTIONS)}, Done "
+                             f"is action {DONE}); this policy has {env.num_actions}: use sample or greedy")
+        self.greedy = self.action_choice == "greedy"
         self.device = torch.device(device)
         self.meta: a3c.MetaSettings | None = None
         if config.rl.meta:
@@ -124,17 +132,25 @@ class MVFMAgent:
         with ctx():
             logits, _, state, _ = a3c.step(self.model, joint, self.model.target_vectors(target), self.state,
                                            self.meta, create_graph=False, collecting=True)
-        logits = logits.detach()
-        if self.greedy:
-            action = int(logits.argmax(-1))
-        else:
-            action = int(torch.multinomial(torch.softmax(logits, -1), 1, generator=self._generator))
+        action = self._choose(logits.detach())
         self.state = a3c.reset_done(self.model, state, torch.tensor([action]), torch.tensor([False]), self.meta,
                                     collecting=True)
         if self.meta is not None:  # keep the graph to one window: cut it at every inner step
             self.state = self.state.detached(requires_grad=True) if state.tick % self.meta.every_steps == 0 \
                 else self.state
         return action
+
+    def _choose(self, logits: torch.Tensor) -> int:
+        """The action of :attr:`action_choice` from one step's logits ``(1, A)``."""
+        if self.action_choice == "greedy":
+            return int(logits.argmax(-1))
+        probs = torch.softmax(logits, -1)
+        if self.action_choice == "confident-done":
+            if int(logits.argmax(-1)) == DONE:
+                return DONE
+            probs = probs.clone()
+            probs[..., DONE] = 0.0  # torch.multinomial draws in proportion to the rest (no renormalising needed)
+        return int(torch.multinomial(probs, 1, generator=self._generator))
 
     def _episode(self, obs, info: dict[str, Any]) -> tuple:
         """The episode inputs (the target image's features, the scene), computed once per episode."""
@@ -163,9 +179,18 @@ class MVFMAgent:
         return self.frozen_engine.features(self.model, rgb)
 
 
+def check_action_choice(choice: str) -> str:
+    """``choice`` if it is one of :data:`ACTION_CHOICES`; else ValueError naming them."""
+    if choice not in ACTION_CHOICES:
+        raise ValueError(f"unknown action choice {choice!r}: choose one of {', '.join(ACTION_CHOICES)}")
+    return choice
+
+
 def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0,
-               feature_table_dir: str | None = None, feature_tables: bool = False) -> MVFMAgent:
-    """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed).
+               feature_table_dir: str | None = None, feature_tables: bool = False,
+               action_choice: str | None = None) -> MVFMAgent:
+    """Rebuild the agent stored in an ``mvfm rl fit`` checkpoint (no pretrained files or GloVe needed). Its name
+    ends in ``-<action_choice>`` unless it samples (``greedy=True`` is ``action_choice="greedy"``).
 
     ``feature_tables``: look frozen features up in whole-scene tables in offline-graph envs
     (:meth:`MVFMAgent.use_feature_tables`, persisted in ``feature_table_dir``)."""
@@ -193,9 +218,10 @@ def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, 
     model.to(device)
     heads = "+".join(cfg.heads.names) or "none"
     name = f"{cfg.model.arch}[{heads}{'+meta' if cfg.rl.meta else ''}]@{ckpt.get('global_step', 0)}"  # mvfm[...]
-    if greedy:
-        name += "-greedy"
-    agent = MVFMAgent(model, cfg, env, name=name, greedy=greedy, seed=seed, device=device)
+    choice = check_action_choice(action_choice or ("greedy" if greedy else "sample"))
+    if choice != "sample":
+        name += f"-{choice}"
+    agent = MVFMAgent(model, cfg, env, name=name, seed=seed, device=device, action_choice=choice)
     agent.env_steps = int(info.get("env_steps", 0))
     agent.global_step = int(ckpt.get("global_step", 0))
     if feature_tables:

@@ -61,46 +61,60 @@ def test_checkpoint_may_be_the_run_folder(tiny_run, tmp_path, capsys):
     assert json.loads(out.read_text())["metadata"]["checkpoint"] == str(last)
 
 
-def test_greedy_takes_the_policys_most_probable_action_at_every_step_and_is_named_so(tiny_run, tmp_path,
-                                                                                      monkeypatch):
+@pytest.mark.parametrize("choice", ["greedy", "confident-done"])
+def test_the_action_choice_takes_the_policys_most_probable_action_where_it_says_and_is_named_so(
+        tiny_run, tmp_path, monkeypatch, choice):
+    import torch
+
+    from mvfm.envs.contract import DONE
     from mvfm.rl import a3c
     from tests.evaluation.test_eval_cli import run_cli
 
     run_dir, episodes = tiny_run
     last = str(run_dir / "checkpoints" / "last.ckpt")
-    seen: list[int] = []
+    taken: list[int] = []
     real_step, real_reset = a3c.step, a3c.reset_done
 
-    def step(*args, **kwargs):
-        out = real_step(*args, **kwargs)
-        seen.append(int(out[0].detach().argmax(-1)))
-        return out
+    def step(*args, **kwargs):  # the policy's logits, made nearly uniform: each step's most probable action is
+        logits, *rest = real_step(*args, **kwargs)  # MoveAhead..MoveBack in turn, Done at the 7th of each 7
+        favoured = torch.zeros_like(logits)
+        favoured[0, len(taken) % 7] = 0.5
+        return (favoured, *rest)
 
     def reset_done(model, state, actions, *args, **kwargs):
-        seen.append(-1 - int(actions[0]))  # the action taken, after the logits it was taken from
+        taken.append(int(actions[0]))
         return real_reset(model, state, actions, *args, **kwargs)
 
     monkeypatch.setattr(a3c, "step", step)
     monkeypatch.setattr(a3c, "reset_done", reset_done)
     reports = {}
-    for mode in ("greedy", "sampled"):
-        seen.clear()
+    for mode in (choice, "sample"):
+        taken.clear()
         out = tmp_path / f"{mode}.json"
-        flag = ["--greedy"] if mode == "greedy" else []
-        assert run_cli(["rl", "eval", "--checkpoint", last, "--episodes-file", str(episodes), "--max-steps", "12",
-                        "--out", str(out), "--tracking-uri", "none", "--quiet", *flag]) == 0
-        pairs = list(zip(seen[::2], (-1 - a for a in seen[1::2])))
-        assert len(pairs) == sum(e["steps"] for e in json.loads(out.read_text())["episodes"]) >= 4
-        reports[mode] = (json.loads(out.read_text()), pairs)
-    greedy, pairs = reports["greedy"]
-    assert all(best == taken for best, taken in pairs)
-    assert any(best != taken for best, taken in reports["sampled"][1])  # sampling does not always take it
-    assert greedy["metadata"]["greedy"] is True and reports["sampled"][0]["metadata"]["greedy"] is False
-    assert greedy["metadata"]["agent"].endswith("-greedy")
+        assert run_cli(["rl", "eval", "--checkpoint", last, "--episodes-file", str(episodes), "--max-steps", "40",
+                        "--out", str(out), "--tracking-uri", "none", "--quiet", "--action-choice", mode]) == 0
+        report = json.loads(out.read_text())
+        assert len(taken) == sum(e["steps"] for e in report["episodes"])
+        reports[mode] = (report, list(taken))
+    report, actions = reports[choice]
+    assert [e["steps"] for e in report["episodes"]] == [7] * 4  # Done when, and only when, it is the most probable
+    if choice == "greedy":
+        assert actions == [i % 7 for i in range(28)]
+    else:  # the other actions are drawn: not always the most probable one, never Done
+        assert [a == DONE for a in actions] == [i % 7 == DONE for i in range(28)]
+        assert sum(a != i % 7 for i, a in enumerate(actions)) >= 6
+    sampled = reports["sample"]
+    assert [e["steps"] for e in sampled[0]["episodes"]] != [7] * 4  # sampling draws Done at other steps
+    assert report["metadata"]["action_choice"] == choice and sampled[0]["metadata"]["action_choice"] == "sample"
+    assert report["metadata"]["agent"].endswith(f"-{choice}") and "-sample" not in sampled[0]["metadata"]["agent"]
 
 
-def test_greedy_is_refused_for_a_reference_agent(capsys):
+def test_an_action_choice_is_refused_for_a_reference_agent_and_an_unknown_one_is_named(capsys):
+    from mvfm.rl.agent import check_action_choice
     from tests.evaluation.test_eval_cli import run_cli
 
-    with pytest.raises(ValueError, match="--greedy applies to a checkpoint's agent .*the random agent has no policy"):
-        run_cli(["rl", "eval", "--agent", "random", "--greedy", "--episodes", "2", "--tracking-uri", "none"])
+    with pytest.raises(ValueError, match="--action-choice applies to a checkpoint's agent .*the random agent has no"):
+        run_cli(["rl", "eval", "--agent", "random", "--action-choice", "greedy", "--episodes", "2", "--tracking-uri",
+                 "none"])
+    with pytest.raises(ValueError, match="unknown action choice 'argmax': choose one of sample, greedy, confident-done"):
+        check_action_choice("argmax")
