@@ -13,7 +13,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="Table I, the ablation table and Fig. 3-5 of an `mvfm ablate` sweep (read from MLflow)",
         description="Read a sweep of `mvfm ablate` back from MLflow and write table1.md/.csv (SPL, SR, L>=5, "
         "inference ms: mean ± std over seeds), ablation.md/.csv (differences to model A with paired-bootstrap 95% "
-        "CIs over episodes), fig3_learning_curves.png, fig4_trajectories.png, fig5_frames.png and index.html.",
+        "CIs over episodes), outcomes.md/.csv (how the episodes ended: success, failed Done, near miss, step limit), "
+        "fig3_learning_curves.png, fig4_trajectories.png, fig5_frames.png and index.html.",
     )
     p.add_argument("experiment", help="MLflow experiment of the sweep (mvfm ablate: ablate-<name>)")
     p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI, help="MLflow tracking URI")

@@ -9,6 +9,8 @@ taken from the sweep folder except, for Fig. 4 and 5, the checkpoints the childr
 - ``ablation.md`` / ``ablation.csv``: models B-D (and any other model of the sweep) against A: the difference of
   SR and SPL with a 95% confidence interval from a paired bootstrap over episodes (every model runs the same
   episodes; each episode's score is averaged over the model's seeds first);
+- ``outcomes.md`` / ``outcomes.csv``: how the episodes ended, per model (mean +- std over seeds, % of the episodes):
+  success, a failed Done (and the near misses among them), the step limit (:class:`mvfm.evaluation.metrics.Outcomes`);
 - ``fig3_learning_curves.png``: rolling training SR and SPL vs env steps, mean over seeds, shaded min-max, a dotted
   line where the imitation stage ends, points of a rolling rate over fewer than ``MIN_CURVE_EPISODES`` episodes left
   out;
@@ -30,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mvfm.evaluation.metrics import ENDINGS, NEAR_MISS_STEPS
 
 ABLATION_MODELS = ("A", "B", "C", "D")
 BOOTSTRAP_SAMPLES = 10_000
@@ -287,6 +291,64 @@ def table1_rows(result: SweepResult) -> list[dict[str, Any]]:
     return rows
 
 
+OUTCOME_COLUMNS = (("success", "Success"), ("done_failed", "Failed Done"), ("done_near_miss", "Near miss"),
+                   ("step_limit", "Step limit"))
+"""The columns of ``outcomes.md``: :class:`mvfm.evaluation.metrics.Outcomes` fields and their headings."""
+
+
+def episode_ending(episode: dict[str, Any], max_steps: Any) -> str:
+    """How one episode record ended: its ``ended_by``; for a record written before it, a success is ``done`` and a
+    failure ``step_limit`` when it took the report's ``max_steps`` actions, else ``done`` (an evaluation episode ends
+    only at Done or at the limit); "" where neither says."""
+    ended = episode.get("ended_by")
+    if ended in ENDINGS:
+        return str(ended)
+    if episode.get("success") is True:
+        return "done"
+    steps = episode.get("steps")
+    if isinstance(max_steps, int) and not isinstance(max_steps, bool) and isinstance(steps, int):
+        return "step_limit" if steps >= max_steps else "done"
+    return ""
+
+
+def run_outcomes(report: dict[str, Any]) -> dict[str, float]:
+    """One evaluation's :class:`~mvfm.evaluation.metrics.Outcomes` fractions (:data:`OUTCOME_COLUMNS`) from its
+    episode records; ``done_near_miss`` is NaN where a failed Done's record has no ``final_min_steps``."""
+    episodes = report["episodes"]
+    max_steps = report.get("metadata", {}).get("max_steps")
+    ends = [episode_ending(e, max_steps) for e in episodes]
+    failed_done = [e for e, end in zip(episodes, ends) if end == "done" and not e.get("success")]
+    n = len(episodes)
+    distances = [e.get("final_min_steps") for e in failed_done]
+    known = all(isinstance(d, int) and d >= 0 for d in distances)
+    return {"success": sum(bool(e.get("success")) for e in episodes) / n, "done_failed": len(failed_done) / n,
+            "done_near_miss": (sum(1 <= d <= NEAR_MISS_STEPS for d in distances) / n) if known else math.nan,
+            "step_limit": sum(end == "step_limit" and not e.get("success") for e, end in zip(episodes, ends)) / n}
+
+
+def outcome_rows(result: SweepResult) -> list[dict[str, Any]]:
+    """One row per model: mean and std over seeds of each :data:`OUTCOME_COLUMNS` fraction, in percent."""
+    rows = []
+    for model, runs in result.by_model().items():
+        per_run = [run_outcomes(r.report) for r in runs]
+        row: dict[str, Any] = {"model": model, "seeds": len(runs)}
+        for key, _ in OUTCOME_COLUMNS:
+            values = [100 * o[key] for o in per_run]
+            row[key], row[f"{key}_std"] = (math.nan, math.nan) if any(math.isnan(v) for v in values) \
+                else _mean_std(values)
+        rows.append(row)
+    return rows
+
+
+def outcomes_markdown(rows: list[dict[str, Any]]) -> str:
+    lines = ["| Model | " + " | ".join(f"{heading} (%)" for _, heading in OUTCOME_COLUMNS) + " | Seeds |",
+             "|---|" + "---:|" * (len(OUTCOME_COLUMNS) + 1)]
+    for r in rows:
+        lines.append(f"| {r['model']} | " + " | ".join(_pm(r[k], r[f"{k}_std"]) for k, _ in OUTCOME_COLUMNS)
+                     + f" | {r['seeds']} |")
+    return "\n".join(lines) + "\n"
+
+
 def _pm(mean: float, std: float, digits: int = 2) -> str:
     if not math.isfinite(mean):
         return "-"
@@ -446,6 +508,9 @@ def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | 
     rows = table1_rows(result)
     files = {"table1.md": _write(out / "table1.md", table1_markdown(rows)),
              "table1.csv": _write(out / "table1.csv", _csv(rows))}
+    ends = outcome_rows(result)
+    files["outcomes.md"] = _write(out / "outcomes.md", outcomes_markdown(ends))
+    files["outcomes.csv"] = _write(out / "outcomes.csv", _csv(ends))
     abl = ablation_rows(result)
     if abl:
         files["ablation.md"] = _write(out / "ablation.md", ablation_markdown(abl))
@@ -458,6 +523,7 @@ def write_report(experiment: str, tracking_uri: str, out_dir: str, sweep: str | 
     log(table1_markdown(rows))
     if abl:
         log(ablation_markdown(abl))
+    log(outcomes_markdown(ends))
     return files
 
 
@@ -578,6 +644,11 @@ def _page(result: SweepResult, out: Path, files: dict[str, str], rows: list[dict
                                     "the model's seeds first), in percentage points, with a 95% interval from a "
                                     f"paired bootstrap over episodes ({BOOTSTRAP_SAMPLES:,} resamples). An interval "
                                     "that excludes 0 is a difference the episodes support."})
+    sections.append({"heading": "How the episodes ended", "markdown_table": (out / "outcomes.md").read_text(),
+                     "caption": "Percent of the episodes (mean ± sample std over seeds): a success, a Done that "
+                                f"failed (of which a near miss: said at most {NEAR_MISS_STEPS} actions from a "
+                                "success state; - where the episode records do not say), or the step limit. A failed "
+                                "Done far from the target is a stop at something the policy took for it."})
     captions = {
         "fig3": ("Fig. 3: learning curves", "Rolling SR and SPL of the training episodes the policy acted in alone "
                  "against env steps; line: mean over seeds, band: min to max over seeds, dotted: end of the "

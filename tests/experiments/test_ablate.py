@@ -401,12 +401,17 @@ def test_bad_sweeps_are_refused_before_anything_runs(tmp_path):
         ablate.validate_spec(SweepSpec(name="t", models=["A"], seeds=[0], references=["human"]))
 
 
+def _report_of(finished, folder: str) -> tuple[dict[str, str], report.SweepResult]:
+    """The report files of the finished fake sweep (no figures) in ``folder``, and the sweep as read back."""
+    uri = f"sqlite:///{finished[1]}/mlflow.db"
+    files = report.write_report("ablate-t", uri, str(finished[1] / folder), figures=False, log=lambda *_: None)
+    return files, report.load_sweep("ablate-t", uri)
+
+
 def test_report_tables_equal_the_runs_evaluation_json(finished):
     tmp_path = finished[1]
-    out = tmp_path / "report"
-    files = report.write_report("ablate-t", f"sqlite:///{tmp_path}/mlflow.db", str(out), figures=False,
-                                log=lambda *_: None)
-    rows = {r["model"]: r for r in report.table1_rows(report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db"))}
+    files, result = _report_of(finished, "report")
+    rows = {r["model"]: r for r in report.table1_rows(result)}
     for model, seeds in (("a3c", [0, 1]), ("A", [0, 1]), ("random", [0, 1]), ("oracle", [0])):
         evals = [_fake_report(model, s) for s in seeds]
         sr = [100 * e["overall"]["success_rate"] for e in evals]
@@ -422,6 +427,33 @@ def test_report_tables_equal_the_runs_evaluation_json(finished):
     assert "| A | " not in ablation and "| a3c | " in ablation  # every model against A, not A against itself
     assert [r["model"] for r in report.ablation_rows(report.load_sweep("ablate-t", f"sqlite:///{tmp_path}/mlflow.db"))
             ] == ["a3c", "random", "oracle"]
+
+
+def test_the_outcomes_table_is_each_models_endings_from_its_episode_records(finished):
+    files, result = _report_of(finished, "ends")
+    rows = {r["model"]: r for r in report.outcome_rows(result)}
+    for model, seeds in (("a3c", [0, 1]), ("A", [0, 1]), ("oracle", [0])):
+        evals = [_fake_report(model, s) for s in seeds]
+        sr = [100 * e["overall"]["success_rate"] for e in evals]
+        assert math.isclose(rows[model]["success"], np.mean(sr))
+        # the fake's failures took all 10 of its max_steps: step limits, told from records without ended_by
+        assert math.isclose(rows[model]["step_limit"], 100 - np.mean(sr)) and rows[model]["done_failed"] == 0.0
+    assert f"| A | {rows['A']['success']:.2f} ± {rows['A']['success_std']:.2f} | 0.00 ± 0.00 |" in \
+        Path(files["outcomes.md"]).read_text()
+    assert "How the episodes ended" in Path(files["index.html"]).read_text()
+
+
+def test_run_outcomes_reads_each_records_ending_and_infers_an_older_ones_from_the_step_limit():
+    new = {"success": False, "steps": 7, "ended_by": "done", "final_min_steps": 2}
+    episodes = [{"success": True, "steps": 9, "ended_by": "done", "final_min_steps": 0}, new,
+                {**new, "final_min_steps": 9}, {**new, "ended_by": "step_limit", "steps": 50, "final_min_steps": 4}]
+    ends = report.run_outcomes({"episodes": episodes, "metadata": {"max_steps": 50}})
+    assert ends == {"success": 0.25, "done_failed": 0.5, "done_near_miss": 0.25, "step_limit": 0.25}
+    old = [{"success": True, "steps": 50}, {"success": False, "steps": 50}, {"success": False, "steps": 12}]
+    ends = report.run_outcomes({"episodes": old, "metadata": {"max_steps": 50}})
+    assert (ends["success"], ends["done_failed"], ends["step_limit"]) == (1 / 3, 1 / 3, 1 / 3)
+    assert math.isnan(ends["done_near_miss"])  # an older record does not say how far from the target it stopped
+    assert report.episode_ending({"success": False, "steps": 12}, None) == ""  # no step limit to tell it by
 
 
 def test_report_page_says_what_was_run_and_what_it_found(finished):
