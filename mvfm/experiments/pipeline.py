@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.config_files import find_file, load_structured, read_yaml, rename_override, renamed_keys
+from mvfm.evaluation.agents import ACTION_CHOICES
 from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
 from mvfm.preemption import StageSignals
@@ -83,6 +84,9 @@ class EvalStage:
     """Evaluation worker processes."""
     agents: list[str] = field(default_factory=lambda: ["random", "oracle"])
     """Reference agents evaluated on the same episodes (random, oracle)."""
+    action_choice: str = "sample"
+    """How the trained agent chooses its actions (``rl eval --action-choice``): sample (as A3C and SAVN evaluate),
+    greedy or confident-done."""
 
 
 @dataclass
@@ -116,6 +120,9 @@ def load_pipeline(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     for agent in pipeline.eval.agents:
         if agent not in ("random", "oracle"):
             raise PipelineError(f"pipeline key 'eval.agents' holds {agent!r}; reference agents are random, oracle")
+    if pipeline.eval.action_choice not in ACTION_CHOICES:
+        raise PipelineError(f"pipeline key 'eval.action_choice' is {pipeline.eval.action_choice!r}; choose one of "
+                            f"{', '.join(ACTION_CHOICES)}")
     return pipeline
 
 
@@ -197,6 +204,8 @@ def _comparable(text: str) -> Any:
         if isinstance(section, dict) and isinstance(section.get("overrides"), list):
             renamed = renamed_keys(schema)
             section["overrides"] = [rename_override(str(item), renamed, warn=False) for item in section["overrides"]]
+    if isinstance(data.get("eval"), dict):  # recorded before the key existed: the trained agent sampled
+        data["eval"].setdefault("action_choice", "sample")
     return data
 
 
@@ -274,7 +283,8 @@ def _run_stages(pipeline: Pipeline, out: Path, stages: tuple[str, ...], signals:
             episodes += ["--episodes", str(e.episodes)]
         common = [*episodes, "--max-steps", str(e.max_steps), "--workers", str(e.workers), "--tracking-uri", uri,
                   "--quiet"]
-        agents = [(pipeline.name, ["--checkpoint", str(run_dir)]), *((a, ["--agent", a]) for a in e.agents)]
+        choice = ["--action-choice", e.action_choice] if e.action_choice != "sample" else []
+        agents = [(pipeline.name, ["--checkpoint", str(run_dir), *choice]), *((a, ["--agent", a]) for a in e.agents)]
         t = time.perf_counter()
         evaluated = False
         for name, agent in agents:

@@ -185,3 +185,33 @@ def test_the_cells_pipeline_fits_the_bounds_policy_on_the_cells_head_it_pretrain
     gt = pl.load_pipeline("configs/pipelines/gt.yaml")
     cells = pl.load_pipeline("configs/pipelines/cells.yaml")
     assert cells.eval == gt.eval and cells.fit.overrides == gt.fit.overrides  # the bound's updates and episodes
+
+
+def test_the_trained_agent_is_evaluated_with_the_pipelines_action_choice_and_an_older_folder_resumes(
+        tmp_path, monkeypatch):
+    fake = FakeCli(tmp_path / "new", fail="rl fit")
+    monkeypatch.setattr(pl, "run_cli", fake)
+    chosen = pl.load_pipeline("configs/pipelines/nav.yaml", ["eval.action_choice=confident-done"])
+    with pytest.raises(RuntimeError, match="failed"):
+        pl.run_pipeline(chosen, tmp_path / "new")
+    pl.run_pipeline(chosen, tmp_path / "new")
+    evals = [c for c in fake.commands if c[:2] == ["rl", "eval"]]
+    trained = [c for c in evals if "--checkpoint" in c]
+    assert len(trained) == 1 and trained[0][trained[0].index("--action-choice") + 1] == "confident-done"
+    assert all("--action-choice" not in c for c in evals if "--agent" in c)  # the reference agents have no policy
+    with pytest.raises(pl.PipelineError, match="'eval.action_choice' is 'argmax'; choose one of sample, greedy, "
+                                               "confident-done"):
+        pl.load_pipeline("configs/pipelines/nav.yaml", ["eval.action_choice=argmax"])
+
+    old = tmp_path / "old"  # a folder recorded before the key existed resumes with the default
+    fake = FakeCli(old, fail="rl fit")
+    monkeypatch.setattr(pl, "run_cli", fake)
+    with pytest.raises(RuntimeError, match="failed"):
+        pl.run_pipeline(pl.load_pipeline("configs/pipelines/nav.yaml"), old)
+    recorded = (old / "pipeline.yaml").read_text()
+    assert "action_choice: sample" in recorded
+    (old / "pipeline.yaml").write_text(recorded.replace("  action_choice: sample\n", ""))
+    pl.run_pipeline(pl.load_pipeline("configs/pipelines/nav.yaml"), old)
+    assert all("--action-choice" not in c for c in fake.commands)
+    with pytest.raises(pl.PipelineError, match="holds a pipeline run with other settings"):
+        pl.run_pipeline(chosen, old)
