@@ -355,16 +355,31 @@ def _ladder_tables(folders: list[Path], data: Path) -> list[str]:
         if key in singles:
             lines += ["Evaluations outside a pipeline (`mvfm results --add-eval`): " + ", ".join(singles[key]) + ".",
                       ""]
-        lines += ["| agent | SR % [95% CI] | SPL % [95% CI] |", "|---|---:|---:|"]
+        lines += ["| agent | SR % [95% CI] | SPL % [95% CI] | failed Done % (near miss) | step limit % |",
+                  "|---|---:|---:|---:|---:|"]
         for name, report in sorted(trained, key=lambda t: -float(t[1].get("overall", {}).get("success_rate", 0))):
             lines.append(f"| {name} | {_pct_ci(report.get('overall', {}), 'success_rate')} | "
-                         f"{_pct_ci(report.get('overall', {}), 'spl')} |")
+                         f"{_pct_ci(report.get('overall', {}), 'spl')} | {_endings(report)} |")
         for agent in ("oracle", "random"):
             if agent in references.get(key, {}):
-                overall = references[key][agent].get("overall", {})
-                lines.append(f"| {agent} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} |")
-        lines.append("")
+                report = references[key][agent]
+                overall = report.get("overall", {})
+                lines.append(f"| {agent} | {_pct_ci(overall, 'success_rate')} | {_pct_ci(overall, 'spl')} | "
+                             f"{_endings(report)} |")
+        lines += ["", "Failed Done and step limit: how the other episodes ended, in % of all (the report's "
+                  "`outcomes`, docs/training.md); near miss: a failed Done at most 2 actions from a success state; "
+                  "- for a report written before episodes recorded it.", ""]
     return lines
+
+
+def _endings(report: dict[str, Any]) -> str:
+    """The ladder's two outcome cells of a report: failed Done % (near miss %) | step limit %, "-" without them."""
+    ends = report.get("outcomes")
+    if not isinstance(ends, dict) or not all(isinstance(ends.get(k), (int, float))
+                                             for k in ("done_failed", "done_near_miss", "step_limit")):
+        return "- | -"
+    return (f"{100 * ends['done_failed']:.1f} ({100 * ends['done_near_miss']:.1f}) | "
+            f"{100 * ends['step_limit']:.1f}")
 
 
 def _recipe_line(folder: Path) -> str:

@@ -409,3 +409,16 @@ def test_benchmarks_page_tabulates_per_size_figures_and_nested_tables(tmp_path):
     assert "| reset_s_median | 0.130 | n/a |" in page
     assert "`profile.parts` (steps 10):\n\n| part | ms_per_step | share_of_step |\n" in page
     assert "| backward | 362.4 | 0.557 |" in page
+
+
+def test_the_ladder_says_how_the_episodes_ended_where_the_report_records_it(tmp_path):
+    data = tmp_path / "data"
+    add_pipeline(_pipeline(tmp_path), data, "nav")
+    report = _report(0.5, 0.45, 0.55, 1200)
+    report["outcomes"] = {"num_episodes": 1200, "success": 0.5, "done_failed": 0.449, "done_near_miss": 0.116,
+                          "step_limit": 0.051, "unrecorded": 0.0, "done_failed_median_min_steps": 6.0}
+    (tmp_path / "choice.json").write_text(json.dumps(report))
+    add_eval(tmp_path / "choice.json", data, "nav-confident-done")
+    ladder = ladder_page(data).split("## The ladder: 1200 episodes of test, 200-step limit")[1].split("\n## ")[0]
+    assert "| nav-confident-done | 50.0 [45.0, 55.0] | 25.0 [22.5, 27.5] | 44.9 (11.6) | 5.1 |" in ladder
+    assert "| nav | 55.0 [52.1, 57.9] | 27.5 [26.1, 28.9] | - | - |" in ladder  # a report without outcomes
