@@ -15,12 +15,6 @@ import numpy as np
 
 from mvfm.envs.contract import ACTIONS
 
-ACTION_CHOICES = ("sample", "greedy", "confident-done")
-"""How a trained agent (:class:`mvfm.rl.agent.MVFMAgent`) chooses an action from its policy's probabilities:
-``sample`` draws it (A3C's and SAVN's evaluation); ``greedy`` takes the most probable one; ``confident-done`` draws
-it, but says Done only when Done is the most probable action (a draw of Done otherwise is drawn again among the
-other actions, in their proportions)."""
-
 REFERENCE_FRAME_SIZE_PX = 64
 """Reference agents ignore the pixels, so they ask for small frames to keep rendering cheap."""
 

@@ -27,9 +27,10 @@ _EXAMPLES = """examples:
 def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``eval`` subcommand to the ``mvfm rl`` group and return its parser."""
     from mvfm.commands import deprecated_alias
-    from mvfm.evaluation.agents import ACTION_CHOICES, REFERENCE_AGENTS
+    from mvfm.evaluation.agents import REFERENCE_AGENTS
     from mvfm.evaluation.episodes import DEFAULT_BASE_SEED, SPLITS
     from mvfm.evaluation.runner import EVAL_MAX_STEPS
+    from mvfm.rl.action_choice import ACTION_CHOICES
     from mvfm.tracking import DEFAULT_TRACKING_URI
 
     p = rl_subparsers.add_parser(

@@ -28,10 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from mvfm.config_files import find_file, load_structured, read_yaml, rename_override, renamed_keys
-from mvfm.evaluation.agents import ACTION_CHOICES
 from mvfm.files import atomic_write_json
 from mvfm.paper import table_i_row
 from mvfm.preemption import StageSignals
+from mvfm.rl.action_choice import ACTION_CHOICES
 from mvfm.tracking import tracking_uri_in
 
 

@@ -3,8 +3,8 @@
 The agent runs the same step as training (``mvfm.rl.a3c.step``) on one env: LSTM state and meta-adaptation are
 reset to theta at every episode start, and the inner meta-SGD steps (every k steps of the episode, first order:
 only the values of theta' are needed) run while it acts. How an action is chosen from the policy is
-``action_choice`` (:data:`ACTION_CHOICES`): sampled (as A3C and SAVN evaluate, the default), the most probable one, or
-sampled with Done said only when it is the most probable action.
+``action_choice`` (:data:`mvfm.rl.action_choice.ACTION_CHOICES`): sampled (as A3C and SAVN evaluate, the default),
+the most probable one, or sampled with Done said only when it is the most probable action.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from mvfm.envs.contract import ACTIONS, DONE
-from mvfm.evaluation.agents import ACTION_CHOICES
 from mvfm.rl import a3c
+from mvfm.rl.action_choice import check_action_choice
 from mvfm.rl.build import EnvInfo
 from mvfm.rl.config import FitConfig, from_dict
 
@@ -40,7 +40,7 @@ class MVFMAgent:
 
     def __init__(self, model, config: FitConfig, env: EnvInfo, name: str = "mvfm", greedy: bool = False,
                  seed: int = 0, device: str = "cpu", action_choice: str | None = None) -> None:
-        """``greedy=True`` is ``action_choice="greedy"``; ``action_choice`` (:data:`ACTION_CHOICES`) overrides it."""
+        """``greedy=True`` is ``action_choice="greedy"``; ``action_choice`` (:data:`~mvfm.rl.action_choice.ACTION_CHOICES`) overrides it."""
         self.model = model.eval()
         self.config = config
         self.env = env
@@ -177,13 +177,6 @@ class MVFMAgent:
             raise ValueError(f"{self.name} reads the target image: the env must observe 'target_rgb' (the evaluator "
                              "asks for the agent's modalities) or report target_frame_index with feature tables")
         return self.frozen_engine.features(self.model, rgb)
-
-
-def check_action_choice(choice: str) -> str:
-    """``choice`` if it is one of :data:`ACTION_CHOICES`; else ValueError naming them."""
-    if choice not in ACTION_CHOICES:
-        raise ValueError(f"unknown action choice {choice!r}: choose one of {', '.join(ACTION_CHOICES)}")
-    return choice
 
 
 def load_agent(checkpoint_path: str, device: str = "cpu", greedy: bool = False, seed: int = 0,

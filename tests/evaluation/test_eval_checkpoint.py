@@ -110,7 +110,7 @@ def test_the_action_choice_takes_the_policys_most_probable_action_where_it_says_
 
 
 def test_an_action_choice_is_refused_for_a_reference_agent_and_an_unknown_one_is_named(capsys):
-    from mvfm.rl.agent import check_action_choice
+    from mvfm.rl.action_choice import check_action_choice
     from tests.evaluation.test_eval_cli import run_cli
 
     with pytest.raises(ValueError, match="--action-choice applies to a checkpoint's agent .*the random agent has no"):
