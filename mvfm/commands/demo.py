@@ -33,7 +33,7 @@ FULL_SCALE = """Full scale (hours to days; a GPU helps):
 
 DEMO_ROOMS = ("bathroom_01",)
 """The rooms of configs/demo.yaml (the seen-room evaluation samples new episodes in them)."""
-EXPECTED_SEEN_SR_PCT = (88.0, 98.0)
+EXPECTED_SEEN_SR_PCT = (88.0, 99.0)
 """The lowest and highest seen-room SR of the trained agent over the demo runs in docs/results/demo.md that
 record their seed (a test keeps the two equal)."""
 
