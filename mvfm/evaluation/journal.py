@@ -39,8 +39,9 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "inner_steps": (int, type(None)), "reported_spl": (int, float, type(None)), "ended_by": (str,),
     "final_min_steps": (int,),
 }
-_ADDED_FIELDS: dict[str, Any] = {"ended_by": "", "final_min_steps": -1}
-"""Fields a journal line of an earlier mvfm may lack, read as these defaults (the record's own defaults)."""
+_ADDED_FIELDS: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(EpisodeResult)
+                                 if f.name in ("ended_by", "final_min_steps")}
+"""Fields a journal line of an earlier mvfm may lack, read as the record's own defaults."""
 assert set(_FIELD_TYPES) == {f.name for f in dataclasses.fields(EpisodeResult)}, "journal fields out of date"
 
 

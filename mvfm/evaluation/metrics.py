@@ -197,13 +197,19 @@ class Outcomes:
 
 def outcomes(results: Sequence[EpisodeResult]) -> Outcomes:
     """The :class:`Outcomes` of ``results`` (NaN fractions for an empty set)."""
-    n = len(results)
-    failed_done = [r for r in results if not r.success and r.ended_by == "done"]
-    counts = {"success": sum(bool(r.success) for r in results), "done_failed": len(failed_done),
-              "done_near_miss": sum(1 <= r.final_min_steps <= NEAR_MISS_STEPS for r in failed_done),
-              "step_limit": sum(not r.success and r.ended_by == "step_limit" for r in results),
-              "unrecorded": sum(not r.success and r.ended_by not in ENDINGS for r in results)}
-    known = [r.final_min_steps for r in failed_done if r.final_min_steps >= 0]
+    return outcomes_of([(bool(r.success), r.ended_by, r.final_min_steps) for r in results])
+
+
+def outcomes_of(endings: Sequence[tuple[bool, str, int]]) -> Outcomes:
+    """The :class:`Outcomes` of episodes given as ``(success, ended_by, final_min_steps)``, the fields of
+    :class:`EpisodeResult` (an ``ended_by`` outside :data:`ENDINGS` is unrecorded, a negative distance unknown)."""
+    n = len(endings)
+    failed_done = [d for success, ended, d in endings if not success and ended == "done"]
+    counts = {"success": sum(success for success, _, _ in endings), "done_failed": len(failed_done),
+              "done_near_miss": sum(1 <= d <= NEAR_MISS_STEPS for d in failed_done),
+              "step_limit": sum(not success and ended == "step_limit" for success, ended, _ in endings),
+              "unrecorded": sum(not success and ended not in ENDINGS for success, ended, _ in endings)}
+    known = [d for d in failed_done if d >= 0]
     median = float(statistics.median(known)) if known else math.nan
     return Outcomes(num_episodes=n, **{k: (v / n if n else math.nan) for k, v in counts.items()},
                     done_failed_median_min_steps=median)

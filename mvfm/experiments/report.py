@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mvfm.evaluation.metrics import ENDINGS, NEAR_MISS_STEPS
+from mvfm.evaluation.metrics import ENDINGS, NEAR_MISS_STEPS, outcomes_of
 
 ABLATION_MODELS = ("A", "B", "C", "D")
 BOOTSTRAP_SAMPLES = 10_000
@@ -313,17 +313,18 @@ def episode_ending(episode: dict[str, Any], max_steps: Any) -> str:
 
 def run_outcomes(report: dict[str, Any]) -> dict[str, float]:
     """One evaluation's :class:`~mvfm.evaluation.metrics.Outcomes` fractions (:data:`OUTCOME_COLUMNS`) from its
-    episode records; ``done_near_miss`` is NaN where a failed Done's record has no ``final_min_steps``."""
-    episodes = report["episodes"]
+    episode records (:func:`episode_ending`); ``done_near_miss`` is NaN where a failed Done's record has no
+    ``final_min_steps``."""
     max_steps = report.get("metadata", {}).get("max_steps")
-    ends = [episode_ending(e, max_steps) for e in episodes]
-    failed_done = [e for e, end in zip(episodes, ends) if end == "done" and not e.get("success")]
-    n = len(episodes)
-    distances = [e.get("final_min_steps") for e in failed_done]
-    known = all(isinstance(d, int) and d >= 0 for d in distances)
-    return {"success": sum(bool(e.get("success")) for e in episodes) / n, "done_failed": len(failed_done) / n,
-            "done_near_miss": (sum(1 <= d <= NEAR_MISS_STEPS for d in distances) / n) if known else math.nan,
-            "step_limit": sum(end == "step_limit" and not e.get("success") for e, end in zip(episodes, ends)) / n}
+    endings = []
+    for e in report["episodes"]:
+        distance = e.get("final_min_steps")
+        known = isinstance(distance, int) and not isinstance(distance, bool) and distance >= 0
+        endings.append((e.get("success") is True, episode_ending(e, max_steps), distance if known else -1))
+    ends = outcomes_of(endings).to_dict()
+    if any(not success and end == "done" and d < 0 for success, end, d in endings):
+        ends["done_near_miss"] = math.nan
+    return {key: ends[key] for key, _ in OUTCOME_COLUMNS}
 
 
 def outcome_rows(result: SweepResult) -> list[dict[str, Any]]:
