@@ -88,6 +88,9 @@ def add_eval_parser(rl_subparsers: argparse._SubParsersAction) -> argparse.Argum
     )
     p.add_argument("--experiment", default="mvfm-eval", help="MLflow experiment name")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--per-target", action="store_true",
+                   help="also print SR, SPL and failed Dones per target class (the report's per_target, which "
+                        "the report JSON always has)")
     p.set_defaults(handler=run_eval_command)
     return p
 
@@ -294,7 +297,7 @@ def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, nam
                   out: str, tracking: str | None) -> None:
     import torch
 
-    from mvfm.evaluation.report import format_table, log_to_mlflow, report_dict, write_json
+    from mvfm.evaluation.report import format_per_target, format_table, log_to_mlflow, report_dict, write_json
 
     table_steps = getattr(agent, "table_steps", None)
     metadata = {
@@ -309,6 +312,8 @@ def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, nam
         metadata["feature_table_steps"] = table_steps
     write_json(out, report_dict(evaluation, metadata))
     print(format_table(evaluation, name))
+    if getattr(args, "per_target", False):
+        print(format_per_target(evaluation))
     print(f"wrote {out}")
     if tracking is not None:
         run_id = log_to_mlflow(evaluation, metadata, tracking, args.experiment, run_name=f"eval-{name}",

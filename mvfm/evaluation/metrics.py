@@ -224,6 +224,25 @@ def group_by(results: Iterable[EpisodeResult], key: Callable[[EpisodeResult], st
 
 
 @dataclass
+class TargetSummary:
+    """One target class's episodes: their :class:`Summary` and how they ended (:class:`Outcomes`)."""
+
+    summary: Summary
+    outcomes: Outcomes
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.summary.to_dict(), "outcomes": self.outcomes.to_dict()}
+
+
+def per_target(results: Sequence[EpisodeResult]) -> dict[str, TargetSummary]:
+    """:class:`TargetSummary` per ``target_name``, the classes with most episodes first (ties by name): where a
+    policy fails by what it looks for (small objects a coarse head cannot resolve, a class it confuses)."""
+    groups = group_by(results, lambda r: r.target_name)
+    order = sorted(groups, key=lambda name: (-len(groups[name]), name))
+    return {name: TargetSummary(summarize(groups[name]), outcomes(groups[name])) for name in order}
+
+
+@dataclass
 class Evaluation:
     """The full report of one agent on one episode set."""
 
@@ -239,6 +258,8 @@ class Evaluation:
     episodes: list[EpisodeResult] = field(default_factory=list)
     outcomes: Outcomes | None = None
     """How the episodes ended (:func:`outcomes`)."""
+    per_target: dict[str, TargetSummary] = field(default_factory=dict)
+    """SR, SPL and endings per target class, the most frequent first (:func:`per_target`)."""
 
     def to_dict(self, with_episodes: bool = True) -> dict[str, Any]:
         d: dict[str, Any] = {
@@ -254,6 +275,8 @@ class Evaluation:
         }
         if self.outcomes is not None:
             d["outcomes"] = self.outcomes.to_dict()
+        if self.per_target:
+            d["per_target"] = {k: v.to_dict() for k, v in self.per_target.items()}
         if with_episodes:
             d["episodes"] = [e.to_dict() for e in self.episodes]
         return d
@@ -300,4 +323,5 @@ def evaluate_results(results: Sequence[EpisodeResult], min_optimal_steps: int = 
         total_steps=total_steps,
         episodes=list(results),
         outcomes=outcomes(results),
+        per_target=per_target(results),
     )

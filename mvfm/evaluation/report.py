@@ -117,6 +117,17 @@ def format_outcomes(o: Outcomes) -> str:
     return ", ".join(parts)
 
 
+def format_per_target(evaluation: Evaluation) -> str:
+    """The report's ``per_target`` as text: per target class, its episodes, SR and SPL (with 95% CIs), and the
+    failed Dones in % of its episodes (near misses in brackets), the most frequent classes first."""
+    lines = [f"{'target':<16}{'N':>6}  {'SR %':>6} {'95% CI':<15} {'SPL %':>6}  {'failed Done % (near miss)':>26}"]
+    for name, t in evaluation.per_target.items():
+        s, o = t.summary, t.outcomes
+        lines.append(f"{name:<16}{s.num_episodes:>6}  {_pct(s.success_rate)} {_ci(s.success_rate_ci95):<15} "
+                     f"{_pct(s.spl)}  {100 * o.done_failed:>19.1f} ({100 * o.done_near_miss:4.1f})")
+    return "\n".join(lines)
+
+
 def format_table(evaluation: Evaluation, agent_name: str, reference: bool | None = None) -> str:
     """The report as text: SR/SPL (with 95% CIs) overall, L >= 5, per room type, then paper Table I where
     ``reference`` (default: every episode is in a test floor plan, :func:`test_plan`; on seen plans the paper's

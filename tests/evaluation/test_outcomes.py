@@ -145,3 +145,42 @@ def test_a_journal_line_of_an_earlier_mvfm_is_read_as_unrecorded_and_a_bad_endin
     assert (first["ended_by"], first["final_min_steps"]) == ("", -1)
     assert sum(e["ended_by"] == "" for e in report["episodes"]) == 1
     assert report["outcomes"]["unrecorded"] == pytest.approx((not record["success"]) / 12)
+
+
+def test_per_target_splits_sr_spl_and_endings_by_target_class_most_frequent_first():
+    def ep(i: int, target: str, success: bool, ended_by: str, min_steps: int) -> EpisodeResult:
+        return EpisodeResult(i, "kitchen_27", "kitchen", target, success, 2.0, 4.0 if success else 3.0, 8, 9,
+                             ended_by=ended_by, final_min_steps=min_steps)
+
+    results = [ep(0, "mug", True, "done", 0), ep(1, "sink", True, "done", 0), ep(2, "mug", False, "done", 6),
+               ep(3, "mug", False, "done", 1), ep(4, "bowl", False, "step_limit", 3), ep(5, "sink", False, "done", 2)]
+    ev = evaluate_results(results)
+    assert list(ev.per_target) == ["mug", "sink", "bowl"]  # 3, 2 (before bowl's 1) episodes
+    mug, sink, bowl = ev.per_target.values()
+    assert (mug.summary.num_episodes, mug.summary.success_rate, mug.summary.spl) == (3, 1 / 3, pytest.approx(0.5 / 3))
+    assert (mug.outcomes.done_failed, mug.outcomes.done_near_miss, mug.outcomes.done_failed_median_min_steps) == (
+        2 / 3, 1 / 3, 3.5)
+    assert (sink.summary.success_rate, sink.outcomes.done_near_miss) == (0.5, 0.5)
+    assert (bowl.summary.success_rate, bowl.outcomes.step_limit, bowl.outcomes.done_failed) == (0.0, 1.0, 0.0)
+    d = ev.to_dict(with_episodes=False)["per_target"]
+    assert d["mug"]["num_episodes"] == 3 and d["mug"]["outcomes"]["done_failed"] == pytest.approx(2 / 3)
+    assert d["sink"]["success_rate_ci95"] == list(sink.summary.success_rate_ci95)
+
+
+@needs_episode_files
+def test_rl_eval_per_target_prints_each_class_of_the_reports_per_target(tmp_path, capsys):
+    from tests.evaluation.test_eval_cli import run_cli
+
+    out = tmp_path / "r.json"
+    assert run_cli(["rl", "eval", "--agent", "random", "--seed", "1", "--episodes", "12", "--max-steps", "30",
+                    "--out", str(out), "--tracking-uri", "none", "--quiet", "--per-target"]) == 0
+    per_target = json.loads(out.read_text())["per_target"]
+    assert len(per_target) > 1 and sum(t["num_episodes"] for t in per_target.values()) == 12
+    counts = [t["num_episodes"] for t in per_target.values()]
+    assert counts == sorted(counts, reverse=True)
+    lines = capsys.readouterr().out.splitlines()
+    head = next(i for i, x in enumerate(lines) if x.startswith("target "))
+    rows = lines[head + 1:head + 1 + len(per_target)]
+    for row, (name, t) in zip(rows, per_target.items()):
+        assert row.startswith(name) and row[16:22].strip() == str(t["num_episodes"])
+        assert f"{100 * t['outcomes']['done_failed']:.1f}" in row
