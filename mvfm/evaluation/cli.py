@@ -312,7 +312,7 @@ def _write_report(args: argparse.Namespace, evaluation: Any, episodes: list, nam
         metadata["feature_table_steps"] = table_steps
     write_json(out, report_dict(evaluation, metadata))
     print(format_table(evaluation, name))
-    if getattr(args, "per_target", False):
+    if args.per_target:
         print(format_per_target(evaluation))
     print(f"wrote {out}")
     if tracking is not None:
